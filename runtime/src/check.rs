@@ -1,0 +1,295 @@
+//! Derivative checks, for one operator or a whole program: reverse- and forward-mode
+//! Jacobians against central finite differences with a relative step, reverse against
+//! forward, and the dot-product test `<vjp(w), v> = <w, jvp(v)>` with seeded random
+//! vectors. Every operator and every model is tested through this one harness.
+//!
+//! Error measure, entry by entry: `|a - b| / max(|a|, |b|, floor * max|J|, 1e-300)`, with
+//! `floor = 1e-3` for finite differences (entries much smaller than the largest are
+//! compared on the scale of the largest, since finite-difference noise is absolute) and
+//! `1e-9` for reverse against forward.
+
+use crate::error::{EvalError, GraphError};
+use crate::eval::{Jacobian, Mode};
+use crate::graph::Graph;
+use crate::operator::Operator;
+use crate::program::Program;
+use crate::shape::Shape;
+use crate::tensor::Tensor;
+use std::fmt;
+use std::sync::Arc;
+
+/// A small deterministic random generator (SplitMix64) for seeded test vectors.
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+impl Rng {
+    /// A generator from a seed.
+    pub fn new(seed: u64) -> Self {
+        Rng(seed)
+    }
+
+    /// The next 64 random bits.
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `[lo, hi)`.
+    pub fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
+        let u = (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        lo + (hi - lo) * u
+    }
+
+    /// A tensor with entries uniform in `[lo, hi)`.
+    pub fn tensor(&mut self, shape: impl Into<Shape>, lo: f64, hi: f64) -> Tensor {
+        Tensor::from_fn(shape, |_| self.uniform(lo, hi))
+    }
+}
+
+/// Settings of a derivative check.
+#[derive(Clone, Debug)]
+pub struct CheckOptions {
+    /// Relative finite-difference step: `h = step * max(|x|, 1)`.
+    pub step: f64,
+    /// Seed of the dot-product test vectors.
+    pub seed: u64,
+}
+
+impl Default for CheckOptions {
+    fn default() -> Self {
+        CheckOptions {
+            step: 1e-6,
+            seed: 7,
+        }
+    }
+}
+
+/// The worst entry of a comparison.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Worst {
+    /// Row (output element).
+    pub row: usize,
+    /// Column (input element).
+    pub col: usize,
+    /// The derivative from the program.
+    pub exact: f64,
+    /// The reference value.
+    pub reference: f64,
+}
+
+/// The outcome of a derivative check.
+#[derive(Clone, Debug)]
+pub struct CheckReport {
+    /// What was checked.
+    pub label: String,
+    /// Jacobian size (rows = output elements, cols = input elements).
+    pub size: (usize, usize),
+    /// Largest error of the reverse-mode Jacobian against central differences.
+    pub fd_error: f64,
+    /// Where it occurred.
+    pub fd_worst: Option<Worst>,
+    /// Largest error of reverse against forward mode (if forward mode is available).
+    pub fwd_rev_error: Option<f64>,
+    /// Relative mismatch of the dot-product test (if forward mode is available).
+    pub dot_error: Option<f64>,
+    /// The reverse-mode Jacobian.
+    pub jacobian: Jacobian,
+}
+
+impl fmt::Display for CheckReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "{}: {}x{} Jacobian, fd error {:.2e}",
+            self.label, self.size.0, self.size.1, self.fd_error
+        )?;
+        if let Some(w) = &self.fd_worst {
+            write!(
+                f,
+                " (at [{}, {}]: exact {:e}, fd {:e})",
+                w.row, w.col, w.exact, w.reference
+            )?;
+        }
+        match self.fwd_rev_error {
+            Some(e) => write!(f, ", fwd/rev {e:.2e}")?,
+            None => write!(f, ", no forward mode")?,
+        }
+        if let Some(e) = self.dot_error {
+            write!(f, ", dot test {e:.2e}")?;
+        }
+        Ok(())
+    }
+}
+
+impl CheckReport {
+    /// `Ok` if the finite-difference error is at most `fd_tol` and the forward/reverse and
+    /// dot-product errors (where available) at most `ad_tol`; otherwise the report as text.
+    pub fn verify(&self, fd_tol: f64, ad_tol: f64) -> Result<(), String> {
+        let ok = self.fd_error <= fd_tol
+            && self.fwd_rev_error.is_none_or(|e| e <= ad_tol)
+            && self.dot_error.is_none_or(|e| e <= ad_tol);
+        if ok {
+            Ok(())
+        } else {
+            Err(format!(
+                "derivative check failed (fd tol {fd_tol:e}, ad tol {ad_tol:e}): {self}"
+            ))
+        }
+    }
+
+    /// Like [`CheckReport::verify`] but also requires forward mode to be present.
+    pub fn verify_both_modes(&self, fd_tol: f64, ad_tol: f64) -> Result<(), String> {
+        if self.fwd_rev_error.is_none() || self.dot_error.is_none() {
+            return Err(format!("forward mode missing: {self}"));
+        }
+        self.verify(fd_tol, ad_tol)
+    }
+}
+
+fn compare(a: &Jacobian, b: &[f64], floor: f64) -> (f64, Option<Worst>) {
+    let scale = b.iter().chain(&a.data).fold(0.0f64, |m, x| m.max(x.abs()));
+    let mut worst = (0.0, None);
+    for (i, (&x, &y)) in a.data.iter().zip(b).enumerate() {
+        let d = (x - y).abs();
+        let e = if d == 0.0 {
+            0.0
+        } else {
+            d / x.abs().max(y.abs()).max(floor * scale).max(1e-300)
+        };
+        if e > worst.0 || e.is_nan() {
+            worst = (
+                e,
+                Some(Worst {
+                    row: i / a.cols,
+                    col: i % a.cols,
+                    exact: x,
+                    reference: y,
+                }),
+            );
+        }
+    }
+    worst
+}
+
+/// Checks the derivatives of outputs `of` with respect to inputs `wrt` of a program at
+/// `inputs`.
+pub fn check_program(
+    prog: &Arc<Program>,
+    inputs: &[Tensor],
+    wrt: &[usize],
+    of: &[usize],
+    opts: &CheckOptions,
+) -> Result<CheckReport, EvalError> {
+    let mut ev = prog.evaluator();
+    let jac = ev.jacobian(inputs, wrt, of, Mode::Reverse)?;
+    let fwd = match ev.jacobian(inputs, wrt, of, Mode::Forward) {
+        Ok(j) => Some(j),
+        Err(EvalError::Op {
+            source: crate::error::OpError::NoDerivative { .. },
+            ..
+        }) => None,
+        Err(e) => return Err(e),
+    };
+
+    // Central differences, column by column.
+    let mut fd = vec![0.0; jac.rows * jac.cols];
+    let mut col = 0;
+    let mut x: Vec<Tensor> = inputs.to_vec();
+    for &i in wrt {
+        for e in 0..inputs[i].numel() {
+            let x0 = inputs[i].data()[e];
+            let h = opts.step * x0.abs().max(1.0);
+            x[i].data_mut()[e] = x0 + h;
+            let fp = ev.eval(&x)?;
+            x[i].data_mut()[e] = x0 - h;
+            let fm = ev.eval(&x)?;
+            x[i].data_mut()[e] = x0;
+            let mut row = 0;
+            for &o in of {
+                for (p, m) in fp[o].data().iter().zip(fm[o].data()) {
+                    fd[row * jac.cols + col] = (p - m) / (2.0 * h);
+                    row += 1;
+                }
+            }
+            col += 1;
+        }
+    }
+    let (fd_error, fd_worst) = compare(&jac, &fd, 1e-3);
+
+    let (fwd_rev_error, dot_error) = match &fwd {
+        Some(fj) => {
+            let (e, _) = compare(&jac, &fj.data, 1e-9);
+            let mut rng = Rng::new(opts.seed);
+            let out = ev.linearize(inputs, wrt, of)?;
+            let w: Vec<Tensor> = of
+                .iter()
+                .map(|&o| rng.tensor(out[o].shape().clone(), -1.0, 1.0))
+                .collect();
+            let v: Vec<Tensor> = wrt
+                .iter()
+                .map(|&i| rng.tensor(inputs[i].shape().clone(), -1.0, 1.0))
+                .collect();
+            let g = ev.vjp(&w)?;
+            let t = ev.jvp(&v)?;
+            let lhs: f64 = g.iter().zip(&v).map(|(a, b)| a.dot(b)).sum();
+            let rhs: f64 = w.iter().zip(&t).map(|(a, b)| a.dot(b)).sum();
+            let d = (lhs - rhs).abs();
+            let dot = if d == 0.0 {
+                0.0
+            } else {
+                d / lhs.abs().max(rhs.abs()).max(1e-300)
+            };
+            (Some(e), Some(dot))
+        }
+        None => (None, None),
+    };
+    Ok(CheckReport {
+        label: "program".into(),
+        size: (jac.rows, jac.cols),
+        fd_error,
+        fd_worst,
+        fwd_rev_error,
+        dot_error,
+        jacobian: jac,
+    })
+}
+
+/// Errors of [`check_operator`].
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum CheckError {
+    /// The operator rejected the input shapes.
+    #[error(transparent)]
+    Graph(#[from] GraphError),
+    /// Evaluation failed.
+    #[error(transparent)]
+    Eval(#[from] EvalError),
+}
+
+/// Checks one operator at `inputs`: all outputs with respect to all inputs.
+pub fn check_operator(
+    op: Arc<dyn Operator>,
+    inputs: &[Tensor],
+    opts: &CheckOptions,
+) -> Result<CheckReport, CheckError> {
+    let name = op.name().to_string();
+    let mut g = Graph::new();
+    let vals: Vec<_> = inputs
+        .iter()
+        .enumerate()
+        .map(|(i, t)| g.input(&format!("x{i}"), t.shape().clone()))
+        .collect::<Result<_, _>>()?;
+    let outs = g.apply(op, &vals)?;
+    for (j, v) in outs.iter().enumerate() {
+        g.output(&format!("y{j}"), *v)?;
+    }
+    let prog = g.compile()?;
+    let wrt: Vec<usize> = (0..inputs.len()).collect();
+    let of: Vec<usize> = (0..outs.len()).collect();
+    let mut r = check_program(&prog, inputs, &wrt, &of, opts)?;
+    r.label = name;
+    Ok(r)
+}

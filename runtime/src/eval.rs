@@ -1,0 +1,722 @@
+//! Evaluation of a compiled [`Program`] and its total derivatives.
+//!
+//! An [`Evaluator`] owns the buffers of one program and reuses them across evaluations.
+//! [`Evaluator::eval`] computes outputs only. [`Evaluator::linearize`] evaluates while
+//! keeping what the derivative sweeps need for a chosen set of inputs (`wrt`) and outputs
+//! (`of`); after it, [`Evaluator::vjp`] (reverse mode, one sweep per cotangent) and
+//! [`Evaluator::jvp`] (forward mode, one sweep per tangent) run over the *active*
+//! instructions only: those that depend on a `wrt` input and that an `of` output depends
+//! on. [`Evaluator::jacobian`] assembles full Jacobians in the cheaper mode.
+
+use crate::error::{EvalError, Location, OpError};
+use crate::operator::{DerivArgs, Saved};
+use crate::program::{BufferPlan, Def, NO_BUFFER, Program};
+use crate::shape::Shape;
+use crate::tensor::Tensor;
+use smallvec::SmallVec;
+use std::sync::Arc;
+
+/// Evaluation options.
+#[derive(Clone, Debug, Default)]
+pub struct EvalOptions {
+    /// Check every input and every node's outputs (and derivative results) for NaN and
+    /// infinity, stopping at the first node that produces one and reporting it.
+    pub trace_nonfinite: bool,
+}
+
+/// How to assemble a Jacobian.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Mode {
+    /// Reverse if there are no more output elements than input elements (or if an
+    /// active operator lacks a forward derivative), forward otherwise.
+    #[default]
+    Auto,
+    /// One forward (jvp) sweep per input element.
+    Forward,
+    /// One reverse (vjp) sweep per output element.
+    Reverse,
+}
+
+/// A dense Jacobian of several outputs with respect to several inputs. Rows are the
+/// concatenated (row-major) elements of the outputs, columns those of the inputs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Jacobian {
+    /// Number of rows (output elements).
+    pub rows: usize,
+    /// Number of columns (input elements).
+    pub cols: usize,
+    /// Row-major entries.
+    pub data: Vec<f64>,
+    /// The mode that computed it.
+    pub mode: Mode,
+    row_blocks: Vec<(usize, Shape)>,
+    col_blocks: Vec<(usize, Shape)>,
+}
+
+impl Jacobian {
+    /// Entry (r, c).
+    pub fn get(&self, r: usize, c: usize) -> f64 {
+        self.data[r * self.cols + c]
+    }
+
+    /// The block d output[o] / d input[i] with shape `out_shape ++ in_shape`.
+    pub fn block(&self, o: usize, i: usize) -> Tensor {
+        let (r0, rs) = &self.row_blocks[o];
+        let (c0, cs) = &self.col_blocks[i];
+        let (nr, nc) = (rs.numel(), cs.numel());
+        let mut data = Vec::with_capacity(nr * nc);
+        for r in 0..nr {
+            let s = (r0 + r) * self.cols + c0;
+            data.extend_from_slice(&self.data[s..s + nc]);
+        }
+        let mut dims = rs.dims().to_vec();
+        dims.extend_from_slice(cs.dims());
+        Tensor::new(dims, data).expect("block size is consistent")
+    }
+}
+
+struct DerivPlan {
+    wrt: Vec<usize>,
+    of: Vec<usize>,
+    active: Vec<bool>,
+    active_list: Vec<u32>,
+    varies: Vec<bool>,
+    retained: Vec<bool>,
+    buffers: BufferPlan,
+    all_jvp: bool,
+}
+
+/// Evaluates one program many times, reusing its buffers; computes derivatives.
+pub struct Evaluator {
+    prog: Arc<Program>,
+    /// Options for subsequent evaluations.
+    pub options: EvalOptions,
+    bufs: Vec<Tensor>,
+    saved: Vec<Saved>,
+    plans: Vec<DerivPlan>,
+    linearized: Option<usize>,
+}
+
+fn value_ref<'a>(prog: &'a Program, bufs: &'a [Tensor], plan: &BufferPlan, v: u32) -> &'a Tensor {
+    match prog.values[v as usize].def {
+        Def::Const(c) => &prog.consts[c],
+        _ => &bufs[plan.buf_of[v as usize] as usize],
+    }
+}
+
+fn first_nonfinite(t: &Tensor) -> Option<(usize, f64)> {
+    t.data()
+        .iter()
+        .enumerate()
+        .find(|(_, x)| !x.is_finite())
+        .map(|(i, &x)| (i, x))
+}
+
+fn op_err(source: OpError, location: &Location) -> EvalError {
+    EvalError::Op {
+        source,
+        location: location.clone(),
+    }
+}
+
+impl Evaluator {
+    /// A new evaluator for `prog`.
+    pub fn new(prog: Arc<Program>) -> Self {
+        let n = prog.instrs.len();
+        Evaluator {
+            prog,
+            options: EvalOptions::default(),
+            bufs: Vec::new(),
+            saved: (0..n).map(|_| None).collect(),
+            plans: Vec::new(),
+            linearized: None,
+        }
+    }
+
+    /// The program.
+    pub fn program(&self) -> &Arc<Program> {
+        &self.prog
+    }
+
+    fn run_forward(
+        &mut self,
+        inputs: &[Tensor],
+        plan: Option<usize>,
+    ) -> Result<Vec<Tensor>, EvalError> {
+        let prog = &*self.prog;
+        if inputs.len() != prog.inputs.len() {
+            return Err(EvalError::InputCount {
+                expected: prog.inputs.len(),
+                got: inputs.len(),
+            });
+        }
+        let (bplan, active) = match plan {
+            Some(p) => (&self.plans[p].buffers, Some(&self.plans[p].active)),
+            None => (&prog.forward_plan, None),
+        };
+        if self.bufs.len() < bplan.n_buffers {
+            self.bufs.resize_with(bplan.n_buffers, Tensor::default);
+        }
+        let trace = self.options.trace_nonfinite;
+        for ((name, v), t) in prog.inputs.iter().zip(inputs) {
+            let shape = &prog.values[*v as usize].shape;
+            if t.shape() != shape {
+                return Err(EvalError::InputShape {
+                    name: name.clone(),
+                    expected: shape.clone(),
+                    got: t.shape().clone(),
+                });
+            }
+            if trace && let Some((index, value)) = first_nonfinite(t) {
+                return Err(EvalError::NonFiniteInput {
+                    name: name.clone(),
+                    value,
+                    index,
+                });
+            }
+            let b = &mut self.bufs[bplan.buf_of[*v as usize] as usize];
+            b.reset(shape);
+            b.data_mut().copy_from_slice(t.data());
+        }
+        for (k, ins) in prog.instrs.iter().enumerate() {
+            let mut outs: SmallVec<[Tensor; 2]> = SmallVec::new();
+            for &o in &ins.outputs {
+                let mut t = std::mem::take(&mut self.bufs[bplan.buf_of[o as usize] as usize]);
+                t.reset(&prog.values[o as usize].shape);
+                outs.push(t);
+            }
+            let save = active.is_some_and(|a| a[k]);
+            let result = {
+                let args: SmallVec<[&Tensor; 4]> = ins
+                    .inputs
+                    .iter()
+                    .map(|&v| value_ref(prog, &self.bufs, bplan, v))
+                    .collect();
+                ins.op.forward(&args, &mut outs, save)
+            };
+            let saved = result.map_err(|e| op_err(e, &ins.location))?;
+            if trace {
+                for (j, t) in outs.iter().enumerate() {
+                    if let Some((index, value)) = first_nonfinite(t) {
+                        return Err(EvalError::NonFinite {
+                            op: ins.op.name().to_string(),
+                            location: ins.location.clone(),
+                            output: j,
+                            index,
+                            value,
+                        });
+                    }
+                }
+            }
+            for (&o, t) in ins.outputs.iter().zip(outs) {
+                self.bufs[bplan.buf_of[o as usize] as usize] = t;
+            }
+            if save {
+                self.saved[k] = saved;
+            }
+        }
+        Ok(prog
+            .outputs
+            .iter()
+            .map(|&(_, v)| value_ref(prog, &self.bufs, bplan, v).clone())
+            .collect())
+    }
+
+    /// Evaluates the outputs for these inputs (positional, in declaration order).
+    pub fn eval(&mut self, inputs: &[Tensor]) -> Result<Vec<Tensor>, EvalError> {
+        self.linearized = None;
+        self.run_forward(inputs, None)
+    }
+
+    fn plan_for(&mut self, wrt: &[usize], of: &[usize]) -> Result<usize, EvalError> {
+        if let Some(i) = self.plans.iter().position(|p| p.wrt == wrt && p.of == of) {
+            return Ok(i);
+        }
+        let prog = &*self.prog;
+        for &i in wrt {
+            if i >= prog.inputs.len() {
+                return Err(EvalError::Request(format!(
+                    "input index {i} out of range (the program has {} inputs)",
+                    prog.inputs.len()
+                )));
+            }
+        }
+        for &o in of {
+            if o >= prog.outputs.len() {
+                return Err(EvalError::Request(format!(
+                    "output index {o} out of range (the program has {} outputs)",
+                    prog.outputs.len()
+                )));
+            }
+        }
+        let nv = prog.values.len();
+        let mut varies = vec![false; nv];
+        for &i in wrt {
+            varies[prog.inputs[i].1 as usize] = true;
+        }
+        for ins in &prog.instrs {
+            if ins.inputs.iter().any(|&v| varies[v as usize]) {
+                for &o in &ins.outputs {
+                    varies[o as usize] = true;
+                }
+            }
+        }
+        let mut needed = vec![false; nv];
+        for &o in of {
+            needed[prog.outputs[o].1 as usize] = true;
+        }
+        let mut active = vec![false; prog.instrs.len()];
+        for (k, ins) in prog.instrs.iter().enumerate().rev() {
+            if ins.outputs.iter().any(|&o| needed[o as usize]) {
+                for &v in &ins.inputs {
+                    needed[v as usize] = true;
+                }
+                active[k] = ins.outputs.iter().any(|&o| varies[o as usize]);
+            }
+        }
+        let mut retained = vec![false; nv];
+        let mut all_jvp = true;
+        for (k, ins) in prog.instrs.iter().enumerate() {
+            if !active[k] {
+                continue;
+            }
+            all_jvp &= ins.op.has_jvp();
+            let uses = ins.op.uses();
+            for (j, &v) in ins.inputs.iter().enumerate() {
+                if uses.input(j) {
+                    retained[v as usize] = true;
+                }
+            }
+            if uses.outputs {
+                for &o in &ins.outputs {
+                    retained[o as usize] = true;
+                }
+            }
+        }
+        let buffers = prog.plan_buffers(&retained);
+        let active_list = (0..prog.instrs.len() as u32)
+            .filter(|&k| active[k as usize])
+            .collect();
+        self.plans.push(DerivPlan {
+            wrt: wrt.to_vec(),
+            of: of.to_vec(),
+            active,
+            active_list,
+            varies,
+            retained,
+            buffers,
+            all_jvp,
+        });
+        Ok(self.plans.len() - 1)
+    }
+
+    /// Evaluates the outputs and keeps what derivatives of outputs `of` with respect to
+    /// inputs `wrt` need. Afterwards [`Evaluator::vjp`] and [`Evaluator::jvp`] apply.
+    pub fn linearize(
+        &mut self,
+        inputs: &[Tensor],
+        wrt: &[usize],
+        of: &[usize],
+    ) -> Result<Vec<Tensor>, EvalError> {
+        self.linearized = None;
+        let p = self.plan_for(wrt, of)?;
+        for s in &mut self.saved {
+            *s = None;
+        }
+        let out = self.run_forward(inputs, Some(p))?;
+        self.linearized = Some(p);
+        Ok(out)
+    }
+
+    /// Number of instructions the derivative sweeps of the last linearization visit.
+    pub fn active_instructions(&self) -> usize {
+        self.linearized
+            .map_or(0, |p| self.plans[p].active_list.len())
+    }
+
+    fn current(&self) -> Result<usize, EvalError> {
+        self.linearized.ok_or_else(|| {
+            EvalError::Request("call `linearize` before asking for derivatives".into())
+        })
+    }
+
+    /// Reverse mode: given cotangents of the `of` outputs (in order), returns the
+    /// cotangents of the `wrt` inputs, i.e. `sum_j <w_j, d y_j / d x_i>`.
+    pub fn vjp(&mut self, cotangents: &[Tensor]) -> Result<Vec<Tensor>, EvalError> {
+        let p = self.current()?;
+        let prog = &*self.prog;
+        let plan = &self.plans[p];
+        if cotangents.len() != plan.of.len() {
+            return Err(EvalError::Request(format!(
+                "{} cotangent(s) given for {} output(s)",
+                cotangents.len(),
+                plan.of.len()
+            )));
+        }
+        let mut cot: Vec<Option<Tensor>> = vec![None; prog.values.len()];
+        for (&o, w) in plan.of.iter().zip(cotangents) {
+            let (name, v) = &prog.outputs[o];
+            let shape = &prog.values[*v as usize].shape;
+            if w.shape() != shape {
+                return Err(EvalError::Request(format!(
+                    "cotangent of output `{name}` must have shape {shape}, got {}",
+                    w.shape()
+                )));
+            }
+            accumulate(&mut cot[*v as usize], w.clone());
+        }
+        let trace = self.options.trace_nonfinite;
+        for &k in plan.active_list.iter().rev() {
+            let k = k as usize;
+            let ins = &prog.instrs[k];
+            if ins.outputs.iter().all(|&o| cot[o as usize].is_none()) {
+                continue;
+            }
+            let out_cot: SmallVec<[Tensor; 2]> = ins
+                .outputs
+                .iter()
+                .map(|&o| {
+                    cot[o as usize]
+                        .take()
+                        .unwrap_or_else(|| Tensor::zeros(prog.values[o as usize].shape.clone()))
+                })
+                .collect();
+            let out_refs: SmallVec<[&Tensor; 2]> = out_cot.iter().collect();
+            let wanted: SmallVec<[bool; 4]> = ins
+                .inputs
+                .iter()
+                .map(|&v| plan.varies[v as usize])
+                .collect();
+            let gathered = Gathered::new(prog, &self.bufs, plan, k);
+            let args = gathered.args(ins.op.name(), self.saved[k].as_deref());
+            let grads = ins
+                .op
+                .vjp(&args, &out_refs, &wanted)
+                .map_err(|e| op_err(e, &ins.location))?;
+            if grads.len() != ins.inputs.len() {
+                return Err(op_err(
+                    OpError::invalid(
+                        ins.op.name(),
+                        format!(
+                            "vjp returned {} cotangents for {} inputs",
+                            grads.len(),
+                            ins.inputs.len()
+                        ),
+                    ),
+                    &ins.location,
+                ));
+            }
+            for (j, g) in grads.into_iter().enumerate() {
+                let Some(g) = g else { continue };
+                if !wanted[j] {
+                    continue;
+                }
+                let v = ins.inputs[j] as usize;
+                check_shape(
+                    ins.op.name(),
+                    "vjp",
+                    j,
+                    &g,
+                    &prog.values[v].shape,
+                    &ins.location,
+                )?;
+                if trace && let Some((index, value)) = first_nonfinite(&g) {
+                    return Err(EvalError::NonFinite {
+                        op: format!("{} (reverse derivative)", ins.op.name()),
+                        location: ins.location.clone(),
+                        output: j,
+                        index,
+                        value,
+                    });
+                }
+                accumulate(&mut cot[v], g);
+            }
+        }
+        Ok(plan
+            .wrt
+            .iter()
+            .map(|&i| {
+                let v = prog.inputs[i].1 as usize;
+                cot[v]
+                    .take()
+                    .unwrap_or_else(|| Tensor::zeros(prog.values[v].shape.clone()))
+            })
+            .collect())
+    }
+
+    /// Forward mode: given tangents of the `wrt` inputs (in order), returns the tangents
+    /// of the `of` outputs, i.e. `sum_i d y_j / d x_i v_i`.
+    pub fn jvp(&mut self, tangents: &[Tensor]) -> Result<Vec<Tensor>, EvalError> {
+        let p = self.current()?;
+        let prog = &*self.prog;
+        let plan = &self.plans[p];
+        if tangents.len() != plan.wrt.len() {
+            return Err(EvalError::Request(format!(
+                "{} tangent(s) given for {} input(s)",
+                tangents.len(),
+                plan.wrt.len()
+            )));
+        }
+        let mut tan: Vec<Option<Tensor>> = vec![None; prog.values.len()];
+        for (&i, t) in plan.wrt.iter().zip(tangents) {
+            let (name, v) = &prog.inputs[i];
+            let shape = &prog.values[*v as usize].shape;
+            if t.shape() != shape {
+                return Err(EvalError::Request(format!(
+                    "tangent of input `{name}` must have shape {shape}, got {}",
+                    t.shape()
+                )));
+            }
+            accumulate(&mut tan[*v as usize], t.clone());
+        }
+        let trace = self.options.trace_nonfinite;
+        for &k in &plan.active_list {
+            let k = k as usize;
+            let ins = &prog.instrs[k];
+            if ins.inputs.iter().all(|&v| tan[v as usize].is_none()) {
+                continue;
+            }
+            let outs = {
+                let in_tan: SmallVec<[Option<&Tensor>; 4]> = ins
+                    .inputs
+                    .iter()
+                    .map(|&v| tan[v as usize].as_ref())
+                    .collect();
+                let gathered = Gathered::new(prog, &self.bufs, plan, k);
+                let args = gathered.args(ins.op.name(), self.saved[k].as_deref());
+                ins.op
+                    .jvp(&args, &in_tan)
+                    .map_err(|e| op_err(e, &ins.location))?
+            };
+            if outs.len() != ins.outputs.len() {
+                return Err(op_err(
+                    OpError::invalid(
+                        ins.op.name(),
+                        format!(
+                            "jvp returned {} tangents for {} outputs",
+                            outs.len(),
+                            ins.outputs.len()
+                        ),
+                    ),
+                    &ins.location,
+                ));
+            }
+            for (j, t) in outs.into_iter().enumerate() {
+                let o = ins.outputs[j] as usize;
+                check_shape(
+                    ins.op.name(),
+                    "jvp",
+                    j,
+                    &t,
+                    &prog.values[o].shape,
+                    &ins.location,
+                )?;
+                if trace && let Some((index, value)) = first_nonfinite(&t) {
+                    return Err(EvalError::NonFinite {
+                        op: format!("{} (forward derivative)", ins.op.name()),
+                        location: ins.location.clone(),
+                        output: j,
+                        index,
+                        value,
+                    });
+                }
+                tan[o] = Some(t);
+            }
+        }
+        Ok(plan
+            .of
+            .iter()
+            .map(|&o| {
+                let v = prog.outputs[o].1 as usize;
+                tan[v]
+                    .clone()
+                    .unwrap_or_else(|| Tensor::zeros(prog.values[v].shape.clone()))
+            })
+            .collect())
+    }
+
+    /// The full Jacobian of outputs `of` with respect to inputs `wrt` at `inputs`.
+    pub fn jacobian(
+        &mut self,
+        inputs: &[Tensor],
+        wrt: &[usize],
+        of: &[usize],
+        mode: Mode,
+    ) -> Result<Jacobian, EvalError> {
+        self.linearize(inputs, wrt, of)?;
+        let prog = self.prog.clone();
+        let plan = &self.plans[self.linearized.expect("just linearized")];
+        let shape_of = |v: u32| prog.values[v as usize].shape.clone();
+        let blocks = |shapes: Vec<Shape>| {
+            let mut off = 0;
+            shapes
+                .into_iter()
+                .map(|s| {
+                    let b = (off, s.clone());
+                    off += s.numel();
+                    b
+                })
+                .collect::<Vec<_>>()
+        };
+        let row_blocks = blocks(
+            plan.of
+                .iter()
+                .map(|&o| shape_of(prog.outputs[o].1))
+                .collect(),
+        );
+        let col_blocks = blocks(
+            plan.wrt
+                .iter()
+                .map(|&i| shape_of(prog.inputs[i].1))
+                .collect(),
+        );
+        let rows: usize = row_blocks.iter().map(|b| b.1.numel()).sum();
+        let cols: usize = col_blocks.iter().map(|b| b.1.numel()).sum();
+        let mode = match mode {
+            Mode::Auto if !plan.all_jvp || rows <= cols => Mode::Reverse,
+            Mode::Auto => Mode::Forward,
+            m => m,
+        };
+        let mut data = vec![0.0; rows * cols];
+        match mode {
+            Mode::Reverse => {
+                for (bo, (r0, rs)) in row_blocks.iter().enumerate() {
+                    for e in 0..rs.numel() {
+                        let mut w: Vec<Tensor> = row_blocks
+                            .iter()
+                            .map(|(_, s)| Tensor::zeros(s.clone()))
+                            .collect();
+                        w[bo].data_mut()[e] = 1.0;
+                        let g = self.vjp(&w)?;
+                        let row = &mut data[(r0 + e) * cols..(r0 + e + 1) * cols];
+                        for ((c0, _), gi) in col_blocks.iter().zip(&g) {
+                            row[*c0..c0 + gi.numel()].copy_from_slice(gi.data());
+                        }
+                    }
+                }
+            }
+            _ => {
+                for (bi, (c0, cs)) in col_blocks.iter().enumerate() {
+                    for e in 0..cs.numel() {
+                        let mut v: Vec<Tensor> = col_blocks
+                            .iter()
+                            .map(|(_, s)| Tensor::zeros(s.clone()))
+                            .collect();
+                        v[bi].data_mut()[e] = 1.0;
+                        let t = self.jvp(&v)?;
+                        for ((r0, _), ti) in row_blocks.iter().zip(&t) {
+                            for (r, x) in ti.data().iter().enumerate() {
+                                data[(r0 + r) * cols + c0 + e] = *x;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        Ok(Jacobian {
+            rows,
+            cols,
+            data,
+            mode,
+            row_blocks,
+            col_blocks,
+        })
+    }
+
+    /// The gradient of the scalar output `of` with respect to inputs `wrt` (one reverse
+    /// sweep), with the output's value.
+    pub fn gradient(
+        &mut self,
+        inputs: &[Tensor],
+        wrt: &[usize],
+        of: usize,
+    ) -> Result<(f64, Vec<Tensor>), EvalError> {
+        let out = self.linearize(inputs, wrt, &[of])?;
+        let y = out[of].item().ok_or_else(|| {
+            EvalError::Request(format!(
+                "gradient needs a scalar output; `{}` has shape {}",
+                self.prog.outputs[of].0,
+                out[of].shape()
+            ))
+        })?;
+        let g = self.vjp(&[Tensor::full(out[of].shape().clone(), 1.0)])?;
+        Ok((y, g))
+    }
+}
+
+/// The retained inputs and outputs of one instruction, and all their shapes.
+struct Gathered<'a> {
+    inputs: SmallVec<[Option<&'a Tensor>; 4]>,
+    input_shapes: SmallVec<[&'a Shape; 4]>,
+    outputs: SmallVec<[Option<&'a Tensor>; 2]>,
+    output_shapes: SmallVec<[&'a Shape; 2]>,
+}
+
+impl<'a> Gathered<'a> {
+    fn new(prog: &'a Program, bufs: &'a [Tensor], plan: &'a DerivPlan, k: usize) -> Self {
+        let ins = &prog.instrs[k];
+        let get = |v: u32| {
+            let vi = v as usize;
+            match prog.values[vi].def {
+                Def::Const(c) => Some(&*prog.consts[c]),
+                _ if plan.retained[vi] && plan.buffers.buf_of[vi] != NO_BUFFER => {
+                    Some(&bufs[plan.buffers.buf_of[vi] as usize])
+                }
+                _ => None,
+            }
+        };
+        let shape = |v: &u32| &prog.values[*v as usize].shape;
+        Gathered {
+            inputs: ins.inputs.iter().map(|&v| get(v)).collect(),
+            input_shapes: ins.inputs.iter().map(shape).collect(),
+            outputs: ins.outputs.iter().map(|&v| get(v)).collect(),
+            output_shapes: ins.outputs.iter().map(shape).collect(),
+        }
+    }
+
+    fn args<'b>(
+        &'b self,
+        op: &'b str,
+        saved: Option<&'b (dyn std::any::Any + Send + Sync)>,
+    ) -> DerivArgs<'b> {
+        DerivArgs {
+            op,
+            inputs: &self.inputs,
+            input_shapes: &self.input_shapes,
+            outputs: &self.outputs,
+            output_shapes: &self.output_shapes,
+            saved,
+        }
+    }
+}
+
+fn accumulate(slot: &mut Option<Tensor>, g: Tensor) {
+    match slot {
+        Some(s) => s.add_assign(&g),
+        None => *slot = Some(g),
+    }
+}
+
+fn check_shape(
+    op: &str,
+    mode: &str,
+    j: usize,
+    t: &Tensor,
+    want: &Shape,
+    loc: &Location,
+) -> Result<(), EvalError> {
+    if t.shape() == want {
+        Ok(())
+    } else {
+        Err(op_err(
+            OpError::invalid(
+                op,
+                format!(
+                    "{mode} result {j} has shape {} instead of {want}",
+                    t.shape()
+                ),
+            ),
+            loc,
+        ))
+    }
+}

@@ -1,0 +1,226 @@
+//! The operator trait: shape inference, forward evaluation, reverse (vjp) and optional
+//! forward (jvp) derivatives, and the minimal state a derivative needs.
+//!
+//! An operator is a pure function of its input tensors, configured at construction.
+//! Fine-grained primitives (add, sin, matmul) and coarse operators (a whole linear solve,
+//! later a panel solve or an implicit state with a sub-program inside) implement the same
+//! trait. Everything an operator's derivative reads must be declared in [`Operator::uses`]
+//! (inputs and outputs the program keeps alive) or returned from `forward` as saved state;
+//! the program frees or reuses every other buffer.
+
+use crate::error::OpError;
+use crate::shape::Shape;
+use crate::tensor::Tensor;
+use std::any::Any;
+use std::fmt;
+
+/// State an operator keeps from `forward` for its derivatives (a factorization, say).
+pub type Saved = Option<Box<dyn Any + Send + Sync>>;
+
+/// Which inputs a derivative reads.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InputUse {
+    /// Every input.
+    All,
+    /// No input.
+    None,
+    /// Inputs whose bit is set (bit `i` is input `i`; inputs beyond 63 are never kept).
+    Mask(u64),
+}
+
+/// What the derivatives of an operator read, besides the cotangents or tangents.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Uses {
+    /// Inputs read by `vjp` / `jvp`.
+    pub inputs: InputUse,
+    /// Whether `vjp` / `jvp` read the operator's own outputs.
+    pub outputs: bool,
+}
+
+impl Uses {
+    /// Reads every input and every output (the conservative default).
+    pub const ALL: Uses = Uses {
+        inputs: InputUse::All,
+        outputs: true,
+    };
+    /// Reads nothing (linear operators).
+    pub const NONE: Uses = Uses {
+        inputs: InputUse::None,
+        outputs: false,
+    };
+    /// Reads inputs only.
+    pub const INPUTS: Uses = Uses {
+        inputs: InputUse::All,
+        outputs: false,
+    };
+    /// Reads outputs only.
+    pub const OUTPUTS: Uses = Uses {
+        inputs: InputUse::None,
+        outputs: true,
+    };
+
+    /// Whether input `i` is read.
+    pub fn input(&self, i: usize) -> bool {
+        match self.inputs {
+            InputUse::All => true,
+            InputUse::None => false,
+            InputUse::Mask(m) => i < 64 && (m >> i) & 1 == 1,
+        }
+    }
+}
+
+/// What a derivative of one node can see: the retained inputs and outputs (by
+/// [`Operator::uses`]), every shape, and the saved state.
+pub struct DerivArgs<'a> {
+    pub(crate) op: &'a str,
+    pub(crate) inputs: &'a [Option<&'a Tensor>],
+    pub(crate) input_shapes: &'a [&'a Shape],
+    pub(crate) outputs: &'a [Option<&'a Tensor>],
+    pub(crate) output_shapes: &'a [&'a Shape],
+    pub(crate) saved: Option<&'a (dyn Any + Send + Sync)>,
+}
+
+impl<'a> DerivArgs<'a> {
+    /// Builds the arguments by hand (for calling an operator's derivative directly).
+    pub fn new(
+        op: &'a str,
+        inputs: &'a [Option<&'a Tensor>],
+        input_shapes: &'a [&'a Shape],
+        outputs: &'a [Option<&'a Tensor>],
+        output_shapes: &'a [&'a Shape],
+        saved: Option<&'a (dyn Any + Send + Sync)>,
+    ) -> Self {
+        DerivArgs {
+            op,
+            inputs,
+            input_shapes,
+            outputs,
+            output_shapes,
+            saved,
+        }
+    }
+
+    /// Input `i`, if it was retained.
+    pub fn input(&self, i: usize) -> Result<&'a Tensor, OpError> {
+        self.inputs
+            .get(i)
+            .copied()
+            .flatten()
+            .ok_or_else(|| OpError::NotRetained {
+                op: self.op.to_string(),
+                what: format!("input {i}"),
+            })
+    }
+
+    /// Output `i`, if it was retained.
+    pub fn output(&self, i: usize) -> Result<&'a Tensor, OpError> {
+        self.outputs
+            .get(i)
+            .copied()
+            .flatten()
+            .ok_or_else(|| OpError::NotRetained {
+                op: self.op.to_string(),
+                what: format!("output {i}"),
+            })
+    }
+
+    /// The shape of input `i` (always available).
+    pub fn input_shape(&self, i: usize) -> &'a Shape {
+        self.input_shapes[i]
+    }
+
+    /// The shape of output `i` (always available).
+    pub fn output_shape(&self, i: usize) -> &'a Shape {
+        self.output_shapes[i]
+    }
+
+    /// Number of inputs.
+    pub fn n_inputs(&self) -> usize {
+        self.input_shapes.len()
+    }
+
+    /// The state saved by `forward`, downcast to `T`.
+    pub fn saved<T: 'static>(&self) -> Result<&'a T, OpError> {
+        self.saved
+            .and_then(|s| s.downcast_ref::<T>())
+            .ok_or_else(|| OpError::NotRetained {
+                op: self.op.to_string(),
+                what: "saved state".to_string(),
+            })
+    }
+}
+
+/// A differentiable operation on tensors.
+pub trait Operator: Send + Sync + fmt::Debug {
+    /// The registry name (`"add"`, `"matmul"`).
+    fn name(&self) -> &str;
+
+    /// The output shapes for these input shapes, or a shape error. Called once, when the
+    /// node is added to a graph.
+    fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError>;
+
+    /// Computes the outputs into `outputs`, which arrive with their shapes set and
+    /// arbitrary contents. With `save`, returns what the derivatives need beyond
+    /// [`Operator::uses`].
+    fn forward(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        save: bool,
+    ) -> Result<Saved, OpError>;
+
+    /// Which inputs and outputs `vjp` and `jvp` read. The program keeps exactly these
+    /// alive for the derivative sweeps.
+    fn uses(&self) -> Uses {
+        Uses::ALL
+    }
+
+    /// Reverse mode: given the cotangents of every output, the cotangents of the inputs
+    /// whose `wanted` flag is set (`None` means zero or not wanted). Returned tensors have
+    /// the input shapes.
+    fn vjp(
+        &self,
+        args: &DerivArgs<'_>,
+        cotangents: &[&Tensor],
+        wanted: &[bool],
+    ) -> Result<Vec<Option<Tensor>>, OpError>;
+
+    /// Forward mode: given input tangents (`None` is zero), the tangent of every output.
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tangents: &[Option<&Tensor>],
+    ) -> Result<Vec<Tensor>, OpError> {
+        let _ = (args, tangents);
+        Err(OpError::NoDerivative {
+            op: self.name().to_string(),
+            mode: "forward",
+        })
+    }
+
+    /// Whether [`Operator::jvp`] is implemented (automatic mode selection avoids forward
+    /// mode through operators without it).
+    fn has_jvp(&self) -> bool {
+        false
+    }
+
+    /// A key identifying this operator with its configuration: two nodes with equal keys
+    /// and equal inputs are merged. `None` (the default) disables merging.
+    fn cse_key(&self) -> Option<String> {
+        None
+    }
+
+    /// Whether a node whose inputs are all constants may be evaluated at compile time.
+    fn foldable(&self) -> bool {
+        true
+    }
+}
+
+/// Checks the number of inputs.
+pub fn expect_arity(op: &str, inputs: &[&Shape], n: usize) -> Result<(), OpError> {
+    if inputs.len() == n {
+        Ok(())
+    } else {
+        Err(OpError::arity(op, n.to_string(), inputs.len()))
+    }
+}

@@ -1,0 +1,486 @@
+//! Elementwise binary operators with NumPy broadcasting: add, sub, mul, div, pow, atan2,
+//! min, max, and the smooth variants smooth_min / smooth_max with sharpness k.
+//!
+//! Partial derivatives (y = f(a, b)):
+//! add 1, 1; sub 1, -1; mul b, a; div 1/b, -y/b; pow b a^(b-1), y ln a (0 where y = 0);
+//! atan2(a, b) = angle of the point (b, a): b/(a^2+b^2), -a/(a^2+b^2);
+//! min/max: 1 for the selected operand (a on ties), 0 for the other;
+//! smooth_max(a, b) = ln(e^{ka} + e^{kb})/k: w = 1/(1 + e^{k(b-a)}), 1 - w;
+//! smooth_min(a, b) = -smooth_max(-a, -b): w = 1/(1 + e^{k(a-b)}), 1 - w.
+//! A broadcast operand's cotangent is summed over the broadcast dimensions.
+
+use crate::error::{GraphError, OpError};
+use crate::graph::{Graph, Value};
+use crate::operator::{DerivArgs, InputUse, Operator, Saved, Uses, expect_arity};
+use crate::ops::broadcast::Bcast;
+use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
+use crate::shape::Shape;
+use crate::tensor::Tensor;
+use std::sync::Arc;
+
+/// Which elementwise function of two operands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BinaryKind {
+    /// a + b
+    Add,
+    /// a - b
+    Sub,
+    /// a * b
+    Mul,
+    /// a / b
+    Div,
+    /// a ^ b
+    Pow,
+    /// atan2(a, b)
+    Atan2,
+    /// min(a, b)
+    Min,
+    /// max(a, b)
+    Max,
+    /// -ln(e^{-ka} + e^{-kb})/k
+    SmoothMin,
+    /// ln(e^{ka} + e^{kb})/k
+    SmoothMax,
+}
+
+const ALL: [(BinaryKind, &str, &str); 10] = [
+    (BinaryKind::Add, "add", "a + b"),
+    (BinaryKind::Sub, "sub", "a - b"),
+    (BinaryKind::Mul, "mul", "a * b"),
+    (BinaryKind::Div, "div", "a / b"),
+    (BinaryKind::Pow, "pow", "a ^ b"),
+    (
+        BinaryKind::Atan2,
+        "atan2",
+        "atan2(a, b), the angle of the point (b, a)",
+    ),
+    (BinaryKind::Min, "min", "elementwise minimum"),
+    (BinaryKind::Max, "max", "elementwise maximum"),
+    (
+        BinaryKind::SmoothMin,
+        "smooth_min",
+        "-ln(e^{-ka} + e^{-kb})/k",
+    ),
+    (BinaryKind::SmoothMax, "smooth_max", "ln(e^{ka} + e^{kb})/k"),
+];
+
+/// A broadcasting elementwise binary operator.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Binary {
+    kind: BinaryKind,
+    k: f64,
+}
+
+impl Binary {
+    /// The operator for `kind` (`k` is the sharpness of the smooth variants).
+    pub fn new(kind: BinaryKind, k: f64) -> Self {
+        Binary { kind, k }
+    }
+
+    fn value(&self, a: f64, b: f64) -> f64 {
+        use BinaryKind::*;
+        match self.kind {
+            Add => a + b,
+            Sub => a - b,
+            Mul => a * b,
+            Div => a / b,
+            Pow => a.powf(b),
+            Atan2 => a.atan2(b),
+            Min => a.min(b),
+            Max => a.max(b),
+            SmoothMax => smooth_max(a, b, self.k),
+            SmoothMin => -smooth_max(-a, -b, self.k),
+        }
+    }
+
+    /// (dy/da, dy/db) at (a, b) with y = f(a, b).
+    #[inline]
+    fn partials(&self, a: f64, b: f64, y: f64) -> (f64, f64) {
+        use BinaryKind::*;
+        match self.kind {
+            Add => (1.0, 1.0),
+            Sub => (1.0, -1.0),
+            Mul => (b, a),
+            Div => (1.0 / b, -y / b),
+            Pow => {
+                let da = if b == 0.0 { 0.0 } else { b * a.powf(b - 1.0) };
+                let db = if y == 0.0 { 0.0 } else { y * a.ln() };
+                (da, db)
+            }
+            Atan2 => {
+                let r2 = a * a + b * b;
+                (b / r2, -a / r2)
+            }
+            Min => {
+                if a <= b {
+                    (1.0, 0.0)
+                } else {
+                    (0.0, 1.0)
+                }
+            }
+            Max => {
+                if a >= b {
+                    (1.0, 0.0)
+                } else {
+                    (0.0, 1.0)
+                }
+            }
+            SmoothMax => {
+                let w = 1.0 / (1.0 + (self.k * (b - a)).exp());
+                (w, 1.0 - w)
+            }
+            SmoothMin => {
+                let w = 1.0 / (1.0 + (self.k * (a - b)).exp());
+                (w, 1.0 - w)
+            }
+        }
+    }
+}
+
+fn smooth_max(a: f64, b: f64, k: f64) -> f64 {
+    let m = a.max(b);
+    m + ((k * (a - m)).exp() + (k * (b - m)).exp()).ln() / k
+}
+
+/// `out[i] = f(a[ia], b[ib])` with fast paths for equal shapes and scalar operands.
+#[inline]
+fn zip_apply(bc: &Bcast, a: &[f64], b: &[f64], out: &mut [f64], f: impl Fn(f64, f64) -> f64) {
+    if bc.same {
+        for ((o, &x), &y) in out.iter_mut().zip(a).zip(b) {
+            *o = f(x, y);
+        }
+    } else if bc.b_scalar && a.len() == out.len() {
+        let y = b[0];
+        for (o, &x) in out.iter_mut().zip(a) {
+            *o = f(x, y);
+        }
+    } else if bc.a_scalar && b.len() == out.len() {
+        let x = a[0];
+        for (o, &y) in out.iter_mut().zip(b) {
+            *o = f(x, y);
+        }
+    } else {
+        bc.for_each(|i, ia, ib| out[i] = f(a[ia], b[ib]));
+    }
+}
+
+impl Operator for Binary {
+    fn name(&self) -> &str {
+        ALL.iter()
+            .find(|(k, _, _)| *k == self.kind)
+            .map_or("binary", |e| e.1)
+    }
+
+    fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
+        expect_arity(self.name(), inputs, 2)?;
+        Shape::broadcast(inputs[0], inputs[1])
+            .map(|s| vec![s])
+            .ok_or_else(|| OpError::shape(self.name(), inputs, "they do not broadcast"))
+    }
+
+    fn forward(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        _save: bool,
+    ) -> Result<Saved, OpError> {
+        use BinaryKind::*;
+        let (a, b) = (inputs[0], inputs[1]);
+        let bc = Bcast::new(a.shape(), b.shape(), outputs[0].shape());
+        let out = outputs[0].data_mut();
+        let (x, y) = (a.data(), b.data());
+        match self.kind {
+            Add => zip_apply(&bc, x, y, out, |a, b| a + b),
+            Sub => zip_apply(&bc, x, y, out, |a, b| a - b),
+            Mul => zip_apply(&bc, x, y, out, |a, b| a * b),
+            Div => zip_apply(&bc, x, y, out, |a, b| a / b),
+            _ => zip_apply(&bc, x, y, out, |a, b| self.value(a, b)),
+        }
+        Ok(None)
+    }
+
+    fn uses(&self) -> Uses {
+        use BinaryKind::*;
+        match self.kind {
+            Add | Sub => Uses::NONE,
+            Div => Uses {
+                inputs: InputUse::Mask(0b10),
+                outputs: true,
+            },
+            Pow => Uses::ALL,
+            _ => Uses::INPUTS,
+        }
+    }
+
+    fn vjp(
+        &self,
+        args: &DerivArgs<'_>,
+        cot: &[&Tensor],
+        wanted: &[bool],
+    ) -> Result<Vec<Option<Tensor>>, OpError> {
+        use BinaryKind::*;
+        let (sa, sb, so) = (
+            args.input_shape(0),
+            args.input_shape(1),
+            args.output_shape(0),
+        );
+        let g = cot[0].data();
+        let bc = Bcast::new(sa, sb, so);
+        let mut ga = wanted[0].then(|| vec![0.0; sa.numel()]);
+        let mut gb = wanted[1].then(|| vec![0.0; sb.numel()]);
+        match self.kind {
+            Add | Sub => {
+                let sign = if self.kind == Sub { -1.0 } else { 1.0 };
+                if bc.same {
+                    if let Some(ga) = &mut ga {
+                        ga.copy_from_slice(g);
+                    }
+                    if let Some(gb) = &mut gb {
+                        gb.iter_mut().zip(g).for_each(|(o, &g)| *o = sign * g);
+                    }
+                } else {
+                    bc.for_each(|i, ia, ib| {
+                        if let Some(ga) = &mut ga {
+                            ga[ia] += g[i];
+                        }
+                        if let Some(gb) = &mut gb {
+                            gb[ib] += sign * g[i];
+                        }
+                    });
+                }
+            }
+            Mul if bc.same => {
+                let (a, b) = (args.input(0)?.data(), args.input(1)?.data());
+                if let Some(ga) = &mut ga {
+                    for ((o, &g), &b) in ga.iter_mut().zip(g).zip(b) {
+                        *o = g * b;
+                    }
+                }
+                if let Some(gb) = &mut gb {
+                    for ((o, &g), &a) in gb.iter_mut().zip(g).zip(a) {
+                        *o = g * a;
+                    }
+                }
+            }
+            Div => {
+                let b = args.input(1)?.data();
+                let y = args.output(0)?.data();
+                bc.for_each(|i, ia, ib| {
+                    if let Some(ga) = &mut ga {
+                        ga[ia] += g[i] / b[ib];
+                    }
+                    if let Some(gb) = &mut gb {
+                        gb[ib] -= g[i] * y[i] / b[ib];
+                    }
+                });
+            }
+            _ => {
+                let (a, b) = (args.input(0)?.data(), args.input(1)?.data());
+                let y = if self.kind == Pow {
+                    Some(args.output(0)?.data())
+                } else {
+                    None
+                };
+                bc.for_each(|i, ia, ib| {
+                    let yi = y.map_or(0.0, |y| y[i]);
+                    let (da, db) = self.partials(a[ia], b[ib], yi);
+                    if let Some(ga) = &mut ga {
+                        ga[ia] += g[i] * da;
+                    }
+                    if let Some(gb) = &mut gb {
+                        gb[ib] += g[i] * db;
+                    }
+                });
+            }
+        }
+        Ok(vec![
+            ga.map(|d| Tensor::new(sa.clone(), d)).transpose()?,
+            gb.map(|d| Tensor::new(sb.clone(), d)).transpose()?,
+        ])
+    }
+
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+        use BinaryKind::*;
+        let (sa, sb, so) = (
+            args.input_shape(0),
+            args.input_shape(1),
+            args.output_shape(0),
+        );
+        let bc = Bcast::new(sa, sb, so);
+        let mut out = vec![0.0; so.numel()];
+        let (ta, tb) = (tan[0].map(|t| t.data()), tan[1].map(|t| t.data()));
+        match self.kind {
+            Add | Sub => {
+                let sign = if self.kind == Sub { -1.0 } else { 1.0 };
+                bc.for_each(|i, ia, ib| {
+                    out[i] = ta.map_or(0.0, |t| t[ia]) + sign * tb.map_or(0.0, |t| t[ib]);
+                });
+            }
+            Div => {
+                let b = args.input(1)?.data();
+                let y = args.output(0)?.data();
+                bc.for_each(|i, ia, ib| {
+                    out[i] = (ta.map_or(0.0, |t| t[ia]) - y[i] * tb.map_or(0.0, |t| t[ib])) / b[ib];
+                });
+            }
+            _ => {
+                let (a, b) = (args.input(0)?.data(), args.input(1)?.data());
+                let y = if self.kind == Pow {
+                    Some(args.output(0)?.data())
+                } else {
+                    None
+                };
+                bc.for_each(|i, ia, ib| {
+                    let (da, db) = self.partials(a[ia], b[ib], y.map_or(0.0, |y| y[i]));
+                    let mut v = 0.0;
+                    if let Some(t) = ta {
+                        v += da * t[ia];
+                    }
+                    if let Some(t) = tb {
+                        v += db * t[ib];
+                    }
+                    out[i] = v;
+                });
+            }
+        }
+        Ok(vec![Tensor::new(so.clone(), out)?])
+    }
+
+    fn has_jvp(&self) -> bool {
+        true
+    }
+
+    fn cse_key(&self) -> Option<String> {
+        Some(format!("{self:?}"))
+    }
+}
+
+pub(crate) fn register(r: &mut Registry) {
+    for (kind, name, summary) in ALL {
+        let smooth = matches!(kind, BinaryKind::SmoothMin | BinaryKind::SmoothMax);
+        let attrs = if smooth {
+            vec![AttrSpec::optional("k", AttrKind::Float, Attr::Float(10.0))]
+        } else {
+            vec![]
+        };
+        r.register(OpInfo::new(
+            name,
+            summary,
+            Arity::Fixed(vec!["a", "b"]),
+            attrs,
+            move |at| {
+                let k = if smooth { at.float(name, "k")? } else { 0.0 };
+                if smooth && k <= 0.0 {
+                    return Err(OpError::invalid(
+                        name,
+                        format!("sharpness k must be positive, got {k}"),
+                    ));
+                }
+                Ok(Arc::new(Binary::new(kind, k)) as Arc<dyn Operator>)
+            },
+        ))
+        .expect("primitive names are unique");
+    }
+}
+
+macro_rules! binary_methods {
+    ($($method:ident => $kind:ident),* $(,)?) => {
+        impl Graph {
+            $(
+                #[doc = concat!("Broadcasting elementwise `", stringify!($method), "`.")]
+                pub fn $method(&mut self, a: Value, b: Value) -> Result<Value, GraphError> {
+                    self.apply1(Arc::new(Binary::new(BinaryKind::$kind, 0.0)), &[a, b])
+                }
+            )*
+        }
+    };
+}
+
+binary_methods!(
+    add => Add, sub => Sub, mul => Mul, div => Div, pow => Pow, atan2 => Atan2,
+    minimum => Min, maximum => Max,
+);
+
+impl Graph {
+    /// Broadcasting smooth maximum ln(e^{ka} + e^{kb})/k.
+    pub fn smooth_max(&mut self, a: Value, b: Value, k: f64) -> Result<Value, GraphError> {
+        self.apply1(Arc::new(Binary::new(BinaryKind::SmoothMax, k)), &[a, b])
+    }
+
+    /// Broadcasting smooth minimum -ln(e^{-ka} + e^{-kb})/k.
+    pub fn smooth_min(&mut self, a: Value, b: Value, k: f64) -> Result<Value, GraphError> {
+        self.apply1(Arc::new(Binary::new(BinaryKind::SmoothMin, k)), &[a, b])
+    }
+
+    /// `a * s` for a scalar constant `s`.
+    pub fn scale(&mut self, a: Value, s: f64) -> Result<Value, GraphError> {
+        let c = self.scalar(s);
+        self.mul(a, c)
+    }
+
+    /// `a ^ p` for a scalar constant `p`.
+    pub fn powf(&mut self, a: Value, p: f64) -> Result<Value, GraphError> {
+        let c = self.scalar(p);
+        self.pow(a, c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::check::Rng;
+    use crate::ops::tests::check_op;
+
+    #[test]
+    fn every_binary_operator_passes_the_derivative_check_with_broadcasting() {
+        let mut rng = Rng::new(2);
+        let shapes: [(&[usize], &[usize]); 4] = [
+            (&[2, 3], &[2, 3]),
+            (&[2, 3], &[3]),
+            (&[2, 1], &[1, 4]),
+            (&[], &[3]),
+        ];
+        for (kind, name, _) in ALL {
+            for (sa, sb) in shapes {
+                let (lo, hi) = if kind == BinaryKind::Pow {
+                    (0.5, 2.0)
+                } else {
+                    (-2.0, 2.0)
+                };
+                let a = rng.tensor(sa, lo, hi);
+                let mut b = rng.tensor(sb, lo, hi);
+                if kind == BinaryKind::Div {
+                    b.data_mut().iter_mut().for_each(|v| *v += v.signum());
+                }
+                check_op(
+                    Arc::new(Binary::new(kind, 3.0)),
+                    &[a, b],
+                    &format!("{name} {sa:?} {sb:?}"),
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn shape_errors_name_the_operator_and_shapes() {
+        let mut g = Graph::new();
+        let a = g.input("a", [3]).unwrap();
+        let b = g.input("b", [4]).unwrap();
+        let e = g.add(a, b).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "add: incompatible shapes [3] and [4]: they do not broadcast"
+        );
+    }
+
+    #[test]
+    fn smooth_max_approaches_max() {
+        let op = Binary::new(BinaryKind::SmoothMax, 50.0);
+        assert!((op.value(1.0, 3.0) - 3.0).abs() < 1e-12);
+        assert!((op.value(2.0, 2.0) - (2.0 + 2f64.ln() / 50.0)).abs() < 1e-14);
+        let op = Binary::new(BinaryKind::SmoothMin, 50.0);
+        assert!((op.value(1.0, 3.0) - 1.0).abs() < 1e-12);
+        // Large arguments do not overflow.
+        assert!((op.value(1e4, 2e4) - 1e4).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,51 @@
+//! The primitive operators, one family per file, each with its equations in its docs and
+//! its derivative checks next to it. [`register_primitives`] puts them all in a registry.
+
+pub mod binary;
+pub(crate) mod broadcast;
+pub mod unary;
+
+use crate::registry::Registry;
+
+/// Registers every primitive operator.
+pub fn register_primitives(r: &mut Registry) {
+    unary::register(r);
+    binary::register(r);
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use crate::check::{CheckOptions, check_operator};
+    use crate::operator::Operator;
+    use crate::tensor::Tensor;
+    use std::sync::Arc;
+
+    /// Tolerance against central differences (h = 1e-6 max(|x|, 1)).
+    pub(crate) const FD_TOL: f64 = 1e-6;
+    /// Tolerance of reverse against forward mode and of the dot-product test.
+    pub(crate) const AD_TOL: f64 = 1e-12;
+
+    /// Checks an operator's derivatives in both modes.
+    pub(crate) fn check_op(op: Arc<dyn Operator>, inputs: &[Tensor], label: &str) {
+        let r = check_operator(op, inputs, &CheckOptions::default())
+            .unwrap_or_else(|e| panic!("{label}: {e}"));
+        r.verify_both_modes(FD_TOL, AD_TOL)
+            .unwrap_or_else(|e| panic!("{label}: {e}"));
+    }
+
+    /// Checks an operator that has no forward mode.
+    #[allow(dead_code)]
+    pub(crate) fn check_op_reverse(op: Arc<dyn Operator>, inputs: &[Tensor], label: &str) {
+        let r = check_operator(op, inputs, &CheckOptions::default())
+            .unwrap_or_else(|e| panic!("{label}: {e}"));
+        r.verify(FD_TOL, AD_TOL)
+            .unwrap_or_else(|e| panic!("{label}: {e}"));
+    }
+
+    pub(crate) fn assert_close(a: f64, b: f64, tol: f64) {
+        assert!(
+            (a - b).abs() <= tol * b.abs().max(1.0),
+            "{a} != {b} (tol {tol})"
+        );
+    }
+}

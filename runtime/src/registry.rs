@@ -1,0 +1,412 @@
+//! The operator registry: operators by name with their signatures (input names, typed
+//! configuration attributes with defaults), so that the language and user code can build
+//! operators without knowing their Rust types. `stdlib` and user programs add to it.
+
+use crate::error::OpError;
+use crate::operator::Operator;
+use std::collections::BTreeMap;
+use std::fmt;
+use std::sync::Arc;
+
+/// A configuration argument of an operator.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Attr {
+    /// An integer.
+    Int(i64),
+    /// A real number.
+    Float(f64),
+    /// A flag.
+    Bool(bool),
+    /// A string.
+    Str(String),
+    /// A list of integers.
+    Ints(Vec<i64>),
+    /// A list of reals.
+    Floats(Vec<f64>),
+}
+
+/// The kind of an [`Attr`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum AttrKind {
+    /// [`Attr::Int`].
+    Int,
+    /// [`Attr::Float`] (integers are accepted and converted).
+    Float,
+    /// [`Attr::Bool`].
+    Bool,
+    /// [`Attr::Str`].
+    Str,
+    /// [`Attr::Ints`] (a single integer is accepted as a list of one).
+    Ints,
+    /// [`Attr::Floats`] (integers are accepted and converted).
+    Floats,
+}
+
+impl fmt::Display for AttrKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let s = match self {
+            AttrKind::Int => "integer",
+            AttrKind::Float => "number",
+            AttrKind::Bool => "boolean",
+            AttrKind::Str => "string",
+            AttrKind::Ints => "list of integers",
+            AttrKind::Floats => "list of numbers",
+        };
+        f.write_str(s)
+    }
+}
+
+impl Attr {
+    fn coerce(self, kind: AttrKind) -> Option<Attr> {
+        Some(match (self, kind) {
+            (a @ Attr::Int(_), AttrKind::Int) => a,
+            (Attr::Int(i), AttrKind::Float) => Attr::Float(i as f64),
+            (a @ Attr::Float(_), AttrKind::Float) => a,
+            (a @ Attr::Bool(_), AttrKind::Bool) => a,
+            (a @ Attr::Str(_), AttrKind::Str) => a,
+            (a @ Attr::Ints(_), AttrKind::Ints) => a,
+            (Attr::Int(i), AttrKind::Ints) => Attr::Ints(vec![i]),
+            (a @ Attr::Floats(_), AttrKind::Floats) => a,
+            (Attr::Ints(v), AttrKind::Floats) => {
+                Attr::Floats(v.iter().map(|&i| i as f64).collect())
+            }
+            (Attr::Float(x), AttrKind::Floats) => Attr::Floats(vec![x]),
+            (Attr::Int(i), AttrKind::Floats) => Attr::Floats(vec![i as f64]),
+            _ => return None,
+        })
+    }
+}
+
+/// Named configuration arguments, ordered by name.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Attrs(BTreeMap<String, Attr>);
+
+impl Attrs {
+    /// No attributes.
+    pub fn new() -> Self {
+        Attrs::default()
+    }
+
+    /// Adds (or replaces) an attribute, builder style.
+    pub fn with(mut self, name: &str, value: Attr) -> Self {
+        self.0.insert(name.to_string(), value);
+        self
+    }
+
+    /// Sets an attribute.
+    pub fn set(&mut self, name: &str, value: Attr) {
+        self.0.insert(name.to_string(), value);
+    }
+
+    /// The raw attribute.
+    pub fn get(&self, name: &str) -> Option<&Attr> {
+        self.0.get(name)
+    }
+
+    /// Iterates in name order.
+    pub fn iter(&self) -> impl Iterator<Item = (&str, &Attr)> {
+        self.0.iter().map(|(k, v)| (k.as_str(), v))
+    }
+
+    fn missing(op: &str, name: &str, kind: &str) -> OpError {
+        OpError::invalid(op, format!("attribute `{name}` must be a {kind}"))
+    }
+
+    /// An integer attribute.
+    pub fn int(&self, op: &str, name: &str) -> Result<i64, OpError> {
+        match self.0.get(name) {
+            Some(Attr::Int(i)) => Ok(*i),
+            _ => Err(Self::missing(op, name, "integer")),
+        }
+    }
+
+    /// A real attribute (integers accepted).
+    pub fn float(&self, op: &str, name: &str) -> Result<f64, OpError> {
+        match self.0.get(name) {
+            Some(Attr::Float(x)) => Ok(*x),
+            Some(Attr::Int(i)) => Ok(*i as f64),
+            _ => Err(Self::missing(op, name, "number")),
+        }
+    }
+
+    /// A boolean attribute.
+    pub fn bool(&self, op: &str, name: &str) -> Result<bool, OpError> {
+        match self.0.get(name) {
+            Some(Attr::Bool(b)) => Ok(*b),
+            _ => Err(Self::missing(op, name, "boolean")),
+        }
+    }
+
+    /// A string attribute.
+    pub fn str(&self, op: &str, name: &str) -> Result<&str, OpError> {
+        match self.0.get(name) {
+            Some(Attr::Str(s)) => Ok(s),
+            _ => Err(Self::missing(op, name, "string")),
+        }
+    }
+
+    /// A list-of-integers attribute (a single integer is a list of one).
+    pub fn ints(&self, op: &str, name: &str) -> Result<Vec<i64>, OpError> {
+        match self.0.get(name) {
+            Some(Attr::Ints(v)) => Ok(v.clone()),
+            Some(Attr::Int(i)) => Ok(vec![*i]),
+            _ => Err(Self::missing(op, name, "list of integers")),
+        }
+    }
+
+    /// A list-of-reals attribute.
+    pub fn floats(&self, op: &str, name: &str) -> Result<Vec<f64>, OpError> {
+        match self
+            .0
+            .get(name)
+            .cloned()
+            .and_then(|a| a.coerce(AttrKind::Floats))
+        {
+            Some(Attr::Floats(v)) => Ok(v),
+            _ => Err(Self::missing(op, name, "list of numbers")),
+        }
+    }
+}
+
+/// One declared attribute of an operator.
+#[derive(Clone, Debug)]
+pub struct AttrSpec {
+    /// Name.
+    pub name: &'static str,
+    /// Kind.
+    pub kind: AttrKind,
+    /// Default; `None` makes the attribute required.
+    pub default: Option<Attr>,
+}
+
+impl AttrSpec {
+    /// A required attribute.
+    pub fn required(name: &'static str, kind: AttrKind) -> Self {
+        AttrSpec {
+            name,
+            kind,
+            default: None,
+        }
+    }
+
+    /// An attribute with a default.
+    pub fn optional(name: &'static str, kind: AttrKind, default: Attr) -> Self {
+        AttrSpec {
+            name,
+            kind,
+            default: Some(default),
+        }
+    }
+}
+
+/// How many tensor inputs an operator takes.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Arity {
+    /// Exactly these named inputs.
+    Fixed(Vec<&'static str>),
+    /// Any number of inputs, at least this many.
+    Variadic(usize),
+}
+
+/// Builds an operator from validated attributes.
+pub type Constructor = Arc<dyn Fn(&Attrs) -> Result<Arc<dyn Operator>, OpError> + Send + Sync>;
+
+/// A registered operator: its signature, documentation, and constructor.
+#[derive(Clone)]
+pub struct OpInfo {
+    /// Registry name.
+    pub name: String,
+    /// One-line description.
+    pub summary: String,
+    /// Tensor inputs.
+    pub inputs: Arity,
+    /// Configuration attributes.
+    pub attrs: Vec<AttrSpec>,
+    constructor: Constructor,
+}
+
+impl fmt::Debug for OpInfo {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("OpInfo")
+            .field("name", &self.name)
+            .field("inputs", &self.inputs)
+            .field("attrs", &self.attrs)
+            .finish()
+    }
+}
+
+impl OpInfo {
+    /// A registry entry.
+    pub fn new(
+        name: &str,
+        summary: &str,
+        inputs: Arity,
+        attrs: Vec<AttrSpec>,
+        constructor: impl Fn(&Attrs) -> Result<Arc<dyn Operator>, OpError> + Send + Sync + 'static,
+    ) -> Self {
+        OpInfo {
+            name: name.to_string(),
+            summary: summary.to_string(),
+            inputs,
+            attrs,
+            constructor: Arc::new(constructor),
+        }
+    }
+
+    /// Checks attribute names and kinds, fills defaults, and constructs the operator.
+    pub fn build(&self, attrs: &Attrs) -> Result<Arc<dyn Operator>, OpError> {
+        let mut full = Attrs::new();
+        for (name, value) in attrs.iter() {
+            let Some(spec) = self.attrs.iter().find(|s| s.name == name) else {
+                let names: Vec<&str> = self.attrs.iter().map(|s| s.name).collect();
+                let hint = closest(name, names.iter().copied())
+                    .map(|s| format!(" (did you mean `{s}`?)"))
+                    .unwrap_or_default();
+                return Err(OpError::invalid(
+                    &self.name,
+                    format!("unknown attribute `{name}`{hint}"),
+                ));
+            };
+            let v = value.clone().coerce(spec.kind).ok_or_else(|| {
+                OpError::invalid(
+                    &self.name,
+                    format!("attribute `{name}` must be a {}, got {value:?}", spec.kind),
+                )
+            })?;
+            full.set(name, v);
+        }
+        for spec in &self.attrs {
+            if full.get(spec.name).is_none() {
+                match &spec.default {
+                    Some(d) => full.set(spec.name, d.clone()),
+                    None => {
+                        return Err(OpError::invalid(
+                            &self.name,
+                            format!("missing required attribute `{}` ({})", spec.name, spec.kind),
+                        ));
+                    }
+                }
+            }
+        }
+        (self.constructor)(&full)
+    }
+}
+
+/// Operators by name. Iteration is in name order (deterministic).
+#[derive(Clone, Debug, Default)]
+pub struct Registry {
+    ops: BTreeMap<String, OpInfo>,
+}
+
+impl Registry {
+    /// An empty registry.
+    pub fn new() -> Self {
+        Registry::default()
+    }
+
+    /// A registry holding the runtime's primitive operators.
+    pub fn with_primitives() -> Self {
+        let mut r = Registry::new();
+        crate::ops::register_primitives(&mut r);
+        r
+    }
+
+    /// Adds an operator; a name that is already taken is an error.
+    pub fn register(&mut self, info: OpInfo) -> Result<(), OpError> {
+        if self.ops.contains_key(&info.name) {
+            return Err(OpError::invalid(
+                &info.name,
+                "an operator of this name is already registered",
+            ));
+        }
+        self.ops.insert(info.name.clone(), info);
+        Ok(())
+    }
+
+    /// The entry for `name`, or an error with a close name as a hint.
+    pub fn get(&self, name: &str) -> Result<&OpInfo, OpError> {
+        self.ops.get(name).ok_or_else(|| OpError::UnknownOperator {
+            name: name.to_string(),
+            suggestion: closest(name, self.ops.keys().map(|s| s.as_str())).map(str::to_string),
+        })
+    }
+
+    /// Builds operator `name` with `attrs`.
+    pub fn build(&self, name: &str, attrs: &Attrs) -> Result<Arc<dyn Operator>, OpError> {
+        self.get(name)?.build(attrs)
+    }
+
+    /// All entries in name order.
+    pub fn iter(&self) -> impl Iterator<Item = &OpInfo> {
+        self.ops.values()
+    }
+
+    /// Number of registered operators.
+    pub fn len(&self) -> usize {
+        self.ops.len()
+    }
+
+    /// Whether nothing is registered.
+    pub fn is_empty(&self) -> bool {
+        self.ops.is_empty()
+    }
+}
+
+/// Levenshtein edit distance.
+pub fn edit_distance(a: &str, b: &str) -> usize {
+    let b: Vec<char> = b.chars().collect();
+    let mut prev: Vec<usize> = (0..=b.len()).collect();
+    for (i, ca) in a.chars().enumerate() {
+        let mut cur = vec![i + 1; b.len() + 1];
+        for (j, cb) in b.iter().enumerate() {
+            let sub = prev[j] + usize::from(ca != *cb);
+            cur[j + 1] = sub.min(prev[j + 1] + 1).min(cur[j] + 1);
+        }
+        prev = cur;
+    }
+    prev[b.len()]
+}
+
+/// The candidate closest to `name` within an edit distance of a third of its length
+/// (at least 1), first in iteration order on ties.
+pub fn closest<'a>(name: &str, candidates: impl Iterator<Item = &'a str>) -> Option<&'a str> {
+    let limit = (name.chars().count() / 3).max(1);
+    let mut best: Option<(usize, &str)> = None;
+    for c in candidates {
+        let d = edit_distance(name, c);
+        if d <= limit && best.is_none_or(|(bd, _)| d < bd) {
+            best = Some((d, c));
+        }
+    }
+    best.map(|(_, c)| c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_names_get_suggestions() {
+        let r = Registry::with_primitives();
+        let e = r.get("matmull").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "unknown operator `matmull` (did you mean `matmul`?)"
+        );
+        let e = r
+            .build("sum", &Attrs::new().with("axis", Attr::Ints(vec![0])))
+            .unwrap_err();
+        assert!(e.to_string().contains("did you mean `axes`"), "{e}");
+        let e = r
+            .build("sum", &Attrs::new().with("axes", Attr::Str("x".into())))
+            .unwrap_err();
+        assert!(e.to_string().contains("must be a list of integers"), "{e}");
+    }
+
+    #[test]
+    fn registering_twice_is_an_error() {
+        let mut r = Registry::with_primitives();
+        let info = r.get("sin").unwrap().clone();
+        assert!(r.register(info).is_err());
+    }
+}

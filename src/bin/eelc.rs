@@ -1,0 +1,2 @@
+//! `eelc`, the eel command line.
+fn main() {}

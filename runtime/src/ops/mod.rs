@@ -3,14 +3,38 @@
 
 pub mod binary;
 pub(crate) mod broadcast;
+pub mod concat;
+pub mod cross;
+pub mod cumsum;
+pub mod fill;
+pub mod gather;
+pub mod matmul;
+pub mod reduce;
+pub mod reshape;
+pub mod select;
+pub mod slice;
+pub mod solve;
+pub mod transpose;
 pub mod unary;
 
 use crate::registry::Registry;
 
 /// Registers every primitive operator.
 pub fn register_primitives(r: &mut Registry) {
-    unary::register(r);
     binary::register(r);
+    concat::register(r);
+    cross::register(r);
+    cumsum::register(r);
+    fill::register(r);
+    gather::register(r);
+    matmul::register(r);
+    reduce::register(r);
+    reshape::register(r);
+    select::register(r);
+    slice::register(r);
+    solve::register(r);
+    transpose::register(r);
+    unary::register(r);
 }
 
 #[cfg(test)]

@@ -97,6 +97,12 @@ pub struct Evaluator {
     linearized: Option<usize>,
 }
 
+impl std::fmt::Debug for Evaluator {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Evaluator").finish_non_exhaustive()
+    }
+}
+
 fn value_ref<'a>(prog: &'a Program, bufs: &'a [Tensor], plan: &BufferPlan, v: u32) -> &'a Tensor {
     match prog.values[v as usize].def {
         Def::Const(c) => &prog.consts[c],
@@ -326,6 +332,14 @@ impl Evaluator {
         let out = self.run_forward(inputs, Some(p))?;
         self.linearized = Some(p);
         Ok(out)
+    }
+
+    /// Buffers allocated by the last evaluation's plan (after reuse).
+    pub fn buffer_count(&self) -> usize {
+        match self.linearized {
+            Some(p) => self.plans[p].buffers.n_buffers,
+            None => self.prog.forward_plan.n_buffers,
+        }
     }
 
     /// Number of instructions the derivative sweeps of the last linearization visit.

@@ -3,6 +3,7 @@
 
 pub mod binary;
 pub(crate) mod broadcast;
+pub mod call;
 pub mod concat;
 pub mod cross;
 pub mod cumsum;

@@ -1,2 +1,241 @@
-//! Runtime benchmarks.
-fn main() {}
+//! Runtime benchmarks (issue #2): per-node overhead on a chain of 10^5 scalar nodes, and
+//! gradient-time / function-time ratios for vectorized Rosenbrock (n = 10^5), a two-layer
+//! tanh network with 500x500 matrices, and an unrolled explicit integration of a 10-state
+//! linear system over 1000 steps.
+//!
+//! Run with `cargo bench --bench runtime` (add `-- --quick` for fewer repetitions). Each
+//! figure is the median over repetitions, all measured in this one run; "gradient" is
+//! `linearize` (a forward pass keeping what the reverse sweep needs) plus one reverse
+//! sweep, compared with a plain `eval`.
+
+use eel::runtime::check::Rng;
+use eel::runtime::{Evaluator, Graph, Program, Tensor};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+fn median(mut f: impl FnMut(), reps: usize) -> Duration {
+    f(); // warm-up: buffers allocated, caches filled
+    let mut t: Vec<Duration> = (0..reps)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed()
+        })
+        .collect();
+    t.sort();
+    t[reps / 2]
+}
+
+struct Case {
+    name: &'static str,
+    prog: Arc<Program>,
+    inputs: Vec<Tensor>,
+    wrt: Vec<usize>,
+    compile: Duration,
+}
+
+fn build(
+    name: &'static str,
+    f: impl FnOnce(&mut Graph, &mut Rng) -> (Vec<Tensor>, Vec<usize>),
+) -> Case {
+    let mut g = Graph::new();
+    let mut rng = Rng::new(42);
+    let (inputs, wrt) = f(&mut g, &mut rng);
+    let s = Instant::now();
+    let prog = g.compile().expect("benchmark graphs compile");
+    Case {
+        name,
+        prog,
+        inputs,
+        wrt,
+        compile: s.elapsed(),
+    }
+}
+
+fn chain(n: usize) -> Case {
+    build("scalar chain (10^5 nodes)", |g, _| {
+        let x = g.input("x", []).unwrap();
+        let c = g.scalar(1e-5);
+        let mut v = x;
+        for i in 0..n {
+            v = if i % 2 == 0 {
+                g.sin(v).unwrap()
+            } else {
+                g.add(v, c).unwrap()
+            };
+        }
+        g.output("y", v).unwrap();
+        (vec![Tensor::scalar(0.5)], vec![0])
+    })
+}
+
+fn rosenbrock(n: usize) -> Case {
+    build("Rosenbrock, n = 10^5", |g, rng| {
+        let x = g.input("x", [n]).unwrap();
+        let head = g.slice(x, 0, 0, n as i64 - 1, 1).unwrap();
+        let tail = g.slice(x, 0, 1, n as i64, 1).unwrap();
+        let h2 = g.square(head).unwrap();
+        let d = g.sub(tail, h2).unwrap();
+        let d2 = g.square(d).unwrap();
+        let t1 = g.scale(d2, 100.0).unwrap();
+        let one = g.scalar(1.0);
+        let e = g.sub(one, head).unwrap();
+        let t2 = g.square(e).unwrap();
+        let s = g.add(t1, t2).unwrap();
+        let f = g.sum(s, &[], false).unwrap();
+        g.output("f", f).unwrap();
+        (vec![rng.tensor([n], -2.0, 2.0)], vec![0])
+    })
+}
+
+fn mlp(n: usize, weights_are_inputs: bool) -> Case {
+    let name = if weights_are_inputs {
+        "sum(tanh(W2 tanh(W1 x))), 500x500, d/d(x, W1, W2)"
+    } else {
+        "sum(tanh(W2 tanh(W1 x))), 500x500, d/dx"
+    };
+    build(name, |g, rng| {
+        let x = g.input("x", [n]).unwrap();
+        let w1t = rng.tensor([n, n], -0.05, 0.05);
+        let w2t = rng.tensor([n, n], -0.05, 0.05);
+        let (w1, w2, inputs, wrt) = if weights_are_inputs {
+            let w1 = g.input("W1", [n, n]).unwrap();
+            let w2 = g.input("W2", [n, n]).unwrap();
+            (
+                w1,
+                w2,
+                vec![rng.tensor([n], -1.0, 1.0), w1t, w2t],
+                vec![0, 1, 2],
+            )
+        } else {
+            (
+                g.constant(w1t),
+                g.constant(w2t),
+                vec![rng.tensor([n], -1.0, 1.0)],
+                vec![0],
+            )
+        };
+        let h = g.matmul(w1, x).unwrap();
+        let h = g.tanh(h).unwrap();
+        let o = g.matmul(w2, h).unwrap();
+        let o = g.tanh(o).unwrap();
+        let f = g.sum(o, &[], false).unwrap();
+        g.output("f", f).unwrap();
+        (inputs, wrt)
+    })
+}
+
+fn integration(states: usize, steps: usize) -> Case {
+    build(
+        "explicit Euler, 10 states x 1000 steps, d/d(x0, A)",
+        |g, rng| {
+            let x0 = g.input("x0", [states]).unwrap();
+            let a = g.input("A", [states, states]).unwrap();
+            let dt = g.scalar(1e-3);
+            let mut x = x0;
+            for _ in 0..steps {
+                let ax = g.matmul(a, x).unwrap();
+                let dx = g.mul(dt, ax).unwrap();
+                x = g.add(x, dx).unwrap();
+            }
+            let f = g.dot(x, x).unwrap();
+            g.output("f", f).unwrap();
+            let mut at = rng.tensor([states, states], -1.0, 1.0);
+            for i in 0..states {
+                at.data_mut()[i * states + i] -= 2.0;
+            }
+            (vec![rng.tensor([states], -1.0, 1.0), at], vec![0, 1])
+        },
+    )
+}
+
+fn measure(c: &Case, reps: usize) -> (Duration, Duration, Duration) {
+    let mut ev: Evaluator = c.prog.evaluator();
+    let f = median(
+        || {
+            std::hint::black_box(ev.eval(&c.inputs).unwrap());
+        },
+        reps,
+    );
+    let g = median(
+        || {
+            std::hint::black_box(ev.gradient(&c.inputs, &c.wrt, 0).unwrap());
+        },
+        reps,
+    );
+    let tangents: Vec<Tensor> = c
+        .wrt
+        .iter()
+        .map(|&i| Tensor::full(c.inputs[i].shape().clone(), 1.0))
+        .collect();
+    let j = median(
+        || {
+            ev.linearize(&c.inputs, &c.wrt, &[0]).unwrap();
+            std::hint::black_box(ev.jvp(&tangents).unwrap());
+        },
+        reps,
+    );
+    (f, g, j)
+}
+
+fn us(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e6
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let filter: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with("--"));
+    let wanted = |c: &Case| {
+        filter
+            .as_ref()
+            .is_none_or(|f| c.name.to_lowercase().contains(&f.to_lowercase()))
+    };
+    let reps = if quick { 5 } else { 21 };
+    println!("eel runtime benchmarks ({} repetitions, median)\n", reps);
+
+    let c = chain(100_000);
+    let (f, g, j) = if wanted(&c) {
+        measure(&c, reps)
+    } else {
+        Default::default()
+    };
+    let n = c.prog.stats().instructions as f64;
+    println!(
+        "| benchmark | instructions | compile | function | gradient | gradient/function | forward sweep/function |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let row = |c: &Case, f: Duration, g: Duration, j: Duration| {
+        println!(
+            "| {} | {} | {:.1} ms | {:.1} µs | {:.1} µs | {:.2} | {:.2} |",
+            c.name,
+            c.prog.stats().instructions,
+            c.compile.as_secs_f64() * 1e3,
+            us(f),
+            us(g),
+            g.as_secs_f64() / f.as_secs_f64(),
+            j.as_secs_f64() / f.as_secs_f64(),
+        )
+    };
+    if wanted(&c) {
+        row(&c, f, g, j);
+    }
+    let per_node = f.as_secs_f64() * 1e9 / n;
+    let per_node_grad = g.as_secs_f64() * 1e9 / n;
+    for c in [
+        rosenbrock(100_000),
+        mlp(500, false),
+        mlp(500, true),
+        integration(10, 1000),
+    ] {
+        if !wanted(&c) {
+            continue;
+        }
+        let (f, g, j) = measure(&c, reps);
+        row(&c, f, g, j);
+    }
+    if wanted(&c) {
+        println!(
+            "\nper-node overhead (scalar chain): {per_node:.1} ns per node for evaluation, {per_node_grad:.1} ns per node for value + gradient"
+        );
+    }
+}

@@ -103,10 +103,17 @@ impl std::fmt::Debug for Evaluator {
     }
 }
 
-fn value_ref<'a>(prog: &'a Program, bufs: &'a [Tensor], plan: &BufferPlan, v: u32) -> &'a Tensor {
+fn value_ref<'a>(
+    prog: &'a Program,
+    bufs: &'a [Tensor],
+    inputs: &'a [Tensor],
+    plan: &BufferPlan,
+    v: u32,
+) -> &'a Tensor {
     match prog.values[v as usize].def {
         Def::Const(c) => &prog.consts[c],
-        _ => &bufs[plan.buf_of[v as usize] as usize],
+        Def::Input(pos) => &inputs[pos],
+        Def::Instr(_) => &bufs[plan.buf_of[v as usize] as usize],
     }
 }
 
@@ -180,9 +187,13 @@ impl Evaluator {
                     index,
                 });
             }
-            let b = &mut self.bufs[bplan.buf_of[*v as usize] as usize];
-            b.reset(shape);
-            b.data_mut().copy_from_slice(t.data());
+            // Inputs are read in place; a linearization copies the ones its derivatives
+            // read (below), since they must outlive this call.
+            if plan.is_some_and(|p| self.plans[p].retained[*v as usize]) {
+                let b = &mut self.bufs[bplan.buf_of[*v as usize] as usize];
+                b.reset(shape);
+                b.data_mut().copy_from_slice(t.data());
+            }
         }
         for (k, ins) in prog.instrs.iter().enumerate() {
             let mut outs: SmallVec<[Tensor; 2]> = SmallVec::new();
@@ -196,7 +207,7 @@ impl Evaluator {
                 let args: SmallVec<[&Tensor; 4]> = ins
                     .inputs
                     .iter()
-                    .map(|&v| value_ref(prog, &self.bufs, bplan, v))
+                    .map(|&v| value_ref(prog, &self.bufs, inputs, bplan, v))
                     .collect();
                 ins.op.forward(&args, &mut outs, save)
             };
@@ -224,7 +235,7 @@ impl Evaluator {
         Ok(prog
             .outputs
             .iter()
-            .map(|&(_, v)| value_ref(prog, &self.bufs, bplan, v).clone())
+            .map(|&(_, v)| value_ref(prog, &self.bufs, inputs, bplan, v).clone())
             .collect())
     }
 

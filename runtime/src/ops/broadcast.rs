@@ -17,6 +17,8 @@ pub(crate) struct Bcast {
     pub(crate) a_scalar: bool,
     pub(crate) b_scalar: bool,
     pub(crate) n: usize,
+    /// One operand has the output shape and the other one element (strides unused).
+    scalar_side: bool,
 }
 
 /// Strides of `s` aligned to the trailing dimensions of `out`, 0 where `s` broadcasts.
@@ -34,7 +36,22 @@ fn aligned_strides(s: &Shape, out: &Shape) -> SmallVec<[usize; 4]> {
 impl Bcast {
     /// The map for operands `a`, `b` broadcasting to `out`.
     pub(crate) fn new(a: &Shape, b: &Shape, out: &Shape) -> Self {
+        let (same_a, same_b) = (a == out, b == out);
+        if same_a && same_b || (same_a && b.numel() == 1) || (same_b && a.numel() == 1) {
+            // Fast paths that never consult the strides.
+            return Bcast {
+                dims: SmallVec::new(),
+                sa: SmallVec::new(),
+                sb: SmallVec::new(),
+                same: same_a && same_b,
+                a_scalar: a.numel() == 1,
+                b_scalar: b.numel() == 1,
+                n: out.numel(),
+                scalar_side: true,
+            };
+        }
         Bcast {
+            scalar_side: false,
             dims: SmallVec::from_slice(out.dims()),
             sa: aligned_strides(a, out),
             sb: aligned_strides(b, out),
@@ -55,6 +72,13 @@ impl Bcast {
             return;
         }
         if self.n == 0 {
+            return;
+        }
+        if self.scalar_side {
+            let (ka, kb) = (usize::from(!self.a_scalar), usize::from(!self.b_scalar));
+            for i in 0..self.n {
+                f(i, i * ka, i * kb);
+            }
             return;
         }
         let r = self.dims.len();

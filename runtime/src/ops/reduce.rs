@@ -180,6 +180,11 @@ impl Operator for Reduce {
         let (bc, n) = self.groups(inputs[0].shape())?;
         let y = outputs[0].data_mut();
         let count = (x.len() / n.max(1)) as f64;
+        if n == 1 && matches!(self.kind, Sum | Mean) {
+            // Full reduction: a straight sum.
+            y[0] = x.iter().sum::<f64>() / if self.kind == Mean { count } else { 1.0 };
+            return Ok(None);
+        }
         match self.kind {
             Sum | Mean => {
                 y.fill(0.0);
@@ -242,7 +247,11 @@ impl Operator for Reduce {
         let g = cot[0].data();
         let mut gx = vec![0.0; s.numel()];
         let w = self.weights(args)?;
-        let (bc, _) = self.groups(s)?;
+        let (bc, n) = self.groups(s)?;
+        if let (Weights::Uniform(c), 1) = (&w, n) {
+            gx.fill(c * g[0]);
+            return Ok(vec![Some(Tensor::new(s.clone(), gx)?)]);
+        }
         match w {
             Weights::Uniform(c) => bc.for_each(|i, grp, _| gx[i] = c * g[grp]),
             Weights::Each(w) => bc.for_each(|i, grp, _| gx[i] = w[i] * g[grp]),

@@ -125,28 +125,39 @@ fn mlp(n: usize, weights_are_inputs: bool) -> Case {
     })
 }
 
-fn integration(states: usize, steps: usize) -> Case {
-    build(
-        "explicit Euler, 10 states x 1000 steps, d/d(x0, A)",
-        |g, rng| {
-            let x0 = g.input("x0", [states]).unwrap();
-            let a = g.input("A", [states, states]).unwrap();
-            let dt = g.scalar(1e-3);
-            let mut x = x0;
-            for _ in 0..steps {
-                let ax = g.matmul(a, x).unwrap();
-                let dx = g.mul(dt, ax).unwrap();
-                x = g.add(x, dx).unwrap();
-            }
-            let f = g.dot(x, x).unwrap();
-            g.output("f", f).unwrap();
-            let mut at = rng.tensor([states, states], -1.0, 1.0);
-            for i in 0..states {
-                at.data_mut()[i * states + i] -= 2.0;
-            }
-            (vec![rng.tensor([states], -1.0, 1.0), at], vec![0, 1])
-        },
-    )
+fn integration(states: usize, steps: usize, matrix_is_input: bool) -> Case {
+    let name = if matrix_is_input {
+        "explicit Euler, 10 states x 1000 steps, d/d(x0, A)"
+    } else {
+        "explicit Euler, 10 states x 1000 steps, d/dx0"
+    };
+    build(name, |g, rng| {
+        let mut at = rng.tensor([states, states], -1.0, 1.0);
+        for i in 0..states {
+            at.data_mut()[i * states + i] -= 2.0;
+        }
+        let x0t = rng.tensor([states], -1.0, 1.0);
+        let x0 = g.input("x0", [states]).unwrap();
+        let (a, inputs, wrt) = if matrix_is_input {
+            (
+                g.input("A", [states, states]).unwrap(),
+                vec![x0t, at],
+                vec![0, 1],
+            )
+        } else {
+            (g.constant(at), vec![x0t], vec![0])
+        };
+        let dt = g.scalar(1e-3);
+        let mut x = x0;
+        for _ in 0..steps {
+            let ax = g.matmul(a, x).unwrap();
+            let dx = g.mul(dt, ax).unwrap();
+            x = g.add(x, dx).unwrap();
+        }
+        let f = g.dot(x, x).unwrap();
+        g.output("f", f).unwrap();
+        (inputs, wrt)
+    })
 }
 
 fn measure(c: &Case, reps: usize) -> (Duration, Duration, Duration) {
@@ -225,7 +236,8 @@ fn main() {
         rosenbrock(100_000),
         mlp(500, false),
         mlp(500, true),
-        integration(10, 1000),
+        integration(10, 1000, false),
+        integration(10, 1000, true),
     ] {
         if !wanted(&c) {
             continue;

@@ -95,6 +95,8 @@ pub struct Evaluator {
     saved: Vec<Saved>,
     plans: Vec<DerivPlan>,
     linearized: Option<usize>,
+    /// Per-value cotangent / tangent slots, kept between sweeps (all `None` between).
+    slots: Vec<Option<Tensor>>,
 }
 
 impl std::fmt::Debug for Evaluator {
@@ -143,6 +145,7 @@ impl Evaluator {
             saved: (0..n).map(|_| None).collect(),
             plans: Vec::new(),
             linearized: None,
+            slots: Vec::new(),
         }
     }
 
@@ -378,7 +381,31 @@ impl Evaluator {
                 plan.of.len()
             )));
         }
-        let mut cot: Vec<Option<Tensor>> = vec![None; prog.values.len()];
+        let mut cot = std::mem::take(&mut self.slots);
+        cot.resize(prog.values.len(), None);
+        let result = Self::reverse_sweep(
+            prog,
+            plan,
+            &self.bufs,
+            &self.saved,
+            self.options.trace_nonfinite,
+            cotangents,
+            &mut cot,
+        );
+        cot.iter_mut().for_each(|c| *c = None);
+        self.slots = cot;
+        result
+    }
+
+    fn reverse_sweep(
+        prog: &Program,
+        plan: &DerivPlan,
+        bufs: &[Tensor],
+        saved: &[Saved],
+        trace: bool,
+        cotangents: &[Tensor],
+        cot: &mut [Option<Tensor>],
+    ) -> Result<Vec<Tensor>, EvalError> {
         for (&o, w) in plan.of.iter().zip(cotangents) {
             let (name, v) = &prog.outputs[o];
             let shape = &prog.values[*v as usize].shape;
@@ -390,14 +417,13 @@ impl Evaluator {
             }
             accumulate(&mut cot[*v as usize], w.clone());
         }
-        let trace = self.options.trace_nonfinite;
         for &k in plan.active_list.iter().rev() {
             let k = k as usize;
             let ins = &prog.instrs[k];
             if ins.outputs.iter().all(|&o| cot[o as usize].is_none()) {
                 continue;
             }
-            let out_cot: SmallVec<[Tensor; 2]> = ins
+            let mut out_cot: SmallVec<[Tensor; 2]> = ins
                 .outputs
                 .iter()
                 .map(|&o| {
@@ -406,17 +432,16 @@ impl Evaluator {
                         .unwrap_or_else(|| Tensor::zeros(prog.values[o as usize].shape.clone()))
                 })
                 .collect();
-            let out_refs: SmallVec<[&Tensor; 2]> = out_cot.iter().collect();
             let wanted: SmallVec<[bool; 4]> = ins
                 .inputs
                 .iter()
                 .map(|&v| plan.varies[v as usize])
                 .collect();
-            let gathered = Gathered::new(prog, &self.bufs, plan, k);
-            let args = gathered.args(ins.op.name(), self.saved[k].as_deref());
+            let gathered = Gathered::new(prog, bufs, plan, k);
+            let args = gathered.args(ins.op.name(), saved[k].as_deref());
             let grads = ins
                 .op
-                .vjp(&args, &out_refs, &wanted)
+                .vjp(&args, &mut out_cot, &wanted)
                 .map_err(|e| op_err(e, &ins.location))?;
             if grads.len() != ins.inputs.len() {
                 return Err(op_err(
@@ -482,7 +507,9 @@ impl Evaluator {
                 plan.wrt.len()
             )));
         }
-        let mut tan: Vec<Option<Tensor>> = vec![None; prog.values.len()];
+        // Slots are reused between sweeps; on an error they are dropped, never left stale.
+        let mut tan = std::mem::take(&mut self.slots);
+        tan.resize(prog.values.len(), None);
         for (&i, t) in plan.wrt.iter().zip(tangents) {
             let (name, v) = &prog.inputs[i];
             let shape = &prog.values[*v as usize].shape;
@@ -548,7 +575,7 @@ impl Evaluator {
                 tan[o] = Some(t);
             }
         }
-        Ok(plan
+        let out = plan
             .of
             .iter()
             .map(|&o| {
@@ -557,7 +584,10 @@ impl Evaluator {
                     .clone()
                     .unwrap_or_else(|| Tensor::zeros(prog.values[v].shape.clone()))
             })
-            .collect())
+            .collect();
+        tan.iter_mut().for_each(|t| *t = None);
+        self.slots = tan;
+        Ok(out)
     }
 
     /// The full Jacobian of outputs `of` with respect to inputs `wrt` at `inputs`.

@@ -177,11 +177,12 @@ pub trait Operator: Send + Sync + fmt::Debug {
 
     /// Reverse mode: given the cotangents of every output, the cotangents of the inputs
     /// whose `wanted` flag is set (`None` means zero or not wanted). Returned tensors have
-    /// the input shapes.
+    /// the input shapes. The cotangents belong to the operator: it may overwrite them or
+    /// take them (`std::mem::take`) to return as an input cotangent without a copy.
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cotangents: &[&Tensor],
+        cotangents: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError>;
 

@@ -137,6 +137,89 @@ impl Binary {
     }
 }
 
+impl Binary {
+    /// The common cases that reuse the cotangent buffer: add, sub, mul of equal shapes,
+    /// and mul / div by a one-element operand. `None` means "use the general path".
+    fn vjp_in_place(
+        &self,
+        args: &DerivArgs<'_>,
+        cot: &mut [Tensor],
+        wanted: &[bool],
+    ) -> Result<Option<Vec<Option<Tensor>>>, OpError> {
+        use BinaryKind::*;
+        let (sa, sb, so) = (
+            args.input_shape(0),
+            args.input_shape(1),
+            args.output_shape(0),
+        );
+        let (same_a, same_b) = (sa == so, sb == so);
+        let scaled = |mut t: Tensor, f: &[f64]| {
+            t.data_mut().iter_mut().zip(f).for_each(|(g, f)| *g *= f);
+            t
+        };
+        Ok(Some(match self.kind {
+            Add | Sub if same_a && same_b => {
+                let sign = if self.kind == Sub { -1.0 } else { 1.0 };
+                let g = std::mem::take(&mut cot[0]);
+                let (ga, mut gb) = match (wanted[0], wanted[1]) {
+                    (true, true) => (Some(g.clone()), Some(g)),
+                    (true, false) => (Some(g), None),
+                    _ => (None, Some(g)),
+                };
+                if let Some(gb) = &mut gb
+                    && sign < 0.0
+                {
+                    gb.scale(-1.0);
+                }
+                vec![ga, gb]
+            }
+            Mul if same_a && same_b => {
+                let (a, b) = (args.input(0)?, args.input(1)?);
+                let g = std::mem::take(&mut cot[0]);
+                match (wanted[0], wanted[1]) {
+                    (true, true) => {
+                        let ga = scaled(g.clone(), b.data());
+                        vec![Some(ga), Some(scaled(g, a.data()))]
+                    }
+                    (true, false) => vec![Some(scaled(g, b.data())), None],
+                    _ => vec![None, Some(scaled(g, a.data()))],
+                }
+            }
+            Mul | Div
+                if (same_a && sb.numel() == 1)
+                    || (self.kind == Mul && same_b && sa.numel() == 1) =>
+            {
+                // The full-size side gets g * (the scalar's factor); the scalar side a sum.
+                let swap = !(same_a && sb.numel() == 1);
+                let (big, small) = if swap { (1, 0) } else { (0, 1) };
+                let s = args.input(small)?.data()[0];
+                let mut g = std::mem::take(&mut cot[0]);
+                let gs = if wanted[small] {
+                    let v: f64 = if self.kind == Div {
+                        -g.dot(args.output(0)?) / s
+                    } else {
+                        g.dot(args.input(big)?)
+                    };
+                    Some(Tensor::new(args.input_shape(small).clone(), vec![v])?)
+                } else {
+                    None
+                };
+                let gbig = if wanted[big] {
+                    g.scale(if self.kind == Div { 1.0 / s } else { s });
+                    Some(g)
+                } else {
+                    None
+                };
+                let mut out = vec![None, None];
+                out[big] = gbig;
+                out[small] = gs;
+                out
+            }
+            _ => return Ok(None),
+        }))
+    }
+}
+
 fn smooth_max(a: f64, b: f64, k: f64) -> f64 {
     let m = a.max(b);
     m + ((k * (a - m)).exp() + (k * (b - m)).exp()).ln() / k
@@ -215,7 +298,7 @@ impl Operator for Binary {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         use BinaryKind::*;
@@ -224,6 +307,9 @@ impl Operator for Binary {
             args.input_shape(1),
             args.output_shape(0),
         );
+        if let Some(fast) = self.vjp_in_place(args, cot, wanted)? {
+            return Ok(fast);
+        }
         let g = cot[0].data();
         let bc = Bcast::new(sa, sb, so);
         let mut ga = wanted[0].then(|| vec![0.0; sa.numel()]);
@@ -434,11 +520,12 @@ mod tests {
     #[test]
     fn every_binary_operator_passes_the_derivative_check_with_broadcasting() {
         let mut rng = Rng::new(2);
-        let shapes: [(&[usize], &[usize]); 4] = [
+        let shapes: [(&[usize], &[usize]); 5] = [
             (&[2, 3], &[2, 3]),
             (&[2, 3], &[3]),
             (&[2, 1], &[1, 4]),
             (&[], &[3]),
+            (&[2, 3], &[]),
         ];
         for (kind, name, _) in ALL {
             for (sa, sb) in shapes {

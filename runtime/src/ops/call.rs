@@ -98,12 +98,12 @@ impl Operator for Call {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         _wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         let ev = args.saved::<Mutex<Evaluator>>()?;
         let mut ev = ev.lock().unwrap_or_else(|p| p.into_inner());
-        let w: Vec<Tensor> = cot.iter().map(|t| (*t).clone()).collect();
+        let w: Vec<Tensor> = cot.iter_mut().map(std::mem::take).collect();
         let g = ev.vjp(&w).map_err(|e| self.inner_err(e))?;
         Ok(g.into_iter().map(Some).collect())
     }

@@ -172,7 +172,7 @@ impl Operator for Concat {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         let shapes: Vec<&Shape> = (0..args.n_inputs()).map(|i| args.input_shape(i)).collect();

@@ -91,7 +91,7 @@ impl Operator for Cumsum {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         if !wanted[0] {

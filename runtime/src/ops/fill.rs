@@ -90,7 +90,7 @@ impl Operator for Fill {
     fn vjp(
         &self,
         _args: &DerivArgs<'_>,
-        _cot: &[&Tensor],
+        _cot: &mut [Tensor],
         _wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         Ok(vec![])

@@ -49,24 +49,41 @@ pub(crate) fn gemm(
         faer::linalg::matmul::matmul(dst, acc, a, b, 1.0, Par::Seq);
         return;
     }
+    if n == 1 && !ta {
+        // Matrix-vector: one contiguous dot product per row.
+        for (i, o) in out.iter_mut().enumerate().take(m) {
+            let row = &a[i * k..(i + 1) * k];
+            let d: f64 = row.iter().zip(b).map(|(x, y)| x * y).sum();
+            *o = if accumulate { *o + d } else { d };
+        }
+        return;
+    }
     if !accumulate {
         out.fill(0.0);
     }
-    for i in 0..m {
-        for p in 0..k {
-            let aip = if ta { a[p * m + i] } else { a[i * k + p] };
-            if aip == 0.0 {
-                continue;
+    // out[i, :] += a(i, p) * b(p, :), with the loop order that reads `a` contiguously.
+    let mut axpy = |i: usize, p: usize, aip: f64| {
+        let row = &mut out[i * n..(i + 1) * n];
+        if tb {
+            for (j, o) in row.iter_mut().enumerate() {
+                *o += aip * b[j * k + p];
             }
-            let row = &mut out[i * n..(i + 1) * n];
-            if tb {
-                for (j, o) in row.iter_mut().enumerate() {
-                    *o += aip * b[j * k + p];
-                }
-            } else {
-                for (o, &bv) in row.iter_mut().zip(&b[p * n..(p + 1) * n]) {
-                    *o += aip * bv;
-                }
+        } else {
+            for (o, &bv) in row.iter_mut().zip(&b[p * n..(p + 1) * n]) {
+                *o += aip * bv;
+            }
+        }
+    };
+    if ta {
+        for p in 0..k {
+            for i in 0..m {
+                axpy(i, p, a[p * m + i]);
+            }
+        }
+    } else {
+        for i in 0..m {
+            for p in 0..k {
+                axpy(i, p, a[i * k + p]);
             }
         }
     }
@@ -154,7 +171,7 @@ impl Operator for Matmul {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         let (sa, sb) = (args.input_shape(0), args.input_shape(1));
@@ -278,7 +295,7 @@ impl Operator for Dot {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         let g = cot[0].data()[0];
@@ -358,7 +375,7 @@ impl Operator for Outer {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         let (m, n) = (args.input_shape(0).numel(), args.input_shape(1).numel());

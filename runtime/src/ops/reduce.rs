@@ -240,7 +240,7 @@ impl Operator for Reduce {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         _wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         let s = args.input_shape(0);

@@ -116,13 +116,15 @@ impl Operator for Reshape {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         if !wanted[0] {
             return Ok(vec![None]);
         }
-        Ok(vec![Some(copy_as(cot[0], args.input_shape(0))?)])
+        // Same data, new shape: the cotangent buffer is reused.
+        let g = std::mem::take(&mut cot[0]);
+        Ok(vec![Some(g.reshaped(args.input_shape(0).clone())?)])
     }
 
     fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
@@ -194,7 +196,7 @@ impl Operator for BroadcastTo {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         if !wanted[0] {

@@ -77,7 +77,7 @@ impl Operator for Select {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         let (sa, sb) = (args.input_shape(0), args.input_shape(1));

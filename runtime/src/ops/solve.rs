@@ -102,7 +102,7 @@ impl Operator for LinearSolve {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         let lu = args.saved::<PartialPivLu<f64>>()?;

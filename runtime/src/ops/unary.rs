@@ -100,29 +100,31 @@ fn map(x: &[f64], y: &mut [f64], f: impl Fn(f64) -> f64) {
     }
 }
 
+/// `s[i] = f(a[i], s[i])` in place.
 #[inline]
-fn map2(a: &[f64], s: &[f64], f: impl Fn(f64, f64) -> f64) -> Vec<f64> {
-    a.iter().zip(s).map(|(&a, &s)| f(a, s)).collect()
+fn map2(a: &[f64], s: &mut [f64], f: impl Fn(f64, f64) -> f64) {
+    for (s, &a) in s.iter_mut().zip(a) {
+        *s = f(a, *s);
+    }
 }
 
 impl Unary {
-    /// `seed * f'(x)` elementwise (vjp and jvp are the same for elementwise maps).
-    fn times_derivative(&self, args: &DerivArgs<'_>, seed: &Tensor) -> Result<Tensor, OpError> {
+    /// `seed *= f'(x)` elementwise, in place (vjp and jvp are the same for elementwise
+    /// maps).
+    fn times_derivative(&self, args: &DerivArgs<'_>, seed: &mut Tensor) -> Result<(), OpError> {
         use UnaryKind::*;
-        let s = seed.data();
-        let data = match self.kind {
-            Neg => s.iter().map(|g| -g).collect(),
+        let s = seed.data_mut();
+        match self.kind {
+            Neg => s.iter_mut().for_each(|g| *g = -*g),
             Tan => map2(args.output(0)?.data(), s, |y, g| g * (1.0 + y * y)),
             Tanh => map2(args.output(0)?.data(), s, |y, g| g * (1.0 - y * y)),
             Exp => map2(args.output(0)?.data(), s, |y, g| g * y),
             Sqrt => map2(args.output(0)?.data(), s, |y, g| g * 0.5 / y),
             SmoothAbs => {
                 let (x, y) = (args.input(0)?.data(), args.output(0)?.data());
-                x.iter()
-                    .zip(y)
-                    .zip(s)
-                    .map(|((x, y), g)| g * x / y)
-                    .collect()
+                for ((g, x), y) in s.iter_mut().zip(x).zip(y) {
+                    *g *= x / y;
+                }
             }
             kind => {
                 let x = args.input(0)?.data();
@@ -148,8 +150,8 @@ impl Unary {
                     _ => unreachable!("handled above"),
                 }
             }
-        };
-        Tensor::new(seed.shape().clone(), data)
+        }
+        Ok(())
     }
 }
 
@@ -209,15 +211,21 @@ impl Operator for Unary {
     fn vjp(
         &self,
         args: &DerivArgs<'_>,
-        cot: &[&Tensor],
+        cot: &mut [Tensor],
         _wanted: &[bool],
     ) -> Result<Vec<Option<Tensor>>, OpError> {
-        Ok(vec![Some(self.times_derivative(args, cot[0])?)])
+        let mut g = std::mem::take(&mut cot[0]);
+        self.times_derivative(args, &mut g)?;
+        Ok(vec![Some(g)])
     }
 
     fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
         match tan[0] {
-            Some(t) => Ok(vec![self.times_derivative(args, t)?]),
+            Some(t) => {
+                let mut t = t.clone();
+                self.times_derivative(args, &mut t)?;
+                Ok(vec![t])
+            }
             None => Ok(vec![Tensor::zeros(args.output_shape(0).clone())]),
         }
     }

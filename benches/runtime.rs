@@ -3,8 +3,9 @@
 //! tanh network with 500x500 matrices, and an unrolled explicit integration of a 10-state
 //! linear system over 1000 steps.
 //!
-//! Run with `cargo bench --bench runtime` (add `-- --quick` for fewer repetitions). Each
-//! figure is the median over repetitions, all measured in this one run; "gradient" is
+//! Run with `cargo bench --bench runtime` (add `-- --quick` for fewer repetitions, or a
+//! key such as `-- euler` to run only the cases whose key contains it). Each
+//! figure is the median over repetitions (ratios: the median of per-repetition ratios), all measured in this one run; "gradient" is
 //! `linearize` (a forward pass keeping what the reverse sweep needs) plus one reverse
 //! sweep, compared with a plain `eval`.
 
@@ -12,19 +13,6 @@ use eel::runtime::check::Rng;
 use eel::runtime::{Evaluator, Graph, Program, Tensor};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-
-fn median(mut f: impl FnMut(), reps: usize) -> Duration {
-    f(); // warm-up: buffers allocated, caches filled
-    let mut t: Vec<Duration> = (0..reps)
-        .map(|_| {
-            let s = Instant::now();
-            f();
-            s.elapsed()
-        })
-        .collect();
-    t.sort();
-    t[reps / 2]
-}
 
 struct Case {
     name: &'static str,
@@ -160,62 +148,81 @@ fn integration(states: usize, steps: usize, matrix_is_input: bool) -> Case {
     })
 }
 
-fn measure(c: &Case, reps: usize) -> (Duration, Duration, Duration) {
+/// Median times of (function, gradient, forward sweep) and the median of the per-
+/// repetition ratios gradient/function and forward/function. Each repetition times all
+/// three back to back, so a ratio compares runs under the same machine conditions.
+fn measure(c: &Case, reps: usize) -> [f64; 5] {
     let mut ev: Evaluator = c.prog.evaluator();
-    let f = median(
-        || {
-            std::hint::black_box(ev.eval(&c.inputs).unwrap());
-        },
-        reps,
-    );
-    let g = median(
-        || {
-            std::hint::black_box(ev.gradient(&c.inputs, &c.wrt, 0).unwrap());
-        },
-        reps,
-    );
     let tangents: Vec<Tensor> = c
         .wrt
         .iter()
         .map(|&i| Tensor::full(c.inputs[i].shape().clone(), 1.0))
         .collect();
-    let j = median(
-        || {
+    let time = |f: &mut dyn FnMut()| {
+        let s = Instant::now();
+        f();
+        s.elapsed().as_secs_f64()
+    };
+    let mut rows: Vec<[f64; 3]> = Vec::with_capacity(reps);
+    for r in 0..=reps {
+        let f = time(&mut || {
+            std::hint::black_box(ev.eval(&c.inputs).unwrap());
+        });
+        let g = time(&mut || {
+            std::hint::black_box(ev.gradient(&c.inputs, &c.wrt, 0).unwrap());
+        });
+        let j = time(&mut || {
             ev.linearize(&c.inputs, &c.wrt, &[0]).unwrap();
             std::hint::black_box(ev.jvp(&tangents).unwrap());
-        },
-        reps,
-    );
-    (f, g, j)
+        });
+        if r > 0 {
+            // repetition 0 is a warm-up: buffers allocated, plans built, caches filled
+            rows.push([f, g, j]);
+        }
+    }
+    let med = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    [
+        med(rows.iter().map(|r| r[0]).collect()),
+        med(rows.iter().map(|r| r[1]).collect()),
+        med(rows.iter().map(|r| r[2]).collect()),
+        med(rows.iter().map(|r| r[1] / r[0]).collect()),
+        med(rows.iter().map(|r| r[2] / r[0]).collect()),
+    ]
 }
 
-fn us(d: Duration) -> f64 {
-    d.as_secs_f64() * 1e6
+fn us(seconds: f64) -> f64 {
+    seconds * 1e6
 }
+
+type Builder = Box<dyn Fn() -> Case>;
 
 fn main() {
     let quick = std::env::args().any(|a| a == "--quick");
     let filter: Option<String> = std::env::args().skip(1).find(|a| !a.starts_with("--"));
-    let wanted = |c: &Case| {
-        filter
-            .as_ref()
-            .is_none_or(|f| c.name.to_lowercase().contains(&f.to_lowercase()))
-    };
     let reps = if quick { 5 } else { 21 };
-    println!("eel runtime benchmarks ({} repetitions, median)\n", reps);
-
-    let c = chain(100_000);
-    let (f, g, j) = if wanted(&c) {
-        measure(&c, reps)
-    } else {
-        Default::default()
-    };
-    let n = c.prog.stats().instructions as f64;
+    println!("eel runtime benchmarks ({reps} repetitions, median)\n");
     println!(
         "| benchmark | instructions | compile | function | gradient | gradient/function | forward sweep/function |"
     );
     println!("|---|---|---|---|---|---|---|");
-    let row = |c: &Case, f: Duration, g: Duration, j: Duration| {
+    let cases: Vec<(&str, Builder)> = vec![
+        ("chain", Box::new(|| chain(100_000))),
+        ("rosenbrock", Box::new(|| rosenbrock(100_000))),
+        ("mlp dx", Box::new(|| mlp(500, false))),
+        ("mlp dw", Box::new(|| mlp(500, true))),
+        ("euler dx0", Box::new(|| integration(10, 1000, false))),
+        ("euler da", Box::new(|| integration(10, 1000, true))),
+    ];
+    let mut per_node = None;
+    for (key, build) in cases {
+        if filter.as_ref().is_some_and(|f| !key.contains(f.as_str())) {
+            continue;
+        }
+        let c = build();
+        let [f, g, _, gr, jr] = measure(&c, reps);
         println!(
             "| {} | {} | {:.1} ms | {:.1} µs | {:.1} µs | {:.2} | {:.2} |",
             c.name,
@@ -223,31 +230,17 @@ fn main() {
             c.compile.as_secs_f64() * 1e3,
             us(f),
             us(g),
-            g.as_secs_f64() / f.as_secs_f64(),
-            j.as_secs_f64() / f.as_secs_f64(),
-        )
-    };
-    if wanted(&c) {
-        row(&c, f, g, j);
-    }
-    let per_node = f.as_secs_f64() * 1e9 / n;
-    let per_node_grad = g.as_secs_f64() * 1e9 / n;
-    for c in [
-        rosenbrock(100_000),
-        mlp(500, false),
-        mlp(500, true),
-        integration(10, 1000, false),
-        integration(10, 1000, true),
-    ] {
-        if !wanted(&c) {
-            continue;
+            gr,
+            jr,
+        );
+        if key == "chain" {
+            let n = c.prog.stats().instructions as f64;
+            per_node = Some((f * 1e9 / n, g * 1e9 / n));
         }
-        let (f, g, j) = measure(&c, reps);
-        row(&c, f, g, j);
     }
-    if wanted(&c) {
+    if let Some((e, g)) = per_node {
         println!(
-            "\nper-node overhead (scalar chain): {per_node:.1} ns per node for evaluation, {per_node_grad:.1} ns per node for value + gradient"
+            "\nper-node overhead (scalar chain): {e:.1} ns per node for evaluation, {g:.1} ns per node for value + gradient"
         );
     }
 }

@@ -269,7 +269,8 @@ pub enum CheckError {
     Eval(#[from] EvalError),
 }
 
-/// Checks one operator at `inputs`: all outputs with respect to all inputs.
+/// Checks one operator at `inputs`: all outputs with respect to all inputs together and
+/// with respect to each input alone.
 pub fn check_operator(
     op: Arc<dyn Operator>,
     inputs: &[Tensor],
@@ -291,5 +292,27 @@ pub fn check_operator(
     let of: Vec<usize> = (0..outs.len()).collect();
     let mut r = check_program(&prog, inputs, &wrt, &of, opts)?;
     r.label = name;
+    if inputs.len() > 1 {
+        // Each input alone too: the others are then constants, which exercises the
+        // partial `wanted` sets, the `None` tangents and the minimal retention of `uses`.
+        let mut offset = 0;
+        for i in 0..inputs.len() {
+            let ri = check_program(&prog, inputs, &[i], &of, opts)?;
+            if ri.fd_error > r.fd_error || ri.fd_error.is_nan() {
+                r.fd_error = ri.fd_error;
+                r.fd_worst = ri.fd_worst.map(|w| Worst {
+                    col: w.col + offset,
+                    ..w
+                });
+            }
+            let worse = |a: Option<f64>, b: Option<f64>| match (a, b) {
+                (Some(a), Some(b)) => Some(if b > a || b.is_nan() { b } else { a }),
+                (a, None) | (None, a) => a,
+            };
+            r.fwd_rev_error = worse(r.fwd_rev_error, ri.fwd_rev_error);
+            r.dot_error = worse(r.dot_error, ri.dot_error);
+            offset += inputs[i].numel();
+        }
+    }
     Ok(r)
 }

@@ -301,7 +301,9 @@ impl Evaluator {
                 continue;
             }
             all_jvp &= ins.op.has_jvp();
-            let uses = ins.op.uses();
+            let wanted: SmallVec<[bool; 4]> =
+                ins.inputs.iter().map(|&v| varies[v as usize]).collect();
+            let uses = ins.op.uses(&wanted);
             for (j, &v) in ins.inputs.iter().enumerate() {
                 if uses.input(j) {
                     retained[v as usize] = true;

@@ -38,6 +38,22 @@ pub struct Uses {
 }
 
 impl Uses {
+    /// For a product-like operator whose derivative for input 0 reads input 1 and for
+    /// input 1 reads input 0: keeps just the partners of the wanted inputs.
+    pub fn partners(wanted: &[bool]) -> Uses {
+        let mut m = 0u64;
+        if wanted.first() == Some(&true) {
+            m |= 0b10;
+        }
+        if wanted.get(1) == Some(&true) {
+            m |= 0b01;
+        }
+        Uses {
+            inputs: InputUse::Mask(m),
+            outputs: false,
+        }
+    }
+
     /// Reads every input and every output (the conservative default).
     pub const ALL: Uses = Uses {
         inputs: InputUse::All,
@@ -169,9 +185,13 @@ pub trait Operator: Send + Sync + fmt::Debug {
         save: bool,
     ) -> Result<Saved, OpError>;
 
-    /// Which inputs and outputs `vjp` and `jvp` read. The program keeps exactly these
-    /// alive for the derivative sweeps.
-    fn uses(&self) -> Uses {
+    /// Which inputs and outputs `vjp` and `jvp` read when the inputs flagged in `wanted`
+    /// carry derivatives (the others are constant with respect to the request: no
+    /// cotangent is wanted for them and their tangent is zero). The program keeps exactly
+    /// these alive for the derivative sweeps; for `a * b` with only `a` varying, that is
+    /// `b` alone.
+    fn uses(&self, wanted: &[bool]) -> Uses {
+        let _ = wanted;
         Uses::ALL
     }
 

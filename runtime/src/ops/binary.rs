@@ -174,15 +174,15 @@ impl Binary {
                 vec![ga, gb]
             }
             Mul if same_a && same_b => {
-                let (a, b) = (args.input(0)?, args.input(1)?);
+                // Only the partner of a wanted input is retained (see `uses`).
                 let g = std::mem::take(&mut cot[0]);
                 match (wanted[0], wanted[1]) {
                     (true, true) => {
-                        let ga = scaled(g.clone(), b.data());
-                        vec![Some(ga), Some(scaled(g, a.data()))]
+                        let ga = scaled(g.clone(), args.input(1)?.data());
+                        vec![Some(ga), Some(scaled(g, args.input(0)?.data()))]
                     }
-                    (true, false) => vec![Some(scaled(g, b.data())), None],
-                    _ => vec![None, Some(scaled(g, a.data()))],
+                    (true, false) => vec![Some(scaled(g, args.input(1)?.data())), None],
+                    _ => vec![None, Some(scaled(g, args.input(0)?.data()))],
                 }
             }
             Mul | Div
@@ -192,7 +192,11 @@ impl Binary {
                 // The full-size side gets g * (the scalar's factor); the scalar side a sum.
                 let swap = !(same_a && sb.numel() == 1);
                 let (big, small) = if swap { (1, 0) } else { (0, 1) };
-                let s = args.input(small)?.data()[0];
+                let s = if self.kind == Div || wanted[big] {
+                    args.input(small)?.data()[0]
+                } else {
+                    0.0
+                };
                 let mut g = std::mem::take(&mut cot[0]);
                 let gs = if wanted[small] {
                     let v: f64 = if self.kind == Div {
@@ -282,13 +286,15 @@ impl Operator for Binary {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
+    fn uses(&self, wanted: &[bool]) -> Uses {
         use BinaryKind::*;
         match self.kind {
             Add | Sub => Uses::NONE,
+            Mul => Uses::partners(wanted),
+            // d/da = 1/b; d/db = -y/b
             Div => Uses {
                 inputs: InputUse::Mask(0b10),
-                outputs: true,
+                outputs: wanted[1],
             },
             Pow => Uses::ALL,
             _ => Uses::INPUTS,
@@ -335,27 +341,39 @@ impl Operator for Binary {
                     });
                 }
             }
-            Mul if bc.same => {
-                let (a, b) = (args.input(0)?.data(), args.input(1)?.data());
-                if let Some(ga) = &mut ga {
-                    for ((o, &g), &b) in ga.iter_mut().zip(g).zip(b) {
-                        *o = g * b;
+            Mul => {
+                // Broadcasting product: each side reads only its partner.
+                let b = if wanted[0] {
+                    Some(args.input(1)?.data())
+                } else {
+                    None
+                };
+                let a = if wanted[1] {
+                    Some(args.input(0)?.data())
+                } else {
+                    None
+                };
+                bc.for_each(|i, ia, ib| {
+                    if let (Some(ga), Some(b)) = (&mut ga, b) {
+                        ga[ia] += g[i] * b[ib];
                     }
-                }
-                if let Some(gb) = &mut gb {
-                    for ((o, &g), &a) in gb.iter_mut().zip(g).zip(a) {
-                        *o = g * a;
+                    if let (Some(gb), Some(a)) = (&mut gb, a) {
+                        gb[ib] += g[i] * a[ia];
                     }
-                }
+                });
             }
             Div => {
                 let b = args.input(1)?.data();
-                let y = args.output(0)?.data();
+                let y = if wanted[1] {
+                    Some(args.output(0)?.data())
+                } else {
+                    None
+                };
                 bc.for_each(|i, ia, ib| {
                     if let Some(ga) = &mut ga {
                         ga[ia] += g[i] / b[ib];
                     }
-                    if let Some(gb) = &mut gb {
+                    if let (Some(gb), Some(y)) = (&mut gb, y) {
                         gb[ib] -= g[i] * y[i] / b[ib];
                     }
                 });
@@ -402,11 +420,41 @@ impl Operator for Binary {
                     out[i] = ta.map_or(0.0, |t| t[ia]) + sign * tb.map_or(0.0, |t| t[ib]);
                 });
             }
+            Mul => {
+                let b = if ta.is_some() {
+                    Some(args.input(1)?.data())
+                } else {
+                    None
+                };
+                let a = if tb.is_some() {
+                    Some(args.input(0)?.data())
+                } else {
+                    None
+                };
+                bc.for_each(|i, ia, ib| {
+                    let mut v = 0.0;
+                    if let (Some(t), Some(b)) = (ta, b) {
+                        v += t[ia] * b[ib];
+                    }
+                    if let (Some(t), Some(a)) = (tb, a) {
+                        v += a[ia] * t[ib];
+                    }
+                    out[i] = v;
+                });
+            }
             Div => {
                 let b = args.input(1)?.data();
-                let y = args.output(0)?.data();
+                let y = if tb.is_some() {
+                    Some(args.output(0)?.data())
+                } else {
+                    None
+                };
                 bc.for_each(|i, ia, ib| {
-                    out[i] = (ta.map_or(0.0, |t| t[ia]) - y[i] * tb.map_or(0.0, |t| t[ib])) / b[ib];
+                    let mut v = ta.map_or(0.0, |t| t[ia]);
+                    if let (Some(t), Some(y)) = (tb, y) {
+                        v -= y[i] * t[ib];
+                    }
+                    out[i] = v / b[ib];
                 });
             }
             _ => {

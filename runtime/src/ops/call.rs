@@ -91,7 +91,7 @@ impl Operator for Call {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
+    fn uses(&self, _wanted: &[bool]) -> Uses {
         Uses::NONE
     }
 

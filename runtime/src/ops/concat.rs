@@ -165,7 +165,7 @@ impl Operator for Concat {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
+    fn uses(&self, _wanted: &[bool]) -> Uses {
         Uses::NONE
     }
 

@@ -67,8 +67,8 @@ impl Operator for Cross {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
-        Uses::INPUTS
+    fn uses(&self, wanted: &[bool]) -> Uses {
+        Uses::partners(wanted)
     }
 
     fn vjp(

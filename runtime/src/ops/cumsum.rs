@@ -84,7 +84,7 @@ impl Operator for Cumsum {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
+    fn uses(&self, _wanted: &[bool]) -> Uses {
         Uses::NONE
     }
 

@@ -83,7 +83,7 @@ impl Operator for Fill {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
+    fn uses(&self, _wanted: &[bool]) -> Uses {
         Uses::NONE
     }
 

@@ -61,6 +61,16 @@ pub(crate) fn gemm(
     if !accumulate {
         out.fill(0.0);
     }
+    if n == 1 && ta {
+        // Transposed matrix-vector: axpy over the contiguous rows of the stored matrix.
+        for p in 0..k {
+            let bp = b[p];
+            for (o, &x) in out[..m].iter_mut().zip(&a[p * m..(p + 1) * m]) {
+                *o += x * bp;
+            }
+        }
+        return;
+    }
     // out[i, :] += a(i, p) * b(p, :), with the loop order that reads `a` contiguously.
     let mut axpy = |i: usize, p: usize, aip: f64| {
         let row = &mut out[i * n..(i + 1) * n];
@@ -164,8 +174,8 @@ impl Operator for Matmul {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
-        Uses::INPUTS
+    fn uses(&self, wanted: &[bool]) -> Uses {
+        Uses::partners(wanted)
     }
 
     fn vjp(
@@ -288,8 +298,8 @@ impl Operator for Dot {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
-        Uses::INPUTS
+    fn uses(&self, wanted: &[bool]) -> Uses {
+        Uses::partners(wanted)
     }
 
     fn vjp(
@@ -368,8 +378,8 @@ impl Operator for Outer {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
-        Uses::INPUTS
+    fn uses(&self, wanted: &[bool]) -> Uses {
+        Uses::partners(wanted)
     }
 
     fn vjp(

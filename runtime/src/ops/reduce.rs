@@ -229,7 +229,7 @@ impl Operator for Reduce {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
+    fn uses(&self, _wanted: &[bool]) -> Uses {
         match self.kind {
             ReduceKind::Sum | ReduceKind::Mean => Uses::NONE,
             ReduceKind::Prod => Uses::INPUTS,

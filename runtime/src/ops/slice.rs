@@ -249,7 +249,7 @@ impl Operator for Slice {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
+    fn uses(&self, _wanted: &[bool]) -> Uses {
         Uses::NONE
     }
 

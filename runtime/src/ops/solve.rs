@@ -95,8 +95,12 @@ impl Operator for LinearSolve {
         Ok(save.then(|| Box::new(lu) as Box<dyn std::any::Any + Send + Sync>))
     }
 
-    fn uses(&self) -> Uses {
-        Uses::OUTPUTS
+    fn uses(&self, wanted: &[bool]) -> Uses {
+        // The factorization is saved state; x is read only for the derivative in A.
+        Uses {
+            inputs: crate::operator::InputUse::None,
+            outputs: wanted[0],
+        }
     }
 
     fn vjp(

@@ -198,7 +198,7 @@ impl Operator for Unary {
         Ok(None)
     }
 
-    fn uses(&self) -> Uses {
+    fn uses(&self, _wanted: &[bool]) -> Uses {
         use UnaryKind::*;
         match self.kind {
             Neg => Uses::NONE,

@@ -9,7 +9,8 @@
 //! on. [`Evaluator::jacobian`] assembles full Jacobians in the cheaper mode.
 
 use crate::error::{EvalError, Location, OpError};
-use crate::operator::{DerivArgs, Saved};
+use crate::operator::{DerivArgs, Pool, Saved};
+use std::cell::RefCell;
 use crate::program::{BufferPlan, Def, NO_BUFFER, Program};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -97,6 +98,8 @@ pub struct Evaluator {
     linearized: Option<usize>,
     /// Per-value cotangent / tangent slots, kept between sweeps (all `None` between).
     slots: Vec<Option<Tensor>>,
+    /// Spare derivative buffers, recycled between sweeps.
+    pool: RefCell<Pool>,
 }
 
 impl std::fmt::Debug for Evaluator {
@@ -146,6 +149,7 @@ impl Evaluator {
             plans: Vec::new(),
             linearized: None,
             slots: Vec::new(),
+            pool: RefCell::new(Pool::default()),
         }
     }
 
@@ -207,11 +211,8 @@ impl Evaluator {
             }
             let save = active.is_some_and(|a| a[k]);
             let result = {
-                let args: SmallVec<[&Tensor; 4]> = ins
-                    .inputs
-                    .iter()
-                    .map(|&v| value_ref(prog, &self.bufs, inputs, bplan, v))
-                    .collect();
+                let args: SmallVec<[&Tensor; 4]> =
+                    small(ins.inputs.iter().map(|&v| value_ref(prog, &self.bufs, inputs, bplan, v)));
                 ins.op.forward(&args, &mut outs, save)
             };
             let saved = result.map_err(|e| op_err(e, &ins.location))?;
@@ -393,8 +394,11 @@ impl Evaluator {
             self.options.trace_nonfinite,
             cotangents,
             &mut cot,
+            &self.pool,
         );
-        cot.iter_mut().for_each(|c| *c = None);
+        let mut pool = self.pool.borrow_mut();
+        cot.iter_mut().filter_map(Option::take).for_each(|t| pool.give(t.into_data()));
+        drop(pool);
         self.slots = cot;
         result
     }
@@ -407,6 +411,7 @@ impl Evaluator {
         trace: bool,
         cotangents: &[Tensor],
         cot: &mut [Option<Tensor>],
+        pool: &RefCell<Pool>,
     ) -> Result<Vec<Tensor>, EvalError> {
         for (&o, w) in plan.of.iter().zip(cotangents) {
             let (name, v) = &prog.outputs[o];
@@ -417,7 +422,9 @@ impl Evaluator {
                     w.shape()
                 )));
             }
-            accumulate(&mut cot[*v as usize], w.clone());
+            let mut c = pool.borrow_mut().take(w.numel());
+            c.copy_from_slice(w.data());
+            accumulate(&mut cot[*v as usize], Tensor::from_parts(w.shape().clone(), c), pool);
         }
         for &k in plan.active_list.iter().rev() {
             let k = k as usize;
@@ -425,26 +432,20 @@ impl Evaluator {
             if ins.outputs.iter().all(|&o| cot[o as usize].is_none()) {
                 continue;
             }
-            let mut out_cot: SmallVec<[Tensor; 2]> = ins
-                .outputs
-                .iter()
-                .map(|&o| {
-                    cot[o as usize]
-                        .take()
-                        .unwrap_or_else(|| Tensor::zeros(prog.values[o as usize].shape.clone()))
-                })
-                .collect();
-            let wanted: SmallVec<[bool; 4]> = ins
-                .inputs
-                .iter()
-                .map(|&v| plan.varies[v as usize])
-                .collect();
+            let mut out_cot: SmallVec<[Tensor; 2]> = small(ins.outputs.iter().map(|&o| {
+                cot[o as usize]
+                    .take()
+                    .unwrap_or_else(|| Tensor::zeros(prog.values[o as usize].shape.clone()))
+            }));
+            let wanted: SmallVec<[bool; 4]> = small(ins.inputs.iter().map(|&v| plan.varies[v as usize]));
             let gathered = Gathered::new(prog, bufs, plan, k);
-            let args = gathered.args(ins.op.name(), saved[k].as_deref());
+            let args = gathered.args(ins.op.name(), saved[k].as_deref(), pool);
             let grads = ins
                 .op
                 .vjp(&args, &mut out_cot, &wanted)
                 .map_err(|e| op_err(e, &ins.location))?;
+            // Cotangents the operator did not take are spare storage now.
+            out_cot.into_iter().for_each(|t| args.recycle(t));
             if grads.len() != ins.inputs.len() {
                 return Err(op_err(
                     OpError::invalid(
@@ -461,6 +462,7 @@ impl Evaluator {
             for (j, g) in grads.into_iter().enumerate() {
                 let Some(g) = g else { continue };
                 if !wanted[j] {
+                    args.recycle(g);
                     continue;
                 }
                 let v = ins.inputs[j] as usize;
@@ -481,7 +483,7 @@ impl Evaluator {
                         value,
                     });
                 }
-                accumulate(&mut cot[v], g);
+                accumulate(&mut cot[v], g, pool);
             }
         }
         Ok(plan
@@ -521,7 +523,7 @@ impl Evaluator {
                     t.shape()
                 )));
             }
-            accumulate(&mut tan[*v as usize], t.clone());
+            accumulate(&mut tan[*v as usize], t.clone(), &self.pool);
         }
         let trace = self.options.trace_nonfinite;
         for &k in &plan.active_list {
@@ -531,13 +533,10 @@ impl Evaluator {
                 continue;
             }
             let outs = {
-                let in_tan: SmallVec<[Option<&Tensor>; 4]> = ins
-                    .inputs
-                    .iter()
-                    .map(|&v| tan[v as usize].as_ref())
-                    .collect();
+                let in_tan: SmallVec<[Option<&Tensor>; 4]> =
+                    small(ins.inputs.iter().map(|&v| tan[v as usize].as_ref()));
                 let gathered = Gathered::new(prog, &self.bufs, plan, k);
-                let args = gathered.args(ins.op.name(), self.saved[k].as_deref());
+                let args = gathered.args(ins.op.name(), self.saved[k].as_deref(), &self.pool);
                 ins.op
                     .jvp(&args, &in_tan)
                     .map_err(|e| op_err(e, &ins.location))?
@@ -587,7 +586,9 @@ impl Evaluator {
                     .unwrap_or_else(|| Tensor::zeros(prog.values[v].shape.clone()))
             })
             .collect();
-        tan.iter_mut().for_each(|t| *t = None);
+        let mut pool = self.pool.borrow_mut();
+        tan.iter_mut().filter_map(Option::take).for_each(|t| pool.give(t.into_data()));
+        drop(pool);
         self.slots = tan;
         Ok(out)
     }
@@ -724,10 +725,10 @@ impl<'a> Gathered<'a> {
         };
         let shape = |v: &u32| &prog.values[*v as usize].shape;
         Gathered {
-            inputs: ins.inputs.iter().map(|&v| get(v)).collect(),
-            input_shapes: ins.inputs.iter().map(shape).collect(),
-            outputs: ins.outputs.iter().map(|&v| get(v)).collect(),
-            output_shapes: ins.outputs.iter().map(shape).collect(),
+            inputs: small(ins.inputs.iter().map(|&v| get(v))),
+            input_shapes: small(ins.inputs.iter().map(shape)),
+            outputs: small(ins.outputs.iter().map(|&v| get(v))),
+            output_shapes: small(ins.outputs.iter().map(shape)),
         }
     }
 
@@ -735,6 +736,7 @@ impl<'a> Gathered<'a> {
         &'b self,
         op: &'b str,
         saved: Option<&'b (dyn std::any::Any + Send + Sync)>,
+        pool: &'b RefCell<Pool>,
     ) -> DerivArgs<'b> {
         DerivArgs {
             op,
@@ -743,13 +745,28 @@ impl<'a> Gathered<'a> {
             outputs: &self.outputs,
             output_shapes: &self.output_shapes,
             saved,
+            pool: Some(pool),
         }
     }
 }
 
-fn accumulate(slot: &mut Option<Tensor>, g: Tensor) {
+/// Collects into a `SmallVec` by pushing (cheaper than `collect` for the short lists of
+/// one instruction's operands).
+#[inline]
+fn small<A: smallvec::Array>(it: impl Iterator<Item = A::Item>) -> SmallVec<A> {
+    let mut s = SmallVec::new();
+    for x in it {
+        s.push(x);
+    }
+    s
+}
+
+fn accumulate(slot: &mut Option<Tensor>, g: Tensor, pool: &RefCell<Pool>) {
     match slot {
-        Some(s) => s.add_assign(&g),
+        Some(s) => {
+            s.add_assign(&g);
+            pool.borrow_mut().give(g.into_data());
+        }
         None => *slot = Some(g),
     }
 }

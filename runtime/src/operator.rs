@@ -12,6 +12,8 @@ use crate::error::OpError;
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use std::any::Any;
+use std::cell::RefCell;
+use std::collections::BTreeMap;
 use std::fmt;
 
 /// State an operator keeps from `forward` for its derivatives (a factorization, say).
@@ -94,6 +96,38 @@ pub struct DerivArgs<'a> {
     pub(crate) outputs: &'a [Option<&'a Tensor>],
     pub(crate) output_shapes: &'a [&'a Shape],
     pub(crate) saved: Option<&'a (dyn Any + Send + Sync)>,
+    pub(crate) pool: Option<&'a RefCell<Pool>>,
+}
+
+/// Spare buffers recycled between derivative sweeps, by element count, so that sweeps
+/// over large tensors do not keep asking the system allocator for fresh pages.
+#[derive(Debug, Default)]
+pub struct Pool {
+    free: BTreeMap<usize, Vec<Vec<f64>>>,
+}
+
+impl Pool {
+    /// At most this many spare buffers are kept per size.
+    const PER_SIZE: usize = 16;
+
+    /// A buffer of `n` elements with unspecified contents.
+    pub fn take(&mut self, n: usize) -> Vec<f64> {
+        match self.free.get_mut(&n).and_then(|l| l.pop()) {
+            Some(v) => v,
+            None => vec![0.0; n],
+        }
+    }
+
+    /// Returns a buffer for reuse.
+    pub fn give(&mut self, v: Vec<f64>) {
+        if v.is_empty() {
+            return;
+        }
+        let l = self.free.entry(v.len()).or_default();
+        if l.len() < Self::PER_SIZE {
+            l.push(v);
+        }
+    }
 }
 
 impl<'a> DerivArgs<'a> {
@@ -113,6 +147,39 @@ impl<'a> DerivArgs<'a> {
             outputs,
             output_shapes,
             saved,
+            pool: None,
+        }
+    }
+
+    /// A zero tensor of `shape` for a derivative result (recycled storage when the
+    /// evaluator has spare buffers).
+    pub fn zeros(&self, shape: &Shape) -> Tensor {
+        let mut t = self.uninit(shape);
+        t.data_mut().fill(0.0);
+        t
+    }
+
+    /// A copy of `t` in recycled storage.
+    pub fn copy(&self, t: &Tensor) -> Tensor {
+        let mut c = self.uninit(t.shape());
+        c.data_mut().copy_from_slice(t.data());
+        c
+    }
+
+    /// A tensor of `shape` whose contents the caller overwrites entirely.
+    pub fn uninit(&self, shape: &Shape) -> Tensor {
+        let n = shape.numel();
+        let data = match self.pool {
+            Some(p) => p.borrow_mut().take(n),
+            None => vec![0.0; n],
+        };
+        Tensor::from_parts(shape.clone(), data)
+    }
+
+    /// Hands a tensor that is no longer needed back for reuse.
+    pub fn recycle(&self, t: Tensor) {
+        if let Some(p) = self.pool {
+            p.borrow_mut().give(t.into_data());
         }
     }
 

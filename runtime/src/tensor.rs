@@ -28,6 +28,12 @@ impl Tensor {
         Ok(Tensor { shape, data })
     }
 
+    /// A tensor from parts whose lengths are known to agree.
+    pub(crate) fn from_parts(shape: Shape, data: Vec<f64>) -> Self {
+        debug_assert_eq!(shape.numel(), data.len());
+        Tensor { shape, data }
+    }
+
     /// A rank-0 tensor.
     pub fn scalar(v: f64) -> Self {
         Tensor {

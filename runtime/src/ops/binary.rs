@@ -162,7 +162,7 @@ impl Binary {
                 let sign = if self.kind == Sub { -1.0 } else { 1.0 };
                 let g = std::mem::take(&mut cot[0]);
                 let (ga, mut gb) = match (wanted[0], wanted[1]) {
-                    (true, true) => (Some(g.clone()), Some(g)),
+                    (true, true) => (Some(args.copy(&g)), Some(g)),
                     (true, false) => (Some(g), None),
                     _ => (None, Some(g)),
                 };
@@ -178,7 +178,7 @@ impl Binary {
                 let g = std::mem::take(&mut cot[0]);
                 match (wanted[0], wanted[1]) {
                     (true, true) => {
-                        let ga = scaled(g.clone(), args.input(1)?.data());
+                        let ga = scaled(args.copy(&g), args.input(1)?.data());
                         vec![Some(ga), Some(scaled(g, args.input(0)?.data()))]
                     }
                     (true, false) => vec![Some(scaled(g, args.input(1)?.data())), None],

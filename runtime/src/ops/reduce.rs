@@ -245,18 +245,17 @@ impl Operator for Reduce {
     ) -> Result<Vec<Option<Tensor>>, OpError> {
         let s = args.input_shape(0);
         let g = cot[0].data();
-        let mut gx = vec![0.0; s.numel()];
+        // Every element is written below.
+        let mut t = args.uninit(s);
+        let gx = t.data_mut();
         let w = self.weights(args)?;
         let (bc, n) = self.groups(s)?;
-        if let (Weights::Uniform(c), 1) = (&w, n) {
-            gx.fill(c * g[0]);
-            return Ok(vec![Some(Tensor::new(s.clone(), gx)?)]);
+        match (w, n) {
+            (Weights::Uniform(c), 1) => gx.fill(c * g[0]),
+            (Weights::Uniform(c), _) => bc.for_each(|i, grp, _| gx[i] = c * g[grp]),
+            (Weights::Each(w), _) => bc.for_each(|i, grp, _| gx[i] = w[i] * g[grp]),
         }
-        match w {
-            Weights::Uniform(c) => bc.for_each(|i, grp, _| gx[i] = c * g[grp]),
-            Weights::Each(w) => bc.for_each(|i, grp, _| gx[i] = w[i] * g[grp]),
-        }
-        Ok(vec![Some(Tensor::new(s.clone(), gx)?)])
+        Ok(vec![Some(t)])
     }
 
     fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {

@@ -264,13 +264,13 @@ impl Operator for Slice {
         }
         let s = args.input_shape(0);
         let p = self.plan(s)?;
-        let mut g = Tensor::zeros(s.clone());
+        let mut g = args.zeros(s);
         put_add(cot[0].data(), g.data_mut(), p.outer, p.n, p.inner, &p.pos);
         Ok(vec![Some(g)])
     }
 
     fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
-        let mut out = Tensor::zeros(args.output_shape(0).clone());
+        let mut out = args.zeros(args.output_shape(0));
         if let Some(t) = tan[0] {
             let p = self.plan(args.input_shape(0))?;
             take(t.data(), out.data_mut(), p.outer, p.n, p.inner, &p.pos);

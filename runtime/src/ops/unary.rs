@@ -222,7 +222,7 @@ impl Operator for Unary {
     fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
         match tan[0] {
             Some(t) => {
-                let mut t = t.clone();
+                let mut t = args.copy(t);
                 self.times_derivative(args, &mut t)?;
                 Ok(vec![t])
             }

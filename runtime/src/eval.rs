@@ -10,11 +10,11 @@
 
 use crate::error::{EvalError, Location, OpError};
 use crate::operator::{DerivArgs, Pool, Saved};
-use std::cell::RefCell;
 use crate::program::{BufferPlan, Def, NO_BUFFER, Program};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use smallvec::SmallVec;
+use std::cell::RefCell;
 use std::sync::Arc;
 
 /// Evaluation options.
@@ -211,8 +211,11 @@ impl Evaluator {
             }
             let save = active.is_some_and(|a| a[k]);
             let result = {
-                let args: SmallVec<[&Tensor; 4]> =
-                    small(ins.inputs.iter().map(|&v| value_ref(prog, &self.bufs, inputs, bplan, v)));
+                let args: SmallVec<[&Tensor; 4]> = small(
+                    ins.inputs
+                        .iter()
+                        .map(|&v| value_ref(prog, &self.bufs, inputs, bplan, v)),
+                );
                 ins.op.forward(&args, &mut outs, save)
             };
             let saved = result.map_err(|e| op_err(e, &ins.location))?;
@@ -397,7 +400,9 @@ impl Evaluator {
             &self.pool,
         );
         let mut pool = self.pool.borrow_mut();
-        cot.iter_mut().filter_map(Option::take).for_each(|t| pool.give(t.into_data()));
+        cot.iter_mut()
+            .filter_map(Option::take)
+            .for_each(|t| pool.give(t.into_data()));
         drop(pool);
         self.slots = cot;
         result
@@ -424,7 +429,11 @@ impl Evaluator {
             }
             let mut c = pool.borrow_mut().take(w.numel());
             c.copy_from_slice(w.data());
-            accumulate(&mut cot[*v as usize], Tensor::from_parts(w.shape().clone(), c), pool);
+            accumulate(
+                &mut cot[*v as usize],
+                Tensor::from_parts(w.shape().clone(), c),
+                pool,
+            );
         }
         for &k in plan.active_list.iter().rev() {
             let k = k as usize;
@@ -437,7 +446,8 @@ impl Evaluator {
                     .take()
                     .unwrap_or_else(|| Tensor::zeros(prog.values[o as usize].shape.clone()))
             }));
-            let wanted: SmallVec<[bool; 4]> = small(ins.inputs.iter().map(|&v| plan.varies[v as usize]));
+            let wanted: SmallVec<[bool; 4]> =
+                small(ins.inputs.iter().map(|&v| plan.varies[v as usize]));
             let gathered = Gathered::new(prog, bufs, plan, k);
             let args = gathered.args(ins.op.name(), saved[k].as_deref(), pool);
             let grads = ins
@@ -587,7 +597,9 @@ impl Evaluator {
             })
             .collect();
         let mut pool = self.pool.borrow_mut();
-        tan.iter_mut().filter_map(Option::take).for_each(|t| pool.give(t.into_data()));
+        tan.iter_mut()
+            .filter_map(Option::take)
+            .for_each(|t| pool.give(t.into_data()));
         drop(pool);
         self.slots = tan;
         Ok(out)

@@ -13,7 +13,6 @@ use crate::shape::Shape;
 use crate::tensor::Tensor;
 use std::any::Any;
 use std::cell::RefCell;
-use std::collections::BTreeMap;
 use std::fmt;
 
 /// State an operator keeps from `forward` for its derivatives (a factorization, say).
@@ -103,7 +102,9 @@ pub struct DerivArgs<'a> {
 /// over large tensors do not keep asking the system allocator for fresh pages.
 #[derive(Debug, Default)]
 pub struct Pool {
-    free: BTreeMap<usize, Vec<Vec<f64>>>,
+    /// (element count, spare buffers); few distinct sizes occur, so a linear scan is
+    /// the cheapest lookup.
+    free: Vec<(usize, Vec<Vec<f64>>)>,
 }
 
 impl Pool {
@@ -112,7 +113,12 @@ impl Pool {
 
     /// A buffer of `n` elements with unspecified contents.
     pub fn take(&mut self, n: usize) -> Vec<f64> {
-        match self.free.get_mut(&n).and_then(|l| l.pop()) {
+        match self
+            .free
+            .iter_mut()
+            .find(|(k, _)| *k == n)
+            .and_then(|(_, l)| l.pop())
+        {
             Some(v) => v,
             None => vec![0.0; n],
         }
@@ -120,12 +126,14 @@ impl Pool {
 
     /// Returns a buffer for reuse.
     pub fn give(&mut self, v: Vec<f64>) {
-        if v.is_empty() {
+        let n = v.len();
+        if n == 0 {
             return;
         }
-        let l = self.free.entry(v.len()).or_default();
-        if l.len() < Self::PER_SIZE {
-            l.push(v);
+        match self.free.iter_mut().find(|(k, _)| *k == n) {
+            Some((_, l)) if l.len() < Self::PER_SIZE => l.push(v),
+            Some(_) => {}
+            None => self.free.push((n, vec![v])),
         }
     }
 }

@@ -189,37 +189,37 @@ impl Operator for Matmul {
         let g = cot[0].data();
         let ga = if wanted[0] {
             // gA (m x k) = G (m x n) B^T
-            let mut d = vec![0.0; m * k];
+            let mut t = args.uninit(sa);
             gemm(
                 g,
                 false,
                 args.input(1)?.data(),
                 true,
-                &mut d,
+                t.data_mut(),
                 m,
                 n,
                 k,
                 false,
             );
-            Some(Tensor::new(sa.clone(), d)?)
+            Some(t)
         } else {
             None
         };
         let gb = if wanted[1] {
             // gB (k x n) = A^T G
-            let mut d = vec![0.0; k * n];
+            let mut t = args.uninit(sb);
             gemm(
                 args.input(0)?.data(),
                 true,
                 g,
                 false,
-                &mut d,
+                t.data_mut(),
                 k,
                 m,
                 n,
                 false,
             );
-            Some(Tensor::new(sb.clone(), d)?)
+            Some(t)
         } else {
             None
         };
@@ -228,14 +228,15 @@ impl Operator for Matmul {
 
     fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
         let (m, k, n, so) = dims(args.input_shape(0), args.input_shape(1))?;
-        let mut out = vec![0.0; m * n];
+        let mut t = args.zeros(&so);
+        let out = t.data_mut();
         if let Some(ta) = tan[0] {
             gemm(
                 ta.data(),
                 false,
                 args.input(1)?.data(),
                 false,
-                &mut out,
+                out,
                 m,
                 k,
                 n,
@@ -248,14 +249,14 @@ impl Operator for Matmul {
                 false,
                 tb.data(),
                 false,
-                &mut out,
+                out,
                 m,
                 k,
                 n,
                 true,
             );
         }
-        Ok(vec![Tensor::new(so, out)?])
+        Ok(vec![t])
     }
 
     fn has_jvp(&self) -> bool {

@@ -3,10 +3,17 @@
 //! forward, and the dot-product test `<vjp(w), v> = <w, jvp(v)>` with seeded random
 //! vectors. Every operator and every model is tested through this one harness.
 //!
-//! Error measure, entry by entry: `|a - b| / max(|a|, |b|, floor * max|J|, 1e-300)`, with
-//! `floor = 1e-3` for finite differences (entries much smaller than the largest are
-//! compared on the scale of the largest, since finite-difference noise is absolute) and
-//! `1e-9` for reverse against forward.
+//! Error measures:
+//! - finite differences, entry by entry: `|a - b| / max(|a|, |b|, 1e-3 * rowmax, 1e-300)`
+//!   where `rowmax` is the largest magnitude in that output element's row (entries much
+//!   smaller than the largest of their row are compared on the row's scale, since
+//!   finite-difference noise is absolute);
+//! - reverse against forward, row by row: `max_j |a_ij - b_ij| / rowmax_i` (both modes are
+//!   exact, so they agree to rounding relative to the row's size);
+//! - dot-product test: `|<vjp(w), v> - <w, jvp(v)>| / max(|lhs|, |rhs|)`.
+//!
+//! The default step is `h = 6e-6 * max(|x|, 1)`, close to the cube root of machine
+//! epsilon, which balances truncation (O(h^2)) against round-off (O(eps/h)).
 
 use crate::error::{EvalError, GraphError};
 use crate::eval::{Jacobian, Mode};
@@ -52,7 +59,7 @@ impl Rng {
 /// Settings of a derivative check.
 #[derive(Clone, Debug)]
 pub struct CheckOptions {
-    /// Relative finite-difference step: `h = step * max(|x|, 1)`.
+    /// Relative finite-difference step: `h = step * max(|x|, 1)` (default 6e-6).
     pub step: f64,
     /// Seed of the dot-product test vectors.
     pub seed: u64,
@@ -61,7 +68,7 @@ pub struct CheckOptions {
 impl Default for CheckOptions {
     fn default() -> Self {
         CheckOptions {
-            step: 1e-6,
+            step: 6e-6,
             seed: 7,
         }
     }
@@ -149,15 +156,33 @@ impl CheckReport {
     }
 }
 
-fn compare(a: &Jacobian, b: &[f64], floor: f64) -> (f64, Option<Worst>) {
-    let scale = b.iter().chain(&a.data).fold(0.0f64, |m, x| m.max(x.abs()));
+/// The largest magnitude in each row of `a` and `b` together.
+fn row_max(a: &Jacobian, b: &[f64]) -> Vec<f64> {
+    (0..a.rows)
+        .map(|r| {
+            let row = r * a.cols..(r + 1) * a.cols;
+            a.data[row.clone()]
+                .iter()
+                .chain(&b[row])
+                .fold(0.0f64, |m, x| m.max(x.abs()))
+        })
+        .collect()
+}
+
+/// Entrywise error with a floor relative to the row (finite differences).
+fn compare_fd(a: &Jacobian, b: &[f64]) -> (f64, Option<Worst>) {
+    let rmax = row_max(a, b);
     let mut worst = (0.0, None);
     for (i, (&x, &y)) in a.data.iter().zip(b).enumerate() {
         let d = (x - y).abs();
         let e = if d == 0.0 {
             0.0
         } else {
-            d / x.abs().max(y.abs()).max(floor * scale).max(1e-300)
+            d / x
+                .abs()
+                .max(y.abs())
+                .max(1e-3 * rmax[i / a.cols])
+                .max(1e-300)
         };
         if e > worst.0 || e.is_nan() {
             worst = (
@@ -169,6 +194,20 @@ fn compare(a: &Jacobian, b: &[f64], floor: f64) -> (f64, Option<Worst>) {
                     reference: y,
                 }),
             );
+        }
+    }
+    worst
+}
+
+/// Row-normwise error (reverse against forward).
+fn compare_rows(a: &Jacobian, b: &[f64]) -> f64 {
+    let rmax = row_max(a, b);
+    let mut worst = 0.0f64;
+    for (i, (&x, &y)) in a.data.iter().zip(b).enumerate() {
+        let d = (x - y).abs();
+        if d > 0.0 || d.is_nan() {
+            let e = d / rmax[i / a.cols].max(1e-300);
+            worst = if e.is_nan() { e } else { worst.max(e) };
         }
     }
     worst
@@ -217,11 +256,11 @@ pub fn check_program(
             col += 1;
         }
     }
-    let (fd_error, fd_worst) = compare(&jac, &fd, 1e-3);
+    let (fd_error, fd_worst) = compare_fd(&jac, &fd);
 
     let (fwd_rev_error, dot_error) = match &fwd {
         Some(fj) => {
-            let (e, _) = compare(&jac, &fj.data, 1e-9);
+            let e = compare_rows(&jac, &fj.data);
             let mut rng = Rng::new(opts.seed);
             let out = ev.linearize(inputs, wrt, of)?;
             let w: Vec<Tensor> = of

@@ -60,7 +60,7 @@ impl Jacobian {
         self.data[r * self.cols + c]
     }
 
-    /// The block d output[o] / d input[i] with shape `out_shape ++ in_shape`.
+    /// The block `d output[o] / d input[i]` with shape `out_shape ++ in_shape`.
     pub fn block(&self, o: usize, i: usize) -> Tensor {
         let (r0, rs) = &self.row_blocks[o];
         let (c0, cs) = &self.col_blocks[i];

@@ -85,6 +85,9 @@ pub(crate) struct BufferPlan {
 
 pub(crate) const NO_BUFFER: u32 = u32::MAX;
 
+/// An operator's key and its (program) input values: equal keys compute equal results.
+type CseKey = (String, SmallVec<[u32; 4]>);
+
 /// A compiled, immutable program: instructions in topological order over planned buffers.
 #[derive(Debug)]
 pub struct Program {
@@ -143,7 +146,7 @@ impl Program {
         }
 
         let mut const_keys: HashMap<(Shape, Vec<u64>), u32> = HashMap::new();
-        let mut cse: HashMap<(String, SmallVec<[u32; 4]>), SmallVec<[u32; 2]>> = HashMap::new();
+        let mut cse: HashMap<CseKey, SmallVec<[u32; 2]>> = HashMap::new();
         for (ni, node) in g.nodes.iter().enumerate() {
             if !live[ni] {
                 continue;

@@ -32,7 +32,7 @@ fn rosenbrock_value_and_gradient_are_exact() {
     assert_eq!(f, 0.0);
     assert!(g[0].data().iter().all(|&v| v == 0.0));
     let x = Tensor::vector(&[-1.2, 1.0, 0.5, 2.0]);
-    let (f, g) = ev.gradient(&[x.clone()], &[0], 0).unwrap();
+    let (f, g) = ev.gradient(std::slice::from_ref(&x), &[0], 0).unwrap();
     let xs = x.data();
     let mut fr = 0.0;
     let mut gr = [0.0; 4];
@@ -220,7 +220,7 @@ fn nan_tracing_names_the_first_bad_node_and_its_location() {
     let mut ev = prog.evaluator();
     let x0 = Tensor::vector(&[1.0, -1.0, 2.0]);
     // Without tracing, NaN propagates silently.
-    assert!(ev.eval(&[x0.clone()]).unwrap()[0].data()[1].is_nan());
+    assert!(ev.eval(std::slice::from_ref(&x0)).unwrap()[0].data()[1].is_nan());
     ev.options = EvalOptions {
         trace_nonfinite: true,
     };
@@ -335,7 +335,10 @@ fn compilation_and_evaluation_are_deterministic() {
     let (p1, p2) = (build(), build());
     assert_eq!(p1.instruction_names(), p2.instruction_names());
     let x = Tensor::full([8], 0.25);
-    let g1 = p1.evaluator().gradient(&[x.clone()], &[0], 0).unwrap();
+    let g1 = p1
+        .evaluator()
+        .gradient(std::slice::from_ref(&x), &[0], 0)
+        .unwrap();
     let g2 = p2.evaluator().gradient(&[x], &[0], 0).unwrap();
     assert_eq!(g1.0.to_bits(), g2.0.to_bits());
     assert_eq!(g1.1, g2.1);

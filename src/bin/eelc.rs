@@ -8,7 +8,11 @@ use eel::runtime::{Arity, Attr, OpInfo};
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(name = "eelc", version, about = "eel: declarative MDO models with exact total derivatives")]
+#[command(
+    name = "eelc",
+    version,
+    about = "eel: declarative MDO models with exact total derivatives"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -37,7 +37,7 @@ impl Bcast {
     /// The map for operands `a`, `b` broadcasting to `out`.
     pub(crate) fn new(a: &Shape, b: &Shape, out: &Shape) -> Self {
         let (same_a, same_b) = (a == out, b == out);
-        if same_a && same_b || (same_a && b.numel() == 1) || (same_b && a.numel() == 1) {
+        if (same_a && (same_b || b.numel() == 1)) || (same_b && a.numel() == 1) {
             // Fast paths that never consult the strides.
             return Bcast {
                 dims: SmallVec::new(),

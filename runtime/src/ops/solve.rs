@@ -1,4 +1,4 @@
-//! Dense linear solve x = A^{-1} b for a square A (n x n) and b of shape [n] or [n, k],
+//! Dense linear solve `x = A^{-1} b` for a square A (n x n) and b of shape `[n]` or `[n, k]`,
 //! by LU with partial pivoting (`faer`). A pivot smaller than n·eps times the largest
 //! is reported as a singular matrix (an error naming the operator), never a panic.
 //!
@@ -30,7 +30,9 @@ fn factor(a: &Tensor) -> Result<PartialPivLu<f64>, OpError> {
         lo = lo.min(p);
         hi = hi.max(p);
     }
-    if n > 0 && (!(lo > f64::EPSILON * n as f64 * hi) || !hi.is_finite()) {
+    // NaN pivots fail the comparison too.
+    let well_posed = lo > f64::EPSILON * n as f64 * hi && hi.is_finite();
+    if n > 0 && !well_posed {
         return Err(OpError::numerical(
             "solve",
             format!(

@@ -11,9 +11,16 @@
 use crate::error::OpError;
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::SmallVec;
 use std::any::Any;
 use std::cell::RefCell;
 use std::fmt;
+
+/// The input cotangents a `vjp` returns, one per input (`None`: zero or not wanted).
+pub type InputCotangents = SmallVec<[Option<Tensor>; 2]>;
+
+/// The output tangents a `jvp` returns, one per output.
+pub type OutputTangents = SmallVec<[Tensor; 1]>;
 
 /// State an operator keeps from `forward` for its derivatives (a factorization, say).
 pub type Saved = Option<Box<dyn Any + Send + Sync>>;
@@ -279,14 +286,14 @@ pub trait Operator: Send + Sync + fmt::Debug {
         args: &DerivArgs<'_>,
         cotangents: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError>;
+    ) -> Result<InputCotangents, OpError>;
 
     /// Forward mode: given input tangents (`None` is zero), the tangent of every output.
     fn jvp(
         &self,
         args: &DerivArgs<'_>,
         tangents: &[Option<&Tensor>],
-    ) -> Result<Vec<Tensor>, OpError> {
+    ) -> Result<OutputTangents, OpError> {
         let _ = (args, tangents);
         Err(OpError::NoDerivative {
             op: self.name().to_string(),

@@ -11,11 +11,12 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, InputUse, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, InputUse, Operator, Saved, Uses, expect_arity};
 use crate::ops::broadcast::Bcast;
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// Which elementwise function of two operands.
@@ -145,7 +146,7 @@ impl Binary {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Option<Vec<Option<Tensor>>>, OpError> {
+    ) -> Result<Option<InputCotangents>, OpError> {
         use BinaryKind::*;
         let (sa, sb, so) = (
             args.input_shape(0),
@@ -171,7 +172,7 @@ impl Binary {
                 {
                     gb.scale(-1.0);
                 }
-                vec![ga, gb]
+                smallvec![ga, gb]
             }
             Mul if same_a && same_b => {
                 // Only the partner of a wanted input is retained (see `uses`).
@@ -179,10 +180,10 @@ impl Binary {
                 match (wanted[0], wanted[1]) {
                     (true, true) => {
                         let ga = scaled(args.copy(&g), args.input(1)?.data());
-                        vec![Some(ga), Some(scaled(g, args.input(0)?.data()))]
+                        smallvec![Some(ga), Some(scaled(g, args.input(0)?.data()))]
                     }
-                    (true, false) => vec![Some(scaled(g, args.input(1)?.data())), None],
-                    _ => vec![None, Some(scaled(g, args.input(0)?.data()))],
+                    (true, false) => smallvec![Some(scaled(g, args.input(1)?.data())), None],
+                    _ => smallvec![None, Some(scaled(g, args.input(0)?.data()))],
                 }
             }
             Mul | Div
@@ -214,7 +215,7 @@ impl Binary {
                 } else {
                     None
                 };
-                let mut out = vec![None, None];
+                let mut out: InputCotangents = smallvec![None, None];
                 out[big] = gbig;
                 out[small] = gs;
                 out
@@ -306,7 +307,7 @@ impl Operator for Binary {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         use BinaryKind::*;
         let (sa, sb, so) = (
             args.input_shape(0),
@@ -397,13 +398,13 @@ impl Operator for Binary {
                 });
             }
         }
-        Ok(vec![
+        Ok(smallvec![
             ga.map(|d| Tensor::new(sa.clone(), d)).transpose()?,
             gb.map(|d| Tensor::new(sb.clone(), d)).transpose()?,
         ])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         use BinaryKind::*;
         let (sa, sb, so) = (
             args.input_shape(0),
@@ -477,7 +478,7 @@ impl Operator for Binary {
                 });
             }
         }
-        Ok(vec![Tensor::new(so.clone(), out)?])
+        Ok(smallvec![Tensor::new(so.clone(), out)?])
     }
 
     fn has_jvp(&self) -> bool {

@@ -7,7 +7,7 @@
 use crate::error::{EvalError, GraphError, OpError};
 use crate::eval::Evaluator;
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses};
 use crate::program::Program;
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -100,7 +100,7 @@ impl Operator for Call {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         _wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         let ev = args.saved::<Mutex<Evaluator>>()?;
         let mut ev = ev.lock().unwrap_or_else(|p| p.into_inner());
         let w: Vec<Tensor> = cot.iter_mut().map(std::mem::take).collect();
@@ -108,7 +108,7 @@ impl Operator for Call {
         Ok(g.into_iter().map(Some).collect())
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let ev = args.saved::<Mutex<Evaluator>>()?;
         let mut ev = ev.lock().unwrap_or_else(|p| p.into_inner());
         let v: Vec<Tensor> = tan
@@ -118,7 +118,7 @@ impl Operator for Call {
                 t.map_or_else(|| Tensor::zeros(args.input_shape(i).clone()), |t| t.clone())
             })
             .collect();
-        ev.jvp(&v).map_err(|e| self.inner_err(e))
+        Ok(ev.jvp(&v).map_err(|e| self.inner_err(e))?.into())
     }
 
     fn has_jvp(&self) -> bool {

@@ -13,10 +13,11 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses};
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// `out[o, c_k .. c_k + chunk_k] = part_k[o, ..]`: each input is `outer` rows of `chunk_k`
@@ -174,7 +175,7 @@ impl Operator for Concat {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         let shapes: Vec<&Shape> = (0..args.n_inputs()).map(|i| args.input_shape(i)).collect();
         let p = self.plan(&shapes)?;
         let g = cot[0].data();
@@ -189,13 +190,13 @@ impl Operator for Concat {
             .collect()
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let shapes: Vec<&Shape> = (0..args.n_inputs()).map(|i| args.input_shape(i)).collect();
         let p = self.plan(&shapes)?;
         let parts: Vec<Option<&[f64]>> = tan.iter().map(|t| t.map(|t| t.data())).collect();
         let mut out = Tensor::zeros(p.out);
         join(&parts, &p.chunks, p.outer, out.data_mut());
-        Ok(vec![out])
+        Ok(smallvec![out])
     }
 
     fn has_jvp(&self) -> bool {

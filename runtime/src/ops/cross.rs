@@ -3,10 +3,11 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
 use crate::registry::{Arity, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// Cross product along the last axis.
@@ -76,7 +77,7 @@ impl Operator for Cross {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         let s = args.input_shape(0);
         let g = cot[0].data();
         let ga = if wanted[0] {
@@ -93,10 +94,10 @@ impl Operator for Cross {
         } else {
             None
         };
-        Ok(vec![ga, gb])
+        Ok(smallvec![ga, gb])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let s = args.output_shape(0);
         let mut out = vec![0.0; s.numel()];
         if let Some(t) = tan[0] {
@@ -105,7 +106,7 @@ impl Operator for Cross {
         if let Some(t) = tan[1] {
             cross_into(args.input(0)?.data(), t.data(), &mut out, true);
         }
-        Ok(vec![Tensor::new(s.clone(), out)?])
+        Ok(smallvec![Tensor::new(s.clone(), out)?])
     }
 
     fn has_jvp(&self) -> bool {

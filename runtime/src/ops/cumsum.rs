@@ -6,11 +6,12 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
 use crate::ops::slice::split_axis;
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// `out = cumsum(x)` along the middle axis of `[outer, n, inner]`, from the end if
@@ -93,23 +94,23 @@ impl Operator for Cumsum {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         if !wanted[0] {
-            return Ok(vec![None]);
+            return Ok(smallvec![None]);
         }
         let s = args.input_shape(0);
         let mut g = Tensor::zeros(s.clone());
         scan(cot[0].data(), g.data_mut(), self.split(s)?, true);
-        Ok(vec![Some(g)])
+        Ok(smallvec![Some(g)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let s = args.output_shape(0);
         let mut out = Tensor::zeros(s.clone());
         if let Some(t) = tan[0] {
             scan(t.data(), out.data_mut(), self.split(s)?, false);
         }
-        Ok(vec![out])
+        Ok(smallvec![out])
     }
 
     fn has_jvp(&self) -> bool {

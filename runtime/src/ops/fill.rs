@@ -4,10 +4,11 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, Attrs, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// What to fill.
@@ -92,12 +93,12 @@ impl Operator for Fill {
         _args: &DerivArgs<'_>,
         _cot: &mut [Tensor],
         _wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
-        Ok(vec![])
+    ) -> Result<InputCotangents, OpError> {
+        Ok(smallvec![])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, _tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
-        Ok(vec![Tensor::zeros(args.output_shape(0).clone())])
+    fn jvp(&self, args: &DerivArgs<'_>, _tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+        Ok(smallvec![Tensor::zeros(args.output_shape(0).clone())])
     }
 
     fn has_jvp(&self) -> bool {

@@ -9,11 +9,12 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
 use crate::registry::{Arity, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use faer::{Accum, MatMut, MatRef, Par};
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// `out (m x n) (+)= op(a) op(b)` with row-major storage; `ta` means `a` is stored as
@@ -183,7 +184,7 @@ impl Operator for Matmul {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         let (sa, sb) = (args.input_shape(0), args.input_shape(1));
         let (m, k, n, _) = dims(sa, sb)?;
         let g = cot[0].data();
@@ -223,10 +224,10 @@ impl Operator for Matmul {
         } else {
             None
         };
-        Ok(vec![ga, gb])
+        Ok(smallvec![ga, gb])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let (m, k, n, so) = dims(args.input_shape(0), args.input_shape(1))?;
         let mut t = args.zeros(&so);
         let out = t.data_mut();
@@ -256,7 +257,7 @@ impl Operator for Matmul {
                 true,
             );
         }
-        Ok(vec![t])
+        Ok(smallvec![t])
     }
 
     fn has_jvp(&self) -> bool {
@@ -308,7 +309,7 @@ impl Operator for Dot {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         let g = cot[0].data()[0];
         let side = |i: usize| -> Result<Option<Tensor>, OpError> {
             if !wanted[i] {
@@ -318,10 +319,10 @@ impl Operator for Dot {
             t.scale(g);
             Ok(Some(t))
         };
-        Ok(vec![side(0)?, side(1)?])
+        Ok(smallvec![side(0)?, side(1)?])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let mut v = 0.0;
         if let Some(t) = tan[0] {
             v += t.dot(args.input(1)?);
@@ -329,7 +330,7 @@ impl Operator for Dot {
         if let Some(t) = tan[1] {
             v += t.dot(args.input(0)?);
         }
-        Ok(vec![Tensor::scalar(v)])
+        Ok(smallvec![Tensor::scalar(v)])
     }
 
     fn has_jvp(&self) -> bool {
@@ -388,7 +389,7 @@ impl Operator for Outer {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         let (m, n) = (args.input_shape(0).numel(), args.input_shape(1).numel());
         let g = cot[0].data();
         let ga = if wanted[0] {
@@ -425,10 +426,10 @@ impl Operator for Outer {
         } else {
             None
         };
-        Ok(vec![ga, gb])
+        Ok(smallvec![ga, gb])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let (m, n) = (args.input_shape(0).numel(), args.input_shape(1).numel());
         let mut out = vec![0.0; m * n];
         if let Some(t) = tan[0] {
@@ -457,7 +458,7 @@ impl Operator for Outer {
                 true,
             );
         }
-        Ok(vec![Tensor::new([m, n], out)?])
+        Ok(smallvec![Tensor::new([m, n], out)?])
     }
 
     fn has_jvp(&self) -> bool {

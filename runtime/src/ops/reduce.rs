@@ -12,11 +12,12 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
 use crate::ops::broadcast::Bcast;
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// Which reduction.
@@ -242,7 +243,7 @@ impl Operator for Reduce {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         _wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         let s = args.input_shape(0);
         let g = cot[0].data();
         // Every element is written below.
@@ -255,10 +256,10 @@ impl Operator for Reduce {
             (Weights::Uniform(c), _) => bc.for_each(|i, grp, _| gx[i] = c * g[grp]),
             (Weights::Each(w), _) => bc.for_each(|i, grp, _| gx[i] = w[i] * g[grp]),
         }
-        Ok(vec![Some(t)])
+        Ok(smallvec![Some(t)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let so = args.output_shape(0);
         let mut out = vec![0.0; so.numel()];
         if let Some(t) = tan[0] {
@@ -269,7 +270,7 @@ impl Operator for Reduce {
                 Weights::Each(w) => bc.for_each(|i, grp, _| out[grp] += w[i] * t[i]),
             }
         }
-        Ok(vec![Tensor::new(so.clone(), out)?])
+        Ok(smallvec![Tensor::new(so.clone(), out)?])
     }
 
     fn has_jvp(&self) -> bool {

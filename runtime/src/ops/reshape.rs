@@ -10,11 +10,12 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
 use crate::ops::broadcast::{expand, sum_to};
 use crate::registry::{Arity, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// `reshape(x; shape)`: the same data under a new shape.
@@ -118,18 +119,18 @@ impl Operator for Reshape {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         if !wanted[0] {
-            return Ok(vec![None]);
+            return Ok(smallvec![None]);
         }
         // Same data, new shape: the cotangent buffer is reused.
         let g = std::mem::take(&mut cot[0]);
-        Ok(vec![Some(g.reshaped(args.input_shape(0).clone())?)])
+        Ok(smallvec![Some(g.reshaped(args.input_shape(0).clone())?)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let s = args.output_shape(0);
-        Ok(vec![match tan[0] {
+        Ok(smallvec![match tan[0] {
             Some(t) => copy_as(t, s)?,
             None => Tensor::zeros(s.clone()),
         }])
@@ -198,17 +199,17 @@ impl Operator for BroadcastTo {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         if !wanted[0] {
-            return Ok(vec![None]);
+            return Ok(smallvec![None]);
         }
         let s = args.input_shape(0);
         let g = sum_to(cot[0].data(), &self.shape, s);
-        Ok(vec![Some(Tensor::new(s.clone(), g)?)])
+        Ok(smallvec![Some(Tensor::new(s.clone(), g)?)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
-        Ok(vec![match tan[0] {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+        Ok(smallvec![match tan[0] {
             Some(t) => Tensor::new(
                 self.shape.clone(),
                 expand(t.data(), args.input_shape(0), &self.shape),

@@ -10,11 +10,12 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
 use crate::ops::broadcast::Bcast;
 use crate::registry::{Arity, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// `select(a, b; mask)`: `mask ? a : b` elementwise.
@@ -79,7 +80,7 @@ impl Operator for Select {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         let (sa, sb) = (args.input_shape(0), args.input_shape(1));
         let bc = Bcast::new(sa, sb, args.output_shape(0));
         let mut ga = wanted[0].then(|| vec![0.0; sa.numel()]);
@@ -94,13 +95,13 @@ impl Operator for Select {
                 gb[ib] += g[i];
             }
         });
-        Ok(vec![
+        Ok(smallvec![
             ga.map(|d| Tensor::new(sa.clone(), d)).transpose()?,
             gb.map(|d| Tensor::new(sb.clone(), d)).transpose()?,
         ])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let so = args.output_shape(0);
         let bc = Bcast::new(args.input_shape(0), args.input_shape(1), so);
         let (ta, tb) = (tan[0].map(|t| t.data()), tan[1].map(|t| t.data()));
@@ -113,7 +114,7 @@ impl Operator for Select {
                 tb.map_or(0.0, |t| t[ib])
             };
         });
-        Ok(vec![Tensor::new(so.clone(), out)?])
+        Ok(smallvec![Tensor::new(so.clone(), out)?])
     }
 
     fn has_jvp(&self) -> bool {

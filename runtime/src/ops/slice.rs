@@ -18,10 +18,11 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// `(outer, n, inner)` of `dims` around `axis`: the element counts before the axis, of the
@@ -258,24 +259,24 @@ impl Operator for Slice {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         if !wanted[0] {
-            return Ok(vec![None]);
+            return Ok(smallvec![None]);
         }
         let s = args.input_shape(0);
         let p = self.plan(s)?;
         let mut g = args.zeros(s);
         put_add(cot[0].data(), g.data_mut(), p.outer, p.n, p.inner, &p.pos);
-        Ok(vec![Some(g)])
+        Ok(smallvec![Some(g)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let mut out = args.zeros(args.output_shape(0));
         if let Some(t) = tan[0] {
             let p = self.plan(args.input_shape(0))?;
             take(t.data(), out.data_mut(), p.outer, p.n, p.inner, &p.pos);
         }
-        Ok(vec![out])
+        Ok(smallvec![out])
     }
 
     fn has_jvp(&self) -> bool {

@@ -7,13 +7,14 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
 use crate::ops::matmul::gemm;
 use crate::registry::{Arity, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use faer::linalg::solvers::{PartialPivLu, Solve};
 use faer::{Mat, MatRef};
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// Solves A x = b.
@@ -110,7 +111,7 @@ impl Operator for LinearSolve {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         let lu = args.saved::<PartialPivLu<f64>>()?;
         let sb = args.input_shape(1);
         let n = sb.dim(0);
@@ -132,10 +133,10 @@ impl Operator for LinearSolve {
         } else {
             None
         };
-        Ok(vec![ga, gb])
+        Ok(smallvec![ga, gb])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let lu = args.saved::<PartialPivLu<f64>>()?;
         let sb = args.input_shape(1);
         let n = sb.dim(0);
@@ -151,7 +152,7 @@ impl Operator for LinearSolve {
             r.iter_mut().zip(&dax).for_each(|(r, d)| *r -= d);
         }
         solve_rows(lu, &mut r, n, k, false);
-        Ok(vec![Tensor::new(sb.clone(), r)?])
+        Ok(smallvec![Tensor::new(sb.clone(), r)?])
     }
 
     fn has_jvp(&self) -> bool {

@@ -7,10 +7,11 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// `out = x` with its axes permuted: output axis `i` is axis `perm[i]` of `x` (shape `dims`).
@@ -136,9 +137,9 @@ impl Operator for Transpose {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         if !wanted[0] {
-            return Ok(vec![None]);
+            return Ok(smallvec![None]);
         }
         let p = self.resolve(args.input_shape(0))?;
         let mut inv = vec![0; p.len()];
@@ -147,16 +148,16 @@ impl Operator for Transpose {
         }
         let mut g = Tensor::zeros(args.input_shape(0).clone());
         permute(cot[0].data(), cot[0].dims(), &inv, g.data_mut());
-        Ok(vec![Some(g)])
+        Ok(smallvec![Some(g)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         let mut out = Tensor::zeros(args.output_shape(0).clone());
         if let Some(t) = tan[0] {
             let p = self.resolve(args.input_shape(0))?;
             permute(t.data(), t.dims(), &p, out.data_mut());
         }
-        Ok(vec![out])
+        Ok(smallvec![out])
     }
 
     fn has_jvp(&self) -> bool {

@@ -9,10 +9,11 @@
 use crate::error::GraphError;
 use crate::error::OpError;
 use crate::graph::{Graph, Value};
-use crate::operator::{DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
+use smallvec::smallvec;
 use std::sync::Arc;
 
 /// Which elementwise function.
@@ -213,20 +214,20 @@ impl Operator for Unary {
         args: &DerivArgs<'_>,
         cot: &mut [Tensor],
         _wanted: &[bool],
-    ) -> Result<Vec<Option<Tensor>>, OpError> {
+    ) -> Result<InputCotangents, OpError> {
         let mut g = std::mem::take(&mut cot[0]);
         self.times_derivative(args, &mut g)?;
-        Ok(vec![Some(g)])
+        Ok(smallvec![Some(g)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<Vec<Tensor>, OpError> {
+    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
         match tan[0] {
             Some(t) => {
                 let mut t = args.copy(t);
                 self.times_derivative(args, &mut t)?;
-                Ok(vec![t])
+                Ok(smallvec![t])
             }
-            None => Ok(vec![Tensor::zeros(args.output_shape(0).clone())]),
+            None => Ok(smallvec![Tensor::zeros(args.output_shape(0).clone())]),
         }
     }
 

@@ -9,8 +9,8 @@
 //! on. [`Evaluator::jacobian`] assembles full Jacobians in the cheaper mode.
 
 use crate::error::{EvalError, Location, OpError};
-use crate::operator::{DerivArgs, Pool, Saved};
-use crate::program::{BufferPlan, Def, NO_BUFFER, Program};
+use crate::operator::{DerivArgs, Pool, Saved, Source};
+use crate::program::{BufferPlan, Def, Program};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use smallvec::SmallVec;
@@ -448,8 +448,7 @@ impl Evaluator {
             }));
             let wanted: SmallVec<[bool; 4]> =
                 small(ins.inputs.iter().map(|&v| plan.varies[v as usize]));
-            let gathered = Gathered::new(prog, bufs, plan, k);
-            let args = gathered.args(ins.op.name(), saved[k].as_deref(), pool);
+            let args = deriv_args(prog, bufs, plan, saved, pool, k);
             let grads = ins
                 .op
                 .vjp(&args, &mut out_cot, &wanted)
@@ -545,8 +544,7 @@ impl Evaluator {
             let outs = {
                 let in_tan: SmallVec<[Option<&Tensor>; 4]> =
                     small(ins.inputs.iter().map(|&v| tan[v as usize].as_ref()));
-                let gathered = Gathered::new(prog, &self.bufs, plan, k);
-                let args = gathered.args(ins.op.name(), self.saved[k].as_deref(), &self.pool);
+                let args = deriv_args(prog, &self.bufs, plan, &self.saved, &self.pool, k);
                 ins.op
                     .jvp(&args, &in_tan)
                     .map_err(|e| op_err(e, &ins.location))?
@@ -714,51 +712,29 @@ impl Evaluator {
     }
 }
 
-/// The retained inputs and outputs of one instruction, and all their shapes.
-struct Gathered<'a> {
-    inputs: SmallVec<[Option<&'a Tensor>; 4]>,
-    input_shapes: SmallVec<[&'a Shape; 4]>,
-    outputs: SmallVec<[Option<&'a Tensor>; 2]>,
-    output_shapes: SmallVec<[&'a Shape; 2]>,
-}
-
-impl<'a> Gathered<'a> {
-    fn new(prog: &'a Program, bufs: &'a [Tensor], plan: &'a DerivPlan, k: usize) -> Self {
-        let ins = &prog.instrs[k];
-        let get = |v: u32| {
-            let vi = v as usize;
-            match prog.values[vi].def {
-                Def::Const(c) => Some(&*prog.consts[c]),
-                _ if plan.retained[vi] && plan.buffers.buf_of[vi] != NO_BUFFER => {
-                    Some(&bufs[plan.buffers.buf_of[vi] as usize])
-                }
-                _ => None,
-            }
-        };
-        let shape = |v: &u32| &prog.values[*v as usize].shape;
-        Gathered {
-            inputs: small(ins.inputs.iter().map(|&v| get(v))),
-            input_shapes: small(ins.inputs.iter().map(shape)),
-            outputs: small(ins.outputs.iter().map(|&v| get(v))),
-            output_shapes: small(ins.outputs.iter().map(shape)),
-        }
-    }
-
-    fn args<'b>(
-        &'b self,
-        op: &'b str,
-        saved: Option<&'b (dyn std::any::Any + Send + Sync)>,
-        pool: &'b RefCell<Pool>,
-    ) -> DerivArgs<'b> {
-        DerivArgs {
-            op,
-            inputs: &self.inputs,
-            input_shapes: &self.input_shapes,
-            outputs: &self.outputs,
-            output_shapes: &self.output_shapes,
-            saved,
-            pool: Some(pool),
-        }
+/// The derivative arguments of instruction `k`: values are looked up in the program's
+/// buffers only when the operator asks for them.
+fn deriv_args<'a>(
+    prog: &'a Program,
+    bufs: &'a [Tensor],
+    plan: &'a DerivPlan,
+    saved: &'a [Saved],
+    pool: &'a RefCell<Pool>,
+    k: usize,
+) -> DerivArgs<'a> {
+    let ins = &prog.instrs[k];
+    DerivArgs {
+        op: ins.op.name(),
+        source: Source::Program {
+            prog,
+            bufs,
+            buf_of: &plan.buffers.buf_of,
+            retained: &plan.retained,
+            inputs: &ins.inputs,
+            outputs: &ins.outputs,
+        },
+        saved: saved[k].as_deref(),
+        pool: Some(pool),
     }
 }
 

@@ -9,6 +9,7 @@
 //! the program frees or reuses every other buffer.
 
 use crate::error::OpError;
+use crate::program::{Def, NO_BUFFER, Program};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use smallvec::SmallVec;
@@ -97,12 +98,76 @@ impl Uses {
 /// [`Operator::uses`]), every shape, and the saved state.
 pub struct DerivArgs<'a> {
     pub(crate) op: &'a str,
-    pub(crate) inputs: &'a [Option<&'a Tensor>],
-    pub(crate) input_shapes: &'a [&'a Shape],
-    pub(crate) outputs: &'a [Option<&'a Tensor>],
-    pub(crate) output_shapes: &'a [&'a Shape],
+    pub(crate) source: Source<'a>,
     pub(crate) saved: Option<&'a (dyn Any + Send + Sync)>,
     pub(crate) pool: Option<&'a RefCell<Pool>>,
+}
+
+/// Where a [`DerivArgs`] finds values: explicit slices, or (inside an evaluator) the
+/// program's buffers, looked up only when the operator asks.
+pub(crate) enum Source<'a> {
+    Slices {
+        inputs: &'a [Option<&'a Tensor>],
+        input_shapes: &'a [&'a Shape],
+        outputs: &'a [Option<&'a Tensor>],
+        output_shapes: &'a [&'a Shape],
+    },
+    Program {
+        prog: &'a Program,
+        bufs: &'a [Tensor],
+        buf_of: &'a [u32],
+        retained: &'a [bool],
+        inputs: &'a [u32],
+        outputs: &'a [u32],
+    },
+}
+
+impl<'a> Source<'a> {
+    fn value(&self, outputs: bool, i: usize) -> Option<&'a Tensor> {
+        match *self {
+            Source::Slices {
+                inputs, outputs: o, ..
+            } => (if outputs { o } else { inputs }).get(i).copied().flatten(),
+            Source::Program {
+                prog,
+                bufs,
+                buf_of,
+                retained,
+                inputs,
+                outputs: o,
+            } => {
+                let v = *(if outputs { o } else { inputs }).get(i)? as usize;
+                match prog.values[v].def {
+                    Def::Const(c) => Some(&*prog.consts[c]),
+                    _ if retained[v] && buf_of[v] != NO_BUFFER => Some(&bufs[buf_of[v] as usize]),
+                    _ => None,
+                }
+            }
+        }
+    }
+
+    fn shape(&self, outputs: bool, i: usize) -> &'a Shape {
+        match *self {
+            Source::Slices {
+                input_shapes,
+                output_shapes,
+                ..
+            } => (if outputs { output_shapes } else { input_shapes })[i],
+            Source::Program {
+                prog,
+                inputs,
+                outputs: o,
+                ..
+            } => &prog.values[(if outputs { o } else { inputs })[i] as usize].shape,
+        }
+    }
+
+    fn n_inputs(&self) -> usize {
+        match *self {
+            Source::Slices { input_shapes, .. } => input_shapes.len(),
+            Source::Program { inputs, .. } => inputs.len(),
+        }
+    }
 }
 
 /// Spare buffers recycled between derivative sweeps, by element count, so that sweeps
@@ -157,10 +222,12 @@ impl<'a> DerivArgs<'a> {
     ) -> Self {
         DerivArgs {
             op,
-            inputs,
-            input_shapes,
-            outputs,
-            output_shapes,
+            source: Source::Slices {
+                inputs,
+                input_shapes,
+                outputs,
+                output_shapes,
+            },
             saved,
             pool: None,
         }
@@ -200,10 +267,8 @@ impl<'a> DerivArgs<'a> {
 
     /// Input `i`, if it was retained.
     pub fn input(&self, i: usize) -> Result<&'a Tensor, OpError> {
-        self.inputs
-            .get(i)
-            .copied()
-            .flatten()
+        self.source
+            .value(false, i)
             .ok_or_else(|| OpError::NotRetained {
                 op: self.op.to_string(),
                 what: format!("input {i}"),
@@ -212,10 +277,8 @@ impl<'a> DerivArgs<'a> {
 
     /// Output `i`, if it was retained.
     pub fn output(&self, i: usize) -> Result<&'a Tensor, OpError> {
-        self.outputs
-            .get(i)
-            .copied()
-            .flatten()
+        self.source
+            .value(true, i)
             .ok_or_else(|| OpError::NotRetained {
                 op: self.op.to_string(),
                 what: format!("output {i}"),
@@ -224,17 +287,17 @@ impl<'a> DerivArgs<'a> {
 
     /// The shape of input `i` (always available).
     pub fn input_shape(&self, i: usize) -> &'a Shape {
-        self.input_shapes[i]
+        self.source.shape(false, i)
     }
 
     /// The shape of output `i` (always available).
     pub fn output_shape(&self, i: usize) -> &'a Shape {
-        self.output_shapes[i]
+        self.source.shape(true, i)
     }
 
     /// Number of inputs.
     pub fn n_inputs(&self) -> usize {
-        self.input_shapes.len()
+        self.source.n_inputs()
     }
 
     /// The state saved by `forward`, downcast to `T`.

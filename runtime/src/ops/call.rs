@@ -7,7 +7,7 @@
 use crate::error::{EvalError, GraphError, OpError};
 use crate::eval::Evaluator;
 use crate::graph::{Graph, Value};
-use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses};
+use crate::operator::{DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses};
 use crate::program::Program;
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -108,7 +108,11 @@ impl Operator for Call {
         Ok(g.into_iter().map(Some).collect())
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let ev = args.saved::<Mutex<Evaluator>>()?;
         let mut ev = ev.lock().unwrap_or_else(|p| p.into_inner());
         let v: Vec<Tensor> = tan

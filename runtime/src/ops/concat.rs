@@ -13,7 +13,7 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses};
+use crate::operator::{DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses};
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -190,7 +190,11 @@ impl Operator for Concat {
             .collect()
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let shapes: Vec<&Shape> = (0..args.n_inputs()).map(|i| args.input_shape(i)).collect();
         let p = self.plan(&shapes)?;
         let parts: Vec<Option<&[f64]>> = tan.iter().map(|t| t.map(|t| t.data())).collect();

@@ -3,7 +3,9 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{
+    DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
+};
 use crate::registry::{Arity, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -97,7 +99,11 @@ impl Operator for Cross {
         Ok(smallvec![ga, gb])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let s = args.output_shape(0);
         let mut out = vec![0.0; s.numel()];
         if let Some(t) = tan[0] {

@@ -4,7 +4,9 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{
+    DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
+};
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, Attrs, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -97,7 +99,11 @@ impl Operator for Fill {
         Ok(smallvec![])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, _tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        _tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         Ok(smallvec![Tensor::zeros(args.output_shape(0).clone())])
     }
 

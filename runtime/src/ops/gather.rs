@@ -14,7 +14,9 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{
+    DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
+};
 use crate::ops::slice::{put_add, split_axis, take};
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
@@ -149,7 +151,11 @@ impl Operator for Gather {
         Ok(smallvec![Some(g)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let mut out = Tensor::zeros(args.output_shape(0).clone());
         if let Some(t) = tan[0] {
             let p = self.plan(args.input_shape(0))?;
@@ -257,7 +263,11 @@ impl Operator for Scatter {
         Ok(smallvec![Some(g)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let mut out = Tensor::zeros(args.output_shape(0).clone());
         if let Some(t) = tan[0] {
             let p = self.plan(args.input_shape(0))?;

@@ -9,7 +9,9 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{
+    DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
+};
 use crate::registry::{Arity, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -227,7 +229,11 @@ impl Operator for Matmul {
         Ok(smallvec![ga, gb])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let (m, k, n, so) = dims(args.input_shape(0), args.input_shape(1))?;
         let mut t = args.zeros(&so);
         let out = t.data_mut();
@@ -322,7 +328,11 @@ impl Operator for Dot {
         Ok(smallvec![side(0)?, side(1)?])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let mut v = 0.0;
         if let Some(t) = tan[0] {
             v += t.dot(args.input(1)?);
@@ -429,7 +439,11 @@ impl Operator for Outer {
         Ok(smallvec![ga, gb])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let (m, n) = (args.input_shape(0).numel(), args.input_shape(1).numel());
         let mut out = vec![0.0; m * n];
         if let Some(t) = tan[0] {

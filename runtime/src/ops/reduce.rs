@@ -12,7 +12,9 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{
+    DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
+};
 use crate::ops::broadcast::Bcast;
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
@@ -259,7 +261,11 @@ impl Operator for Reduce {
         Ok(smallvec![Some(t)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let so = args.output_shape(0);
         let mut out = vec![0.0; so.numel()];
         if let Some(t) = tan[0] {

@@ -10,7 +10,9 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{
+    DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
+};
 use crate::ops::broadcast::{expand, sum_to};
 use crate::registry::{Arity, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
@@ -128,7 +130,11 @@ impl Operator for Reshape {
         Ok(smallvec![Some(g.reshaped(args.input_shape(0).clone())?)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let s = args.output_shape(0);
         Ok(smallvec![match tan[0] {
             Some(t) => copy_as(t, s)?,
@@ -208,7 +214,11 @@ impl Operator for BroadcastTo {
         Ok(smallvec![Some(Tensor::new(s.clone(), g)?)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         Ok(smallvec![match tan[0] {
             Some(t) => Tensor::new(
                 self.shape.clone(),

@@ -10,7 +10,9 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{
+    DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
+};
 use crate::ops::broadcast::Bcast;
 use crate::registry::{Arity, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
@@ -101,7 +103,11 @@ impl Operator for Select {
         ])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let so = args.output_shape(0);
         let bc = Bcast::new(args.input_shape(0), args.input_shape(1), so);
         let (ta, tb) = (tan[0].map(|t| t.data()), tan[1].map(|t| t.data()));

@@ -7,7 +7,9 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{
+    DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
+};
 use crate::ops::matmul::gemm;
 use crate::registry::{Arity, OpInfo, Registry};
 use crate::shape::Shape;
@@ -136,7 +138,11 @@ impl Operator for LinearSolve {
         Ok(smallvec![ga, gb])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let lu = args.saved::<PartialPivLu<f64>>()?;
         let sb = args.input_shape(1);
         let n = sb.dim(0);

@@ -7,7 +7,9 @@
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};
-use crate::operator::{InputCotangents, OutputTangents, DerivArgs, Operator, Saved, Uses, expect_arity};
+use crate::operator::{
+    DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
+};
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -151,7 +153,11 @@ impl Operator for Transpose {
         Ok(smallvec![Some(g)])
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let mut out = Tensor::zeros(args.output_shape(0).clone());
         if let Some(t) = tan[0] {
             let p = self.resolve(args.input_shape(0))?;

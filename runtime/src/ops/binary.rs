@@ -2,7 +2,8 @@
 //! min, max, and the smooth variants smooth_min / smooth_max with sharpness k.
 //!
 //! Partial derivatives (y = f(a, b)):
-//! add 1, 1; sub 1, -1; mul b, a; div 1/b, -y/b; pow b a^(b-1), y ln a (0 where y = 0);
+//! add 1, 1; sub 1, -1; mul b, a; div 1/b, -y/b;
+//! pow b a^(b-1) (0 where b = 0), y ln a (0 where y = 0);
 //! atan2(a, b) = angle of the point (b, a): b/(a^2+b^2), -a/(a^2+b^2);
 //! min/max: 1 for the selected operand (a on ties), 0 for the other;
 //! smooth_max(a, b) = ln(e^{ka} + e^{kb})/k: w = 1/(1 + e^{k(b-a)}), 1 - w;
@@ -263,6 +264,12 @@ impl Operator for Binary {
 
     fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
         expect_arity(self.name(), inputs, 2)?;
+        if matches!(self.kind, BinaryKind::SmoothMin | BinaryKind::SmoothMax) && !(self.k > 0.0) {
+            return Err(OpError::invalid(
+                self.name(),
+                format!("sharpness k must be positive, got {}", self.k),
+            ));
+        }
         Shape::broadcast(inputs[0], inputs[1])
             .map(|s| vec![s])
             .ok_or_else(|| OpError::shape(self.name(), inputs, "they do not broadcast"))
@@ -613,6 +620,18 @@ mod tests {
             e.to_string(),
             "add: incompatible shapes [3] and [4]: they do not broadcast"
         );
+        let e = g.smooth_max(a, a, 0.0).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "smooth_max: sharpness k must be positive, got 0"
+        );
+        let e = g.smooth_min_reduce(a, &[], false, -1.0).unwrap_err();
+        assert!(
+            e.to_string().contains("sharpness k must be positive"),
+            "{e}"
+        );
+        let e = g.smooth_abs(a, f64::NAN).unwrap_err();
+        assert!(e.to_string().contains("eps must be positive"), "{e}");
     }
 
     #[test]

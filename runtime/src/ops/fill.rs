@@ -18,6 +18,8 @@ use std::sync::Arc;
 pub enum Fill {
     /// Every element `value`.
     Full {
+        /// Registry name: "zeros", "ones" or "full".
+        name: &'static str,
         /// Shape.
         shape: Shape,
         /// Value.
@@ -39,7 +41,7 @@ pub enum Fill {
 impl Operator for Fill {
     fn name(&self) -> &str {
         match self {
-            Fill::Full { .. } => "full",
+            Fill::Full { name, .. } => name,
             Fill::Eye(_) => "eye",
             Fill::Linspace { .. } => "linspace",
         }
@@ -146,6 +148,7 @@ pub(crate) fn register(r: &mut Registry) {
             vec![shape()],
             |a| {
                 Ok(Arc::new(Fill::Full {
+                    name: "zeros",
                     shape: shape_attr("zeros", a)?,
                     value: 0.0,
                 }) as Arc<dyn Operator>)
@@ -161,6 +164,7 @@ pub(crate) fn register(r: &mut Registry) {
             vec![shape()],
             |a| {
                 Ok(Arc::new(Fill::Full {
+                    name: "ones",
                     shape: shape_attr("ones", a)?,
                     value: 1.0,
                 }) as Arc<dyn Operator>)
@@ -176,6 +180,7 @@ pub(crate) fn register(r: &mut Registry) {
             vec![shape(), AttrSpec::required("value", AttrKind::Float)],
             |a| {
                 Ok(Arc::new(Fill::Full {
+                    name: "full",
                     shape: shape_attr("full", a)?,
                     value: a.float("full", "value")?,
                 }) as Arc<dyn Operator>)
@@ -219,6 +224,7 @@ impl Graph {
     pub fn zeros(&mut self, shape: impl Into<Shape>) -> Result<Value, GraphError> {
         self.apply1(
             Arc::new(Fill::Full {
+                name: "zeros",
                 shape: shape.into(),
                 value: 0.0,
             }),
@@ -230,8 +236,21 @@ impl Graph {
     pub fn ones(&mut self, shape: impl Into<Shape>) -> Result<Value, GraphError> {
         self.apply1(
             Arc::new(Fill::Full {
+                name: "ones",
                 shape: shape.into(),
                 value: 1.0,
+            }),
+            &[],
+        )
+    }
+
+    /// A tensor filled with `value`.
+    pub fn full(&mut self, shape: impl Into<Shape>, value: f64) -> Result<Value, GraphError> {
+        self.apply1(
+            Arc::new(Fill::Full {
+                name: "full",
+                shape: shape.into(),
+                value,
             }),
             &[],
         )

@@ -141,6 +141,12 @@ impl Operator for Reduce {
 
     fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
         expect_arity(self.name(), inputs, 1)?;
+        if matches!(self.kind, ReduceKind::SmoothMax | ReduceKind::SmoothMin) && !(self.k > 0.0) {
+            return Err(OpError::invalid(
+                self.name(),
+                format!("sharpness k must be positive, got {}", self.k),
+            ));
+        }
         let s = inputs[0];
         let red = self.reduced(s)?;
         if s.numel() == 0
@@ -403,6 +409,20 @@ macro_rules! reduce_methods {
 reduce_methods!(sum => Sum, mean => Mean, prod => Prod, norm => Norm, max_reduce => Max, min_reduce => Min);
 
 impl Graph {
+    /// Log-sum-exp smooth minimum over `axes` with sharpness `k`.
+    pub fn smooth_min_reduce(
+        &mut self,
+        x: Value,
+        axes: &[i64],
+        keepdims: bool,
+        k: f64,
+    ) -> Result<Value, GraphError> {
+        self.apply1(
+            Arc::new(Reduce::new(ReduceKind::SmoothMin, axes, keepdims, k)),
+            &[x],
+        )
+    }
+
     /// Log-sum-exp smooth maximum over `axes` with sharpness `k`.
     pub fn smooth_max_reduce(
         &mut self,

@@ -13,8 +13,8 @@
 //! jvp `ẏ[o, j, i] = ẋ[o, p_j, i]` and vjp scatters the cotangent into zeros:
 //! `x̄[o, p_j, i] = ȳ[o, j, i]` (zero at positions not picked).
 //!
-//! The axis kernels here (`split_axis`, `take`, `put_add`) are shared with `gather`,
-//! `scatter`, `concat` and `cumsum`.
+//! The axis kernels here (`split_axis`, `take`, `put_add`) are shared with `gather` and
+//! `scatter`; `cumsum` uses `split_axis`.
 
 use crate::error::{GraphError, OpError};
 use crate::graph::{Graph, Value};

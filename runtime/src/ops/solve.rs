@@ -1,6 +1,7 @@
 //! Dense linear solve `x = A^{-1} b` for a square A (n x n) and b of shape `[n]` or `[n, k]`,
-//! by LU with partial pivoting (`faer`). A pivot smaller than n·eps times the largest
-//! is reported as a singular matrix (an error naming the operator), never a panic.
+//! by LU with partial pivoting (`faer`). A pivot not larger than n·eps times the largest
+//! (or a NaN or infinite pivot) is reported as a singular matrix (an error naming the
+//! operator), never a panic.
 //!
 //! Adjoint (one transposed solve with the saved factorization):
 //! gb = A^{-T} g, gA = -gb x^T. Forward mode: dx = A^{-1} (db - dA x).

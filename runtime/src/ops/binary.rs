@@ -264,7 +264,9 @@ impl Operator for Binary {
 
     fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
         expect_arity(self.name(), inputs, 2)?;
-        if matches!(self.kind, BinaryKind::SmoothMin | BinaryKind::SmoothMax) && !(self.k > 0.0) {
+        if matches!(self.kind, BinaryKind::SmoothMin | BinaryKind::SmoothMax)
+            && (self.k.is_nan() || self.k <= 0.0)
+        {
             return Err(OpError::invalid(
                 self.name(),
                 format!("sharpness k must be positive, got {}", self.k),

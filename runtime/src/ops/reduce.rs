@@ -141,7 +141,9 @@ impl Operator for Reduce {
 
     fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
         expect_arity(self.name(), inputs, 1)?;
-        if matches!(self.kind, ReduceKind::SmoothMax | ReduceKind::SmoothMin) && !(self.k > 0.0) {
+        if matches!(self.kind, ReduceKind::SmoothMax | ReduceKind::SmoothMin)
+            && (self.k.is_nan() || self.k <= 0.0)
+        {
             return Err(OpError::invalid(
                 self.name(),
                 format!("sharpness k must be positive, got {}", self.k),

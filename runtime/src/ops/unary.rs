@@ -167,7 +167,7 @@ impl Operator for Unary {
 
     fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
         expect_arity(self.name(), inputs, 1)?;
-        if self.kind == UnaryKind::SmoothAbs && !(self.eps > 0.0) {
+        if self.kind == UnaryKind::SmoothAbs && (self.eps.is_nan() || self.eps <= 0.0) {
             return Err(OpError::invalid(
                 self.name(),
                 format!("eps must be positive, got {}", self.eps),

@@ -206,7 +206,12 @@ impl Evaluator {
             let mut outs: SmallVec<[Tensor; 2]> = SmallVec::new();
             for &o in &ins.outputs {
                 let mut t = std::mem::take(&mut self.bufs[bplan.buf_of[o as usize] as usize]);
-                t.reset(&prog.values[o as usize].shape);
+                t.try_reset(&prog.values[o as usize].shape).map_err(|e| {
+                    op_err(
+                        OpError::numerical(ins.op.name(), e.to_string()),
+                        &ins.location,
+                    )
+                })?;
                 outs.push(t);
             }
             let save = active.is_some_and(|a| a[k]);

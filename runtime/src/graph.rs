@@ -87,13 +87,15 @@ impl Graph {
 
     /// Declares an input of the program (inputs are positional in declaration order).
     pub fn input(&mut self, name: &str, shape: impl Into<Shape>) -> Result<Value, GraphError> {
+        let shape = shape.into();
+        self.check_size(name, &shape)?;
         if self.inputs.iter().any(|(n, _)| n == name) {
             return Err(GraphError::DuplicateName {
                 kind: "input",
                 name: name.to_string(),
             });
         }
-        let v = self.push(NodeKind::Input, vec![shape.into()])[0];
+        let v = self.push(NodeKind::Input, vec![shape])[0];
         self.inputs.push((name.to_string(), v));
         Ok(v)
     }
@@ -107,6 +109,20 @@ impl Graph {
     /// A scalar constant.
     pub fn scalar(&mut self, v: f64) -> Value {
         self.constant(Tensor::scalar(v))
+    }
+
+    /// Rejects shapes whose element count overflows.
+    fn check_size(&self, what: &str, s: &Shape) -> Result<(), GraphError> {
+        match s.checked_numel() {
+            Some(_) => Ok(()),
+            None => Err(GraphError::Op {
+                source: crate::error::OpError::invalid(
+                    what,
+                    format!("shape {s} has more elements than memory can address"),
+                ),
+                location: self.location.clone(),
+            }),
+        }
     }
 
     fn check(&self, v: Value) -> Result<&Shape, GraphError> {
@@ -135,6 +151,9 @@ impl Graph {
             source,
             location: self.location.clone(),
         })?;
+        for s in &out {
+            self.check_size(op.name(), s)?;
+        }
         Ok(self.push(
             NodeKind::Op {
                 op,

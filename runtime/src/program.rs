@@ -170,11 +170,16 @@ impl Program {
                                 _ => unreachable!("checked all constant"),
                             })
                             .collect();
-                        let mut outs: Vec<Tensor> = node
+                        let fold_err = |source| GraphError::Fold {
+                            source,
+                            location: node.location.clone(),
+                        };
+                        let outs: Result<Vec<Tensor>, _> = node
                             .outputs
                             .iter()
-                            .map(|v| Tensor::zeros(g.values[v.index()].shape.clone()))
+                            .map(|v| Tensor::try_zeros(g.values[v.index()].shape.clone()))
                             .collect();
+                        let mut outs = outs.map_err(fold_err)?;
                         op.forward(&args, &mut outs, false)
                             .map_err(|source| GraphError::Fold {
                                 source,

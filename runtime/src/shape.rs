@@ -33,6 +33,13 @@ impl Shape {
         self.0.iter().product()
     }
 
+    /// Number of elements, or `None` if the element count or the byte size of the f64
+    /// data overflows what memory can address.
+    pub fn checked_numel(&self) -> Option<usize> {
+        let n = self.0.iter().try_fold(1usize, |n, &d| n.checked_mul(d))?;
+        (n.checked_mul(8)? <= isize::MAX as usize).then_some(n)
+    }
+
     /// True for rank 0.
     pub fn is_scalar(&self) -> bool {
         self.0.is_empty()

@@ -166,6 +166,32 @@ impl Tensor {
         self.shape.set(shape.dims());
         self.data.resize(shape.numel(), 0.0);
     }
+
+    /// Like `reset`, but reports an allocation failure instead of aborting.
+    pub(crate) fn try_reset(&mut self, shape: &Shape) -> Result<(), OpError> {
+        let n = shape.numel();
+        if n > self.data.len() {
+            self.data
+                .try_reserve_exact(n - self.data.len())
+                .map_err(|_| {
+                    OpError::numerical(
+                        "tensor",
+                        format!("cannot allocate {n} elements for a tensor of shape {shape}"),
+                    )
+                })?;
+        }
+        self.reset(shape);
+        Ok(())
+    }
+
+    /// A zero tensor, or an error if the memory cannot be allocated.
+    pub fn try_zeros(shape: impl Into<Shape>) -> Result<Self, OpError> {
+        let shape = shape.into();
+        let mut t = Tensor::default();
+        t.try_reset(&shape)?;
+        t.data.fill(0.0);
+        Ok(t)
+    }
 }
 
 impl fmt::Debug for Tensor {

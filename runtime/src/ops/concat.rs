@@ -252,12 +252,8 @@ mod tests {
     use crate::ops::tests::check_op;
 
     fn run(op: &Concat, xs: &[Tensor]) -> Tensor {
-        let shapes: Vec<&Shape> = xs.iter().map(|t| t.shape()).collect();
-        let s = op.output_shapes(&shapes).unwrap().remove(0);
-        let mut out = vec![Tensor::zeros(s)];
         let refs: Vec<&Tensor> = xs.iter().collect();
-        op.forward(&refs, &mut out, false).unwrap();
-        out.remove(0)
+        crate::ops::tests::forward(op, &refs)
     }
 
     #[test]

@@ -154,11 +154,7 @@ mod tests {
     use crate::ops::tests::check_op;
 
     fn run(axis: i64, x: &Tensor) -> Tensor {
-        let op = Cumsum::new(axis);
-        let s = op.output_shapes(&[x.shape()]).unwrap().remove(0);
-        let mut out = vec![Tensor::full(s, f64::NAN)];
-        op.forward(&[x], &mut out, false).unwrap();
-        out.remove(0)
+        crate::ops::tests::forward(&Cumsum::new(axis), &[x])
     }
 
     #[test]

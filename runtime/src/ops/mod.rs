@@ -67,6 +67,16 @@ pub(crate) mod tests {
             .unwrap_or_else(|e| panic!("{label}: {e}"));
     }
 
+    /// Runs `forward` once on output buffers pre-filled with NaN (so an element the
+    /// operator forgets to write shows up) and returns the first output.
+    pub(crate) fn forward(op: &dyn Operator, xs: &[&Tensor]) -> Tensor {
+        let shapes: Vec<&crate::shape::Shape> = xs.iter().map(|t| t.shape()).collect();
+        let s = op.output_shapes(&shapes).unwrap().remove(0);
+        let mut out = vec![Tensor::full(s, f64::NAN)];
+        op.forward(xs, &mut out, false).unwrap();
+        out.remove(0)
+    }
+
     pub(crate) fn assert_close(a: f64, b: f64, tol: f64) {
         assert!(
             (a - b).abs() <= tol * b.abs().max(1.0),

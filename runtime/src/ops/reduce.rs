@@ -447,10 +447,7 @@ mod tests {
     use crate::ops::tests::check_op;
 
     fn run(op: &Reduce, x: &Tensor) -> Tensor {
-        let s = op.output_shapes(&[x.shape()]).unwrap().remove(0);
-        let mut out = vec![Tensor::zeros(s)];
-        op.forward(&[x], &mut out, false).unwrap();
-        out.remove(0)
+        crate::ops::tests::forward(op, &[x])
     }
 
     #[test]

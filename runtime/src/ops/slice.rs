@@ -361,10 +361,7 @@ mod tests {
     use crate::registry::Attrs;
 
     fn run(op: &Slice, x: &Tensor) -> Tensor {
-        let s = op.output_shapes(&[x.shape()]).unwrap().remove(0);
-        let mut out = vec![Tensor::zeros(s)];
-        op.forward(&[x], &mut out, false).unwrap();
-        out.remove(0)
+        crate::ops::tests::forward(op, &[x])
     }
 
     #[test]

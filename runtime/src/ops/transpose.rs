@@ -211,11 +211,7 @@ mod tests {
     use crate::registry::Attrs;
 
     fn run(perm: &[i64], x: &Tensor) -> Tensor {
-        let op = Transpose::new(perm);
-        let s = op.output_shapes(&[x.shape()]).unwrap().remove(0);
-        let mut out = vec![Tensor::zeros(s)];
-        op.forward(&[x], &mut out, false).unwrap();
-        out.remove(0)
+        crate::ops::tests::forward(&Transpose::new(perm), &[x])
     }
 
     #[test]

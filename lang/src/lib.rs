@@ -1,8 +1,12 @@
 //! # eel-lang
 //!
-//! The `.eel` language front end: grammar, AST with spans, checks (names, shapes, units)
-//! and lowering to an [`eel_runtime::Graph`]. This crate is the home of issue #3 and
-//! holds no language yet; it exists so that the dependency direction
-//! `lang -> runtime <- stdlib` is fixed in the workspace from the start.
+//! The `.eel` language front end: the grammar (`eel.pest`), the syntax tree with spans,
+//! checks (names, shapes, units) and lowering to an [`eel_runtime::Graph`], collecting
+//! every error as a [`Diagnostic`] with its source span.
 
+pub mod ast;
+pub mod diag;
+pub mod parse;
+
+pub use diag::{Diagnostic, Severity, SourceMap};
 pub use eel_runtime as runtime;

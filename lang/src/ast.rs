@@ -1,0 +1,236 @@
+//! The syntax tree of a `.eel` file. Every node carries a [`Span`] (file and byte range),
+//! so that every diagnostic and every runtime node can point back at the source.
+
+/// A byte range in one source file.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub struct Span {
+    /// Index of the file in the [`crate::SourceMap`].
+    pub file: usize,
+    /// First byte.
+    pub start: usize,
+    /// One past the last byte.
+    pub end: usize,
+}
+
+impl Span {
+    /// The smallest span covering both.
+    pub fn to(self, other: Span) -> Span {
+        Span {
+            file: self.file,
+            start: self.start.min(other.start),
+            end: self.end.max(other.end),
+        }
+    }
+}
+
+/// A name with its span.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Ident {
+    /// The name.
+    pub name: String,
+    /// Where it is written.
+    pub span: Span,
+}
+
+/// A unit annotation `[kg/m^3]`: its text and span (the text between the brackets).
+#[derive(Clone, Debug, PartialEq)]
+pub struct UnitLit {
+    /// The unit text.
+    pub text: String,
+    /// Span of the text.
+    pub span: Span,
+}
+
+/// Binary operators.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BinOp {
+    /// `+`
+    Add,
+    /// `-`
+    Sub,
+    /// `*`
+    Mul,
+    /// `/`
+    Div,
+    /// `^`
+    Pow,
+}
+
+/// One index position: a single expression or a slice `start:stop:step`.
+#[derive(Clone, Debug, PartialEq)]
+pub enum IndexItem {
+    /// `x[i]`
+    At(Expr),
+    /// `x[a:b:c]` (each part optional)
+    Slice {
+        /// Start.
+        start: Option<Expr>,
+        /// Stop.
+        stop: Option<Expr>,
+        /// Step.
+        step: Option<Expr>,
+        /// Span of the slice.
+        span: Span,
+    },
+}
+
+/// A call argument, positional or keyword.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Arg {
+    /// `Some(name)` for `name = value`.
+    pub name: Option<Ident>,
+    /// The value.
+    pub value: Expr,
+}
+
+/// An expression.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Expr {
+    /// What it is.
+    pub kind: ExprKind,
+    /// Where it is.
+    pub span: Span,
+}
+
+/// Expression forms.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ExprKind {
+    /// A number, with an optional unit.
+    Number(f64, Option<UnitLit>),
+    /// An array literal (nested for higher rank), with an optional unit.
+    Array(Vec<Expr>, Option<UnitLit>),
+    /// A string (configuration arguments only).
+    Str(String),
+    /// `true` / `false` (configuration arguments only).
+    Bool(bool),
+    /// A name.
+    Name(Ident),
+    /// `a.b`
+    Field(Box<Expr>, Ident),
+    /// `f(args)`
+    Call(Box<Expr>, Vec<Arg>),
+    /// `x[i, a:b]`
+    Index(Box<Expr>, Vec<IndexItem>),
+    /// `-x`
+    Neg(Box<Expr>),
+    /// `a op b`
+    Binary(BinOp, Box<Expr>, Box<Expr>),
+}
+
+/// Comparison of a constraint.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Cmp {
+    /// `<=`
+    Le,
+    /// `>=`
+    Ge,
+    /// `==`
+    Eq,
+}
+
+/// A `param` or `let` or `output` binding.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Binding {
+    /// Name.
+    pub name: Ident,
+    /// Declared dimensions `[n, m]`, if written.
+    pub dims: Option<Vec<usize>>,
+    /// The value.
+    pub value: Expr,
+    /// Whole declaration.
+    pub span: Span,
+}
+
+/// A `design` declaration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Design {
+    /// Name, dims and initial value.
+    pub binding: Binding,
+    /// `in [lower, upper]`.
+    pub bounds: Option<(Expr, Expr)>,
+    /// `scale s`.
+    pub scale: Option<Expr>,
+}
+
+/// One input of a component.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelParam {
+    /// Name.
+    pub name: Ident,
+    /// Declared dimensions.
+    pub dims: Option<Vec<usize>>,
+    /// Declared unit.
+    pub unit: Option<UnitLit>,
+    /// Default value.
+    pub default: Option<Expr>,
+}
+
+/// A reusable component: `model Name(inputs) { let ...; output ... }`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelDecl {
+    /// Name.
+    pub name: Ident,
+    /// Inputs.
+    pub params: Vec<ModelParam>,
+    /// `let` bindings of the body.
+    pub lets: Vec<Binding>,
+    /// `output` bindings of the body.
+    pub outputs: Vec<Binding>,
+    /// Whole declaration.
+    pub span: Span,
+}
+
+/// Top-level items.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Item {
+    /// `use module` or `use "file.eel"`.
+    Use {
+        /// Module name or file path.
+        target: String,
+        /// Whether it is a file path (a string literal).
+        is_file: bool,
+        /// Span.
+        span: Span,
+    },
+    /// `param`.
+    Param(Binding),
+    /// `design`.
+    Design(Design),
+    /// `let`.
+    Let(Binding),
+    /// `output` at top level (a named result).
+    Output(Binding),
+    /// A component definition.
+    Model(ModelDecl),
+    /// `minimize` / `maximize`.
+    Objective {
+        /// True for maximize.
+        maximize: bool,
+        /// The objective.
+        expr: Expr,
+        /// `scale s`.
+        scale: Option<Expr>,
+        /// Span.
+        span: Span,
+    },
+    /// `subject to a <= b`, `lo <= g <= hi`.
+    Constraint {
+        /// Operands.
+        exprs: Vec<Expr>,
+        /// Comparisons between consecutive operands.
+        cmps: Vec<Cmp>,
+        /// `scale s`.
+        scale: Option<Expr>,
+        /// Span.
+        span: Span,
+    },
+    /// `report a, b`.
+    Report(Vec<Expr>),
+}
+
+/// A parsed file.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct FileAst {
+    /// Items in source order.
+    pub items: Vec<Item>,
+}

@@ -1,0 +1,576 @@
+//! Parsing: the pest grammar (`eel.pest`) to the syntax tree ([`crate::ast`]), with syntax
+//! errors turned into diagnostics that point at the offending position.
+
+use crate::ast::*;
+use crate::diag::Diagnostic;
+use pest::Parser;
+use pest::iterators::Pair;
+use pest::pratt_parser::{Assoc, Op, PrattParser};
+use std::sync::OnceLock;
+
+mod grammar {
+    //! The pest-generated parser (its `Rule` enum is internal).
+    #![allow(missing_docs)]
+    #[derive(pest_derive::Parser)]
+    #[grammar = "eel.pest"]
+    pub(super) struct EelParser;
+}
+use grammar::{EelParser, Rule};
+
+fn pratt() -> &'static PrattParser<Rule> {
+    static P: OnceLock<PrattParser<Rule>> = OnceLock::new();
+    P.get_or_init(|| {
+        PrattParser::new()
+            .op(Op::infix(Rule::add, Assoc::Left) | Op::infix(Rule::sub, Assoc::Left))
+            .op(Op::infix(Rule::mul, Assoc::Left) | Op::infix(Rule::div, Assoc::Left))
+            .op(Op::prefix(Rule::neg))
+            .op(Op::infix(Rule::pow, Assoc::Right))
+    })
+}
+
+fn rule_name(r: &Rule) -> String {
+    match r {
+        Rule::expr | Rule::postfixed => "an expression".into(),
+        Rule::ident => "a name".into(),
+        Rule::number | Rule::quantity => "a number".into(),
+        Rule::int => "an integer".into(),
+        Rule::string => "a string".into(),
+        Rule::cmp => "`<=`, `>=` or `==`".into(),
+        Rule::EOI => "end of file".into(),
+        Rule::dims => "dimensions like `[3]`".into(),
+        Rule::bounds => "`in [lower, upper]`".into(),
+        Rule::scale => "`scale`".into(),
+        Rule::call => "`(`".into(),
+        Rule::index => "`[`".into(),
+        Rule::field => "`.`".into(),
+        Rule::add | Rule::sub | Rule::mul | Rule::div | Rule::pow => "an operator".into(),
+        Rule::use_decl
+        | Rule::param_decl
+        | Rule::design_decl
+        | Rule::let_decl
+        | Rule::model_decl
+        | Rule::objective
+        | Rule::constraint
+        | Rule::report_decl
+        | Rule::output_decl => "a declaration (`param`, `design`, `let`, `model`, `minimize`, `subject to`, `report`, ...)".into(),
+        Rule::kw_to => "`to`".into(),
+        Rule::model_param => "a component input".into(),
+        Rule::arg => "an argument".into(),
+        r => format!("{r:?}"),
+    }
+}
+
+/// Parses one file. `file` is its index in the source map (for spans).
+pub fn parse(file: usize, text: &str) -> Result<FileAst, Diagnostic> {
+    let mut pairs = EelParser::parse(Rule::file, text).map_err(|e| {
+        let (start, end) = match e.location {
+            pest::error::InputLocation::Pos(p) => (p, p + 1),
+            pest::error::InputLocation::Span((a, b)) => (a, b.max(a + 1)),
+        };
+        let end = end.min(text.len()).max(start);
+        let message = match &e.variant {
+            pest::error::ErrorVariant::ParsingError {
+                positives,
+                negatives,
+            } => {
+                let mut names: Vec<String> = positives.iter().map(rule_name).collect();
+                names.dedup();
+                let mut m = if names.is_empty() {
+                    "unexpected input".to_string()
+                } else {
+                    format!("expected {}", names.join(" or "))
+                };
+                if !negatives.is_empty() && positives.is_empty() {
+                    m = format!(
+                        "unexpected {}",
+                        negatives
+                            .iter()
+                            .map(rule_name)
+                            .collect::<Vec<_>>()
+                            .join(" or ")
+                    );
+                }
+                m
+            }
+            pest::error::ErrorVariant::CustomError { message } => message.clone(),
+        };
+        let found = text[start.min(text.len())..]
+            .chars()
+            .next()
+            .map_or("end of file".to_string(), |c| format!("`{c}`"));
+        Diagnostic::error(
+            Span { file, start, end },
+            format!("syntax error: {message}"),
+        )
+        .with_label(format!("found {found}"))
+    })?;
+    let file_pair = pairs.next().expect("the file rule always produces a pair");
+    let b = Builder { file };
+    let mut items = Vec::new();
+    for p in file_pair.into_inner() {
+        if p.as_rule() == Rule::EOI {
+            continue;
+        }
+        items.extend(b.item(p));
+    }
+    Ok(FileAst { items })
+}
+
+struct Builder {
+    file: usize,
+}
+
+impl Builder {
+    fn span(&self, p: &Pair<Rule>) -> Span {
+        let s = p.as_span();
+        Span {
+            file: self.file,
+            start: s.start(),
+            end: s.end(),
+        }
+    }
+
+    fn ident(&self, p: Pair<Rule>) -> Ident {
+        Ident {
+            name: p.as_str().to_string(),
+            span: self.span(&p),
+        }
+    }
+
+    fn dims(&self, p: Pair<Rule>) -> Vec<usize> {
+        p.into_inner()
+            .map(|d| d.as_str().parse().unwrap_or(usize::MAX))
+            .collect()
+    }
+
+    fn unit(&self, p: Pair<Rule>) -> UnitLit {
+        let t = p.into_inner().next().expect("unit has text");
+        UnitLit {
+            text: t.as_str().to_string(),
+            span: self.span(&t),
+        }
+    }
+
+    /// Name, optional dims, value (for `param`, `let`, `output`, `design`).
+    fn binding(&self, span: Span, inner: &mut pest::iterators::Pairs<Rule>) -> Binding {
+        let name = self.ident(inner.next().expect("name"));
+        let mut dims = None;
+        let mut next = inner.next().expect("value");
+        if next.as_rule() == Rule::dims {
+            dims = Some(self.dims(next));
+            next = inner.next().expect("value");
+        }
+        Binding {
+            name,
+            dims,
+            value: self.expr(next),
+            span,
+        }
+    }
+
+    fn item(&self, p: Pair<Rule>) -> Vec<Item> {
+        let span = self.span(&p);
+        let rule = p.as_rule();
+        let mut inner = p.into_inner();
+        match rule {
+            Rule::use_decl => inner
+                .filter(|t| matches!(t.as_rule(), Rule::string | Rule::ident))
+                .map(|t| {
+                    let is_file = t.as_rule() == Rule::string;
+                    let span = self.span(&t);
+                    let target = if is_file {
+                        t.into_inner()
+                            .next()
+                            .map_or(String::new(), |s| s.as_str().to_string())
+                    } else {
+                        t.as_str().to_string()
+                    };
+                    Item::Use {
+                        target,
+                        is_file,
+                        span,
+                    }
+                })
+                .collect(),
+            Rule::param_decl => {
+                inner.next(); // keyword
+                vec![Item::Param(self.binding(span, &mut inner))]
+            }
+            Rule::let_decl => {
+                inner.next();
+                vec![Item::Let(self.binding(span, &mut inner))]
+            }
+            Rule::output_decl => {
+                inner.next();
+                vec![Item::Output(self.binding(span, &mut inner))]
+            }
+            Rule::design_decl => {
+                inner.next();
+                let binding = self.binding(span, &mut inner);
+                let mut bounds = None;
+                let mut scale = None;
+                for rest in inner {
+                    match rest.as_rule() {
+                        Rule::bounds => {
+                            let mut b = rest.into_inner().skip(1);
+                            let lo = self.expr(b.next().expect("lower"));
+                            let hi = self.expr(b.next().expect("upper"));
+                            bounds = Some((lo, hi));
+                        }
+                        Rule::scale => scale = Some(self.scale(rest)),
+                        _ => {}
+                    }
+                }
+                vec![Item::Design(Design {
+                    binding,
+                    bounds,
+                    scale,
+                })]
+            }
+            Rule::model_decl => {
+                inner.next();
+                let name = self.ident(inner.next().expect("name"));
+                let mut m = ModelDecl {
+                    name,
+                    params: Vec::new(),
+                    lets: Vec::new(),
+                    outputs: Vec::new(),
+                    span,
+                };
+                for q in inner {
+                    match q.as_rule() {
+                        Rule::model_param => {
+                            let mut it = q.into_inner();
+                            let name = self.ident(it.next().expect("name"));
+                            let mut mp = ModelParam {
+                                name,
+                                dims: None,
+                                unit: None,
+                                default: None,
+                            };
+                            for r in it {
+                                match r.as_rule() {
+                                    Rule::dims => mp.dims = Some(self.dims(r)),
+                                    Rule::unit => mp.unit = Some(self.unit(r)),
+                                    _ => mp.default = Some(self.expr(r)),
+                                }
+                            }
+                            m.params.push(mp);
+                        }
+                        Rule::let_decl => {
+                            let s = self.span(&q);
+                            let mut it = q.into_inner();
+                            it.next();
+                            m.lets.push(self.binding(s, &mut it));
+                        }
+                        Rule::output_decl => {
+                            let s = self.span(&q);
+                            let mut it = q.into_inner();
+                            it.next();
+                            m.outputs.push(self.binding(s, &mut it));
+                        }
+                        _ => {}
+                    }
+                }
+                vec![Item::Model(m)]
+            }
+            Rule::objective => {
+                let kw = inner.next().expect("keyword");
+                let maximize = kw.as_rule() == Rule::kw_maximize;
+                let expr = self.expr(inner.next().expect("objective"));
+                let scale = inner.next().map(|s| self.scale(s));
+                vec![Item::Objective {
+                    maximize,
+                    expr,
+                    scale,
+                    span,
+                }]
+            }
+            Rule::constraint => {
+                let mut exprs = Vec::new();
+                let mut cmps = Vec::new();
+                let mut scale = None;
+                for q in inner {
+                    match q.as_rule() {
+                        Rule::kw_subject | Rule::kw_to => {}
+                        Rule::cmp => cmps.push(match q.as_str() {
+                            "<=" => Cmp::Le,
+                            ">=" => Cmp::Ge,
+                            _ => Cmp::Eq,
+                        }),
+                        Rule::scale => scale = Some(self.scale(q)),
+                        _ => exprs.push(self.expr(q)),
+                    }
+                }
+                vec![Item::Constraint {
+                    exprs,
+                    cmps,
+                    scale,
+                    span,
+                }]
+            }
+            Rule::report_decl => vec![Item::Report(
+                inner
+                    .filter(|q| q.as_rule() == Rule::expr)
+                    .map(|q| self.expr(q))
+                    .collect(),
+            )],
+            _ => vec![],
+        }
+    }
+
+    fn scale(&self, p: Pair<Rule>) -> Expr {
+        let e = p.into_inner().nth(1).expect("scale value");
+        self.expr(e)
+    }
+
+    fn expr(&self, p: Pair<Rule>) -> Expr {
+        debug_assert_eq!(p.as_rule(), Rule::expr);
+        let file = self.file;
+        pratt()
+            .map_primary(|q| self.postfixed(q))
+            .map_prefix(|op, rhs| {
+                let s = Span {
+                    file,
+                    start: op.as_span().start(),
+                    end: rhs.span.end,
+                };
+                Expr {
+                    kind: ExprKind::Neg(Box::new(rhs)),
+                    span: s,
+                }
+            })
+            .map_infix(|lhs, op, rhs| {
+                let bop = match op.as_rule() {
+                    Rule::add => BinOp::Add,
+                    Rule::sub => BinOp::Sub,
+                    Rule::mul => BinOp::Mul,
+                    Rule::div => BinOp::Div,
+                    _ => BinOp::Pow,
+                };
+                let span = lhs.span.to(rhs.span);
+                Expr {
+                    kind: ExprKind::Binary(bop, Box::new(lhs), Box::new(rhs)),
+                    span,
+                }
+            })
+            .parse(p.into_inner())
+    }
+
+    fn postfixed(&self, p: Pair<Rule>) -> Expr {
+        let mut inner = p.into_inner();
+        let mut e = self.primary(inner.next().expect("primary"));
+        for post in inner {
+            let span = e.span.to(self.span(&post));
+            e = match post.as_rule() {
+                Rule::call => {
+                    let args = post
+                        .into_inner()
+                        .map(|a| {
+                            let mut it = a.into_inner();
+                            let first = it.next().expect("argument");
+                            match it.next() {
+                                Some(v) => Arg {
+                                    name: Some(self.ident(first)),
+                                    value: self.expr(v),
+                                },
+                                None => Arg {
+                                    name: None,
+                                    value: self.expr(first),
+                                },
+                            }
+                        })
+                        .collect();
+                    Expr {
+                        kind: ExprKind::Call(Box::new(e), args),
+                        span,
+                    }
+                }
+                Rule::index => {
+                    let items = post
+                        .into_inner()
+                        .map(|it| match it.as_rule() {
+                            Rule::slice => {
+                                let sspan = self.span(&it);
+                                let text = it.as_str();
+                                // Which parts are present: split the children by the colons.
+                                let mut parts: [Option<Expr>; 3] = [None, None, None];
+                                let mut slot = 0;
+                                let mut last_end = sspan.start;
+                                for child in it.into_inner() {
+                                    let cs = child.as_span().start();
+                                    let between =
+                                        &text[(last_end - sspan.start)..(cs - sspan.start)];
+                                    slot += between.matches(':').count();
+                                    last_end = child.as_span().end();
+                                    let ex =
+                                        self.expr(child.into_inner().next().expect("slice part"));
+                                    if slot < 3 {
+                                        parts[slot] = Some(ex);
+                                    }
+                                }
+                                let [start, stop, step] = parts;
+                                IndexItem::Slice {
+                                    start,
+                                    stop,
+                                    step,
+                                    span: sspan,
+                                }
+                            }
+                            _ => IndexItem::At(self.expr(it)),
+                        })
+                        .collect();
+                    Expr {
+                        kind: ExprKind::Index(Box::new(e), items),
+                        span,
+                    }
+                }
+                _ => {
+                    let id = self.ident(post.into_inner().next().expect("field name"));
+                    Expr {
+                        kind: ExprKind::Field(Box::new(e), id),
+                        span,
+                    }
+                }
+            };
+        }
+        e
+    }
+
+    fn primary(&self, p: Pair<Rule>) -> Expr {
+        let span = self.span(&p);
+        let kind = match p.as_rule() {
+            Rule::quantity => {
+                let mut it = p.into_inner();
+                let n = it.next().expect("number");
+                let v: f64 = n.as_str().parse().unwrap_or(f64::NAN);
+                ExprKind::Number(v, it.next().map(|u| self.unit(u)))
+            }
+            Rule::array_lit => {
+                let mut elems = Vec::new();
+                let mut unit = None;
+                for q in p.into_inner() {
+                    match q.as_rule() {
+                        Rule::unit => unit = Some(self.unit(q)),
+                        _ => elems.push(self.expr(q)),
+                    }
+                }
+                ExprKind::Array(elems, unit)
+            }
+            Rule::string => ExprKind::Str(
+                p.into_inner()
+                    .next()
+                    .map_or(String::new(), |s| s.as_str().to_string()),
+            ),
+            Rule::boolean => ExprKind::Bool(p.as_str() == "true"),
+            Rule::ident => ExprKind::Name(self.ident(p)),
+            Rule::expr => return self.expr(p),
+            _ => ExprKind::Number(f64::NAN, None),
+        };
+        Expr { kind, span }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn one(src: &str) -> Item {
+        let f = parse(0, src).unwrap_or_else(|d| panic!("{src}: {}", d.message));
+        f.items.into_iter().next().expect("an item")
+    }
+
+    #[test]
+    fn declarations_parse() {
+        let Item::Design(d) = one("design t[10] = 0.01 [m] in [0.001, 0.05] scale 100") else {
+            panic!()
+        };
+        assert_eq!(d.binding.dims, Some(vec![10]));
+        assert!(
+            matches!(d.binding.value.kind, ExprKind::Number(v, Some(ref u)) if v == 0.01 && u.text == "m")
+        );
+        assert!(d.bounds.is_some() && d.scale.is_some());
+        let Item::Constraint { exprs, cmps, .. } = one("subject to 0 <= g <= 1 [m]") else {
+            panic!()
+        };
+        assert_eq!((exprs.len(), cmps), (3, vec![Cmp::Le, Cmp::Le]));
+        assert!(matches!(one("use beam"), Item::Use { is_file: false, .. }));
+        assert!(matches!(
+            one("use \"parts.eel\""),
+            Item::Use { is_file: true, .. }
+        ));
+        let Item::Model(m) = one("model Bar(L [m], n = 3) { let a = L * 2\n output y = a }") else {
+            panic!()
+        };
+        assert_eq!((m.params.len(), m.lets.len(), m.outputs.len()), (2, 1, 1));
+    }
+
+    #[test]
+    fn precedence_and_postfix() {
+        let Item::Let(b) = one("let y = -x^2 + a.b(1, k = 2)[0, 1:3] * 3") else {
+            panic!()
+        };
+        let ExprKind::Binary(BinOp::Add, l, r) = b.value.kind else {
+            panic!()
+        };
+        assert!(
+            matches!(l.kind, ExprKind::Neg(ref e) if matches!(e.kind, ExprKind::Binary(BinOp::Pow, _, _)))
+        );
+        let ExprKind::Binary(BinOp::Mul, idx, _) = r.kind else {
+            panic!()
+        };
+        let ExprKind::Index(call, items) = idx.kind else {
+            panic!()
+        };
+        assert!(matches!(
+            items[1],
+            IndexItem::Slice {
+                start: Some(_),
+                stop: Some(_),
+                step: None,
+                ..
+            }
+        ));
+        let ExprKind::Call(_, args) = call.kind else {
+            panic!()
+        };
+        assert_eq!(args[1].name.as_ref().map(|n| n.name.as_str()), Some("k"));
+        let Item::Let(b) = one("let z = x[::2, :-1]") else {
+            panic!()
+        };
+        let ExprKind::Index(_, items) = b.value.kind else {
+            panic!()
+        };
+        assert!(matches!(
+            items[0],
+            IndexItem::Slice {
+                start: None,
+                stop: None,
+                step: Some(_),
+                ..
+            }
+        ));
+        assert!(matches!(
+            items[1],
+            IndexItem::Slice {
+                start: None,
+                stop: Some(_),
+                step: None,
+                ..
+            }
+        ));
+    }
+
+    #[test]
+    fn syntax_errors_point_at_the_problem() {
+        let e = parse(0, "let x = 1 +\nlet y = 2").unwrap_err();
+        assert!(
+            e.message.starts_with("syntax error: expected"),
+            "{}",
+            e.message
+        );
+        assert_eq!(e.span.start, 12);
+        let e = parse(0, "param = 3").unwrap_err();
+        assert!(e.message.contains("a name"), "{}", e.message);
+    }
+}

@@ -1,8 +1,60 @@
 //! # eel
 //!
-//! The facade of eel: re-exports the runtime (tensors, graphs, programs, derivatives),
-//! and the standard library's operator registry. The `eelc` binary is built on it.
+//! The facade of eel: compile `.eel` models ([`compile_file`], [`compile_str`]) against the
+//! standard library's operator registry, evaluate them and their derivatives, or build
+//! graphs directly with the runtime. The `eelc` binary is built on it.
+//!
+//! ```
+//! let model = eel::compile_str("demo.eel", "design x = 1.5 in [0, 3]\nminimize (x - 2)^2").unwrap();
+//! let mut ev = model.program.evaluator();
+//! let g = model.gradients(&mut ev, &model.initial_design(), eel::Mode::Auto).unwrap();
+//! assert!((g.objective.unwrap()[0].item().unwrap() - (-1.0)).abs() < 1e-12);
+//! ```
 
+pub mod render;
+
+pub use eel_lang as lang;
+pub use eel_lang::{Diagnostic, Model, SourceMap};
 pub use eel_runtime as runtime;
 pub use eel_runtime::{Evaluator, Graph, Mode, Program, Registry, Tensor};
 pub use eel_stdlib as stdlib;
+
+/// A model that failed to compile: its sources and every diagnostic.
+#[derive(Debug)]
+pub struct CompileError {
+    /// The sources, for rendering.
+    pub sources: SourceMap,
+    /// All diagnostics (errors and warnings).
+    pub diagnostics: Vec<Diagnostic>,
+}
+
+impl std::fmt::Display for CompileError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for d in &self.diagnostics {
+            write!(f, "{}", self.sources.render_plain(d))?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for CompileError {}
+
+/// Compiles a `.eel` file with the standard library.
+pub fn compile_file(path: impl AsRef<std::path::Path>) -> Result<Model, CompileError> {
+    eel_lang::compile_file(path.as_ref(), &eel_stdlib::registry()).map_err(
+        |(sources, diagnostics)| CompileError {
+            sources,
+            diagnostics,
+        },
+    )
+}
+
+/// Compiles `.eel` source text with the standard library (`name` appears in locations).
+pub fn compile_str(name: &str, text: &str) -> Result<Model, CompileError> {
+    eel_lang::compile_str(name, text, None, &eel_stdlib::registry()).map_err(
+        |(sources, diagnostics)| CompileError {
+            sources,
+            diagnostics,
+        },
+    )
+}

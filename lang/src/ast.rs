@@ -57,6 +57,8 @@ pub enum BinOp {
 }
 
 /// One index position: a single expression or a slice `start:stop:step`.
+// Syntax-tree nodes are built once per file; their size does not matter.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum IndexItem {
     /// `x[i]`
@@ -181,6 +183,7 @@ pub struct ModelDecl {
 }
 
 /// Top-level items.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq)]
 pub enum Item {
     /// `use module` or `use "file.eel"`.

@@ -61,7 +61,7 @@ fn rule_name(r: &Rule) -> String {
 }
 
 /// Parses one file. `file` is its index in the source map (for spans).
-pub fn parse(file: usize, text: &str) -> Result<FileAst, Diagnostic> {
+pub fn parse(file: usize, text: &str) -> Result<FileAst, Box<Diagnostic>> {
     let mut pairs = EelParser::parse(Rule::file, text).map_err(|e| {
         let (start, end) = match e.location {
             pest::error::InputLocation::Pos(p) => (p, p + 1),
@@ -98,11 +98,13 @@ pub fn parse(file: usize, text: &str) -> Result<FileAst, Diagnostic> {
             .chars()
             .next()
             .map_or("end of file".to_string(), |c| format!("`{c}`"));
-        Diagnostic::error(
-            Span { file, start, end },
-            format!("syntax error: {message}"),
+        Box::new(
+            Diagnostic::error(
+                Span { file, start, end },
+                format!("syntax error: {message}"),
+            )
+            .with_label(format!("found {found}")),
         )
-        .with_label(format!("found {found}"))
     })?;
     let file_pair = pairs.next().expect("the file rule always produces a pair");
     let b = Builder { file };

@@ -1,10 +1,15 @@
-//! `eelc`, the eel command line. Today it lists the operator registry; the `.eel`
-//! language commands (`check`, `run`, `grad`, `optimize`) arrive with the language.
+//! `eelc`, the eel command line: `check` a model, `run` it, compute its total derivatives
+//! (`grad`, with `--check` against finite differences), and list the operators (`ops`).
 //!
-//! Exit codes: 0 success, 1 failed run, 2 bad input.
+//! Exit codes: 0 success, 1 failed run (an evaluation error, a failed derivative check),
+//! 2 bad input (diagnostics, a bad `--set`, an unknown operator).
 
 use clap::{Parser, Subcommand};
-use eel::runtime::{Arity, Attr, OpInfo};
+use eel::lang::units::{Dim, display_unit};
+use eel::runtime::{Arity, Attr, CheckOptions, EvalOptions, Mode, OpInfo, Tensor, check_program};
+use eel::{Model, render};
+use serde_json::{Value as Json, json};
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -20,6 +25,42 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Parse and check a model; print every diagnostic.
+    Check {
+        /// The `.eel` file.
+        file: PathBuf,
+    },
+    /// Evaluate a model at its initial design: reports, objective and constraints.
+    Run {
+        /// The `.eel` file.
+        file: PathBuf,
+        /// Override a parameter: `NAME=VALUE` (VALUE may carry a unit, `0.3 [m/s]`).
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// Machine-readable output (schema in docs/cli.md).
+        #[arg(long)]
+        json: bool,
+        /// Stop at the first node that produces NaN or infinity and name its source line.
+        #[arg(long)]
+        trace_nan: bool,
+    },
+    /// Total derivatives of the objective and constraints with respect to the design.
+    Grad {
+        /// The `.eel` file.
+        file: PathBuf,
+        /// Override a parameter: `NAME=VALUE`.
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// Compare with central finite differences and the other mode; exit 1 above `--tol`.
+        #[arg(long)]
+        check: bool,
+        /// Tolerance of `--check` (relative error).
+        #[arg(long, default_value_t = 1e-5)]
+        tol: f64,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
     /// List the registered operators, or describe one.
     Ops {
         /// An operator name; without it, all operators are listed.
@@ -83,9 +124,285 @@ fn describe(op: &OpInfo) -> String {
     format!("{s}\n    {}", op.summary)
 }
 
+/// Compiles a file, printing diagnostics; `None` means bad input (exit 2).
+fn load(file: &Path, sets: &[String]) -> Option<Model> {
+    let mut model = match eel::compile_file(file) {
+        Ok(m) => m,
+        Err(e) => {
+            eprint!("{}", render::render(&e.sources, &e.diagnostics));
+            let n = e.diagnostics.iter().filter(|d| d.is_error()).count();
+            eprintln!(
+                "error: {} could not be compiled ({n} error{})",
+                file.display(),
+                if n == 1 { "" } else { "s" }
+            );
+            return None;
+        }
+    };
+    if !model.warnings.is_empty() {
+        eprint!("{}", render::render(&model.sources, &model.warnings));
+    }
+    for s in sets {
+        if let Err(msg) = apply_set(&mut model, s) {
+            eprintln!("error: {msg}");
+            return None;
+        }
+    }
+    Some(model)
+}
+
+/// `NAME=VALUE`: VALUE is an .eel expression known at compile time (a number, an array,
+/// with or without a unit); a bare number is read in the unit the parameter was written in.
+fn apply_set(model: &mut Model, s: &str) -> Result<(), String> {
+    let Some((name, value)) = s.split_once('=') else {
+        return Err(format!("`--set {s}`: expected NAME=VALUE"));
+    };
+    let (name, value) = (name.trim(), value.trim());
+    let Some(p) = model.params.iter().find(|p| p.name == name) else {
+        let names: Vec<&str> = model.params.iter().map(|p| p.name.as_str()).collect();
+        let hint = eel::runtime::registry::closest(name, names.into_iter())
+            .map(|s| format!(" (did you mean `{s}`?)"))
+            .unwrap_or_default();
+        return Err(format!(
+            "`--set {s}`: the model has no parameter `{name}`{hint}"
+        ));
+    };
+    let (dim, written) = (p.dim, p.written_scale);
+    let tiny = eel::compile_str("--set", &format!("report {value}")).map_err(|e| {
+        format!(
+            "`--set {s}`: {}",
+            e.diagnostics
+                .first()
+                .map_or(String::new(), |d| d.message.clone())
+        )
+    })?;
+    let r = &tiny.reports[0];
+    let out = tiny
+        .program
+        .evaluator()
+        .eval(&[])
+        .map_err(|e| format!("`--set {s}`: {e}"))?;
+    let mut v = out[r.output].clone();
+    if r.dim.is_dimensionless() && !dim.is_dimensionless() {
+        v.scale(written);
+    } else if r.dim != dim {
+        return Err(format!(
+            "`--set {s}`: `{name}` is in [{}], the value is in [{}]",
+            display_unit(dim),
+            display_unit(r.dim)
+        ));
+    }
+    model
+        .set_param(name, v)
+        .map_err(|e| format!("`--set {s}`: {e}"))
+}
+
+fn unit(d: Dim) -> String {
+    if d.is_dimensionless() {
+        String::new()
+    } else {
+        format!(" [{}]", display_unit(d))
+    }
+}
+
+fn fmt_tensor(t: &Tensor) -> String {
+    match t.item() {
+        Some(v) if t.shape().is_scalar() => format!("{v:.10e}"),
+        _ if t.numel() <= 12 => format!(
+            "{} {}",
+            t.shape(),
+            t.data()
+                .iter()
+                .map(|v| format!("{v:.6e}"))
+                .collect::<Vec<_>>()
+                .join(" ")
+        ),
+        _ => format!(
+            "{} ({} values, max |x| {:.6e})",
+            t.shape(),
+            t.numel(),
+            t.max_abs()
+        ),
+    }
+}
+
+fn tensor_json(t: &Tensor, d: Dim) -> Json {
+    json!({ "shape": t.dims(), "value": t.data(), "unit": if d.is_dimensionless() { "1".to_string() } else { display_unit(d) } })
+}
+
+fn run(file: &Path, sets: &[String], json_out: bool, trace: bool) -> ExitCode {
+    let Some(model) = load(file, sets) else {
+        return ExitCode::from(2);
+    };
+    let mut ev = model.program.evaluator();
+    ev.options = EvalOptions {
+        trace_nonfinite: trace,
+    };
+    let design = model.initial_design();
+    let e = match model.evaluate(&mut ev, &design) {
+        Ok(e) => e,
+        Err(err) => {
+            eprintln!("error: evaluation failed: {err}");
+            return ExitCode::from(1);
+        }
+    };
+    if json_out {
+        let v = json!({
+            "model": file.display().to_string(),
+            "design": model.designs.iter().zip(&design).map(|(d, x)| json!({"name": d.name, "value": tensor_json(x, d.dim)})).collect::<Vec<_>>(),
+            "objective": model.objective.as_ref().map(|o| json!({
+                "label": o.label, "sense": if o.maximize { "maximize" } else { "minimize" },
+                "value": tensor_json(&Tensor::scalar(e.objective.unwrap_or(f64::NAN)), o.dim)})),
+            "constraints": model.constraints.iter().zip(&e.constraints).map(|(c, g)| json!({
+                "label": c.label, "value": tensor_json(g, c.dim), "lower": c.lower, "upper": c.upper,
+                "satisfied": g.data().iter().all(|&x| c.lower.is_none_or(|l| x >= l - 1e-9 * l.abs().max(1.0)) && c.upper.is_none_or(|u| x <= u + 1e-9 * u.abs().max(1.0)))})).collect::<Vec<_>>(),
+            "reports": model.reports.iter().zip(&e.reports).map(|(r, t)| json!({"label": r.label, "value": tensor_json(t, r.dim)})).collect::<Vec<_>>(),
+        });
+        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        return ExitCode::SUCCESS;
+    }
+    for (r, t) in model.reports.iter().zip(&e.reports) {
+        println!("{} = {}{}", r.label, fmt_tensor(t), unit(r.dim));
+    }
+    if let (Some(o), Some(v)) = (&model.objective, e.objective) {
+        println!(
+            "{} {} = {v:.10e}{}",
+            if o.maximize { "maximize" } else { "minimize" },
+            o.label,
+            unit(o.dim)
+        );
+    }
+    for (c, g) in model.constraints.iter().zip(&e.constraints) {
+        println!(
+            "subject to {}: g = {}{}",
+            c.label,
+            fmt_tensor(g),
+            unit(c.dim)
+        );
+    }
+    ExitCode::SUCCESS
+}
+
+fn grad(file: &Path, sets: &[String], check: bool, tol: f64, json_out: bool) -> ExitCode {
+    let Some(model) = load(file, sets) else {
+        return ExitCode::from(2);
+    };
+    let mut ev = model.program.evaluator();
+    let design = model.initial_design();
+    let g = match model.gradients(&mut ev, &design, Mode::Auto) {
+        Ok(g) => g,
+        Err(err) => {
+            eprintln!("error: evaluation failed: {err}");
+            return ExitCode::from(1);
+        }
+    };
+    let mut report = None;
+    if check {
+        let wrt: Vec<usize> = (0..model.designs.len()).collect();
+        let mut of: Vec<usize> = model.objective.iter().map(|o| o.output).collect();
+        of.extend(model.constraints.iter().map(|c| c.output));
+        if !wrt.is_empty() && !of.is_empty() {
+            match check_program(
+                &model.program,
+                &model.inputs(&design),
+                &wrt,
+                &of,
+                &CheckOptions::default(),
+            ) {
+                Ok(r) => report = Some(r),
+                Err(err) => {
+                    eprintln!("error: derivative check failed to run: {err}");
+                    return ExitCode::from(1);
+                }
+            }
+        }
+    }
+    let dname = |i: usize| model.designs[i].name.clone();
+    if json_out {
+        let v = json!({
+            "model": file.display().to_string(),
+            "objective": model.objective.as_ref().zip(g.objective.as_ref()).map(|(o, gr)| json!({
+                "label": o.label, "value": g.values.objective,
+                "gradient": gr.iter().enumerate().map(|(i, t)| json!({"design": dname(i), "shape": t.dims(), "value": t.data()})).collect::<Vec<_>>()})),
+            "constraints": model.constraints.iter().zip(&g.constraints).map(|(c, rows)| json!({
+                "label": c.label,
+                "jacobian": rows.iter().enumerate().map(|(i, t)| json!({"design": dname(i), "shape": t.dims(), "value": t.data()})).collect::<Vec<_>>()})).collect::<Vec<_>>(),
+            "check": report.as_ref().map(|r| json!({"fd_error": r.fd_error, "fwd_rev_error": r.fwd_rev_error, "dot_error": r.dot_error, "tolerance": tol})),
+        });
+        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+    } else {
+        if let (Some(o), Some(gr)) = (&model.objective, &g.objective) {
+            println!(
+                "objective {} = {:.10e}{}",
+                o.label,
+                g.values.objective.unwrap_or(f64::NAN),
+                unit(o.dim)
+            );
+            for (i, t) in gr.iter().enumerate() {
+                println!("  d/d{} = {}", dname(i), fmt_tensor(t));
+            }
+        }
+        for (c, rows) in model.constraints.iter().zip(&g.constraints) {
+            println!("constraint {}", c.label);
+            for (i, t) in rows.iter().enumerate() {
+                println!("  d/d{} = {}", dname(i), fmt_tensor(t));
+            }
+        }
+        if let Some(r) = &report {
+            println!(
+                "check: worst relative error vs central differences {:.3e}, reverse vs forward {}, dot-product test {} (tolerance {tol:e})",
+                r.fd_error,
+                r.fwd_rev_error.map_or("n/a".into(), |e| format!("{e:.3e}")),
+                r.dot_error.map_or("n/a".into(), |e| format!("{e:.3e}")),
+            );
+        }
+    }
+    if let Some(r) = report
+        && r.verify(tol, 1e-10).is_err()
+    {
+        eprintln!("error: derivative check failed: {r}");
+        return ExitCode::from(1);
+    }
+    ExitCode::SUCCESS
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Check { file } => match load(&file, &[]) {
+            Some(m) => {
+                println!(
+                    "{}: ok — {} design variable(s), {} parameter(s), {}, {} constraint(s), {} report(s); {} graph nodes compiled into {} instructions",
+                    file.display(),
+                    m.designs.len(),
+                    m.params.len(),
+                    if m.objective.is_some() {
+                        "an objective"
+                    } else {
+                        "no objective"
+                    },
+                    m.constraints.len(),
+                    m.reports.len(),
+                    m.graph_nodes,
+                    m.program.stats().instructions
+                );
+                ExitCode::SUCCESS
+            }
+            None => ExitCode::from(2),
+        },
+        Command::Run {
+            file,
+            set,
+            json,
+            trace_nan,
+        } => run(&file, &set, json, trace_nan),
+        Command::Grad {
+            file,
+            set,
+            check,
+            tol,
+            json,
+        } => grad(&file, &set, check, tol, json),
         Command::Ops { name, json } => {
             let registry = eel::stdlib::registry();
             let ops: Vec<&OpInfo> = match &name {

@@ -1,0 +1,311 @@
+//! A compiled `.eel` model: the runtime program plus what the language knows about its
+//! inputs and outputs — design variables (bounds, scaling, units), parameters (values that
+//! `--set` overrides), the objective, constraints and reports — and helpers to evaluate
+//! it and its derivatives with respect to the design variables.
+
+use crate::ast::Span;
+use crate::diag::{Diagnostic, SourceMap};
+use crate::units::{Dim, display_unit};
+use eel_runtime::{EvalError, Evaluator, Mode, Program, Shape, Tensor};
+use std::sync::Arc;
+
+/// A design variable (a program input).
+#[derive(Clone, Debug)]
+pub struct DesignVar {
+    /// Name.
+    pub name: String,
+    /// Shape.
+    pub shape: Shape,
+    /// Initial value in SI units.
+    pub initial: Tensor,
+    /// Lower bound in SI units (same shape), if given.
+    pub lower: Option<Tensor>,
+    /// Upper bound in SI units, if given.
+    pub upper: Option<Tensor>,
+    /// Scaling factor for the optimizer (scaled = value * scale).
+    pub scale: f64,
+    /// Physical dimension.
+    pub dim: Dim,
+    /// Declaration.
+    pub span: Span,
+}
+
+/// A parameter (a program input with a fixed value, overridable from the command line).
+#[derive(Clone, Debug)]
+pub struct ParamVar {
+    /// Name.
+    pub name: String,
+    /// Shape.
+    pub shape: Shape,
+    /// Value in SI units.
+    pub value: Tensor,
+    /// Physical dimension.
+    pub dim: Dim,
+    /// Scale of the unit the value was written in (a bare number given with `--set` is
+    /// read in that unit).
+    pub written_scale: f64,
+    /// Declaration.
+    pub span: Span,
+}
+
+/// The objective.
+#[derive(Clone, Debug)]
+pub struct Objective {
+    /// Program output index.
+    pub output: usize,
+    /// Whether it is maximized.
+    pub maximize: bool,
+    /// Scaling factor.
+    pub scale: f64,
+    /// Dimension.
+    pub dim: Dim,
+    /// Source text.
+    pub label: String,
+    /// Where.
+    pub span: Span,
+}
+
+/// A constraint `lower <= g <= upper` (elementwise over g's shape).
+#[derive(Clone, Debug)]
+pub struct Constraint {
+    /// Program output index of g.
+    pub output: usize,
+    /// Lower bound (SI), if any.
+    pub lower: Option<f64>,
+    /// Upper bound (SI), if any.
+    pub upper: Option<f64>,
+    /// An equality (lower == upper).
+    pub equality: bool,
+    /// Scaling factor.
+    pub scale: f64,
+    /// Dimension of g.
+    pub dim: Dim,
+    /// Source text of the constraint.
+    pub label: String,
+    /// Where.
+    pub span: Span,
+}
+
+/// A reported value.
+#[derive(Clone, Debug)]
+pub struct Report {
+    /// Program output index.
+    pub output: usize,
+    /// Source text.
+    pub label: String,
+    /// Dimension.
+    pub dim: Dim,
+}
+
+/// A compiled model.
+#[derive(Debug)]
+pub struct Model {
+    /// The compiled program. Inputs: design variables, then parameters, in declaration
+    /// order. Outputs: objective (if any), constraints, reports.
+    pub program: Arc<Program>,
+    /// The source files (for locations and diagnostics).
+    pub sources: SourceMap,
+    /// Design variables.
+    pub designs: Vec<DesignVar>,
+    /// Parameters.
+    pub params: Vec<ParamVar>,
+    /// The objective, if declared.
+    pub objective: Option<Objective>,
+    /// Constraints.
+    pub constraints: Vec<Constraint>,
+    /// Reports.
+    pub reports: Vec<Report>,
+    /// Warnings found while compiling.
+    pub warnings: Vec<Diagnostic>,
+    /// Graph nodes before optimization (for statistics).
+    pub graph_nodes: usize,
+}
+
+/// One evaluation: every output of the program.
+#[derive(Clone, Debug)]
+pub struct Evaluation {
+    /// Objective value (SI), if declared.
+    pub objective: Option<f64>,
+    /// Constraint values g (SI), one tensor per constraint.
+    pub constraints: Vec<Tensor>,
+    /// Reported values (SI).
+    pub reports: Vec<Tensor>,
+}
+
+/// Derivatives of objective and constraints with respect to every design variable.
+#[derive(Clone, Debug)]
+pub struct Gradients {
+    /// Values at this point.
+    pub values: Evaluation,
+    /// d objective / d design[i] (shape of design i).
+    pub objective: Option<Vec<Tensor>>,
+    /// Jacobian rows: for constraint c, d g_c / d design[i] with shape g ++ design.
+    pub constraints: Vec<Vec<Tensor>>,
+}
+
+/// Errors when setting values or evaluating a model.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ModelError {
+    /// No parameter of this name.
+    #[error("no parameter `{0}`{1}")]
+    UnknownParam(String, String),
+    /// No design variable of this name.
+    #[error("no design variable `{0}`")]
+    UnknownDesign(String),
+    /// A value of the wrong shape.
+    #[error("`{name}` has shape {expected}, got {got}")]
+    Shape {
+        /// Name.
+        name: String,
+        /// Expected shape.
+        expected: Shape,
+        /// Given shape.
+        got: Shape,
+    },
+    /// A `--set` value that does not parse or has the wrong unit.
+    #[error("`--set {0}`: {1}")]
+    BadSetting(String, String),
+    /// The runtime failed.
+    #[error(transparent)]
+    Eval(#[from] EvalError),
+}
+
+impl Model {
+    /// The number of program outputs before reports: objective and constraints.
+    pub fn design_index(&self, name: &str) -> Option<usize> {
+        self.designs.iter().position(|d| d.name == name)
+    }
+
+    /// The initial design (SI), one tensor per design variable.
+    pub fn initial_design(&self) -> Vec<Tensor> {
+        self.designs.iter().map(|d| d.initial.clone()).collect()
+    }
+
+    /// Replaces a parameter's value (SI).
+    pub fn set_param(&mut self, name: &str, value: Tensor) -> Result<(), ModelError> {
+        let Some(p) = self.params.iter_mut().find(|p| p.name == name) else {
+            let names: Vec<&str> = self.params.iter().map(|p| p.name.as_str()).collect();
+            let hint = eel_runtime::registry::closest(name, names.into_iter())
+                .map(|s| format!(" (did you mean `{s}`?)"))
+                .unwrap_or_default();
+            return Err(ModelError::UnknownParam(name.to_string(), hint));
+        };
+        let value = if value.shape() != &p.shape && value.numel() == 1 {
+            Tensor::full(p.shape.clone(), value.data()[0])
+        } else {
+            value
+        };
+        if value.shape() != &p.shape {
+            return Err(ModelError::Shape {
+                name: name.to_string(),
+                expected: p.shape.clone(),
+                got: value.shape().clone(),
+            });
+        }
+        p.value = value;
+        Ok(())
+    }
+
+    /// Program inputs for a design point: the design tensors followed by parameter values.
+    pub fn inputs(&self, design: &[Tensor]) -> Vec<Tensor> {
+        design
+            .iter()
+            .cloned()
+            .chain(self.params.iter().map(|p| p.value.clone()))
+            .collect()
+    }
+
+    fn split(&self, out: Vec<Tensor>) -> Evaluation {
+        let objective = self.objective.as_ref().and_then(|o| out[o.output].item());
+        Evaluation {
+            objective,
+            constraints: self
+                .constraints
+                .iter()
+                .map(|c| out[c.output].clone())
+                .collect(),
+            reports: self.reports.iter().map(|r| out[r.output].clone()).collect(),
+        }
+    }
+
+    /// Evaluates at a design point.
+    pub fn evaluate(
+        &self,
+        ev: &mut Evaluator,
+        design: &[Tensor],
+    ) -> Result<Evaluation, ModelError> {
+        let out = ev.eval(&self.inputs(design))?;
+        Ok(self.split(out))
+    }
+
+    /// Evaluates and differentiates objective and constraints with respect to all
+    /// design variables (reverse or forward mode, whichever is cheaper).
+    pub fn gradients(
+        &self,
+        ev: &mut Evaluator,
+        design: &[Tensor],
+        mode: Mode,
+    ) -> Result<Gradients, ModelError> {
+        let wrt: Vec<usize> = (0..self.designs.len()).collect();
+        let mut of: Vec<usize> = Vec::new();
+        if let Some(o) = &self.objective {
+            of.push(o.output);
+        }
+        of.extend(self.constraints.iter().map(|c| c.output));
+        let inputs = self.inputs(design);
+        let values = self.split(ev.eval(&inputs)?);
+        if of.is_empty() || wrt.is_empty() {
+            return Ok(Gradients {
+                values,
+                objective: self.objective.as_ref().map(|_| vec![]),
+                constraints: vec![vec![]; self.constraints.len()],
+            });
+        }
+        let jac = ev.jacobian(&inputs, &wrt, &of, mode)?;
+        let mut row = 0;
+        let objective = self.objective.as_ref().map(|_| {
+            row += 1;
+            (0..wrt.len())
+                .map(|i| {
+                    let b = jac.block(0, i);
+                    let s = self.designs[i].shape.clone();
+                    b.reshaped(s)
+                        .expect("a scalar objective's gradient has the design's shape")
+                })
+                .collect()
+        });
+        let constraints = (0..self.constraints.len())
+            .map(|c| (0..wrt.len()).map(|i| jac.block(row + c, i)).collect())
+            .collect();
+        Ok(Gradients {
+            values,
+            objective,
+            constraints,
+        })
+    }
+
+    /// Warnings for design variables without bounds (an optimizer needs them).
+    pub fn missing_bounds(&self) -> Vec<Diagnostic> {
+        self.designs
+            .iter()
+            .filter(|d| d.lower.is_none() || d.upper.is_none())
+            .map(|d| {
+                Diagnostic::error(
+                    d.span,
+                    format!("design variable `{}` has no bounds", d.name),
+                )
+                .with_label("declared here")
+                .with_hint(format!(
+                    "optimizers need bounds: `design {} = ... in [lower, upper]`",
+                    d.name
+                ))
+            })
+            .collect()
+    }
+
+    /// The unit to print for a dimension.
+    pub fn unit_text(dim: Dim) -> String {
+        display_unit(dim)
+    }
+}

@@ -51,6 +51,8 @@ type R<T> = Result<T, ()>;
 
 #[derive(Clone)]
 enum Def {
+    /// A declaration that failed to compile (already reported): uses fail silently.
+    Failed,
     Input(TVal),
     Let(usize, Binding),
     Model(Arc<ModelDecl>),
@@ -309,17 +311,21 @@ impl<'r> Lowerer<'r> {
             }
         }
         for it in &items {
-            if let Item::Design(d) = it
-                && let Ok(tv) = self.design(&mut scope, d)
-            {
-                define(&mut self, &mut scope, &d.binding.name, Def::Input(tv));
+            if let Item::Design(d) = it {
+                let def = match self.design(&mut scope, d) {
+                    Ok(tv) => Def::Input(tv),
+                    Err(()) => Def::Failed,
+                };
+                define(&mut self, &mut scope, &d.binding.name, def);
             }
         }
         for it in &items {
-            if let Item::Param(p) = it
-                && let Ok(tv) = self.param(&mut scope, p)
-            {
-                define(&mut self, &mut scope, &p.name, Def::Input(tv));
+            if let Item::Param(p) = it {
+                let def = match self.param(&mut scope, p) {
+                    Ok(tv) => Def::Input(tv),
+                    Err(()) => Def::Failed,
+                };
+                define(&mut self, &mut scope, &p.name, def);
             }
         }
         let mut let_id = 0;
@@ -875,6 +881,7 @@ impl<'r> Lowerer<'r> {
 
     fn name_value(&mut self, scope: &mut Scope, id: &Ident) -> R<Val> {
         match scope.defs.get(&id.name).cloned() {
+            Some(Def::Failed) => Err(()),
             Some(Def::Input(tv)) => Ok(Val::T(tv)),
             Some(Def::Module(m)) => Ok(Val::Module(m)),
             Some(Def::Model(m)) => {
@@ -1265,7 +1272,7 @@ impl<'r> Lowerer<'r> {
                         Some(p) => p,
                         None => {
                             self.err(
-                                Diagnostic::error(eb.span, "the exponent of a quantity with a unit must be a constant scalar")
+                                Diagnostic::error(eb.span, "the exponent of a quantity with a unit must be a constant scalar").with_label("not known at compile time")
                                     .with_secondary(ea.span, format!("this is [{}]", crate::units::display_unit(a.dim))),
                             );
                             return Err(());

@@ -492,6 +492,10 @@ impl<'r> Lowerer<'r> {
             None => Ok((t.shape().clone(), t)),
             Some(d) => {
                 let s = Shape::new(d);
+                if s.checked_numel().is_none() {
+                    self.err(Diagnostic::error(span, format!("`{name}` is declared with shape {s}, which has more elements than memory can hold")));
+                    return Err(());
+                }
                 if t.shape() == &s {
                     Ok((s, t))
                 } else if t.numel() == 1 {

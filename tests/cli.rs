@@ -45,3 +45,94 @@ fn unknown_operators_exit_with_2_and_a_suggestion() {
     let (code, _, _) = eelc(&["no-such-command"]);
     assert_eq!(code, 2, "clap reports usage errors with exit code 2");
 }
+
+fn model(name: &str) -> String {
+    format!("{}/models/examples/{name}", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn check_run_and_grad_on_an_example() {
+    let (code, out, _) = eelc(&["check", &model("tie_rod.eel")]);
+    assert_eq!(code, 0, "{out}");
+    assert!(
+        out.contains(
+            "ok — 1 design variable(s), 5 parameter(s), an objective, 2 constraint(s), 4 report(s)"
+        ),
+        "{out}"
+    );
+
+    let (code, out, _) = eelc(&["run", &model("tie_rod.eel")]);
+    assert_eq!(code, 0);
+    assert!(out.contains("mass = 1.2723450247e0 [kg]"), "{out}");
+    assert!(out.contains("stress = 3.8197186342e7 [Pa]"), "{out}");
+
+    // A bare number is read in the unit the parameter was written in (kN here).
+    let (code, out, _) = eelc(&["run", &model("tie_rod.eel"), "--set", "load=24", "--json"]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let stress = &v["reports"][2]["value"];
+    assert_eq!(stress["unit"], "Pa");
+    assert_eq!(stress["shape"], serde_json::json!([]));
+    let s = stress["value"][0].as_f64().unwrap();
+    assert!((s - 2.0 * 3.8197186342e7).abs() < 1e-3 * s, "{s}");
+    let (code, _, err) = eelc(&["run", &model("tie_rod.eel"), "--set", "load=3 [m]"]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("`load` is in [N], the value is in [m]"),
+        "{err}"
+    );
+    let (code, _, err) = eelc(&["run", &model("tie_rod.eel"), "--set", "lod=3"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("did you mean `load`?"), "{err}");
+
+    let (code, out, _) = eelc(&["grad", &model("rosenbrock.eel"), "--check"]);
+    assert_eq!(code, 0, "{out}");
+    assert!(
+        out.contains("d/dx = [4] -2.156000e2 7.920000e2 -6.556000e2 -8.800000e1"),
+        "{out}"
+    );
+    assert!(out.contains("check: worst relative error"), "{out}");
+    let (code, out, _) = eelc(&["grad", &model("paraboloid.eel"), "--json"]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["objective"]["gradient"][0]["design"], "x");
+    assert_eq!(
+        v["objective"]["gradient"][0]["value"][0].as_f64(),
+        Some(-4.0)
+    );
+}
+
+#[test]
+fn bad_models_exit_with_2_and_rustc_style_diagnostics() {
+    let dir = std::env::temp_dir().join(format!("eelc-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("bad.eel");
+    std::fs::write(
+        &f,
+        "param L = 2 [m]\nparam t = 3 [s]\nlet x = L + t\nreport x\n",
+    )
+    .unwrap();
+    let (code, _, err) = eelc(&["check", f.to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("error: unit mismatch: cannot add quantities of different units"),
+        "{err}"
+    );
+    assert!(err.contains("bad.eel:3:9"), "{err}");
+    assert!(
+        err.contains("this is [m]") && err.contains("this is [s]"),
+        "{err}"
+    );
+    let (code, _, err) = eelc(&["check", dir.join("missing.eel").to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(err.contains("cannot read"), "{err}");
+    // A NaN at run time names the .eel line with --trace-nan, and exits with 1.
+    std::fs::write(&f, "param a = -1\nlet b = sqrt(a)\nreport b\n").unwrap();
+    let (code, _, err) = eelc(&["run", f.to_str().unwrap(), "--trace-nan"]);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("sqrt produced NaN") && err.contains("bad.eel:2:9"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

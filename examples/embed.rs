@@ -37,7 +37,10 @@ pub fn run(load_newtons: f64) -> Result<(f64, f64, f64, f64), Box<dyn std::error
 #[allow(dead_code)]
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let (mass, deflection, dmass_db, ddefl_dh) = run(500.0)?;
-    println!("mass = {mass:.4} kg, tip deflection = {:.4} mm", deflection * 1e3);
+    println!(
+        "mass = {mass:.4} kg, tip deflection = {:.4} mm",
+        deflection * 1e3
+    );
     println!("d mass / d b = {dmass_db:.4} kg/m, d deflection / d h = {ddefl_dh:.6} m/m");
     Ok(())
 }

@@ -79,6 +79,8 @@ impl Diagnostic {
 #[derive(Clone, Debug, Default)]
 pub struct SourceMap {
     files: Vec<(String, String)>,
+    /// Byte offset of the start of every line, per file (for fast line/column lookup).
+    line_starts: Vec<Vec<usize>>,
 }
 
 impl SourceMap {
@@ -90,6 +92,9 @@ impl SourceMap {
     /// Adds a file (name, text) and returns its index.
     pub fn add(&mut self, name: &str, text: &str) -> usize {
         self.files.push((name.to_string(), text.to_string()));
+        let mut starts = vec![0];
+        starts.extend(text.match_indices('\n').map(|(i, _)| i + 1));
+        self.line_starts.push(starts);
         self.files.len() - 1
     }
 
@@ -116,10 +121,12 @@ impl SourceMap {
     /// 1-based line and column (in characters) of a byte offset.
     pub fn line_col(&self, file: usize, offset: usize) -> (usize, usize) {
         let text = self.text(file);
-        let offset = offset.min(text.len());
-        let before = &text[..floor_char_boundary(text, offset)];
-        let line = before.matches('\n').count() + 1;
-        let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+        let offset = floor_char_boundary(text, offset.min(text.len()));
+        let Some(starts) = self.line_starts.get(file) else {
+            return (1, 1);
+        };
+        let line = starts.partition_point(|&s| s <= offset).max(1);
+        let col = text[starts[line - 1]..offset].chars().count() + 1;
         (line, col)
     }
 

@@ -29,9 +29,25 @@ pub fn compile_str(
     dir: Option<&Path>,
     registry: &Registry,
 ) -> Result<Model, (SourceMap, Vec<Diagnostic>)> {
-    let mut l = lower::Lowerer::new(registry);
-    l.sources.add(name, text);
-    l.compile(dir.map(Path::to_path_buf))
+    // Lowering recurses along expressions; a thread with a large stack keeps deeply
+    // nested models (or long forward-reference chains) from overflowing.
+    std::thread::scope(|s| {
+        let worker = std::thread::Builder::new()
+            .stack_size(256 << 20)
+            .spawn_scoped(s, || {
+                let mut l = lower::Lowerer::new(registry);
+                l.sources.add(name, text);
+                l.compile(dir.map(Path::to_path_buf))
+            });
+        match worker {
+            Ok(h) => h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)),
+            Err(_) => {
+                let mut l = lower::Lowerer::new(registry);
+                l.sources.add(name, text);
+                l.compile(dir.map(Path::to_path_buf))
+            }
+        }
+    })
 }
 
 /// Compiles a `.eel` file. A missing or unreadable file is a diagnostic too.

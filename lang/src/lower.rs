@@ -344,6 +344,18 @@ impl<'r> Lowerer<'r> {
                 _ => {}
             }
         }
+        // Every let, in declaration order: each usually refers to earlier ones, which are
+        // then already lowered, so resolution stays shallow even for long chains (and
+        // lets nobody uses are still checked).
+        for name in scope.order.clone() {
+            if let Some(Def::Let(..)) = scope.defs.get(&name) {
+                let id = Ident {
+                    name: name.clone(),
+                    span: Span::default(),
+                };
+                let _ = self.name_value(&mut scope, &id);
+            }
+        }
         // Pass 2: the problem statement, in order.
         for it in &items {
             match it {
@@ -394,16 +406,6 @@ impl<'r> Lowerer<'r> {
                     }
                 }
                 _ => {}
-            }
-        }
-        // Lets nobody used are still checked.
-        for name in scope.order.clone() {
-            if let Some(Def::Let(..)) = scope.defs.get(&name) {
-                let id = Ident {
-                    name: name.clone(),
-                    span: Span::default(),
-                };
-                let _ = self.name_value(&mut scope, &id);
             }
         }
         if self.diags.iter().any(|d| d.is_error()) {

@@ -981,7 +981,7 @@ impl<'r> Lowerer<'r> {
             Val::Instance(name, _) => {
                 self.err(Diagnostic::error(
                     e.span,
-                    format!("this is an instance of `{name}`; use one of its outputs (`.name`)"),
+                    format!("this is a record of outputs of `{name}`; use one of them (`.name`)"),
                 ));
                 Err(())
             }
@@ -1202,7 +1202,13 @@ impl<'r> Lowerer<'r> {
             }
         };
         if out.len() != 1 {
-            self.err(Diagnostic::error(span, format!("`{name}` has {} outputs; multi-output operators are not supported in expressions yet", out.len())));
+            self.err(Diagnostic::error(
+                span,
+                format!(
+                    "`{name}` has {} outputs, but no output names are registered for it",
+                    out.len()
+                ),
+            ));
             return Err(());
         }
         let shape = self.g.shape(out[0]).map_err(|_| ())?.clone();
@@ -1215,6 +1221,61 @@ impl<'r> Lowerer<'r> {
             design_dep: ins.iter().any(|t| t.design_dep),
             written_scale: 1.0,
         })
+    }
+
+    /// A node of a multi-output operator: its outputs as a record with the registered
+    /// names (`sol.displacement`). Outputs are SI values without a declared unit.
+    fn record_node(
+        &mut self,
+        name: &str,
+        names: &[&'static str],
+        attrs: &Attrs,
+        ins: &[&TVal],
+        span: Span,
+    ) -> R<Val> {
+        self.locate(span);
+        let op = match self.registry.build(name, attrs) {
+            Ok(op) => op,
+            Err(e) => {
+                self.err(Diagnostic::error(span, e.to_string()).with_label("in this call"));
+                return Err(());
+            }
+        };
+        let vals: Vec<Value> = ins.iter().map(|t| t.v).collect();
+        let out = match self.g.apply(op, &vals) {
+            Ok(o) => o,
+            Err(e) => {
+                self.graph_err(span, e);
+                return Err(());
+            }
+        };
+        if out.len() != names.len() {
+            self.err(Diagnostic::error(
+                span,
+                format!(
+                    "`{name}` produced {} outputs but registers {} output names",
+                    out.len(),
+                    names.len()
+                ),
+            ));
+            return Err(());
+        }
+        let mut fields = BTreeMap::new();
+        for (v, n) in out.into_iter().zip(names) {
+            let shape = self.g.shape(v).map_err(|_| ())?.clone();
+            fields.insert(
+                n.to_string(),
+                TVal {
+                    v,
+                    dim: Dim::NONE,
+                    shape,
+                    konst: None,
+                    design_dep: ins.iter().any(|t| t.design_dep),
+                    written_scale: 1.0,
+                },
+            );
+        }
+        Ok(Val::Instance(name.to_string(), fields))
     }
 
     fn unary_node(&mut self, name: &str, tv: TVal, span: Span) -> R<TVal> {
@@ -1558,8 +1619,11 @@ impl<'r> Lowerer<'r> {
             );
             return Err(());
         }
-        let dim = self.call_unit(&name, &inputs, &attrs, span)?;
         let refs: Vec<&TVal> = inputs.iter().map(|(t, _)| t).collect();
+        if !info.outputs.is_empty() {
+            return self.record_node(&name, &info.outputs, &attrs, &refs, span);
+        }
+        let dim = self.call_unit(&name, &inputs, &attrs, span)?;
         self.node(&name, &attrs, &refs, dim, span).map(Val::T)
     }
 

@@ -222,6 +222,9 @@ pub struct OpInfo {
     pub inputs: Arity,
     /// Configuration attributes.
     pub attrs: Vec<AttrSpec>,
+    /// Names of the outputs of a multi-output operator (`sol.displacement`); empty for
+    /// operators with one output.
+    pub outputs: Vec<&'static str>,
     constructor: Constructor,
 }
 
@@ -249,8 +252,15 @@ impl OpInfo {
             summary: summary.to_string(),
             inputs,
             attrs,
+            outputs: Vec::new(),
             constructor: Arc::new(constructor),
         }
+    }
+
+    /// Names the outputs of a multi-output operator, builder style.
+    pub fn with_outputs(mut self, names: &[&'static str]) -> Self {
+        self.outputs = names.to_vec();
+        self
     }
 
     /// Checks attribute names and kinds, fills defaults, and constructs the operator.

@@ -123,12 +123,24 @@ struct Builder {
 }
 
 impl Builder {
+    /// The pair's span without trailing whitespace or comments.
     fn span(&self, p: &Pair<Rule>) -> Span {
         let s = p.as_span();
+        let text = p.as_str();
+        let mut end = text.len();
+        // Drop trailing blank lines and comments that implicit whitespace swallowed.
+        loop {
+            let t = text[..end].trim_end();
+            end = t.len();
+            match t.rfind('\n') {
+                Some(nl) if t[nl + 1..].trim_start().starts_with('#') => end = nl,
+                _ => break,
+            }
+        }
         Span {
             file: self.file,
             start: s.start(),
-            end: s.end(),
+            end: s.start() + end,
         }
     }
 

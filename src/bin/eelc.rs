@@ -371,6 +371,18 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Check { file } => match load(&file, &[]) {
             Some(m) => {
+                // Optimizers need bounds; `check` points out the missing ones.
+                let unbounded: Vec<eel::Diagnostic> = m
+                    .missing_bounds()
+                    .into_iter()
+                    .map(|mut d| {
+                        d.severity = eel::lang::Severity::Warning;
+                        d
+                    })
+                    .collect();
+                if !unbounded.is_empty() {
+                    eprint!("{}", render::render(&m.sources, &unbounded));
+                }
                 println!(
                     "{}: ok — {} design variable(s), {} parameter(s), {}, {} constraint(s), {} report(s); {} graph nodes compiled into {} instructions",
                     file.display(),

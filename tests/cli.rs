@@ -136,3 +136,20 @@ fn bad_models_exit_with_2_and_rustc_style_diagnostics() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn grad_check_passes_on_every_example_model() {
+    let dir = format!("{}/models/examples", env!("CARGO_MANIFEST_DIR"));
+    let mut n = 0;
+    for e in std::fs::read_dir(&dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.extension().is_none_or(|x| x != "eel") {
+            continue;
+        }
+        let (code, out, err) = eelc(&["grad", p.to_str().unwrap(), "--check", "--tol", "1e-6"]);
+        assert_eq!(code, 0, "{}: {out}{err}", p.display());
+        assert!(out.contains("check: worst relative error"), "{out}");
+        n += 1;
+    }
+    assert!(n >= 4);
+}

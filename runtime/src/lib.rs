@@ -28,6 +28,7 @@ pub mod eval;
 pub mod graph;
 pub mod operator;
 pub mod ops;
+pub mod optim;
 pub mod program;
 pub mod registry;
 pub mod shape;

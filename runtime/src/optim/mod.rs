@@ -1,0 +1,158 @@
+//! Gradient-based optimization of smooth constrained problems
+//!
+//! ```text
+//! minimize f(x)  subject to  cl <= c(x) <= cu,  lb <= x <= ub
+//! ```
+//!
+//! where `cl == cu` marks an equality and infinite bounds are absent sides. Two
+//! optimizers share this interface: [`sqp`] (written for eel: BFGS with Powell damping,
+//! QP subproblems solved by Clarabel, an exact-penalty merit function with a
+//! backtracking line search, elastic mode when the linearized constraints are
+//! inconsistent) and [`slsqp`] (Kraft's SLSQP, the algorithm of the paper, through the
+//! `slsqp` crate). Outcomes are [`Status`] values, never panics; a failed evaluation at a
+//! trial point makes the line search back off and is counted.
+//!
+//! Problems provide values and derivatives in one call per point ([`Nlp::evaluate`]), so a
+//! model is run once per iterate.
+
+pub mod slsqp;
+pub mod sqp;
+
+use std::fmt;
+
+/// Values and first derivatives of a problem at one point.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Point {
+    /// Objective value.
+    pub f: f64,
+    /// Objective gradient (n).
+    pub grad: Vec<f64>,
+    /// Constraint values (m).
+    pub c: Vec<f64>,
+    /// Constraint Jacobian, row-major (m x n).
+    pub jac: Vec<f64>,
+}
+
+/// A smooth nonlinear program.
+pub trait Nlp {
+    /// Number of variables.
+    fn n(&self) -> usize;
+    /// Variable bounds (`-inf` / `inf` where absent).
+    fn bounds(&self) -> (Vec<f64>, Vec<f64>);
+    /// Constraint bounds `(cl, cu)` (equal for an equality).
+    fn constraint_bounds(&self) -> (Vec<f64>, Vec<f64>);
+    /// Values and derivatives at `x`; an `Err` is a failed evaluation (the model failed or
+    /// produced NaN), not a bug.
+    fn evaluate(&mut self, x: &[f64]) -> Result<Point, String>;
+}
+
+/// How an optimization ended.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum Status {
+    /// Optimality and feasibility tolerances met.
+    Converged,
+    /// The iteration limit was reached.
+    IterationLimit,
+    /// The constraints could not be satisfied (elastic mode found no feasible point).
+    Infeasible,
+    /// The model could not be evaluated at the starting point.
+    EvaluationFailed,
+    /// The line search found no acceptable step.
+    LineSearchFailed,
+    /// The QP subproblem could not be solved.
+    SubproblemFailed,
+}
+
+impl fmt::Display for Status {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let s = match self {
+            Status::Converged => "converged",
+            Status::IterationLimit => "iteration limit",
+            Status::Infeasible => "infeasible",
+            Status::EvaluationFailed => "evaluation failed",
+            Status::LineSearchFailed => "line-search failure",
+            Status::SubproblemFailed => "QP subproblem failed",
+        };
+        f.write_str(s)
+    }
+}
+
+/// Settings shared by the optimizers (defaults in [`Options::default`]).
+#[derive(Clone, Debug)]
+pub struct Options {
+    /// Iteration limit (default 200).
+    pub max_iterations: usize,
+    /// Optimality tolerance on the scaled KKT residual (default 1e-8).
+    pub optimality_tol: f64,
+    /// Feasibility tolerance on the largest constraint violation (default 1e-8).
+    pub feasibility_tol: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            max_iterations: 200,
+            optimality_tol: 1e-8,
+            feasibility_tol: 1e-8,
+        }
+    }
+}
+
+/// One accepted iterate, passed to the observer as it happens.
+#[derive(Clone, Debug)]
+pub struct Iterate {
+    /// Iteration number (0 is the starting point).
+    pub iteration: usize,
+    /// The point.
+    pub x: Vec<f64>,
+    /// Objective.
+    pub f: f64,
+    /// Constraint values.
+    pub c: Vec<f64>,
+    /// KKT residual (scaled).
+    pub optimality: f64,
+    /// Largest constraint or bound violation.
+    pub feasibility: f64,
+    /// Step length of the line search that produced it.
+    pub step: f64,
+    /// Merit function value.
+    pub merit: f64,
+    /// Model evaluations so far.
+    pub evaluations: usize,
+}
+
+/// The result of an optimization.
+#[derive(Clone, Debug)]
+pub struct OptimResult {
+    /// How it ended.
+    pub status: Status,
+    /// Best point (the last accepted iterate).
+    pub x: Vec<f64>,
+    /// Objective there.
+    pub f: f64,
+    /// Constraint values there.
+    pub c: Vec<f64>,
+    /// Iterations.
+    pub iterations: usize,
+    /// Model evaluations (including failed ones).
+    pub evaluations: usize,
+    /// Failed evaluations the line search backed off from.
+    pub failed_evaluations: usize,
+    /// Final KKT residual (scaled), where the optimizer computes one.
+    pub optimality: f64,
+    /// Final largest constraint or bound violation.
+    pub feasibility: f64,
+}
+
+/// Largest violation of `cl <= c <= cu` and `lb <= x <= ub`.
+pub fn violation(x: &[f64], lb: &[f64], ub: &[f64], c: &[f64], cl: &[f64], cu: &[f64]) -> f64 {
+    let mut v = 0.0f64;
+    for ((&xi, &l), &u) in x.iter().zip(lb).zip(ub) {
+        v = v.max(l - xi).max(xi - u);
+    }
+    for ((&ci, &l), &u) in c.iter().zip(cl).zip(cu) {
+        v = v.max(l - ci).max(ci - u);
+    }
+    v.max(0.0)
+}

@@ -1,0 +1,501 @@
+//! A sequential quadratic programming method written for eel.
+//!
+//! At iterate x with Lagrangian-Hessian approximation B, the step d solves the QP
+//!
+//! ```text
+//! minimize ½ dᵀ B d + ∇f(x)ᵀ d
+//! subject to  c_E(x) + J_E d = b_E                  (equalities)
+//!             cl ≤ c_I(x) + J_I d ≤ cu  (finite sides)
+//!             lb − x ≤ d ≤ ub − x
+//! ```
+//!
+//! solved by Clarabel (interior point). If the linearized constraints are inconsistent,
+//! the elastic QP adds nonnegative slacks to every constraint, penalized by ρ·Σ slack, so
+//! that it always has a solution and drives the violation down. The step length comes
+//! from a backtracking (halving) Armijo line search on the exact-penalty merit function
+//! φ(x) = f(x) + ν·‖violation(x)‖₁ with ν ≥ 1.1·‖multipliers‖∞ (increased when needed,
+//! never decreased); a failed evaluation at a trial point counts as a rejected step. B is
+//! updated by BFGS on the Lagrangian gradient with Powell's damping (θ so that
+//! sᵀy ≥ 0.2 sᵀBs), which keeps it positive definite.
+//!
+//! Convergence: the KKT residual ‖∇f + Aᵀz‖∞ / max(1, ‖∇f‖∞) at the QP multipliers z (equal
+//! to ‖B d‖∞ / max(1, ‖∇f‖∞)) and the constraint violation are below their tolerances, or the
+//! step is negligible at a feasible point.
+
+use super::{Iterate, Nlp, OptimResult, Options, Point, Status, violation};
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
+
+/// A CSC matrix from a dense row-major m x n block (only the upper triangle with
+/// `upper_only`, as Clarabel expects for P).
+fn csc(m: usize, n: usize, dense: &[f64], upper_only: bool) -> CscMatrix<f64> {
+    let mut colptr = Vec::with_capacity(n + 1);
+    let mut rowval = Vec::new();
+    let mut nzval = Vec::new();
+    colptr.push(0);
+    for j in 0..n {
+        for i in 0..m {
+            if upper_only && i > j {
+                continue;
+            }
+            let v = dense[i * n + j];
+            if v != 0.0 {
+                rowval.push(i);
+                nzval.push(v);
+            }
+        }
+        colptr.push(rowval.len());
+    }
+    CscMatrix::new(m, n, colptr, rowval, nzval)
+}
+
+/// The QP's solution: step, multipliers of the constraint rows (in the order equality
+/// rows, inequality rows), and the multiplier-weighted constraint-row gradient.
+struct QpStep {
+    d: Vec<f64>,
+    /// Multiplier of every QP row (in `rows` order).
+    z: Vec<f64>,
+    /// A row's contribution to ∇L: Σ z_r a_r (constraint rows only, not bounds).
+    constraint_term: Vec<f64>,
+    /// Largest |multiplier| of a constraint row.
+    max_multiplier: f64,
+    elastic: bool,
+}
+
+/// A linear constraint row of the QP: `a·d (+ slack) {= | ≤} b` in Clarabel's form.
+struct Row {
+    a: Vec<f64>,
+    b: f64,
+    /// Which constraint (for the elastic slack and multipliers); `None` for bounds.
+    constraint: Option<usize>,
+    /// `a = sign · J_i` for constraint rows.
+    sign: f64,
+    equality: bool,
+}
+
+fn qp_rows(x: &[f64], lb: &[f64], ub: &[f64], p: &Point, cl: &[f64], cu: &[f64]) -> Vec<Row> {
+    let n = x.len();
+    let mut rows = Vec::new();
+    for i in 0..cl.len() {
+        let ji = &p.jac[i * n..(i + 1) * n];
+        if cl[i] == cu[i] {
+            // J d = cl − c
+            rows.push(Row {
+                a: ji.to_vec(),
+                b: cl[i] - p.c[i],
+                constraint: Some(i),
+                sign: 1.0,
+                equality: true,
+            });
+        }
+    }
+    for i in 0..cl.len() {
+        if cl[i] == cu[i] {
+            continue;
+        }
+        let ji = &p.jac[i * n..(i + 1) * n];
+        if cu[i].is_finite() {
+            // J d ≤ cu − c
+            rows.push(Row {
+                a: ji.to_vec(),
+                b: cu[i] - p.c[i],
+                constraint: Some(i),
+                sign: 1.0,
+                equality: false,
+            });
+        }
+        if cl[i].is_finite() {
+            // −J d ≤ c − cl
+            rows.push(Row {
+                a: ji.iter().map(|v| -v).collect(),
+                b: p.c[i] - cl[i],
+                constraint: Some(i),
+                sign: -1.0,
+                equality: false,
+            });
+        }
+    }
+    for j in 0..n {
+        let mut e = vec![0.0; n];
+        if ub[j].is_finite() {
+            e[j] = 1.0;
+            rows.push(Row {
+                a: e.clone(),
+                b: ub[j] - x[j],
+                constraint: None,
+                sign: 1.0,
+                equality: false,
+            });
+        }
+        if lb[j].is_finite() {
+            e[j] = -1.0;
+            rows.push(Row {
+                a: e,
+                b: x[j] - lb[j],
+                constraint: None,
+                sign: 1.0,
+                equality: false,
+            });
+        }
+    }
+    rows
+}
+
+fn settings() -> DefaultSettings<f64> {
+    DefaultSettings {
+        verbose: false,
+        max_iter: 200,
+        tol_gap_abs: 1e-12,
+        tol_gap_rel: 1e-12,
+        tol_feas: 1e-12,
+        ..DefaultSettings::default()
+    }
+}
+
+/// Solves the QP (or, with `rho`, its elastic version with one slack per constraint row).
+fn solve_qp(
+    b_mat: &[f64],
+    grad: &[f64],
+    rows: &[Row],
+    rho: Option<f64>,
+) -> Option<(Vec<f64>, Vec<f64>)> {
+    let n = grad.len();
+    let m_rows = rows.len();
+    // Elastic slacks: one per constraint row (bounds stay hard).
+    let elastic_rows: Vec<usize> = match rho {
+        Some(_) => (0..m_rows)
+            .filter(|&r| rows[r].constraint.is_some())
+            .collect(),
+        None => vec![],
+    };
+    let ns = elastic_rows.len();
+    let nv = n + 2 * ns; // equality rows get a pair of slacks (u − v), inequality rows use u only
+    let mut pmat = vec![0.0; nv * nv];
+    for i in 0..n {
+        for j in 0..n {
+            pmat[i * nv + j] = b_mat[i * n + j];
+        }
+    }
+    let mut q = vec![0.0; nv];
+    q[..n].copy_from_slice(grad);
+    if let Some(rho) = rho {
+        for v in q.iter_mut().skip(n) {
+            *v = rho;
+        }
+    }
+    // Rows: equality rows first (zero cone), then inequalities, then slack sign rows.
+    let eq: Vec<usize> = (0..m_rows).filter(|&r| rows[r].equality).collect();
+    let ineq: Vec<usize> = (0..m_rows).filter(|&r| !rows[r].equality).collect();
+    let total = eq.len() + ineq.len() + 2 * ns;
+    let mut a = vec![0.0; total * nv];
+    let mut b = vec![0.0; total];
+    let slack_of = |r: usize| elastic_rows.iter().position(|&e| e == r);
+    for (k, &r) in eq.iter().chain(&ineq).enumerate() {
+        a[k * nv..k * nv + n].copy_from_slice(&rows[r].a);
+        b[k] = rows[r].b;
+        if let Some(s) = slack_of(r) {
+            // a·d − u + v = b (equality) or a·d − u ≤ b (inequality).
+            a[k * nv + n + 2 * s] = -1.0;
+            if rows[r].equality {
+                a[k * nv + n + 2 * s + 1] = 1.0;
+            }
+        }
+    }
+    for s in 0..ns {
+        // −u ≤ 0, −v ≤ 0
+        let k = eq.len() + ineq.len() + 2 * s;
+        a[k * nv + n + 2 * s] = -1.0;
+        a[(k + 1) * nv + n + 2 * s + 1] = -1.0;
+    }
+    // Unused v slacks of inequality rows: keep them at zero through their sign row and a
+    // tiny curvature so the QP stays strictly convex in them.
+    for s in 0..ns {
+        let i = n + 2 * s;
+        pmat[i * nv + i] = 1e-10;
+        pmat[(i + 1) * nv + i + 1] = 1e-10;
+    }
+    let p = csc(nv, nv, &pmat, true);
+    let amat = csc(total, nv, &a, false);
+    let mut cones = Vec::new();
+    if !eq.is_empty() {
+        cones.push(SupportedConeT::ZeroConeT(eq.len()));
+    }
+    if total > eq.len() {
+        cones.push(SupportedConeT::NonnegativeConeT(total - eq.len()));
+    }
+    let mut solver = DefaultSolver::new(&p, &q, &amat, &b, &cones, settings()).ok()?;
+    solver.solve();
+    match solver.solution.status {
+        SolverStatus::Solved | SolverStatus::AlmostSolved => {}
+        _ => return None,
+    }
+    let x = solver.solution.x[..n].to_vec();
+    if x.iter().any(|v| !v.is_finite()) {
+        return None;
+    }
+    // Multipliers of the original rows in `rows` order.
+    let mut z = vec![0.0; m_rows];
+    for (k, &r) in eq.iter().chain(&ineq).enumerate() {
+        z[r] = solver.solution.z[k];
+    }
+    Some((x, z))
+}
+
+fn qp_step(b_mat: &[f64], p: &Point, rows: &[Row], n: usize, rho: f64) -> Option<QpStep> {
+    let (d, z, elastic) = match solve_qp(b_mat, &p.grad, rows, None) {
+        Some((d, z)) => (d, z, false),
+        None => {
+            let (d, z) = solve_qp(b_mat, &p.grad, rows, Some(rho))?;
+            (d, z, true)
+        }
+    };
+    let mut term = vec![0.0; n];
+    let mut max_multiplier = 0.0f64;
+    for (r, row) in rows.iter().enumerate() {
+        if row.constraint.is_some() {
+            max_multiplier = max_multiplier.max(z[r].abs());
+            for j in 0..n {
+                term[j] += z[r] * row.a[j];
+            }
+        }
+    }
+    Some(QpStep {
+        d,
+        z,
+        constraint_term: term,
+        max_multiplier,
+        elastic,
+    })
+}
+
+/// ‖violation of the nonlinear constraints‖₁.
+fn l1_violation(c: &[f64], cl: &[f64], cu: &[f64]) -> f64 {
+    c.iter()
+        .zip(cl.iter().zip(cu))
+        .map(|(&ci, (&l, &u))| (l - ci).max(0.0) + (ci - u).max(0.0))
+        .sum()
+}
+
+/// Minimizes `nlp` from `x0` (clipped into the bounds). `observe` sees every accepted
+/// iterate as it happens (for recording).
+pub fn minimize(
+    nlp: &mut dyn Nlp,
+    x0: &[f64],
+    opts: &Options,
+    observe: &mut dyn FnMut(&Iterate),
+) -> OptimResult {
+    let n = nlp.n();
+    let (lb, ub) = nlp.bounds();
+    let (cl, cu) = nlp.constraint_bounds();
+    let mut x: Vec<f64> = x0
+        .iter()
+        .zip(lb.iter().zip(&ub))
+        .map(|(&v, (&l, &u))| v.max(l).min(u))
+        .collect();
+    let mut evaluations = 1;
+    let mut failed = 0;
+    let mut p = match nlp.evaluate(&x) {
+        Ok(p)
+            if p.f.is_finite()
+                && p.c
+                    .iter()
+                    .chain(&p.grad)
+                    .chain(&p.jac)
+                    .all(|v| v.is_finite()) =>
+        {
+            p
+        }
+        _ => {
+            return OptimResult {
+                status: Status::EvaluationFailed,
+                x,
+                f: f64::NAN,
+                c: vec![],
+                iterations: 0,
+                evaluations,
+                failed_evaluations: 1,
+                optimality: f64::NAN,
+                feasibility: f64::NAN,
+            };
+        }
+    };
+    let mut bmat = vec![0.0; n * n];
+    for i in 0..n {
+        bmat[i * n + i] = 1.0;
+    }
+    let mut nu = 1.0f64;
+    let mut optimality = f64::INFINITY;
+    let mut status = Status::IterationLimit;
+    let mut iteration = 0;
+    let mut merit = p.f + nu * l1_violation(&p.c, &cl, &cu);
+    observe(&Iterate {
+        iteration: 0,
+        x: x.clone(),
+        f: p.f,
+        c: p.c.clone(),
+        optimality,
+        feasibility: violation(&x, &lb, &ub, &p.c, &cl, &cu),
+        step: 0.0,
+        merit,
+        evaluations,
+    });
+    while iteration < opts.max_iterations {
+        let rows = qp_rows(&x, &lb, &ub, &p, &cl, &cu);
+        let rho = (10.0 * nu).max(100.0);
+        let Some(step) = qp_step(&bmat, &p, &rows, n, rho) else {
+            status = Status::SubproblemFailed;
+            break;
+        };
+        // KKT residual at the QP multipliers: ∇f + Σ z a  (bounds included) = −B d.
+        let bd: Vec<f64> = (0..n)
+            .map(|i| (0..n).map(|j| bmat[i * n + j] * step.d[j]).sum())
+            .collect();
+        let gnorm = p.grad.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        optimality = bd.iter().fold(0.0f64, |m, v| m.max(v.abs())) / gnorm;
+        let feas = violation(&x, &lb, &ub, &p.c, &cl, &cu);
+        let dnorm = step.d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let xnorm = x.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+        if feas <= opts.feasibility_tol
+            && (optimality <= opts.optimality_tol || dnorm <= 1e-14 * xnorm)
+            && !step.elastic
+        {
+            status = Status::Converged;
+            break;
+        }
+        // Penalty parameter of the merit function.
+        if nu < 1.1 * step.max_multiplier {
+            nu = (1.5 * step.max_multiplier).max(2.0 * nu);
+        }
+        let viol = l1_violation(&p.c, &cl, &cu);
+        merit = p.f + nu * viol;
+        let gd: f64 = p.grad.iter().zip(&step.d).map(|(a, b)| a * b).sum();
+        let dir_deriv = gd - nu * viol;
+        // Backtracking line search.
+        let mut alpha = 1.0;
+        let mut accepted = None;
+        while alpha >= 1e-10 {
+            let xt: Vec<f64> = x
+                .iter()
+                .zip(&step.d)
+                .zip(lb.iter().zip(&ub))
+                .map(|((&xi, &di), (&l, &u))| (xi + alpha * di).max(l).min(u))
+                .collect();
+            evaluations += 1;
+            match nlp.evaluate(&xt) {
+                Ok(pt)
+                    if pt.f.is_finite()
+                        && pt
+                            .c
+                            .iter()
+                            .chain(&pt.grad)
+                            .chain(&pt.jac)
+                            .all(|v| v.is_finite()) =>
+                {
+                    let mt = pt.f + nu * l1_violation(&pt.c, &cl, &cu);
+                    if mt <= merit + 1e-4 * alpha * dir_deriv.min(0.0)
+                        || (dir_deriv >= 0.0 && mt <= merit)
+                    {
+                        accepted = Some((xt, pt, mt));
+                        break;
+                    }
+                }
+                _ => failed += 1,
+            }
+            alpha *= 0.5;
+        }
+        let Some((xn, pn, mn)) = accepted else {
+            // A step this small at a feasible point means we are at the optimum to
+            // working precision; otherwise the line search failed.
+            status = if feas <= opts.feasibility_tol && optimality <= 1e3 * opts.optimality_tol {
+                Status::Converged
+            } else {
+                Status::LineSearchFailed
+            };
+            break;
+        };
+        // BFGS update of the Lagrangian Hessian with Powell damping.
+        let s: Vec<f64> = xn.iter().zip(&x).map(|(a, b)| a - b).collect();
+        // ∇L(x) = ∇f(x) + term(x); ∇L(x+) uses the Jacobian at x+ with the same multipliers.
+        let term_new = multiplier_term(&rows, &step, &pn, n);
+        let y: Vec<f64> = (0..n)
+            .map(|j| (pn.grad[j] + term_new[j]) - (p.grad[j] + step.constraint_term[j]))
+            .collect();
+        damped_bfgs(&mut bmat, &s, &y, n);
+        x = xn;
+        p = pn;
+        merit = mn;
+        iteration += 1;
+        observe(&Iterate {
+            iteration,
+            x: x.clone(),
+            f: p.f,
+            c: p.c.clone(),
+            optimality,
+            feasibility: violation(&x, &lb, &ub, &p.c, &cl, &cu),
+            step: alpha,
+            merit,
+            evaluations,
+        });
+    }
+    let feasibility = violation(&x, &lb, &ub, &p.c, &cl, &cu);
+    if status == Status::LineSearchFailed && feasibility > opts.feasibility_tol.sqrt() {
+        // The elastic iterations could not reduce the violation.
+        status = Status::Infeasible;
+    }
+    if status == Status::SubproblemFailed && feasibility > opts.feasibility_tol {
+        status = Status::Infeasible;
+    }
+    OptimResult {
+        status,
+        x,
+        f: p.f,
+        c: p.c,
+        iterations: iteration,
+        evaluations,
+        failed_evaluations: failed,
+        optimality,
+        feasibility,
+    }
+}
+
+/// Σ z_r a_r(x+) for the constraint rows of the QP: each row's Jacobian recomputed at
+/// the new point, with the multipliers of the QP at the old one.
+fn multiplier_term(rows: &[Row], step: &QpStep, pn: &Point, n: usize) -> Vec<f64> {
+    let mut term = vec![0.0; n];
+    for (row, &z) in rows.iter().zip(&step.z) {
+        if let Some(i) = row.constraint {
+            for j in 0..n {
+                term[j] += z * row.sign * pn.jac[i * n + j];
+            }
+        }
+    }
+    term
+}
+
+fn damped_bfgs(b: &mut [f64], s: &[f64], y: &[f64], n: usize) {
+    let bs: Vec<f64> = (0..n)
+        .map(|i| (0..n).map(|j| b[i * n + j] * s[j]).sum())
+        .collect();
+    let sbs: f64 = s.iter().zip(&bs).map(|(a, c)| a * c).sum();
+    let sy: f64 = s.iter().zip(y).map(|(a, c)| a * c).sum();
+    if sbs <= 1e-300 {
+        return;
+    }
+    let theta = if sy >= 0.2 * sbs {
+        1.0
+    } else {
+        0.8 * sbs / (sbs - sy)
+    };
+    let r: Vec<f64> = (0..n)
+        .map(|i| theta * y[i] + (1.0 - theta) * bs[i])
+        .collect();
+    let sr: f64 = s.iter().zip(&r).map(|(a, c)| a * c).sum();
+    if sr <= 1e-300 {
+        return;
+    }
+    for i in 0..n {
+        for j in 0..n {
+            b[i * n + j] += r[i] * r[j] / sr - bs[i] * bs[j] / sbs;
+        }
+    }
+}

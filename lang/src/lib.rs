@@ -13,6 +13,7 @@ pub use diag::{Diagnostic, Severity, SourceMap};
 pub use eel_runtime as runtime;
 pub(crate) mod lower;
 pub mod model;
+pub mod problem;
 
 pub use model::{
     Constraint, DesignVar, Evaluation, Gradients, Model, ModelError, Objective, ParamVar, Report,

@@ -61,6 +61,33 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Optimize a model from its initial design; prints the status, the optimum and the
+    /// constraints. A design variable without bounds is an error here.
+    Optimize {
+        /// The `.eel` file.
+        file: PathBuf,
+        /// Override a parameter: `NAME=VALUE`.
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// The optimizer.
+        #[arg(long, value_enum, default_value_t = OptimizerKind::Sqp)]
+        optimizer: OptimizerKind,
+        /// Iteration limit.
+        #[arg(long, default_value_t = 200)]
+        max_iter: usize,
+        /// Optimality tolerance (scaled KKT residual).
+        #[arg(long, default_value_t = 1e-8)]
+        opt_tol: f64,
+        /// Feasibility tolerance (largest scaled constraint violation).
+        #[arg(long, default_value_t = 1e-8)]
+        feas_tol: f64,
+        /// No per-iteration lines on stderr.
+        #[arg(long)]
+        quiet: bool,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
     /// List the registered operators, or describe one.
     Ops {
         /// An operator name; without it, all operators are listed.
@@ -69,6 +96,126 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// The optimizers `eelc optimize` offers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum OptimizerKind {
+    /// eel's SQP (Clarabel QP subproblems, damped BFGS, L1 merit line search).
+    Sqp,
+    /// Kraft's SLSQP (the `slsqp` crate).
+    Slsqp,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn optimize(
+    file: &Path,
+    sets: &[String],
+    which: OptimizerKind,
+    max_iter: usize,
+    opt_tol: f64,
+    feas_tol: f64,
+    quiet: bool,
+    json_out: bool,
+) -> ExitCode {
+    let Some(model) = load(file, sets) else {
+        return ExitCode::from(2);
+    };
+    let missing = model.missing_bounds();
+    if model.objective.is_none() || !missing.is_empty() {
+        if model.objective.is_none() {
+            eprintln!(
+                "error: {} has no objective (`minimize` or `maximize`)",
+                file.display()
+            );
+        }
+        eprint!("{}", render::render(&model.sources, &missing));
+        return ExitCode::from(2);
+    }
+    let mut nlp = eel::lang::problem::ModelNlp::new(&model);
+    let x0 = nlp.start();
+    let opts = eel::runtime::optim::Options {
+        max_iterations: max_iter,
+        optimality_tol: opt_tol,
+        feasibility_tol: feas_tol,
+    };
+    let started = std::time::Instant::now();
+    let mut observe = |it: &eel::runtime::optim::Iterate| {
+        if !quiet {
+            eprintln!(
+                "iter {:>4}  f {:>+.10e}  feas {:.2e}  opt {:.2e}  step {:.2e}  evals {:>4}  {:.2}s",
+                it.iteration,
+                it.f,
+                it.feasibility,
+                it.optimality,
+                it.step,
+                it.evaluations,
+                started.elapsed().as_secs_f64()
+            );
+        }
+    };
+    let r = match which {
+        OptimizerKind::Sqp => {
+            eel::runtime::optim::sqp::minimize(&mut nlp, &x0, &opts, &mut observe)
+        }
+        OptimizerKind::Slsqp => {
+            eel::runtime::optim::slsqp::minimize(&mut nlp, &x0, &opts, &mut observe)
+        }
+    };
+    let design = nlp.unflatten(&r.x);
+    let mut ev = model.program.evaluator();
+    let values = model.evaluate(&mut ev, &design).ok();
+    let fval = values
+        .as_ref()
+        .and_then(|v| v.objective)
+        .unwrap_or(f64::NAN);
+    if json_out {
+        let v = json!({
+            "model": file.display().to_string(),
+            "optimizer": format!("{which:?}").to_lowercase(),
+            "status": r.status.to_string(),
+            "iterations": r.iterations,
+            "evaluations": r.evaluations,
+            "failed_evaluations": r.failed_evaluations,
+            "objective": model.objective.as_ref().map(|o| json!({"label": o.label, "value": tensor_json(&Tensor::scalar(fval), o.dim)})),
+            "design": model.designs.iter().zip(&design).map(|(d, x)| json!({"name": d.name, "value": tensor_json(x, d.dim)})).collect::<Vec<_>>(),
+            "constraints": values.as_ref().map(|v| model.constraints.iter().zip(&v.constraints).map(|(c, g)| json!({"label": c.label, "value": tensor_json(g, c.dim), "lower": c.lower, "upper": c.upper})).collect::<Vec<_>>()),
+            "feasibility": r.feasibility,
+            "optimality": r.optimality,
+        });
+        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+    } else {
+        println!(
+            "status: {} after {} iteration(s), {} model evaluation(s) ({} failed)",
+            r.status, r.iterations, r.evaluations, r.failed_evaluations
+        );
+        if let Some(o) = &model.objective {
+            println!(
+                "{} {} = {fval:.10e}{}",
+                if o.maximize { "maximize" } else { "minimize" },
+                o.label,
+                unit(o.dim)
+            );
+        }
+        for (d, x) in model.designs.iter().zip(&design) {
+            println!("{} = {}{}", d.name, fmt_tensor(x), unit(d.dim));
+        }
+        if let Some(v) = &values {
+            for (c, g) in model.constraints.iter().zip(&v.constraints) {
+                println!(
+                    "subject to {}: g = {}{}",
+                    c.label,
+                    fmt_tensor(g),
+                    unit(c.dim)
+                );
+            }
+        }
+    }
+    if r.status == eel::runtime::optim::Status::Converged {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    }
 }
 
 fn attr_text(a: &Attr) -> String {
@@ -415,6 +562,18 @@ fn main() -> ExitCode {
             tol,
             json,
         } => grad(&file, &set, check, tol, json),
+        Command::Optimize {
+            file,
+            set,
+            optimizer,
+            max_iter,
+            opt_tol,
+            feas_tol,
+            quiet,
+            json,
+        } => optimize(
+            &file, &set, optimizer, max_iter, opt_tol, feas_tol, quiet, json,
+        ),
         Command::Ops { name, json } => {
             let registry = eel::stdlib::registry();
             let ops: Vec<&OpInfo> = match &name {

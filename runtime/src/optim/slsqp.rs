@@ -124,7 +124,44 @@ pub fn minimize(
     };
     // The crate counts objective evaluations; allow a line search per iteration.
     let maxeval = opts.max_iterations * 10;
-    let outcome = slsqp::minimize(objective, &x0, &bounds, &side_fns, (), maxeval, Some(tols));
+    // NLopt's SLSQP may stop with "roundoff limited" before the optimum; restarting from
+    // where it stopped (which resets its quasi-Newton matrix) usually finishes the job.
+    // A stop is accepted when the KKT residual at the point is below the tolerance.
+    let mut start = x0.clone();
+    let mut outcome = slsqp::minimize(
+        objective,
+        &start,
+        &bounds,
+        &side_fns,
+        (),
+        maxeval,
+        Some(tols.clone()),
+    );
+    for _ in 0..5 {
+        let Err((slsqp::FailStatus::RoundoffLimited, x, _)) = &outcome else {
+            break;
+        };
+        let optimal = {
+            let mut c = cache.borrow_mut();
+            c.evaluations += 1;
+            let nlp: &mut dyn Nlp = &mut *c.nlp;
+            super::sqp::kkt_residual(nlp, x).is_some_and(|r| r <= 1e2 * opts.optimality_tol)
+        };
+        if optimal || *x == start {
+            break;
+        }
+        start = x.clone();
+        cache.borrow_mut().point = None;
+        outcome = slsqp::minimize(
+            objective,
+            &start,
+            &bounds,
+            &side_fns,
+            (),
+            maxeval,
+            Some(tols.clone()),
+        );
+    }
     let (ok, status, x) = match outcome {
         Ok((s, x, _)) => (true, s, x),
         Err((e, x, _)) => {
@@ -136,11 +173,20 @@ pub fn minimize(
             // on a point that already meets the tolerances to working precision; at a
             // feasible point that is convergence.
             if matches!(e, slsqp::FailStatus::RoundoffLimited) {
+                let kkt = {
+                    let mut c = cache.borrow_mut();
+                    c.evaluations += 1;
+                    let nlp: &mut dyn Nlp = &mut *c.nlp;
+                    super::sqp::kkt_residual(nlp, &x)
+                };
+                cache.borrow_mut().point = None;
                 let mut c = cache.borrow_mut();
-                if let Some(p) = c.at(&x) {
+                if let (Some(p), Some(kkt)) = (c.at(&x), kkt) {
                     let (f, cv) = (p.f, p.c.clone());
                     let feasibility = violation(&x, &lb, &ub, &cv, &cl, &cu);
-                    if feasibility <= opts.feasibility_tol.sqrt() {
+                    if feasibility <= opts.feasibility_tol.sqrt()
+                        && kkt <= 1e2 * opts.optimality_tol
+                    {
                         let evaluations = c.evaluations;
                         let failed = c.failed;
                         drop(c);

@@ -499,3 +499,21 @@ fn damped_bfgs(b: &mut [f64], s: &[f64], y: &[f64], n: usize) {
         }
     }
 }
+
+/// A first-order optimality measure at `x` for any optimizer's result: the step of the QP
+/// with the identity Hessian, `‖d‖∞ / max(1, ‖x‖∞)`, which is zero exactly at KKT points
+/// of the linearized problem. `None` if the point cannot be evaluated or the QP fails.
+pub fn kkt_residual(nlp: &mut dyn Nlp, x: &[f64]) -> Option<f64> {
+    let n = nlp.n();
+    let (lb, ub) = nlp.bounds();
+    let (cl, cu) = nlp.constraint_bounds();
+    let p = nlp.evaluate(x).ok()?;
+    let rows = qp_rows(x, &lb, &ub, &p, &cl, &cu);
+    let mut eye = vec![0.0; n * n];
+    for i in 0..n {
+        eye[i * n + i] = 1.0;
+    }
+    let (d, _) = solve_qp(&eye, &p.grad, &rows, None)?;
+    let xnorm = x.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+    Some(d.iter().fold(0.0f64, |m, v| m.max(v.abs())) / xnorm)
+}

@@ -126,7 +126,7 @@ impl Nlp for ModelNlp<'_> {
             .objective
             .ok_or("the model has no objective")?
             .iter()
-            .flat_map(|t| t.data().iter().copied().collect::<Vec<_>>())
+            .flat_map(|t| t.data().to_vec())
             .zip(&self.xscale)
             .map(|(v, s)| v * self.fscale / s)
             .collect();
@@ -140,14 +140,9 @@ impl Nlp for ModelNlp<'_> {
         let m = c.len();
         let mut jac = vec![0.0; m * n];
         let mut row = 0;
-        for rows in &g.constraints {
-            // rows[i]: shape g ++ design_i
-            let mg = if rows.is_empty() {
-                0
-            } else {
-                rows[0].numel() / self.model.designs[0].shape.numel().max(1)
-            };
-            let mg = if rows.is_empty() { 0 } else { mg };
+        for (rows, value) in g.constraints.iter().zip(&g.values.constraints) {
+            // rows[i] has shape g ++ design_i; g has `mg` elements.
+            let mg = value.numel();
             let mut col = 0;
             for (i, block) in rows.iter().enumerate() {
                 let nd = self.model.designs[i].shape.numel();

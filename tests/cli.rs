@@ -153,3 +153,28 @@ fn grad_check_passes_on_every_example_model() {
     }
     assert!(n >= 4);
 }
+
+#[test]
+fn optimize_solves_a_model_and_refuses_unbounded_designs() {
+    let hs071 = format!("{}/tests/optim/hs071.eel", env!("CARGO_MANIFEST_DIR"));
+    for opt in ["sqp", "slsqp"] {
+        let (code, out, _) = eelc(&["optimize", &hs071, "--optimizer", opt, "--quiet", "--json"]);
+        assert_eq!(code, 0, "{opt}: {out}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        assert_eq!(v["status"], "converged");
+        let f = v["objective"]["value"]["value"][0].as_f64().unwrap();
+        assert!((f - 17.014_017_3).abs() < 1e-6 * 17.0, "{opt}: {f}");
+    }
+    let (code, out, err) = eelc(&["optimize", &model("tie_rod.eel")]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.starts_with("status: converged"), "{out}");
+    assert!(err.contains("iter    0"), "progress lines on stderr: {err}");
+    let dir = std::env::temp_dir().join(format!("eelc-opt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let f = dir.join("free.eel");
+    std::fs::write(&f, "design x = 1\nminimize (x - 2)^2\n").unwrap();
+    let (code, _, err) = eelc(&["optimize", f.to_str().unwrap()]);
+    assert_eq!(code, 2);
+    assert!(err.contains("design variable `x` has no bounds"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -97,8 +97,19 @@ fn check_run_and_grad_on_an_example() {
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["objective"]["gradient"][0]["design"], "x");
     assert_eq!(
-        v["objective"]["gradient"][0]["value"][0].as_f64(),
+        v["objective"]["gradient"][0]["value"]["value"][0].as_f64(),
         Some(-4.0)
+    );
+    assert_eq!(v["objective"]["gradient"][0]["value"]["unit"], "1");
+    let (code, out, _) = eelc(&["grad", &model("tie_rod.eel"), "--json"]);
+    assert_eq!(code, 0);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["objective"]["value"]["unit"], "kg");
+    assert_eq!(v["objective"]["gradient"][0]["value"]["unit"], "kg/m");
+    assert_eq!(v["constraints"][0]["value"]["unit"], "Pa");
+    assert_eq!(
+        v["constraints"][0]["jacobian"][0]["value"]["unit"],
+        "kg/(m^2*s^2)"
     );
 }
 

@@ -89,6 +89,8 @@ enum UnitRule {
     Product,
     /// Output is input 1 over input 0 (solve: x = A^-1 b).
     SolveDiv,
+    /// Output is input 0 over input 1.
+    Quotient,
     /// Square root of the dimension.
     Sqrt,
     /// Square of the dimension.
@@ -111,6 +113,8 @@ fn unit_rule(name: &str) -> Option<UnitRule> {
         | "broadcast_to" | "slice" | "index" | "gather" | "scatter" => Keep,
         "atan2" => SameToNone,
         "mul" | "matmul" | "dot" | "outer" | "cross" => Product,
+        "div" => Quotient,
+        "pow" => Dimensionless,
         "solve" => SolveDiv,
         "sqrt" => Sqrt,
         "square" => Square,
@@ -257,6 +261,9 @@ impl<'r> Lowerer<'r> {
     ) -> Result<Model, (SourceMap, Vec<Diagnostic>)> {
         let mut items = Vec::new();
         let mut seen = Vec::new();
+        if let Ok(root) = Path::new(self.sources.name(0)).canonicalize() {
+            seen.push(root);
+        }
         collect_files(&mut self, 0, dir, &mut items, &mut seen, 0);
         if self.diags.iter().any(|d| d.is_error()) {
             return Err((self.sources, self.diags));
@@ -1476,7 +1483,7 @@ impl<'r> Lowerer<'r> {
                     _ => {
                         self.err(Diagnostic::error(
                             e.span,
-                            format!("the argument `{name}` must be a {kind}"),
+                            format!("the argument `{name}` must be {}", kind.with_article()),
                         ));
                         return Err(());
                     }
@@ -1685,6 +1692,10 @@ impl<'r> Lowerer<'r> {
                 [a, b] => b.div(*a),
                 _ => Dim::NONE,
             },
+            Quotient => match dims.as_slice() {
+                [a, b] => a.div(*b),
+                _ => Dim::NONE,
+            },
             Sqrt => match dims.first().map(|d| d.sqrt()) {
                 Some(Some(d)) => d,
                 Some(None) => {
@@ -1725,7 +1736,21 @@ impl<'r> Lowerer<'r> {
         }
         let mut bound: HashMap<String, (TVal, Span)> = HashMap::new();
         let mut failed = false;
+        let mut keyword_seen = false;
         for (i, a) in args.iter().enumerate() {
+            if a.name.is_some() {
+                keyword_seen = true;
+            } else if keyword_seen {
+                self.err(
+                    Diagnostic::error(
+                        a.value.span,
+                        "a positional input cannot follow a keyword input",
+                    )
+                    .with_label("positional input"),
+                );
+                failed = true;
+                continue;
+            }
             let pname = match &a.name {
                 Some(id) => {
                     if !m.params.iter().any(|p| p.name.name == id.name) {
@@ -1756,6 +1781,14 @@ impl<'r> Lowerer<'r> {
                     }
                 },
             };
+            if bound.contains_key(&pname) {
+                self.err(Diagnostic::error(
+                    a.value.span,
+                    format!("input `{pname}` of `{name}` is given twice"),
+                ));
+                failed = true;
+                continue;
+            }
             match self.tensor(outer, &a.value) {
                 Ok(t) => {
                     bound.insert(pname, (t, a.value.span));
@@ -1891,7 +1924,7 @@ fn signature(info: &eel_runtime::OpInfo) -> String {
         .attrs
         .iter()
         .map(|a| match &a.default {
-            Some(d) => format!("{} = {d:?}", a.name),
+            Some(d) => format!("{} = {d}", a.name),
             None => a.name.to_string(),
         })
         .collect();

@@ -172,7 +172,7 @@ pub enum ModelError {
 }
 
 impl Model {
-    /// The number of program outputs before reports: objective and constraints.
+    /// The position of the design variable called `name`.
     pub fn design_index(&self, name: &str) -> Option<usize> {
         self.designs.iter().position(|d| d.name == name)
     }

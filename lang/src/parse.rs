@@ -54,6 +54,20 @@ fn rule_name(r: &Rule) -> String {
         | Rule::report_decl
         | Rule::output_decl => "a declaration (`param`, `design`, `let`, `model`, `minimize`, `subject to`, `report`, ...)".into(),
         Rule::kw_to => "`to`".into(),
+        Rule::neg => "`-`".into(),
+        Rule::kw_use => "`use`".into(),
+        Rule::kw_param => "`param`".into(),
+        Rule::kw_design => "`design`".into(),
+        Rule::kw_let => "`let`".into(),
+        Rule::kw_model => "`model`".into(),
+        Rule::kw_output => "`output`".into(),
+        Rule::kw_minimize => "`minimize`".into(),
+        Rule::kw_maximize => "`maximize`".into(),
+        Rule::kw_subject => "`subject to`".into(),
+        Rule::kw_report => "`report`".into(),
+        Rule::kw_in => "`in`".into(),
+        Rule::kw_scale => "`scale`".into(),
+        Rule::unit => "a unit like `[m/s]`".into(),
         Rule::model_param => "a component input".into(),
         Rule::arg => "an argument".into(),
         r => format!("{r:?}"),
@@ -107,7 +121,7 @@ pub fn parse(file: usize, text: &str) -> Result<FileAst, Box<Diagnostic>> {
         )
     })?;
     let file_pair = pairs.next().expect("the file rule always produces a pair");
-    let b = Builder { file };
+    let b = Builder { file, text };
     let mut items = Vec::new();
     for p in file_pair.into_inner() {
         if p.as_rule() == Rule::EOI {
@@ -118,23 +132,54 @@ pub fn parse(file: usize, text: &str) -> Result<FileAst, Box<Diagnostic>> {
     Ok(FileAst { items })
 }
 
-struct Builder {
+struct Builder<'t> {
     file: usize,
+    text: &'t str,
 }
 
-impl Builder {
+impl Builder<'_> {
+    /// The offset just past the `)` that closes a parenthesized expression ending at `end`
+    /// (skipping whitespace and comments in between).
+    fn close_paren(&self, end: usize) -> usize {
+        let bytes = self.text.as_bytes();
+        let mut i = end.min(bytes.len());
+        while i < bytes.len() {
+            match bytes[i] {
+                b')' => return i + 1,
+                b'#' => {
+                    while i < bytes.len() && bytes[i] != b'\n' {
+                        i += 1;
+                    }
+                }
+                c if c.is_ascii_whitespace() => i += 1,
+                _ => return end,
+            }
+        }
+        end
+    }
+
     /// The pair's span without trailing whitespace or comments.
     fn span(&self, p: &Pair<Rule>) -> Span {
         let s = p.as_span();
         let text = p.as_str();
         let mut end = text.len();
-        // Drop trailing blank lines and comments that implicit whitespace swallowed.
+        // Drop trailing blank lines and comments that implicit whitespace swallowed (a
+        // `#` outside a string starts a comment; strings never span lines).
         loop {
             let t = text[..end].trim_end();
             end = t.len();
-            match t.rfind('\n') {
-                Some(nl) if t[nl + 1..].trim_start().starts_with('#') => end = nl,
-                _ => break,
+            let line_start = t.rfind('\n').map_or(0, |nl| nl + 1);
+            let line = &t[line_start..];
+            let mut in_str = false;
+            let hash = line.char_indices().find(|&(_, ch)| {
+                if ch == '"' {
+                    in_str = !in_str;
+                }
+                ch == '#' && !in_str
+            });
+            match hash {
+                Some((i, _)) => end = line_start + i,
+                None => break,
             }
         }
         Span {
@@ -372,8 +417,16 @@ impl Builder {
     }
 
     fn postfixed(&self, p: Pair<Rule>) -> Expr {
+        let whole = self.span(&p);
         let mut inner = p.into_inner();
-        let mut e = self.primary(inner.next().expect("primary"));
+        let first = inner.next().expect("primary");
+        let parenthesized = first.as_rule() == Rule::expr;
+        let mut e = self.primary(first);
+        if parenthesized {
+            // `( expr )`: the expression's span covers its parentheses.
+            e.span.start = whole.start;
+            e.span.end = self.close_paren(e.span.end);
+        }
         for post in inner {
             let span = e.span.to(self.span(&post));
             e = match post.as_rule() {

@@ -42,6 +42,31 @@ pub enum AttrKind {
     Floats,
 }
 
+impl AttrKind {
+    /// "an integer", "a number", ...
+    pub fn with_article(&self) -> String {
+        let s = self.to_string();
+        if s.starts_with(['a', 'e', 'i', 'o', 'u']) {
+            format!("an {s}")
+        } else {
+            format!("a {s}")
+        }
+    }
+}
+
+impl fmt::Display for Attr {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Attr::Int(i) => write!(f, "{i}"),
+            Attr::Float(x) => write!(f, "{x:?}"),
+            Attr::Bool(b) => write!(f, "{b}"),
+            Attr::Str(s) => write!(f, "{s:?}"),
+            Attr::Ints(v) => write!(f, "{v:?}"),
+            Attr::Floats(v) => write!(f, "{v:?}"),
+        }
+    }
+}
+
 impl fmt::Display for AttrKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let s = match self {
@@ -109,7 +134,12 @@ impl Attrs {
     }
 
     fn missing(op: &str, name: &str, kind: &str) -> OpError {
-        OpError::invalid(op, format!("attribute `{name}` must be a {kind}"))
+        let article = if kind.starts_with(['a', 'e', 'i', 'o', 'u']) {
+            "an"
+        } else {
+            "a"
+        };
+        OpError::invalid(op, format!("attribute `{name}` must be {article} {kind}"))
     }
 
     /// An integer attribute.
@@ -280,7 +310,11 @@ impl OpInfo {
             let v = value.clone().coerce(spec.kind).ok_or_else(|| {
                 OpError::invalid(
                     &self.name,
-                    format!("attribute `{name}` must be a {}, got {value:?}", spec.kind),
+                    format!(
+                        "attribute `{name}` must be {}, got {}",
+                        spec.kind.with_article(),
+                        value
+                    ),
                 )
             })?;
             full.set(name, v);

@@ -9,8 +9,16 @@ use eel::lang::units::{Dim, display_unit};
 use eel::runtime::{Arity, Attr, CheckOptions, EvalOptions, Mode, OpInfo, Tensor, check_program};
 use eel::{Model, render};
 use serde_json::{Value as Json, json};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+/// `println!` that ignores a closed stdout (`eelc run --json m.eel | head`).
+macro_rules! out {
+    ($($t:tt)*) => {{
+        let _ = writeln!(std::io::stdout(), $($t)*);
+    }};
+}
 
 #[derive(Parser)]
 #[command(
@@ -183,14 +191,17 @@ fn optimize(
             "feasibility": r.feasibility,
             "optimality": r.optimality,
         });
-        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
-        println!(
+        out!(
             "status: {} after {} iteration(s), {} model evaluation(s) ({} failed)",
-            r.status, r.iterations, r.evaluations, r.failed_evaluations
+            r.status,
+            r.iterations,
+            r.evaluations,
+            r.failed_evaluations
         );
         if let Some(o) = &model.objective {
-            println!(
+            out!(
                 "{} {} = {fval:.10e}{}",
                 if o.maximize { "maximize" } else { "minimize" },
                 o.label,
@@ -198,11 +209,11 @@ fn optimize(
             );
         }
         for (d, x) in model.designs.iter().zip(&design) {
-            println!("{} = {}{}", d.name, fmt_tensor(x), unit(d.dim));
+            out!("{} = {}{}", d.name, fmt_tensor(x), unit(d.dim));
         }
         if let Some(v) = &values {
             for (c, g) in model.constraints.iter().zip(&v.constraints) {
-                println!(
+                out!(
                     "subject to {}: g = {}{}",
                     c.label,
                     fmt_tensor(g),
@@ -405,14 +416,14 @@ fn run(file: &Path, sets: &[String], json_out: bool, trace: bool) -> ExitCode {
                 "satisfied": g.data().iter().all(|&x| c.lower.is_none_or(|l| x >= l - 1e-9 * l.abs().max(1.0)) && c.upper.is_none_or(|u| x <= u + 1e-9 * u.abs().max(1.0)))})).collect::<Vec<_>>(),
             "reports": model.reports.iter().zip(&e.reports).map(|(r, t)| json!({"label": r.label, "value": tensor_json(t, r.dim)})).collect::<Vec<_>>(),
         });
-        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
         return ExitCode::SUCCESS;
     }
     for (r, t) in model.reports.iter().zip(&e.reports) {
-        println!("{} = {}{}", r.label, fmt_tensor(t), unit(r.dim));
+        out!("{} = {}{}", r.label, fmt_tensor(t), unit(r.dim));
     }
     if let (Some(o), Some(v)) = (&model.objective, e.objective) {
-        println!(
+        out!(
             "{} {} = {v:.10e}{}",
             if o.maximize { "maximize" } else { "minimize" },
             o.label,
@@ -420,7 +431,7 @@ fn run(file: &Path, sets: &[String], json_out: bool, trace: bool) -> ExitCode {
         );
     }
     for (c, g) in model.constraints.iter().zip(&e.constraints) {
-        println!(
+        out!(
             "subject to {}: g = {}{}",
             c.label,
             fmt_tensor(g),
@@ -469,34 +480,36 @@ fn grad(file: &Path, sets: &[String], check: bool, tol: f64, json_out: bool) -> 
         let v = json!({
             "model": file.display().to_string(),
             "objective": model.objective.as_ref().zip(g.objective.as_ref()).map(|(o, gr)| json!({
-                "label": o.label, "value": g.values.objective,
-                "gradient": gr.iter().enumerate().map(|(i, t)| json!({"design": dname(i), "shape": t.dims(), "value": t.data()})).collect::<Vec<_>>()})),
-            "constraints": model.constraints.iter().zip(&g.constraints).map(|(c, rows)| json!({
+                "label": o.label,
+                "value": tensor_json(&Tensor::scalar(g.values.objective.unwrap_or(f64::NAN)), o.dim),
+                "gradient": gr.iter().enumerate().map(|(i, t)| json!({"design": dname(i), "value": tensor_json(t, o.dim.div(model.designs[i].dim))})).collect::<Vec<_>>()})),
+            "constraints": model.constraints.iter().zip(&g.constraints).zip(&g.values.constraints).map(|((c, rows), val)| json!({
                 "label": c.label,
-                "jacobian": rows.iter().enumerate().map(|(i, t)| json!({"design": dname(i), "shape": t.dims(), "value": t.data()})).collect::<Vec<_>>()})).collect::<Vec<_>>(),
+                "value": tensor_json(val, c.dim),
+                "jacobian": rows.iter().enumerate().map(|(i, t)| json!({"design": dname(i), "value": tensor_json(t, c.dim.div(model.designs[i].dim))})).collect::<Vec<_>>()})).collect::<Vec<_>>(),
             "check": report.as_ref().map(|r| json!({"fd_error": r.fd_error, "fwd_rev_error": r.fwd_rev_error, "dot_error": r.dot_error, "tolerance": tol})),
         });
-        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         if let (Some(o), Some(gr)) = (&model.objective, &g.objective) {
-            println!(
+            out!(
                 "objective {} = {:.10e}{}",
                 o.label,
                 g.values.objective.unwrap_or(f64::NAN),
                 unit(o.dim)
             );
             for (i, t) in gr.iter().enumerate() {
-                println!("  d/d{} = {}", dname(i), fmt_tensor(t));
+                out!("  d/d{} = {}", dname(i), fmt_tensor(t));
             }
         }
         for (c, rows) in model.constraints.iter().zip(&g.constraints) {
-            println!("constraint {}", c.label);
+            out!("constraint {}", c.label);
             for (i, t) in rows.iter().enumerate() {
-                println!("  d/d{} = {}", dname(i), fmt_tensor(t));
+                out!("  d/d{} = {}", dname(i), fmt_tensor(t));
             }
         }
         if let Some(r) = &report {
-            println!(
+            out!(
                 "check: worst relative error vs central differences {:.3e}, reverse vs forward {}, dot-product test {} (tolerance {tol:e})",
                 r.fd_error,
                 r.fwd_rev_error.map_or("n/a".into(), |e| format!("{e:.3e}")),
@@ -530,7 +543,7 @@ fn main() -> ExitCode {
                 if !unbounded.is_empty() {
                     eprint!("{}", render::render(&m.sources, &unbounded));
                 }
-                println!(
+                out!(
                     "{}: ok — {} design variable(s), {} parameter(s), {}, {} constraint(s), {} report(s); {} graph nodes compiled into {} instructions",
                     file.display(),
                     m.designs.len(),
@@ -588,10 +601,10 @@ fn main() -> ExitCode {
             };
             if json {
                 let v: Vec<_> = ops.iter().map(|o| to_json(o)).collect();
-                println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+                out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
             } else {
                 for op in ops {
-                    println!("{}", describe(op));
+                    out!("{}", describe(op));
                 }
             }
             ExitCode::SUCCESS

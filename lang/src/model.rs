@@ -137,9 +137,9 @@ pub struct Evaluation {
 pub struct Gradients {
     /// Values at this point.
     pub values: Evaluation,
-    /// d objective / d design[i] (shape of design i).
+    /// `d objective / d design[i]` (shape of design i).
     pub objective: Option<Vec<Tensor>>,
-    /// Jacobian rows: for constraint c, d g_c / d design[i] with shape g ++ design.
+    /// Jacobian rows: for constraint c, `d g_c / d design[i]` with shape `g ++ design`.
     pub constraints: Vec<Vec<Tensor>>,
 }
 

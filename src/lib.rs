@@ -11,6 +11,7 @@
 //! assert!((g.objective.unwrap()[0].item().unwrap() - (-1.0)).abs() < 1e-12);
 //! ```
 
+pub mod history;
 pub mod render;
 
 pub use eel_lang as lang;

@@ -95,6 +95,27 @@ enum Command {
         /// Machine-readable output.
         #[arg(long)]
         json: bool,
+        /// Record every iterate in this SQLite file (each committed as it happens).
+        #[arg(long, value_name = "FILE.db")]
+        record: Option<PathBuf>,
+        /// Continue the last recorded run of this model in FILE.db from its last iterate
+        /// (with the optimizer's state), recording into the same run.
+        #[arg(long, value_name = "FILE.db", conflicts_with = "record")]
+        resume: Option<PathBuf>,
+    },
+    /// Print a recorded optimization history; export it as CSV or an SVG plot.
+    History {
+        /// The SQLite file written by `eelc optimize --record`.
+        db: PathBuf,
+        /// Which run (default: the last).
+        #[arg(long)]
+        run: Option<i64>,
+        /// Write the iterates as CSV to this file.
+        #[arg(long, value_name = "FILE.csv")]
+        csv: Option<PathBuf>,
+        /// Write a convergence plot to this file.
+        #[arg(long, value_name = "FILE.svg")]
+        svg: Option<PathBuf>,
     },
     /// List the registered operators, or describe one.
     Ops {
@@ -115,6 +136,81 @@ enum OptimizerKind {
     Slsqp,
 }
 
+/// Where `optimize` records: the database and the run id.
+struct Recording {
+    db: eel::history::History,
+    run: i64,
+}
+
+fn history(db: &Path, run: Option<i64>, csv: Option<&Path>, svg: Option<&Path>) -> ExitCode {
+    if !db.exists() {
+        eprintln!("error: {} does not exist", db.display());
+        return ExitCode::from(2);
+    }
+    let h = match eel::history::History::open(db) {
+        Ok(h) => h,
+        Err(e) => {
+            eprintln!("error: cannot open {}: {e}", db.display());
+            return ExitCode::from(2);
+        }
+    };
+    let runs = h.runs().unwrap_or_default();
+    let Some(r) = (match run {
+        Some(id) => runs.iter().find(|r| r.id == id),
+        None => runs.last(),
+    }) else {
+        eprintln!("error: no such run in {}", db.display());
+        return ExitCode::from(2);
+    };
+    let rows = h.iterates(r.id).unwrap_or_default();
+    out!(
+        "run {} of {} ({}): {}, {} iterate(s)",
+        r.id,
+        r.model_path,
+        r.optimizer,
+        r.status,
+        rows.len()
+    );
+    out!(
+        "{:>5} {:>18} {:>10} {:>11} {:>9} {:>6} {:>9}",
+        "iter",
+        "f (scaled)",
+        "optimality",
+        "feasibility",
+        "step",
+        "evals",
+        "time [s]"
+    );
+    for row in &rows {
+        out!(
+            "{:>5} {:>18.10e} {:>10.2e} {:>11.2e} {:>9.2e} {:>6} {:>9.3}",
+            row.iteration,
+            row.f,
+            row.optimality,
+            row.feasibility,
+            row.step,
+            row.evaluations,
+            row.wall_time
+        );
+    }
+    if let Some(p) = csv
+        && let Err(e) = std::fs::write(p, eel::history::History::csv(&rows))
+    {
+        eprintln!("error: cannot write {}: {e}", p.display());
+        return ExitCode::from(1);
+    }
+    if let Some(p) = svg
+        && let Err(e) = std::fs::write(
+            p,
+            eel::history::History::svg(&rows, &format!("{} — {}", r.model_path, r.optimizer)),
+        )
+    {
+        eprintln!("error: cannot write {}: {e}", p.display());
+        return ExitCode::from(1);
+    }
+    ExitCode::SUCCESS
+}
+
 #[allow(clippy::too_many_arguments)]
 fn optimize(
     file: &Path,
@@ -125,6 +221,8 @@ fn optimize(
     feas_tol: f64,
     quiet: bool,
     json_out: bool,
+    record: Option<&Path>,
+    resume: Option<&Path>,
 ) -> ExitCode {
     let Some(model) = load(file, sets) else {
         return ExitCode::from(2);
@@ -141,14 +239,74 @@ fn optimize(
         return ExitCode::from(2);
     }
     let mut nlp = eel::lang::problem::ModelNlp::new(&model);
-    let x0 = nlp.start();
+    let mut x0 = nlp.start();
     let opts = eel::runtime::optim::Options {
         max_iterations: max_iter,
         optimality_tol: opt_tol,
         feasibility_tol: feas_tol,
     };
+    let text = std::fs::read_to_string(file).unwrap_or_default();
+    let hash = eel::history::model_hash(&text);
+    let optimizer_name = format!("{which:?}").to_lowercase();
+    let mut warm = None;
+    let mut wall_offset = 0.0;
+    let recording = match (record, resume) {
+        (Some(db), _) => match eel::history::History::open(db).and_then(|h| {
+            let opts_json = json!({"max_iter": max_iter, "opt_tol": opt_tol, "feas_tol": feas_tol, "set": sets}).to_string();
+            h.start_run(&file.display().to_string(), &hash, &optimizer_name, &opts_json)
+                .map(|run| Recording { db: h, run })
+        }) {
+            Ok(r) => Some(r),
+            Err(e) => {
+                eprintln!("error: cannot record into {}: {e}", db.display());
+                return ExitCode::from(2);
+            }
+        },
+        (None, Some(db)) => {
+            let opened = if db.exists() { eel::history::History::open(db).ok() } else { None };
+            let Some(h) = opened else {
+                eprintln!("error: cannot resume: {} is not a history file", db.display());
+                return ExitCode::from(2);
+            };
+            let runs = h.runs().unwrap_or_default();
+            let Some(run) = runs.iter().rev().find(|r| r.model_hash == hash) else {
+                eprintln!("error: {} holds no run of this model (its text changed, or it was never recorded)", db.display());
+                return ExitCode::from(2);
+            };
+            let rows = h.iterates(run.id).unwrap_or_default();
+            let Some(last) = rows.last() else {
+                eprintln!("error: run {} in {} has no iterates", run.id, db.display());
+                return ExitCode::from(2);
+            };
+            if last.x.len() != x0.len() {
+                eprintln!("error: run {} has {} variables, the model {}", run.id, last.x.len(), x0.len());
+                return ExitCode::from(2);
+            }
+            if !quiet {
+                eprintln!("resuming run {} from iteration {}", run.id, last.iteration);
+            }
+            x0.clone_from(&last.x);
+            warm = last.state.clone();
+            wall_offset = last.wall_time;
+            Some(Recording { db: h, run: run.id })
+        }
+        (None, None) => None,
+    };
     let started = std::time::Instant::now();
+    // Test hook: slow each iteration down so a test can kill a run mid-way.
+    let delay = std::env::var("EEL_TEST_ITERATION_DELAY_MS")
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok());
     let mut observe = |it: &eel::runtime::optim::Iterate| {
+        if let Some(ms) = delay {
+            std::thread::sleep(std::time::Duration::from_millis(ms));
+        }
+        if let Some(r) = &recording
+            && let Err(e) =
+                r.db.record(r.run, it, wall_offset + started.elapsed().as_secs_f64())
+        {
+            eprintln!("warning: could not record iteration {}: {e}", it.iteration);
+        }
         if !quiet {
             eprintln!(
                 "iter {:>4}  f {:>+.10e}  feas {:.2e}  opt {:.2e}  step {:.2e}  evals {:>4}  {:.2}s",
@@ -163,13 +321,22 @@ fn optimize(
         }
     };
     let r = match which {
-        OptimizerKind::Sqp => {
-            eel::runtime::optim::sqp::minimize(&mut nlp, &x0, &opts, &mut observe)
-        }
+        OptimizerKind::Sqp => eel::runtime::optim::sqp::minimize_from(
+            &mut nlp,
+            &x0,
+            warm.as_ref(),
+            &opts,
+            &mut observe,
+        ),
         OptimizerKind::Slsqp => {
             eel::runtime::optim::slsqp::minimize(&mut nlp, &x0, &opts, &mut observe)
         }
     };
+    if let Some(rec) = &recording
+        && let Err(e) = rec.db.finish(rec.run, &r.status.to_string())
+    {
+        eprintln!("warning: could not record the final status: {e}");
+    }
     let design = nlp.unflatten(&r.x);
     let mut ev = model.program.evaluator();
     let values = model.evaluate(&mut ev, &design).ok();
@@ -584,9 +751,21 @@ fn main() -> ExitCode {
             feas_tol,
             quiet,
             json,
+            record,
+            resume,
         } => optimize(
-            &file, &set, optimizer, max_iter, opt_tol, feas_tol, quiet, json,
+            &file,
+            &set,
+            optimizer,
+            max_iter,
+            opt_tol,
+            feas_tol,
+            quiet,
+            json,
+            record.as_deref(),
+            resume.as_deref(),
         ),
+        Command::History { db, run, csv, svg } => history(&db, run, csv.as_deref(), svg.as_deref()),
         Command::Ops { name, json } => {
             let registry = eel::stdlib::registry();
             let ops: Vec<&OpInfo> = match &name {

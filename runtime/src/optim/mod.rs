@@ -120,6 +120,22 @@ pub struct Iterate {
     pub merit: f64,
     /// Model evaluations so far.
     pub evaluations: usize,
+    /// The optimizer's state after this iterate, for resuming (SQP: its Hessian
+    /// approximation and penalty parameter; `None` for optimizers that cannot resume).
+    pub state: Option<WarmStart>,
+}
+
+/// What an optimizer needs to continue from a recorded iterate exactly as it would have.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WarmStart {
+    /// Row-major n x n approximation of the Lagrangian Hessian.
+    pub hessian: Vec<f64>,
+    /// Penalty parameter of the merit function.
+    pub penalty: f64,
+    /// Iteration number of the recorded iterate.
+    pub iteration: usize,
+    /// Model evaluations up to it.
+    pub evaluations: usize,
 }
 
 /// The result of an optimization.

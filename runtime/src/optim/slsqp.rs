@@ -200,6 +200,7 @@ pub fn minimize(
                             step: 1.0,
                             merit: f,
                             evaluations,
+                            state: None,
                         });
                         return OptimResult {
                             status: Status::Converged,
@@ -263,6 +264,7 @@ pub fn minimize(
         step: 1.0,
         merit: f,
         evaluations: c.evaluations,
+        state: None,
     });
     OptimResult {
         status,

@@ -22,7 +22,7 @@
 //! to ‖B d‖∞ / max(1, ‖∇f‖∞)) and the constraint violation are below their tolerances, or the
 //! step is negligible at a feasible point.
 
-use super::{Iterate, Nlp, OptimResult, Options, Point, Status, violation};
+use super::{Iterate, Nlp, OptimResult, Options, Point, Status, WarmStart, violation};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 
@@ -284,6 +284,19 @@ pub fn minimize(
     opts: &Options,
     observe: &mut dyn FnMut(&Iterate),
 ) -> OptimResult {
+    minimize_from(nlp, x0, None, opts, observe)
+}
+
+/// Like [`minimize`], continuing from a recorded iterate `x0` with the optimizer state
+/// `warm` (from [`Iterate::state`]): the run proceeds as the interrupted one would have.
+/// The iteration limit counts from the recorded iteration.
+pub fn minimize_from(
+    nlp: &mut dyn Nlp,
+    x0: &[f64],
+    warm: Option<&WarmStart>,
+    opts: &Options,
+    observe: &mut dyn FnMut(&Iterate),
+) -> OptimResult {
     let n = nlp.n();
     let (lb, ub) = nlp.bounds();
     let (cl, cu) = nlp.constraint_bounds();
@@ -327,18 +340,37 @@ pub fn minimize(
     let mut optimality = f64::INFINITY;
     let mut status = Status::IterationLimit;
     let mut iteration = 0;
+    if let Some(w) = warm
+        && w.hessian.len() == n * n
+    {
+        bmat.clone_from(&w.hessian);
+        nu = w.penalty;
+        iteration = w.iteration;
+        evaluations += w.evaluations;
+    }
+    let state = |b: &[f64], nu: f64, iteration: usize, evaluations: usize| {
+        Some(WarmStart {
+            hessian: b.to_vec(),
+            penalty: nu,
+            iteration,
+            evaluations,
+        })
+    };
     let mut merit = p.f + nu * l1_violation(&p.c, &cl, &cu);
-    observe(&Iterate {
-        iteration: 0,
-        x: x.clone(),
-        f: p.f,
-        c: p.c.clone(),
-        optimality,
-        feasibility: violation(&x, &lb, &ub, &p.c, &cl, &cu),
-        step: 0.0,
-        merit,
-        evaluations,
-    });
+    if warm.is_none() {
+        observe(&Iterate {
+            iteration: 0,
+            x: x.clone(),
+            f: p.f,
+            c: p.c.clone(),
+            optimality,
+            feasibility: violation(&x, &lb, &ub, &p.c, &cl, &cu),
+            step: 0.0,
+            merit,
+            evaluations,
+            state: state(&bmat, nu, 0, evaluations),
+        });
+    }
     while iteration < opts.max_iterations {
         let rows = qp_rows(&x, &lb, &ub, &p, &cl, &cu);
         let rho = (10.0 * nu).max(100.0);
@@ -435,6 +467,7 @@ pub fn minimize(
             step: alpha,
             merit,
             evaluations,
+            state: state(&bmat, nu, iteration, evaluations),
         });
     }
     let feasibility = violation(&x, &lb, &ub, &p.c, &cl, &cu);

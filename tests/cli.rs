@@ -179,7 +179,16 @@ fn optimize_solves_a_model_and_refuses_unbounded_designs() {
     let (code, out, err) = eelc(&["optimize", &model("tie_rod.eel")]);
     assert_eq!(code, 0, "{out}{err}");
     assert!(out.starts_with("status: converged"), "{out}");
-    assert!(err.contains("iter    0"), "progress lines on stderr: {err}");
+    assert!(
+        err.is_empty(),
+        "no progress when stderr is not a terminal: {err}"
+    );
+    let (code, _, err) = eelc(&["optimize", &model("tie_rod.eel"), "--verbose"]);
+    assert_eq!(code, 0);
+    assert!(
+        err.contains("iter    0"),
+        "one line per iteration with --verbose: {err}"
+    );
     let dir = std::env::temp_dir().join(format!("eelc-opt-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let f = dir.join("free.eel");

@@ -89,9 +89,13 @@ enum Command {
         /// Feasibility tolerance (largest scaled constraint violation).
         #[arg(long, default_value_t = 1e-8)]
         feas_tol: f64,
-        /// No per-iteration lines on stderr.
+        /// No progress on stderr.
         #[arg(long)]
         quiet: bool,
+        /// One progress line per iteration on stderr, even when it is not a terminal
+        /// (by default a live line is drawn on a terminal and nothing otherwise).
+        #[arg(long, conflicts_with = "quiet")]
+        verbose: bool,
         /// Machine-readable output.
         #[arg(long)]
         json: bool,
@@ -134,6 +138,17 @@ enum OptimizerKind {
     Sqp,
     /// Kraft's SLSQP (the `slsqp` crate).
     Slsqp,
+}
+
+/// How `optimize` shows progress on stderr.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Progress {
+    /// Nothing.
+    Quiet,
+    /// One line redrawn in place (stderr is a terminal).
+    Live,
+    /// One line per iteration.
+    Lines,
 }
 
 /// Where `optimize` records: the database and the run id.
@@ -219,7 +234,7 @@ fn optimize(
     max_iter: usize,
     opt_tol: f64,
     feas_tol: f64,
-    quiet: bool,
+    progress: Progress,
     json_out: bool,
     record: Option<&Path>,
     resume: Option<&Path>,
@@ -282,7 +297,7 @@ fn optimize(
                 eprintln!("error: run {} has {} variables, the model {}", run.id, last.x.len(), x0.len());
                 return ExitCode::from(2);
             }
-            if !quiet {
+            if progress != Progress::Quiet {
                 eprintln!("resuming run {} from iteration {}", run.id, last.iteration);
             }
             x0.clone_from(&last.x);
@@ -307,17 +322,20 @@ fn optimize(
         {
             eprintln!("warning: could not record iteration {}: {e}", it.iteration);
         }
-        if !quiet {
-            eprintln!(
-                "iter {:>4}  f {:>+.10e}  feas {:.2e}  opt {:.2e}  step {:.2e}  evals {:>4}  {:.2}s",
-                it.iteration,
-                it.f,
-                it.feasibility,
-                it.optimality,
-                it.step,
-                it.evaluations,
-                started.elapsed().as_secs_f64()
-            );
+        let line = format!(
+            "iter {:>4}  f {:>+.10e}  feas {:.2e}  opt {:.2e}  step {:.2e}  evals {:>4}  {:.2}s",
+            it.iteration,
+            it.f,
+            it.feasibility,
+            it.optimality,
+            it.step,
+            it.evaluations,
+            started.elapsed().as_secs_f64()
+        );
+        match progress {
+            Progress::Lines => eprintln!("{line}"),
+            Progress::Live => eprint!("\r\x1b[2K{line}"),
+            Progress::Quiet => {}
         }
     };
     let r = match which {
@@ -332,6 +350,9 @@ fn optimize(
             eel::runtime::optim::slsqp::minimize(&mut nlp, &x0, &opts, &mut observe)
         }
     };
+    if progress == Progress::Live {
+        eprintln!();
+    }
     if let Some(rec) = &recording
         && let Err(e) = rec.db.finish(rec.run, &r.status.to_string())
     {
@@ -750,6 +771,7 @@ fn main() -> ExitCode {
             opt_tol,
             feas_tol,
             quiet,
+            verbose,
             json,
             record,
             resume,
@@ -760,7 +782,15 @@ fn main() -> ExitCode {
             max_iter,
             opt_tol,
             feas_tol,
-            quiet,
+            if quiet {
+                Progress::Quiet
+            } else if verbose {
+                Progress::Lines
+            } else if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+                Progress::Live
+            } else {
+                Progress::Quiet
+            },
             json,
             record.as_deref(),
             resume.as_deref(),

@@ -198,3 +198,18 @@ fn optimize_solves_a_model_and_refuses_unbounded_designs() {
     assert!(err.contains("design variable `x` has no bounds"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn multi_start_reports_the_best_of_seeded_starts() {
+    let hs071 = format!("{}/tests/optim/hs071.eel", env!("CARGO_MANIFEST_DIR"));
+    let (code, out, err) = eelc(&["optimize", &hs071, "--starts", "4", "--json"]);
+    assert_eq!(code, 0, "{out}{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["starts"].as_array().unwrap().len(), 4);
+    let best = v["best"].as_u64().unwrap() as usize;
+    let f = v["starts"][best]["f_scaled"].as_f64().unwrap();
+    assert!((f - 17.014_017_3).abs() < 1e-6 * 17.0, "{f}");
+    // Deterministic: the same starts give the same table.
+    let (_, again, _) = eelc(&["optimize", &hs071, "--starts", "4", "--json"]);
+    assert_eq!(out, again);
+}

@@ -106,6 +106,10 @@ enum Command {
         /// (with the optimizer's state), recording into the same run.
         #[arg(long, value_name = "FILE.db", conflicts_with = "record")]
         resume: Option<PathBuf>,
+        /// Run from N starting points (the initial design and N-1 seeded Latin-hypercube
+        /// points within the bounds) in parallel, and report the best.
+        #[arg(long, default_value_t = 1, conflicts_with = "resume")]
+        starts: usize,
     },
     /// Print a recorded optimization history; export it as CSV or an SVG plot.
     History {
@@ -138,6 +142,163 @@ enum OptimizerKind {
     Sqp,
     /// Kraft's SLSQP (the `slsqp` crate).
     Slsqp,
+}
+
+/// Seeded Latin-hypercube points in the box `[lb, ub]` (`n` points, one per stratum in
+/// every coordinate).
+fn latin_hypercube(lb: &[f64], ub: &[f64], n: usize, seed: u64) -> Vec<Vec<f64>> {
+    let mut rng = eel::runtime::check::Rng::new(seed);
+    let dims = lb.len();
+    let mut perms: Vec<Vec<usize>> = Vec::with_capacity(dims);
+    for _ in 0..dims {
+        let mut p: Vec<usize> = (0..n).collect();
+        for i in (1..n).rev() {
+            let j = (rng.next_u64() % (i as u64 + 1)) as usize;
+            p.swap(i, j);
+        }
+        perms.push(p);
+    }
+    (0..n)
+        .map(|k| {
+            (0..dims)
+                .map(|j| {
+                    lb[j]
+                        + (ub[j] - lb[j]) * (perms[j][k] as f64 + rng.uniform(0.0, 1.0)) / n as f64
+                })
+                .collect()
+        })
+        .collect()
+}
+
+#[allow(clippy::too_many_arguments)]
+fn multistart(
+    file: &Path,
+    sets: &[String],
+    which: OptimizerKind,
+    max_iter: usize,
+    opt_tol: f64,
+    feas_tol: f64,
+    starts: usize,
+    json_out: bool,
+    record: Option<&Path>,
+) -> ExitCode {
+    use eel::runtime::optim::{Nlp, Options, Status};
+    use rayon::prelude::*;
+    let Some(model) = load(file, sets) else {
+        return ExitCode::from(2);
+    };
+    let missing = model.missing_bounds();
+    if model.objective.is_none() || !missing.is_empty() {
+        eprint!("{}", render::render(&model.sources, &missing));
+        eprintln!("error: multi-start needs an objective and bounds on every design variable");
+        return ExitCode::from(2);
+    }
+    let probe = eel::lang::problem::ModelNlp::new(&model);
+    let (lb, ub) = probe.bounds();
+    let mut points = vec![probe.start()];
+    points.extend(latin_hypercube(&lb, &ub, starts - 1, 20_261_212));
+    let opts = Options {
+        max_iterations: max_iter,
+        optimality_tol: opt_tol,
+        feasibility_tol: feas_tol,
+    };
+    let text = std::fs::read_to_string(file).unwrap_or_default();
+    let hash = eel::history::model_hash(&text);
+    let db = match record.map(eel::history::History::open).transpose() {
+        Ok(h) => h.map(std::sync::Mutex::new),
+        Err(e) => {
+            eprintln!("error: cannot record: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    let name = format!("{which:?}").to_lowercase();
+    // Every start is independent and deterministic, so results do not depend on the
+    // number of threads.
+    let results: Vec<_> = points
+        .par_iter()
+        .enumerate()
+        .map(|(k, x0)| {
+            let run = db.as_ref().and_then(|d| {
+                let d = d.lock().ok()?;
+                d.start_run(
+                    &file.display().to_string(),
+                    &hash,
+                    &format!("{name} (start {k})"),
+                    &json!({"start": k}).to_string(),
+                )
+                .ok()
+            });
+            let started = std::time::Instant::now();
+            let mut observe = |it: &eel::runtime::optim::Iterate| {
+                if let (Some(d), Some(run)) = (&db, run)
+                    && let Ok(d) = d.lock()
+                {
+                    let _ = d.record(run, it, started.elapsed().as_secs_f64());
+                }
+            };
+            let mut nlp = eel::lang::problem::ModelNlp::new(&model);
+            let r = match which {
+                OptimizerKind::Sqp => {
+                    eel::runtime::optim::sqp::minimize(&mut nlp, x0, &opts, &mut observe)
+                }
+                OptimizerKind::Slsqp => {
+                    eel::runtime::optim::slsqp::minimize(&mut nlp, x0, &opts, &mut observe)
+                }
+            };
+            if let (Some(d), Some(run)) = (&db, run)
+                && let Ok(d) = d.lock()
+            {
+                let _ = d.finish(run, &r.status.to_string());
+            }
+            r
+        })
+        .collect();
+    let best = results
+        .iter()
+        .enumerate()
+        .filter(|(_, r)| r.status == Status::Converged)
+        .min_by(|a, b| a.1.f.total_cmp(&b.1.f))
+        .map(|(k, _)| k);
+    if json_out {
+        let v = json!({
+            "model": file.display().to_string(),
+            "optimizer": name,
+            "starts": results.iter().enumerate().map(|(k, r)| json!({"start": k, "status": r.status.to_string(), "f_scaled": r.f, "iterations": r.iterations, "evaluations": r.evaluations})).collect::<Vec<_>>(),
+            "best": best,
+        });
+        out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+    } else {
+        out!(
+            "{:>5}  {:<20} {:>20} {:>6} {:>6}",
+            "start",
+            "status",
+            "objective (scaled)",
+            "iters",
+            "evals"
+        );
+        for (k, r) in results.iter().enumerate() {
+            out!(
+                "{:>5}  {:<20} {:>20.12e} {:>6} {:>6}{}",
+                k,
+                r.status.to_string(),
+                r.f,
+                r.iterations,
+                r.evaluations,
+                if Some(k) == best { "  <- best" } else { "" }
+            );
+        }
+        if let Some(b) = best {
+            let design = probe.unflatten(&results[b].x);
+            for (d, x) in model.designs.iter().zip(&design) {
+                out!("{} = {}{}", d.name, fmt_tensor(x), unit(d.dim));
+            }
+        }
+    }
+    if best.is_some() {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(1)
+    }
 }
 
 /// How `optimize` shows progress on stderr.
@@ -770,11 +931,34 @@ fn main() -> ExitCode {
             max_iter,
             opt_tol,
             feas_tol,
+            json,
+            record,
+            starts,
+            ..
+        } if starts > 1 => multistart(
+            &file,
+            &set,
+            optimizer,
+            max_iter,
+            opt_tol,
+            feas_tol,
+            starts,
+            json,
+            record.as_deref(),
+        ),
+        Command::Optimize {
+            file,
+            set,
+            optimizer,
+            max_iter,
+            opt_tol,
+            feas_tol,
             quiet,
             verbose,
             json,
             record,
             resume,
+            ..
         } => optimize(
             &file,
             &set,

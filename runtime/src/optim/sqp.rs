@@ -226,8 +226,15 @@ fn solve_qp(
     let mut solver = DefaultSolver::new(&p, &q, &amat, &b, &cones, settings()).ok()?;
     solver.solve();
     match solver.solution.status {
-        SolverStatus::Solved | SolverStatus::AlmostSolved => {}
-        _ => return None,
+        // Clarabel stops with "insufficient progress" when it cannot improve a solution
+        // that is already accurate to near its tolerances; its iterate is then usable.
+        SolverStatus::Solved | SolverStatus::AlmostSolved | SolverStatus::InsufficientProgress => {}
+        other => {
+            if std::env::var("EEL_DEBUG_QP").is_ok() {
+                eprintln!("QP status {other:?}");
+            }
+            return None;
+        }
     }
     let x = solver.solution.x[..n].to_vec();
     if x.iter().any(|v| !v.is_finite()) {

@@ -213,3 +213,31 @@ fn multi_start_reports_the_best_of_seeded_starts() {
     let (_, again, _) = eelc(&["optimize", &hs071, "--starts", "4", "--json"]);
     assert_eq!(out, again);
 }
+
+#[test]
+fn infeasible_problems_and_partial_domains_give_statuses() {
+    let dir = format!("{}/tests/optim_special", env!("CARGO_MANIFEST_DIR"));
+    let (code, out, _) = eelc(&[
+        "optimize",
+        &format!("{dir}/infeasible.eel"),
+        "--quiet",
+        "--json",
+    ]);
+    assert_eq!(code, 1);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["status"], "infeasible");
+    let (code, out, _) = eelc(&[
+        "optimize",
+        &format!("{dir}/partial_domain.eel"),
+        "--quiet",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{out}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["status"], "converged");
+    assert!(v["failed_evaluations"].as_u64().unwrap() > 0, "{out}");
+    let x = v["design"][0]["value"]["value"][0].as_f64().unwrap();
+    // d/dx [(x - 3)^2 + (2 - x)^(-1/2)] = 0
+    let g = 2.0 * (x - 3.0) + 0.5 * (2.0 - x).powf(-1.5);
+    assert!(g.abs() < 1e-6, "x = {x}, gradient {g}");
+}

@@ -9,7 +9,8 @@
 //!      options TEXT /* JSON */, started_at TEXT, status TEXT, finished_at TEXT)
 //! iterates(run_id INTEGER, iteration INTEGER, x TEXT /* JSON, scaled */, f REAL,
 //!          c TEXT /* JSON */, optimality REAL, feasibility REAL, step REAL, merit REAL,
-//!          evaluations INTEGER, wall_time REAL /* seconds since the run started */,
+//!          evaluations INTEGER, failed_evaluations INTEGER,
+//!          wall_time REAL /* seconds since the run started */,
 //!          hessian TEXT /* JSON or NULL */, penalty REAL, PRIMARY KEY (run_id, iteration))
 //! ```
 
@@ -41,6 +42,8 @@ pub struct Row {
     pub merit: f64,
     /// Model evaluations so far.
     pub evaluations: usize,
+    /// Failed evaluations so far (trial points the line search backed off from).
+    pub failed_evaluations: usize,
     /// Seconds since the run started.
     pub wall_time: f64,
     /// Optimizer state, if recorded.
@@ -94,7 +97,8 @@ impl History {
              CREATE TABLE IF NOT EXISTS iterates (
                  run_id INTEGER NOT NULL, iteration INTEGER NOT NULL, x TEXT NOT NULL, f REAL,
                  c TEXT NOT NULL, optimality REAL, feasibility REAL, step REAL, merit REAL,
-                 evaluations INTEGER NOT NULL, wall_time REAL NOT NULL, hessian TEXT, penalty REAL,
+                 evaluations INTEGER NOT NULL, failed_evaluations INTEGER NOT NULL DEFAULT 0,
+                 wall_time REAL NOT NULL, hessian TEXT, penalty REAL,
                  PRIMARY KEY (run_id, iteration));",
         )?;
         Ok(History { conn })
@@ -125,8 +129,8 @@ impl History {
         };
         let nan = |v: f64| if v.is_finite() { Some(v) } else { None };
         self.conn.execute(
-            "INSERT OR REPLACE INTO iterates (run_id, iteration, x, f, c, optimality, feasibility, step, merit, evaluations, wall_time, hessian, penalty)
-             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13)",
+            "INSERT OR REPLACE INTO iterates (run_id, iteration, x, f, c, optimality, feasibility, step, merit, evaluations, wall_time, hessian, penalty, failed_evaluations)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14)",
             params![
                 run,
                 it.iteration as i64,
@@ -140,7 +144,8 @@ impl History {
                 it.evaluations as i64,
                 wall_time,
                 hessian,
-                penalty
+                penalty,
+                it.failed_evaluations as i64
             ],
         )?;
         Ok(())
@@ -176,7 +181,7 @@ impl History {
     /// The iterates of a run, in order.
     pub fn iterates(&self, run: i64) -> rusqlite::Result<Vec<Row>> {
         let mut st = self.conn.prepare(
-            "SELECT iteration, x, f, optimality, feasibility, step, merit, evaluations, wall_time, hessian, penalty
+            "SELECT iteration, x, f, optimality, feasibility, step, merit, evaluations, wall_time, hessian, penalty, failed_evaluations
              FROM iterates WHERE run_id = ?1 ORDER BY iteration",
         )?;
         let rows = st.query_map([run], |r| {
@@ -185,6 +190,7 @@ impl History {
             let hessian: Option<String> = r.get(9)?;
             let penalty: Option<f64> = r.get(10)?;
             let evaluations: i64 = r.get(7)?;
+            let failed: i64 = r.get(11)?;
             let get = |i: usize| -> rusqlite::Result<f64> {
                 Ok(r.get::<_, Option<f64>>(i)?.unwrap_or(f64::NAN))
             };
@@ -197,6 +203,7 @@ impl History {
                 step: get(5)?,
                 merit: get(6)?,
                 evaluations: evaluations as usize,
+                failed_evaluations: failed as usize,
                 wall_time: get(8)?,
                 state: hessian.zip(penalty).map(|(h, p)| WarmStart {
                     hessian: parse_vec(&h),
@@ -211,11 +218,12 @@ impl History {
 
     /// The rows as CSV.
     pub fn csv(rows: &[Row]) -> String {
-        let mut s =
-            String::from("iteration,f,optimality,feasibility,step,merit,evaluations,wall_time,x\n");
+        let mut s = String::from(
+            "iteration,f,optimality,feasibility,step,merit,evaluations,failed_evaluations,wall_time,x\n",
+        );
         for r in rows {
             s.push_str(&format!(
-                "{},{},{},{},{},{},{},{},\"{}\"\n",
+                "{},{},{},{},{},{},{},{},{},\"{}\"\n",
                 r.iteration,
                 r.f,
                 r.optimality,
@@ -223,6 +231,7 @@ impl History {
                 r.step,
                 r.merit,
                 r.evaluations,
+                r.failed_evaluations,
                 r.wall_time,
                 r.x.iter()
                     .map(|v| v.to_string())

@@ -143,3 +143,18 @@ fn a_killed_run_resumes_to_the_same_optimum() {
     assert_eq!(out.status.code(), Some(2));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn failed_evaluations_are_recorded() {
+    let model = format!("{}/tests/optim_special/partial_domain.eel", env!("CARGO_MANIFEST_DIR"));
+    let dir = std::env::temp_dir().join(format!("eel-history-failed-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let db = dir.join("h.db");
+    let out = eelc().args(["optimize", &model, "--quiet", "--record", db.to_str().unwrap()]).output().unwrap();
+    assert!(out.status.success());
+    let h = eel::history::History::open(&db).unwrap();
+    let run = h.runs().unwrap().pop().unwrap();
+    let last = h.iterates(run.id).unwrap().pop().unwrap();
+    assert!(last.failed_evaluations > 0, "{last:?}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -120,6 +120,8 @@ pub struct Iterate {
     pub merit: f64,
     /// Model evaluations so far.
     pub evaluations: usize,
+    /// Failed evaluations (trial points where the model failed) so far.
+    pub failed_evaluations: usize,
     /// The optimizer's state after this iterate, for resuming (SQP: its Hessian
     /// approximation and penalty parameter; `None` for optimizers that cannot resume).
     pub state: Option<WarmStart>,

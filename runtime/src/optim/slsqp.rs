@@ -200,6 +200,7 @@ pub fn minimize(
                             step: 1.0,
                             merit: f,
                             evaluations,
+                            failed_evaluations: failed,
                             state: None,
                         });
                         return OptimResult {
@@ -264,6 +265,7 @@ pub fn minimize(
         step: 1.0,
         merit: f,
         evaluations: c.evaluations,
+        failed_evaluations: c.failed,
         state: None,
     });
     OptimResult {

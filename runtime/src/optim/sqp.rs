@@ -375,6 +375,7 @@ pub fn minimize_from(
             step: 0.0,
             merit,
             evaluations,
+            failed_evaluations: failed,
             state: state(&bmat, nu, 0, evaluations),
         });
     }
@@ -474,6 +475,7 @@ pub fn minimize_from(
             step: alpha,
             merit,
             evaluations,
+            failed_evaluations: failed,
             state: state(&bmat, nu, iteration, evaluations),
         });
     }

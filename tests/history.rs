@@ -146,11 +146,23 @@ fn a_killed_run_resumes_to_the_same_optimum() {
 
 #[test]
 fn failed_evaluations_are_recorded() {
-    let model = format!("{}/tests/optim_special/partial_domain.eel", env!("CARGO_MANIFEST_DIR"));
+    let model = format!(
+        "{}/tests/optim_special/partial_domain.eel",
+        env!("CARGO_MANIFEST_DIR")
+    );
     let dir = std::env::temp_dir().join(format!("eel-history-failed-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let db = dir.join("h.db");
-    let out = eelc().args(["optimize", &model, "--quiet", "--record", db.to_str().unwrap()]).output().unwrap();
+    let out = eelc()
+        .args([
+            "optimize",
+            &model,
+            "--quiet",
+            "--record",
+            db.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
     assert!(out.status.success());
     let h = eel::history::History::open(&db).unwrap();
     let run = h.runs().unwrap().pop().unwrap();

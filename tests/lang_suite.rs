@@ -10,7 +10,7 @@
 //! - `#! check` — all derivatives of objective and constraints against central finite
 //!   differences (tolerance 1e-6) and reverse against forward mode (1e-12).
 
-use eel::runtime::{CheckOptions, Mode, check_program};
+use eel::runtime::{CheckOptions, Mode};
 use std::path::Path;
 
 fn close(a: f64, b: f64, tol: f64) -> bool {
@@ -145,17 +145,10 @@ fn run_case(path: &Path) -> Result<(), String> {
                 return Err(format!("grad {name}: {:?} != {want:?}", got.data()));
             }
         } else if c == "check" {
-            let wrt: Vec<usize> = (0..model.designs.len()).collect();
-            let mut of: Vec<usize> = model.objective.iter().map(|o| o.output).collect();
-            of.extend(model.constraints.iter().map(|c| c.output));
-            let r = check_program(
-                &model.program,
-                &model.inputs(&design),
-                &wrt,
-                &of,
-                &CheckOptions::default(),
-            )
-            .map_err(|e| e.to_string())?;
+            let r = model
+                .check_derivatives(&design, &CheckOptions::default())
+                .map_err(|e| e.to_string())?
+                .ok_or("nothing to differentiate")?;
             r.verify_both_modes(1e-6, 1e-12)?;
         } else {
             return Err(format!("unknown directive `#! {c}`"));
@@ -198,17 +191,10 @@ fn example_models_compile_and_pass_their_derivative_checks() {
         }
         n += 1;
         let model = eel::compile_file(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
-        let wrt: Vec<usize> = (0..model.designs.len()).collect();
-        let mut of: Vec<usize> = model.objective.iter().map(|o| o.output).collect();
-        of.extend(model.constraints.iter().map(|c| c.output));
-        let r = check_program(
-            &model.program,
-            &model.inputs(&model.initial_design()),
-            &wrt,
-            &of,
-            &CheckOptions::default(),
-        )
-        .unwrap();
+        let r = model
+            .check_derivatives(&model.initial_design(), &CheckOptions::default())
+            .unwrap()
+            .expect("every example has something to differentiate");
         // Model level: 1e-6 against central differences, 1e-12 between the modes.
         r.verify_both_modes(1e-6, 1e-12)
             .unwrap_or_else(|e| panic!("{}: {e}", p.display()));

@@ -248,11 +248,7 @@ impl Model {
         mode: Mode,
     ) -> Result<Gradients, ModelError> {
         let wrt: Vec<usize> = (0..self.designs.len()).collect();
-        let mut of: Vec<usize> = Vec::new();
-        if let Some(o) = &self.objective {
-            of.push(o.output);
-        }
-        of.extend(self.constraints.iter().map(|c| c.output));
+        let of = self.problem_outputs();
         let inputs = self.inputs(design);
         let values = self.split(ev.eval(&inputs)?);
         if of.is_empty() || wrt.is_empty() {
@@ -283,6 +279,29 @@ impl Model {
             objective,
             constraints,
         })
+    }
+
+    /// Program outputs of the objective (if any) and the constraints, in that order.
+    pub fn problem_outputs(&self) -> Vec<usize> {
+        let mut of: Vec<usize> = self.objective.iter().map(|o| o.output).collect();
+        of.extend(self.constraints.iter().map(|c| c.output));
+        of
+    }
+
+    /// Checks the derivatives of objective and constraints with respect to every design
+    /// variable at `design` (central differences, reverse against forward, dot-product
+    /// test); `None` if there is nothing to differentiate.
+    pub fn check_derivatives(
+        &self,
+        design: &[Tensor],
+        opts: &eel_runtime::CheckOptions,
+    ) -> Result<Option<eel_runtime::CheckReport>, EvalError> {
+        let wrt: Vec<usize> = (0..self.designs.len()).collect();
+        let of = self.problem_outputs();
+        if wrt.is_empty() || of.is_empty() {
+            return Ok(None);
+        }
+        eel_runtime::check_program(&self.program, &self.inputs(design), &wrt, &of, opts).map(Some)
     }
 
     /// Warnings for design variables without bounds (an optimizer needs them).

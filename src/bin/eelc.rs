@@ -6,7 +6,7 @@
 
 use clap::{Parser, Subcommand};
 use eel::lang::units::{Dim, display_unit};
-use eel::runtime::{Arity, Attr, CheckOptions, EvalOptions, Mode, OpInfo, Tensor, check_program};
+use eel::runtime::{Arity, Attr, CheckOptions, EvalOptions, Mode, OpInfo, Tensor};
 use eel::{Model, render};
 use serde_json::{Value as Json, json};
 use std::io::Write;
@@ -144,6 +144,20 @@ enum OptimizerKind {
     Slsqp,
 }
 
+/// Whether a model states an optimization problem (an objective, bounds on every design
+/// variable); prints the diagnostics otherwise.
+fn optimizable(model: &Model, file: &Path) -> bool {
+    let missing = model.missing_bounds();
+    if model.objective.is_none() {
+        eprintln!(
+            "error: {} has no objective (`minimize` or `maximize`)",
+            file.display()
+        );
+    }
+    eprint!("{}", render::render(&model.sources, &missing));
+    model.objective.is_some() && missing.is_empty()
+}
+
 /// Seeded Latin-hypercube points in the box `[lb, ub]` (`n` points, one per stratum in
 /// every coordinate).
 fn latin_hypercube(lb: &[f64], ub: &[f64], n: usize, seed: u64) -> Vec<Vec<f64>> {
@@ -187,10 +201,7 @@ fn multistart(
     let Some(model) = load(file, sets) else {
         return ExitCode::from(2);
     };
-    let missing = model.missing_bounds();
-    if model.objective.is_none() || !missing.is_empty() {
-        eprint!("{}", render::render(&model.sources, &missing));
-        eprintln!("error: multi-start needs an objective and bounds on every design variable");
+    if !optimizable(&model, file) {
         return ExitCode::from(2);
     }
     let probe = eel::lang::problem::ModelNlp::new(&model);
@@ -403,15 +414,7 @@ fn optimize(
     let Some(model) = load(file, sets) else {
         return ExitCode::from(2);
     };
-    let missing = model.missing_bounds();
-    if model.objective.is_none() || !missing.is_empty() {
-        if model.objective.is_none() {
-            eprintln!(
-                "error: {} has no objective (`minimize` or `maximize`)",
-                file.display()
-            );
-        }
-        eprint!("{}", render::render(&model.sources, &missing));
+    if !optimizable(&model, file) {
         return ExitCode::from(2);
     }
     let mut nlp = eel::lang::problem::ModelNlp::new(&model);
@@ -805,22 +808,11 @@ fn grad(file: &Path, sets: &[String], check: bool, tol: f64, json_out: bool) -> 
     };
     let mut report = None;
     if check {
-        let wrt: Vec<usize> = (0..model.designs.len()).collect();
-        let mut of: Vec<usize> = model.objective.iter().map(|o| o.output).collect();
-        of.extend(model.constraints.iter().map(|c| c.output));
-        if !wrt.is_empty() && !of.is_empty() {
-            match check_program(
-                &model.program,
-                &model.inputs(&design),
-                &wrt,
-                &of,
-                &CheckOptions::default(),
-            ) {
-                Ok(r) => report = Some(r),
-                Err(err) => {
-                    eprintln!("error: derivative check failed to run: {err}");
-                    return ExitCode::from(1);
-                }
+        match model.check_derivatives(&design, &CheckOptions::default()) {
+            Ok(r) => report = r,
+            Err(err) => {
+                eprintln!("error: derivative check failed to run: {err}");
+                return ExitCode::from(1);
             }
         }
     }

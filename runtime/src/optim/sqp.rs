@@ -141,13 +141,13 @@ fn qp_rows(x: &[f64], lb: &[f64], ub: &[f64], p: &Point, cl: &[f64], cu: &[f64])
     rows
 }
 
-fn settings() -> DefaultSettings<f64> {
+fn settings(tol: f64) -> DefaultSettings<f64> {
     DefaultSettings {
         verbose: false,
         max_iter: 200,
-        tol_gap_abs: 1e-12,
-        tol_gap_rel: 1e-12,
-        tol_feas: 1e-12,
+        tol_gap_abs: tol,
+        tol_gap_rel: tol,
+        tol_feas: tol,
         ..DefaultSettings::default()
     }
 }
@@ -223,19 +223,29 @@ fn solve_qp(
     if total > eq.len() {
         cones.push(SupportedConeT::NonnegativeConeT(total - eq.len()));
     }
-    let mut solver = DefaultSolver::new(&p, &q, &amat, &b, &cones, settings()).ok()?;
-    solver.solve();
-    match solver.solution.status {
-        // Clarabel stops with "insufficient progress" when it cannot improve a solution
-        // that is already accurate to near its tolerances; its iterate is then usable.
-        SolverStatus::Solved | SolverStatus::AlmostSolved | SolverStatus::InsufficientProgress => {}
-        other => {
-            if std::env::var("EEL_DEBUG_QP").is_ok() {
-                eprintln!("QP status {other:?}");
-            }
-            return None;
+    // Tight tolerances first; if Clarabel cannot reach them, looser ones, where an
+    // "insufficient progress" stop still leaves an accurate enough iterate.
+    let mut solved = None;
+    for (k, tol) in [1e-12, 1e-10].into_iter().enumerate() {
+        let mut solver = DefaultSolver::new(&p, &q, &amat, &b, &cones, settings(tol)).ok()?;
+        solver.solve();
+        let ok = match solver.solution.status {
+            SolverStatus::Solved | SolverStatus::AlmostSolved => true,
+            SolverStatus::InsufficientProgress => k == 1,
+            _ => false,
+        };
+        if ok {
+            solved = Some(solver);
+            break;
+        }
+        if std::env::var("EEL_DEBUG_QP").is_ok() {
+            eprintln!(
+                "QP status {:?} at tolerance {tol:e}",
+                solver.solution.status
+            );
         }
     }
+    let solver = solved?;
     let x = solver.solution.x[..n].to_vec();
     if x.iter().any(|v| !v.is_finite()) {
         return None;

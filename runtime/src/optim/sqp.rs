@@ -19,8 +19,9 @@
 //! sᵀy ≥ 0.2 sᵀBs), which keeps it positive definite.
 //!
 //! Convergence: the KKT residual ‖∇f + Aᵀz‖∞ / max(1, ‖∇f‖∞) at the QP multipliers z (equal
-//! to ‖B d‖∞ / max(1, ‖∇f‖∞)) and the constraint violation are below their tolerances, or the
-//! step is negligible at a feasible point.
+//! to ‖B d‖∞ / max(1, ‖∇f‖∞)) and the constraint violation are below their tolerances, or,
+//! at a feasible point, the step is negligible or its predicted decrease −∇fᵀd is below
+//! the round-off of f (1e-15·max(1, |f|)).
 
 use super::{Iterate, Nlp, OptimResult, Options, Point, Status, WarmStart, violation};
 use clarabel::algebra::CscMatrix;
@@ -420,6 +421,13 @@ pub fn minimize_from(
         merit = p.f + nu * viol;
         let gd: f64 = p.grad.iter().zip(&step.d).map(|(a, b)| a * b).sum();
         let dir_deriv = gd - nu * viol;
+        // At a feasible point whose predicted decrease is below the round-off of f, no
+        // step can improve it measurably: converged to working precision.
+        if feas <= opts.feasibility_tol && !step.elastic && -dir_deriv <= 1e-15 * p.f.abs().max(1.0)
+        {
+            status = Status::Converged;
+            break;
+        }
         // Backtracking line search.
         let mut alpha = 1.0;
         let mut accepted = None;

@@ -397,7 +397,20 @@ impl<'r> Lowerer<'r> {
                     }
                 }
                 Item::Output(b) => {
-                    if let Ok(Val::T(tv)) = self.name_value(&mut scope, &b.name) {
+                    let value = self.name_value(&mut scope, &b.name);
+                    if let Ok(v) = &value
+                        && !matches!(v, Val::T(_))
+                    {
+                        self.err(
+                            Diagnostic::error(
+                                b.value.span,
+                                format!("output `{}` must be a tensor value", b.name.name),
+                            )
+                            .with_label("not a number or tensor")
+                            .with_hint("report one of its fields, e.g. `output m = inst.mass`"),
+                        );
+                    }
+                    if let Ok(Val::T(tv)) = value {
                         let label = b.name.name.clone();
                         if self.output(
                             &format!("report {}: {label}", self.reports.len()),
@@ -1220,13 +1233,23 @@ impl<'r> Lowerer<'r> {
         }
         let shape = self.g.shape(out[0]).map_err(|_| ())?.clone();
         let konst = self.fold(&op, ins);
+        // The unit a value was written in carries through `-x`, `2 * x`, `x / 2` and sums
+        // of values written alike: the value's one dimensional operand decides.
+        let dimensional: Vec<&&TVal> = ins.iter().filter(|t| !t.dim.is_dimensionless()).collect();
+        let written_scale = match dimensional.as_slice() {
+            [one] if one.dim == dim => one.written_scale,
+            [a, b] if a.dim == dim && b.dim == dim && a.written_scale == b.written_scale => {
+                a.written_scale
+            }
+            _ => 1.0,
+        };
         Ok(TVal {
             v: out[0],
             dim,
             shape,
             konst,
             design_dep: ins.iter().any(|t| t.design_dep),
-            written_scale: 1.0,
+            written_scale,
         })
     }
 

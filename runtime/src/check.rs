@@ -7,7 +7,8 @@
 //! - finite differences, entry by entry: `|a - b| / max(|a|, |b|, 1e-3 * rowmax, 1e-300)`
 //!   where `rowmax` is the largest magnitude in that output element's row (entries much
 //!   smaller than the largest of their row are compared on the row's scale, since
-//!   finite-difference noise is absolute);
+//!   finite-difference noise is absolute; when [`check_operator`] checks one input of
+//!   several alone, `rowmax` is that of the whole row, over all inputs);
 //! - reverse against forward, row by row: `max_j |a_ij - b_ij| / rowmax_i` (both modes are
 //!   exact, so they agree to rounding relative to the row's size);
 //! - dot-product test: `|<vjp(w), v> - <w, jvp(v)>| / max(|lhs|, |rhs|)`.
@@ -170,8 +171,11 @@ fn row_max(a: &Jacobian, b: &[f64]) -> Vec<f64> {
 }
 
 /// Entrywise error with a floor relative to the row (finite differences).
-fn compare_fd(a: &Jacobian, b: &[f64]) -> (f64, Option<Worst>) {
-    let rmax = row_max(a, b);
+fn compare_fd(a: &Jacobian, b: &[f64], floor: Option<&[f64]>) -> (f64, Option<Worst>) {
+    let mut rmax = row_max(a, b);
+    if let Some(f) = floor {
+        rmax.iter_mut().zip(f).for_each(|(r, f)| *r = r.max(*f));
+    }
     let mut worst = (0.0, None);
     for (i, (&x, &y)) in a.data.iter().zip(b).enumerate() {
         let d = (x - y).abs();
@@ -222,6 +226,19 @@ pub fn check_program(
     of: &[usize],
     opts: &CheckOptions,
 ) -> Result<CheckReport, EvalError> {
+    check_program_scaled(prog, inputs, wrt, of, opts, None).map(|(r, _)| r)
+}
+
+/// [`check_program`] with a floor on each row's scale (the row maxima of a check with
+/// respect to more inputs), and returning this check's row maxima.
+fn check_program_scaled(
+    prog: &Arc<Program>,
+    inputs: &[Tensor],
+    wrt: &[usize],
+    of: &[usize],
+    opts: &CheckOptions,
+    floor: Option<&[f64]>,
+) -> Result<(CheckReport, Vec<f64>), EvalError> {
     let mut ev = prog.evaluator();
     let jac = ev.jacobian(inputs, wrt, of, Mode::Reverse)?;
     let fwd = match ev.jacobian(inputs, wrt, of, Mode::Forward) {
@@ -256,7 +273,8 @@ pub fn check_program(
             col += 1;
         }
     }
-    let (fd_error, fd_worst) = compare_fd(&jac, &fd);
+    let (fd_error, fd_worst) = compare_fd(&jac, &fd, floor);
+    let rmax = row_max(&jac, &fd);
 
     let (fwd_rev_error, dot_error) = match &fwd {
         Some(fj) => {
@@ -285,15 +303,18 @@ pub fn check_program(
         }
         None => (None, None),
     };
-    Ok(CheckReport {
-        label: "program".into(),
-        size: (jac.rows, jac.cols),
-        fd_error,
-        fd_worst,
-        fwd_rev_error,
-        dot_error,
-        jacobian: jac,
-    })
+    Ok((
+        CheckReport {
+            label: "program".into(),
+            size: (jac.rows, jac.cols),
+            fd_error,
+            fd_worst,
+            fwd_rev_error,
+            dot_error,
+            jacobian: jac,
+        },
+        rmax,
+    ))
 }
 
 /// Errors of [`check_operator`].
@@ -329,14 +350,16 @@ pub fn check_operator(
     let prog = g.compile()?;
     let wrt: Vec<usize> = (0..inputs.len()).collect();
     let of: Vec<usize> = (0..outs.len()).collect();
-    let mut r = check_program(&prog, inputs, &wrt, &of, opts)?;
+    let (mut r, rmax) = check_program_scaled(&prog, inputs, &wrt, &of, opts, None)?;
     r.label = name;
     if inputs.len() > 1 {
         // Each input alone too: the others are then constants, which exercises the
         // partial `wanted` sets, the `None` tangents and the minimal retention of `uses`.
         let mut offset = 0;
         for i in 0..inputs.len() {
-            let ri = check_program(&prog, inputs, &[i], &of, opts)?;
+            // Rows are compared on the scale of the whole row (all inputs), so that a
+            // column whose derivative is exactly zero is not judged by FD noise alone.
+            let (ri, _) = check_program_scaled(&prog, inputs, &[i], &of, opts, Some(&rmax))?;
             if ri.fd_error > r.fd_error || ri.fd_error.is_nan() {
                 r.fd_error = ri.fd_error;
                 r.fd_worst = ri.fd_worst.map(|w| Worst {

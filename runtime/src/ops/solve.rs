@@ -25,8 +25,12 @@ use std::sync::Arc;
 pub struct LinearSolve;
 
 fn factor(a: &Tensor) -> Result<PartialPivLu<f64>, OpError> {
-    let n = a.dims()[0];
-    let lu = PartialPivLu::new(MatRef::from_row_major_slice(a.data(), n, n));
+    factor_rows("solve", a.data(), a.dims()[0])
+}
+
+/// LU of the row-major n x n matrix `a`, or a "singular matrix" error naming `op`.
+pub(crate) fn factor_rows(op: &str, a: &[f64], n: usize) -> Result<PartialPivLu<f64>, OpError> {
+    let lu = PartialPivLu::new(MatRef::from_row_major_slice(a, n, n));
     let u = lu.U();
     let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
     for i in 0..n {
@@ -38,7 +42,7 @@ fn factor(a: &Tensor) -> Result<PartialPivLu<f64>, OpError> {
     let well_posed = lo > f64::EPSILON * n as f64 * hi && hi.is_finite();
     if n > 0 && !well_posed {
         return Err(OpError::numerical(
-            "solve",
+            op,
             format!(
                 "the {n}x{n} matrix is singular to working precision (smallest/largest pivot {:.3e})",
                 lo / hi
@@ -49,7 +53,13 @@ fn factor(a: &Tensor) -> Result<PartialPivLu<f64>, OpError> {
 }
 
 /// Solves in place; `rhs` is row-major n x k. With `transpose`, solves A^T y = rhs.
-fn solve_rows(lu: &PartialPivLu<f64>, rhs: &mut [f64], n: usize, k: usize, transpose: bool) {
+pub(crate) fn solve_rows(
+    lu: &PartialPivLu<f64>,
+    rhs: &mut [f64],
+    n: usize,
+    k: usize,
+    transpose: bool,
+) {
     let mut m = Mat::from_fn(n, k, |i, j| rhs[i * k + j]);
     if transpose {
         lu.solve_transpose_in_place(m.as_mut());

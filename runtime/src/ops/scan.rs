@@ -1,0 +1,552 @@
+//! A rolled loop: a body sub-program applied for `steps` steps to a carried state, with
+//! per-step inputs (slices `xs[t]` of tensors whose leading dimension is the step count),
+//! loop-invariant parameters, and per-step outputs that are stacked (`[steps, ...]`),
+//! summed or averaged over the steps (running reductions store nothing per step).
+//!
+//! ```text
+//! c_{t+1}, y_t = body(c_t, xs[t], p)        t = 0 .. steps-1
+//! outputs: c_steps,  stack_t y_t | sum_t y_t | (1/steps) sum_t y_t
+//! ```
+//!
+//! The graph is never unrolled. The reverse sweep is checkpointed: the forward pass keeps
+//! the carried state at the start of every segment of `K` steps (by default
+//! `K = ceil(sqrt(steps))`); the reverse sweep goes over the segments backward, recomputes
+//! each segment forward from its checkpoint keeping that segment's linearizations, and
+//! runs the body's own reverse sweep step by step:
+//!
+//! ```text
+//! cbar_t = (d body / d c_t)^T [cbar_{t+1}, ybar_t],   pbar += (d body / d p)^T [...],
+//! xsbar[t] = (d body / d xs_t)^T [...]
+//! ```
+//!
+//! Peak memory is `steps / K` checkpoints plus `K` linearized steps, i.e. it grows like
+//! the square root of the step count, at the price of one extra forward pass. Forward
+//! mode recomputes the loop with tangents and stores nothing per step.
+
+use crate::error::{EvalError, OpError};
+use crate::eval::Evaluator;
+use crate::operator::{
+    DerivArgs, InputCotangents, InputUse, Operator, OutputTangents, Saved, Uses,
+};
+use crate::program::Program;
+use crate::shape::Shape;
+use crate::tensor::Tensor;
+use std::sync::{Arc, Mutex};
+
+/// The role of one input of the loop body.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BodyInput {
+    /// Carried state number `i` (its next value is body output `i`).
+    Carry(usize),
+    /// Per-step input number `j`: row `t` of scan input `xs[j]`.
+    Step(usize),
+    /// Loop-invariant parameter number `k`.
+    Param(usize),
+}
+
+/// How a per-step output of the body becomes an output of the scan.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Accumulate {
+    /// All steps stacked along a new leading dimension.
+    Stack,
+    /// The sum over the steps.
+    Sum,
+    /// The mean over the steps.
+    Mean,
+}
+
+/// A rolled loop over a body program.
+pub struct Scan {
+    name: String,
+    body: Arc<Program>,
+    roles: Vec<BodyInput>,
+    n_carry: usize,
+    n_xs: usize,
+    n_params: usize,
+    acc: Vec<Accumulate>,
+    steps: usize,
+    every: usize,
+    /// Body input position of each carry, per-step input and parameter.
+    carry_pos: Vec<usize>,
+    xs_pos: Vec<usize>,
+    param_pos: Vec<usize>,
+    spare: Mutex<Option<Evaluator>>,
+}
+
+impl std::fmt::Debug for Scan {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Scan")
+            .field("name", &self.name)
+            .field("steps", &self.steps)
+            .field("roles", &self.roles)
+            .field("accumulate", &self.acc)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Checkpoints kept by the forward pass.
+struct ScanSaved {
+    checkpoints: Vec<Vec<Tensor>>,
+    evs: Mutex<Vec<Evaluator>>,
+}
+
+fn positions(roles: &[BodyInput], pick: impl Fn(BodyInput) -> Option<usize>) -> Option<Vec<usize>> {
+    let mut found: Vec<(usize, usize)> = roles
+        .iter()
+        .enumerate()
+        .filter_map(|(pos, r)| pick(*r).map(|i| (i, pos)))
+        .collect();
+    found.sort();
+    // Numbers must be 0, 1, 2, ... each once.
+    found
+        .iter()
+        .enumerate()
+        .all(|(k, (i, _))| *i == k)
+        .then(|| found.into_iter().map(|(_, p)| p).collect())
+}
+
+impl Scan {
+    /// A loop named `name` (a label for errors) running `body` for `steps` steps.
+    /// `roles[i]` says what body input `i` is; the first `n_carry` body outputs are the
+    /// next carried states (shaped like the carries) and the others per-step outputs,
+    /// accumulated as `accumulate` says. `checkpoint_every` is the segment length of the
+    /// reverse sweep (`None`: the square root of `steps`).
+    pub fn new(
+        name: &str,
+        body: Arc<Program>,
+        roles: Vec<BodyInput>,
+        accumulate: Vec<Accumulate>,
+        steps: usize,
+        checkpoint_every: Option<usize>,
+    ) -> Result<Self, OpError> {
+        let bad = |m: String| OpError::invalid(name, m);
+        if roles.len() != body.n_inputs() {
+            return Err(bad(format!(
+                "{} input role(s) for a body with {} input(s)",
+                roles.len(),
+                body.n_inputs()
+            )));
+        }
+        let carry_pos = positions(&roles, |r| match r {
+            BodyInput::Carry(i) => Some(i),
+            _ => None,
+        })
+        .ok_or_else(|| bad("carried states must be numbered 0, 1, ... once each".into()))?;
+        let xs_pos = positions(&roles, |r| match r {
+            BodyInput::Step(i) => Some(i),
+            _ => None,
+        })
+        .ok_or_else(|| bad("per-step inputs must be numbered 0, 1, ... once each".into()))?;
+        let param_pos = positions(&roles, |r| match r {
+            BodyInput::Param(i) => Some(i),
+            _ => None,
+        })
+        .ok_or_else(|| bad("parameters must be numbered 0, 1, ... once each".into()))?;
+        let n_carry = carry_pos.len();
+        if body.n_outputs() != n_carry + accumulate.len() {
+            return Err(bad(format!(
+                "the body has {} output(s); expected {n_carry} next state(s) and {} per-step output(s)",
+                body.n_outputs(),
+                accumulate.len()
+            )));
+        }
+        let ins: Vec<&Shape> = body.inputs().map(|(_, s)| s).collect();
+        let outs: Vec<&Shape> = body.outputs().map(|(_, s)| s).collect();
+        for (c, &p) in carry_pos.iter().enumerate() {
+            if ins[p] != outs[c] {
+                return Err(bad(format!(
+                    "the next value of carried state {c} has shape {} but the state has shape {}",
+                    outs[c], ins[p]
+                )));
+            }
+        }
+        if steps == 0 {
+            return Err(bad("a loop needs at least one step".into()));
+        }
+        let every = checkpoint_every
+            .unwrap_or_else(|| (steps as f64).sqrt().ceil() as usize)
+            .clamp(1, steps);
+        Ok(Scan {
+            name: name.to_string(),
+            n_carry,
+            n_xs: xs_pos.len(),
+            n_params: param_pos.len(),
+            body,
+            roles,
+            acc: accumulate,
+            steps,
+            every,
+            carry_pos,
+            xs_pos,
+            param_pos,
+            spare: Mutex::new(None),
+        })
+    }
+
+    /// The number of steps.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// The checkpoint interval of the reverse sweep.
+    pub fn checkpoint_every(&self) -> usize {
+        self.every
+    }
+
+    fn inner(&self, t: usize, e: EvalError) -> OpError {
+        OpError::numerical(&self.name, format!("loop body failed at step {t}: {e}"))
+    }
+
+    fn body_shape(&self, pos: usize) -> Shape {
+        self.body
+            .inputs()
+            .nth(pos)
+            .map(|(_, s)| s.clone())
+            .unwrap_or_default()
+    }
+
+    /// Body inputs with the parameters in place and zeroed per-step slots.
+    fn body_inputs(&self, inputs: &[&Tensor]) -> Vec<Tensor> {
+        let mut bin: Vec<Tensor> = (0..self.roles.len())
+            .map(|p| Tensor::zeros(self.body_shape(p)))
+            .collect();
+        for (k, &p) in self.param_pos.iter().enumerate() {
+            bin[p] = inputs[self.n_carry + self.n_xs + k].clone();
+        }
+        bin
+    }
+
+    /// Puts the carried state and step `t` of the per-step inputs into `bin`.
+    fn set_step(&self, bin: &mut [Tensor], carry: Vec<Tensor>, inputs: &[&Tensor], t: usize) {
+        for (c, v) in carry.into_iter().enumerate() {
+            bin[self.carry_pos[c]] = v;
+        }
+        for (j, &p) in self.xs_pos.iter().enumerate() {
+            let dst = bin[p].data_mut();
+            let n = dst.len();
+            dst.copy_from_slice(&inputs[self.n_carry + j].data()[t * n..(t + 1) * n]);
+        }
+    }
+
+    fn take_carry(&self, out: &mut Vec<Tensor>) -> Vec<Tensor> {
+        out.drain(..self.n_carry).collect()
+    }
+
+    /// Adds per-step output `k` at step `t` into the scan's output.
+    fn accumulate(&self, outputs: &mut [Tensor], k: usize, t: usize, y: &Tensor) {
+        let o = outputs[self.n_carry + k].data_mut();
+        match self.acc[k] {
+            Accumulate::Stack => {
+                let n = y.numel();
+                o[t * n..(t + 1) * n].copy_from_slice(y.data());
+            }
+            Accumulate::Sum | Accumulate::Mean => {
+                o.iter_mut().zip(y.data()).for_each(|(a, b)| *a += b)
+            }
+        }
+    }
+
+    fn finish(&self, outputs: &mut [Tensor]) {
+        for (k, a) in self.acc.iter().enumerate() {
+            if *a == Accumulate::Mean {
+                outputs[self.n_carry + k].scale(1.0 / self.steps as f64);
+            }
+        }
+    }
+}
+
+impl Operator for Scan {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
+        let n = self.n_carry + self.n_xs + self.n_params;
+        if inputs.len() != n {
+            return Err(OpError::arity(&self.name, n.to_string(), inputs.len()));
+        }
+        let check = |i: usize, want: Shape, what: &str| {
+            if *inputs[i] != want {
+                Err(OpError::shape(
+                    &self.name,
+                    inputs,
+                    format!("{what} (input {i}) must have shape {want}"),
+                ))
+            } else {
+                Ok(())
+            }
+        };
+        for (c, &p) in self.carry_pos.iter().enumerate() {
+            check(c, self.body_shape(p), "the initial state")?;
+        }
+        for (j, &p) in self.xs_pos.iter().enumerate() {
+            let mut d = vec![self.steps];
+            d.extend_from_slice(self.body_shape(p).dims());
+            check(self.n_carry + j, Shape::new(&d), "a per-step input")?;
+        }
+        for (k, &p) in self.param_pos.iter().enumerate() {
+            check(
+                self.n_carry + self.n_xs + k,
+                self.body_shape(p),
+                "a parameter",
+            )?;
+        }
+        let outs: Vec<Shape> = self.body.outputs().map(|(_, s)| s.clone()).collect();
+        let mut r: Vec<Shape> = outs[..self.n_carry].to_vec();
+        for (a, s) in self.acc.iter().zip(&outs[self.n_carry..]) {
+            r.push(match a {
+                Accumulate::Stack => {
+                    let mut d = vec![self.steps];
+                    d.extend_from_slice(s.dims());
+                    Shape::new(&d)
+                }
+                _ => s.clone(),
+            });
+        }
+        Ok(r)
+    }
+
+    fn forward(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        save: bool,
+    ) -> Result<Saved, OpError> {
+        let mut ev = {
+            let mut slot = self.spare.lock().unwrap_or_else(|p| p.into_inner());
+            slot.take().unwrap_or_else(|| self.body.evaluator())
+        };
+        for o in outputs[self.n_carry..].iter_mut() {
+            o.data_mut().fill(0.0);
+        }
+        let mut bin = self.body_inputs(inputs);
+        let mut carry: Vec<Tensor> = inputs[..self.n_carry]
+            .iter()
+            .map(|t| (*t).clone())
+            .collect();
+        let mut checkpoints = Vec::new();
+        for t in 0..self.steps {
+            if save && t % self.every == 0 {
+                checkpoints.push(carry.clone());
+            }
+            self.set_step(&mut bin, carry, inputs, t);
+            let mut out = match ev.eval(&bin) {
+                Ok(o) => o,
+                Err(e) => {
+                    *self.spare.lock().unwrap_or_else(|p| p.into_inner()) = Some(ev);
+                    return Err(self.inner(t, e));
+                }
+            };
+            carry = self.take_carry(&mut out);
+            for (k, y) in out.iter().enumerate() {
+                self.accumulate(outputs, k, t, y);
+            }
+        }
+        self.finish(outputs);
+        for (o, c) in outputs.iter_mut().zip(carry) {
+            *o = c;
+        }
+        *self.spare.lock().unwrap_or_else(|p| p.into_inner()) = Some(ev);
+        Ok(save.then(|| {
+            Box::new(ScanSaved {
+                checkpoints,
+                evs: Mutex::new(Vec::new()),
+            }) as Box<dyn std::any::Any + Send + Sync>
+        }))
+    }
+
+    fn uses(&self, _wanted: &[bool]) -> Uses {
+        // Per-step inputs and parameters are read again by the recomputation.
+        Uses {
+            inputs: InputUse::All,
+            outputs: false,
+        }
+    }
+
+    fn vjp(
+        &self,
+        args: &DerivArgs<'_>,
+        cot: &mut [Tensor],
+        wanted: &[bool],
+    ) -> Result<InputCotangents, OpError> {
+        let s = args.saved::<ScanSaved>()?;
+        let inputs: Vec<&Tensor> = (0..args.n_inputs())
+            .map(|i| args.input(i))
+            .collect::<Result<_, _>>()?;
+        // Body inputs whose cotangents are needed: every carry, and the wanted others.
+        let mut wrt = Vec::new();
+        for (pos, r) in self.roles.iter().enumerate() {
+            let need = match *r {
+                BodyInput::Carry(_) => true,
+                BodyInput::Step(j) => wanted[self.n_carry + j],
+                BodyInput::Param(k) => wanted[self.n_carry + self.n_xs + k],
+            };
+            if need {
+                wrt.push(pos);
+            }
+        }
+        let of: Vec<usize> = (0..self.body.n_outputs()).collect();
+        let mut cbar: Vec<Tensor> = cot[..self.n_carry].iter_mut().map(std::mem::take).collect();
+        let ycot: Vec<Tensor> = cot[self.n_carry..]
+            .iter_mut()
+            .zip(&self.acc)
+            .map(|(c, a)| {
+                let mut c = std::mem::take(c);
+                if *a == Accumulate::Mean {
+                    c.scale(1.0 / self.steps as f64);
+                }
+                c
+            })
+            .collect();
+        let mut xsbar: Vec<Option<Tensor>> = (0..self.n_xs)
+            .map(|j| {
+                wanted[self.n_carry + j]
+                    .then(|| Tensor::zeros(inputs[self.n_carry + j].shape().clone()))
+            })
+            .collect();
+        let mut pbar: Vec<Option<Tensor>> = (0..self.n_params)
+            .map(|k| {
+                let i = self.n_carry + self.n_xs + k;
+                wanted[i].then(|| Tensor::zeros(inputs[i].shape().clone()))
+            })
+            .collect();
+        let mut evs = s.evs.lock().unwrap_or_else(|p| p.into_inner());
+        let seg_len = self.every.min(self.steps);
+        while evs.len() < seg_len {
+            evs.push(self.body.evaluator());
+        }
+        let mut bin = self.body_inputs(&inputs);
+        let nseg = s.checkpoints.len();
+        for seg in (0..nseg).rev() {
+            let t0 = seg * self.every;
+            let t1 = (t0 + self.every).min(self.steps);
+            let mut carry = s.checkpoints[seg].clone();
+            for t in t0..t1 {
+                self.set_step(&mut bin, carry, &inputs, t);
+                let mut out = evs[t - t0]
+                    .linearize(&bin, &wrt, &of)
+                    .map_err(|e| self.inner(t, e))?;
+                carry = self.take_carry(&mut out);
+            }
+            for t in (t0..t1).rev() {
+                let mut w: Vec<Tensor> = std::mem::take(&mut cbar);
+                for (k, a) in self.acc.iter().enumerate() {
+                    w.push(match a {
+                        Accumulate::Stack => {
+                            let s = self
+                                .body
+                                .outputs()
+                                .nth(self.n_carry + k)
+                                .map(|(_, s)| s.clone())
+                                .unwrap_or_default();
+                            let n = s.numel();
+                            Tensor::new(s, ycot[k].data()[t * n..(t + 1) * n].to_vec())?
+                        }
+                        _ => ycot[k].clone(),
+                    });
+                }
+                let g = evs[t - t0].vjp(&w).map_err(|e| self.inner(t, e))?;
+                let mut next_cbar: Vec<Option<Tensor>> = (0..self.n_carry).map(|_| None).collect();
+                for (gi, &pos) in g.into_iter().zip(&wrt) {
+                    match self.roles[pos] {
+                        BodyInput::Carry(c) => next_cbar[c] = Some(gi),
+                        BodyInput::Step(j) => {
+                            if let Some(x) = xsbar[j].as_mut() {
+                                let n = gi.numel();
+                                x.data_mut()[t * n..(t + 1) * n]
+                                    .iter_mut()
+                                    .zip(gi.data())
+                                    .for_each(|(a, b)| *a += b);
+                            }
+                        }
+                        BodyInput::Param(k) => {
+                            if let Some(p) = pbar[k].as_mut() {
+                                p.add_assign(&gi);
+                            }
+                        }
+                    }
+                }
+                cbar = next_cbar
+                    .into_iter()
+                    .enumerate()
+                    .map(|(c, t)| {
+                        t.unwrap_or_else(|| Tensor::zeros(self.body_shape(self.carry_pos[c])))
+                    })
+                    .collect();
+            }
+        }
+        let mut r = InputCotangents::new();
+        for (c, t) in cbar.into_iter().enumerate() {
+            r.push(wanted[c].then_some(t));
+        }
+        r.extend(xsbar);
+        r.extend(pbar);
+        Ok(r)
+    }
+
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
+        let inputs: Vec<&Tensor> = (0..args.n_inputs())
+            .map(|i| args.input(i))
+            .collect::<Result<_, _>>()?;
+        let all: Vec<usize> = (0..self.roles.len()).collect();
+        let of: Vec<usize> = (0..self.body.n_outputs()).collect();
+        let mut ev = self.body.evaluator();
+        let mut bin = self.body_inputs(&inputs);
+        let mut carry: Vec<Tensor> = inputs[..self.n_carry]
+            .iter()
+            .map(|t| (*t).clone())
+            .collect();
+        let zeros = |i: usize| Tensor::zeros(inputs[i].shape().clone());
+        let mut cdot: Vec<Tensor> = (0..self.n_carry)
+            .map(|c| tan[c].cloned().unwrap_or_else(|| zeros(c)))
+            .collect();
+        let shapes = self.output_shapes(&inputs.iter().map(|t| t.shape()).collect::<Vec<_>>())?;
+        let mut out_t: Vec<Tensor> = shapes.iter().map(|s| Tensor::zeros(s.clone())).collect();
+        for t in 0..self.steps {
+            self.set_step(&mut bin, carry, &inputs, t);
+            let mut out = ev
+                .linearize(&bin, &all, &of)
+                .map_err(|e| self.inner(t, e))?;
+            carry = self.take_carry(&mut out);
+            let mut v: Vec<Tensor> = Vec::with_capacity(self.roles.len());
+            for (pos, r) in self.roles.iter().enumerate() {
+                v.push(match *r {
+                    BodyInput::Carry(c) => std::mem::take(&mut cdot[c]),
+                    BodyInput::Step(j) => match tan[self.n_carry + j] {
+                        Some(x) => {
+                            let s = self.body_shape(pos);
+                            let n = s.numel();
+                            Tensor::new(s, x.data()[t * n..(t + 1) * n].to_vec())?
+                        }
+                        None => Tensor::zeros(self.body_shape(pos)),
+                    },
+                    BodyInput::Param(k) => tan[self.n_carry + self.n_xs + k]
+                        .cloned()
+                        .unwrap_or_else(|| Tensor::zeros(self.body_shape(pos))),
+                });
+            }
+            let mut d = ev.jvp(&v).map_err(|e| self.inner(t, e))?;
+            for (k, y) in d.drain(self.n_carry..).enumerate() {
+                self.accumulate(&mut out_t, k, t, &y);
+            }
+            cdot = d;
+        }
+        self.finish(&mut out_t);
+        for (o, c) in out_t.iter_mut().zip(cdot) {
+            *o = c;
+        }
+        Ok(out_t.into())
+    }
+
+    fn has_jvp(&self) -> bool {
+        self.body.instrs.iter().all(|i| i.op.has_jvp())
+    }
+
+    fn foldable(&self) -> bool {
+        true
+    }
+}

@@ -117,6 +117,86 @@ pub enum ExprKind {
     Neg(Box<Expr>),
     /// `a op b`
     Binary(BinOp, Box<Expr>, Box<Expr>),
+    /// `solve x = x0, ... such that { ... } using method(...)`
+    Solve(Box<SolveExpr>),
+    /// `scan k in range(n) with x = x0, ... { ... }`
+    Scan(Box<ScanExpr>),
+}
+
+/// A state of a `solve` or a carried state of a `scan`, with its initial value.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StateInit {
+    /// Name.
+    pub name: Ident,
+    /// Declared dimensions (the initial value is broadcast to them).
+    pub dims: Option<Vec<usize>>,
+    /// Initial value (a guess for `solve`, the state at step 0 for `scan`).
+    pub init: Expr,
+}
+
+/// `using method(options)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Using {
+    /// Method name.
+    pub method: Ident,
+    /// Options.
+    pub args: Vec<Arg>,
+    /// Whole clause.
+    pub span: Span,
+}
+
+/// An equation `lhs == rhs` of a `solve`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Equation {
+    /// Left-hand side.
+    pub lhs: Expr,
+    /// Right-hand side.
+    pub rhs: Expr,
+    /// Whole equation.
+    pub span: Span,
+}
+
+/// An implicit state: `solve ... such that { equations } using method(...)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SolveExpr {
+    /// The unknowns with their initial guesses.
+    pub states: Vec<StateInit>,
+    /// `let` bindings of the body.
+    pub lets: Vec<Binding>,
+    /// One equation per state.
+    pub equations: Vec<Equation>,
+    /// The method.
+    pub using: Option<Using>,
+}
+
+/// How a per-step output of a `scan` is accumulated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum OutKind {
+    /// `stack`: every step, along a new leading dimension.
+    Stack,
+    /// `sum`: the sum over steps.
+    Sum,
+    /// `average`: the mean over steps.
+    Average,
+}
+
+/// A rolled loop: `scan k in range(n) with x = x0 { let ...; next x = ...; stack y = ... }`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScanExpr {
+    /// The step variable.
+    pub var: Ident,
+    /// The number of steps (a compile-time integer).
+    pub steps: Expr,
+    /// Carried states with their values at step 0.
+    pub states: Vec<StateInit>,
+    /// `let` bindings of the body.
+    pub lets: Vec<Binding>,
+    /// `next x = ...`: the state at the following step.
+    pub nexts: Vec<Binding>,
+    /// Per-step outputs.
+    pub outs: Vec<(OutKind, Binding)>,
+    /// Options (`using checkpoints(every = 100)`).
+    pub using: Option<Using>,
 }
 
 /// Comparison of a constraint.

@@ -21,6 +21,8 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+mod loops;
+
 /// A lowered tensor value.
 #[derive(Clone, Debug)]
 struct TVal {
@@ -33,6 +35,9 @@ struct TVal {
     design_dep: bool,
     /// Scale of the unit a literal was written in (for bounds and `--set`).
     written_scale: f64,
+    /// Nesting depth of the graph the value lives in (0: the model; 1 and more: the
+    /// sub-programs of `solve` and `scan` bodies).
+    level: usize,
 }
 
 /// A lowered value of any kind.
@@ -59,6 +64,7 @@ enum Def {
     Module(String),
 }
 
+#[derive(Clone)]
 enum LetState {
     InProgress,
     Done(Val),
@@ -66,6 +72,7 @@ enum LetState {
 }
 
 /// One scope: the top level or a component body.
+#[derive(Clone)]
 struct Scope {
     defs: HashMap<String, Def>,
     order: Vec<String>,
@@ -141,6 +148,10 @@ pub(crate) struct Lowerer<'r> {
     outputs: usize,
     modules: Vec<String>,
     expanding: Vec<String>,
+    /// Sub-programs being lowered (`solve` and `scan` bodies), innermost last.
+    frames: Vec<loops::Frame>,
+    /// Next identifier of a `let` inside a body.
+    next_let: usize,
 }
 
 /// The files to compile (with `use "file.eel"` resolved relative to each file).
@@ -225,6 +236,8 @@ impl<'r> Lowerer<'r> {
             outputs: 0,
             modules: Vec::new(),
             expanding: Vec::new(),
+            frames: Vec::new(),
+            next_let: 1 << 40,
         }
     }
 
@@ -454,7 +467,10 @@ impl<'r> Lowerer<'r> {
     }
 
     fn output(&mut self, name: &str, tv: &TVal, span: Span) -> bool {
-        match self.g.output(name, tv.v) {
+        let Ok(v) = self.lift(tv, span) else {
+            return false;
+        };
+        match self.g.output(name, v) {
             Ok(()) => {
                 self.outputs += 1;
                 true
@@ -557,6 +573,7 @@ impl<'r> Lowerer<'r> {
                 konst: None,
                 design_dep: design,
                 written_scale,
+                level: self.frames.len(),
             }),
             Err(e) => {
                 self.graph_err(span, e);
@@ -743,7 +760,8 @@ impl<'r> Lowerer<'r> {
 
     fn reshape_scalar(&mut self, tv: TVal, span: Span) -> R<TVal> {
         self.locate(span);
-        match self.g.reshape(tv.v, &[]) {
+        let v = self.lift(&tv, span)?;
+        match self.g.reshape(v, &[]) {
             Ok(v) => Ok(TVal {
                 v,
                 shape: Shape::scalar(),
@@ -1026,6 +1044,7 @@ impl<'r> Lowerer<'r> {
             konst: Some(t),
             design_dep: false,
             written_scale,
+            level: self.frames.len(),
         })
     }
 
@@ -1185,10 +1204,15 @@ impl<'r> Lowerer<'r> {
             }
             ExprKind::Binary(op, a, b) => self.binary(scope, *op, a, b, e.span).map(Val::T),
             ExprKind::Index(base, items) => {
+                if let Some(r) = self.step_index(scope, base, items, e.span) {
+                    return r.map(Val::T);
+                }
                 let tv = self.tensor(scope, base)?;
                 self.index(scope, tv, items, e.span).map(Val::T)
             }
             ExprKind::Call(f, args) => self.call(scope, f, args, e.span),
+            ExprKind::Solve(se) => self.solve_expr(scope, se, e.span),
+            ExprKind::Scan(se) => self.scan_expr(scope, se, e.span),
         }
     }
 
@@ -1213,7 +1237,7 @@ impl<'r> Lowerer<'r> {
                 return Err(());
             }
         };
-        let vals: Vec<Value> = ins.iter().map(|t| t.v).collect();
+        let vals: Vec<Value> = ins.iter().map(|t| self.lift(t, span)).collect::<R<_>>()?;
         let out = match self.g.apply(op.clone(), &vals) {
             Ok(o) => o,
             Err(e) => {
@@ -1250,6 +1274,7 @@ impl<'r> Lowerer<'r> {
             konst,
             design_dep: ins.iter().any(|t| t.design_dep),
             written_scale,
+            level: self.frames.len(),
         })
     }
 
@@ -1271,7 +1296,7 @@ impl<'r> Lowerer<'r> {
                 return Err(());
             }
         };
-        let vals: Vec<Value> = ins.iter().map(|t| t.v).collect();
+        let vals: Vec<Value> = ins.iter().map(|t| self.lift(t, span)).collect::<R<_>>()?;
         let out = match self.g.apply(op, &vals) {
             Ok(o) => o,
             Err(e) => {
@@ -1302,6 +1327,7 @@ impl<'r> Lowerer<'r> {
                     konst: None,
                     design_dep: ins.iter().any(|t| t.design_dep),
                     written_scale: 1.0,
+                    level: self.frames.len(),
                 },
             );
         }

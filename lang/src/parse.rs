@@ -70,6 +70,17 @@ fn rule_name(r: &Rule) -> String {
         Rule::unit => "a unit like `[m/s]`".into(),
         Rule::model_param => "a component input".into(),
         Rule::arg => "an argument".into(),
+        Rule::kw_such | Rule::kw_that => "`such that`".into(),
+        Rule::equation => "an equation `lhs == rhs`".into(),
+        Rule::state_init => "a state `name = initial value`".into(),
+        Rule::kw_with => "`with`".into(),
+        Rule::kw_range => "`range(steps)`".into(),
+        Rule::kw_using => "`using`".into(),
+        Rule::using => "`using method(...)`".into(),
+        Rule::next_decl | Rule::out_decl => {
+            "a loop statement (`let`, `next`, `stack`, `sum` or `average`)".into()
+        }
+        Rule::solve_expr | Rule::scan_expr => "an expression".into(),
         r => format!("{r:?}"),
     }
 }
@@ -416,6 +427,50 @@ impl Builder<'_> {
             .parse(p.into_inner())
     }
 
+    fn state_init(&self, p: Pair<Rule>) -> StateInit {
+        let mut it = p.into_inner();
+        let name = self.ident(it.next().expect("state name"));
+        let mut dims = None;
+        let mut next = it.next().expect("initial value");
+        if next.as_rule() == Rule::dims {
+            dims = Some(self.dims(next));
+            next = it.next().expect("initial value");
+        }
+        StateInit {
+            name,
+            dims,
+            init: self.expr(next),
+        }
+    }
+
+    fn using(&self, p: Pair<Rule>) -> Using {
+        let span = self.span(&p);
+        let mut it = p.into_inner();
+        it.next(); // `using`
+        let method = self.ident(it.next().expect("method"));
+        let args = it.next().map(|c| self.args(c)).unwrap_or_default();
+        Using { method, args, span }
+    }
+
+    fn args(&self, call: Pair<Rule>) -> Vec<Arg> {
+        call.into_inner()
+            .map(|a| {
+                let mut it = a.into_inner();
+                let first = it.next().expect("argument");
+                match it.next() {
+                    Some(v) => Arg {
+                        name: Some(self.ident(first)),
+                        value: self.expr(v),
+                    },
+                    None => Arg {
+                        name: None,
+                        value: self.expr(first),
+                    },
+                }
+            })
+            .collect()
+    }
+
     fn postfixed(&self, p: Pair<Rule>) -> Expr {
         let whole = self.span(&p);
         let mut inner = p.into_inner();
@@ -431,23 +486,7 @@ impl Builder<'_> {
             let span = e.span.to(self.span(&post));
             e = match post.as_rule() {
                 Rule::call => {
-                    let args = post
-                        .into_inner()
-                        .map(|a| {
-                            let mut it = a.into_inner();
-                            let first = it.next().expect("argument");
-                            match it.next() {
-                                Some(v) => Arg {
-                                    name: Some(self.ident(first)),
-                                    value: self.expr(v),
-                                },
-                                None => Arg {
-                                    name: None,
-                                    value: self.expr(first),
-                                },
-                            }
-                        })
-                        .collect();
+                    let args = self.args(post);
                     Expr {
                         kind: ExprKind::Call(Box::new(e), args),
                         span,
@@ -532,6 +571,90 @@ impl Builder<'_> {
             Rule::boolean => ExprKind::Bool(p.as_str() == "true"),
             Rule::ident => ExprKind::Name(self.ident(p)),
             Rule::expr => return self.expr(p),
+            Rule::solve_expr => {
+                let mut e = SolveExpr {
+                    states: Vec::new(),
+                    lets: Vec::new(),
+                    equations: Vec::new(),
+                    using: None,
+                };
+                for q in p.into_inner() {
+                    let qs = self.span(&q);
+                    match q.as_rule() {
+                        Rule::state_init => e.states.push(self.state_init(q)),
+                        Rule::let_decl => {
+                            let mut it = q.into_inner();
+                            it.next();
+                            e.lets.push(self.binding(qs, &mut it));
+                        }
+                        Rule::equation => {
+                            let mut it = q.into_inner();
+                            let lhs = self.expr(it.next().expect("lhs"));
+                            let rhs = self.expr(it.next().expect("rhs"));
+                            e.equations.push(Equation { lhs, rhs, span: qs });
+                        }
+                        Rule::using => e.using = Some(self.using(q)),
+                        _ => {}
+                    }
+                }
+                ExprKind::Solve(Box::new(e))
+            }
+            Rule::scan_expr => {
+                let mut var = None;
+                let mut steps = None;
+                let mut e = ScanExpr {
+                    var: Ident {
+                        name: String::new(),
+                        span,
+                    },
+                    steps: Expr {
+                        kind: ExprKind::Number(f64::NAN, None),
+                        span,
+                    },
+                    states: Vec::new(),
+                    lets: Vec::new(),
+                    nexts: Vec::new(),
+                    outs: Vec::new(),
+                    using: None,
+                };
+                for q in p.into_inner() {
+                    let qs = self.span(&q);
+                    match q.as_rule() {
+                        Rule::ident if var.is_none() => var = Some(self.ident(q)),
+                        Rule::expr if steps.is_none() => steps = Some(self.expr(q)),
+                        Rule::state_init => e.states.push(self.state_init(q)),
+                        Rule::let_decl | Rule::next_decl => {
+                            let is_let = q.as_rule() == Rule::let_decl;
+                            let mut it = q.into_inner();
+                            it.next();
+                            let b = self.binding(qs, &mut it);
+                            if is_let {
+                                e.lets.push(b);
+                            } else {
+                                e.nexts.push(b);
+                            }
+                        }
+                        Rule::out_decl => {
+                            let mut it = q.into_inner();
+                            let kind = match it.next().expect("kind").as_str() {
+                                "stack" => OutKind::Stack,
+                                "sum" => OutKind::Sum,
+                                _ => OutKind::Average,
+                            };
+                            e.outs.push((kind, self.binding(qs, &mut it)));
+                        }
+                        Rule::using => e.using = Some(self.using(q)),
+                        _ => {}
+                    }
+                }
+                if let Some(v) = var {
+                    e.var = v;
+                }
+                if let Some(s) = steps {
+                    e.steps = s;
+                }
+                ExprKind::Scan(Box::new(e))
+            }
             _ => ExprKind::Number(f64::NAN, None),
         };
         Expr { kind, span }

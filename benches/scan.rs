@@ -117,9 +117,12 @@ fn main() {
         rng.tensor([N], -0.5, 0.5),
     ];
     let wrt = [0, 1, 2];
-    println!("scan of {STEPS} steps of a {N}-state system (tanh(A c) dynamics), {reps} repetitions");
+    println!(
+        "scan of {STEPS} steps of a {N}-state system (tanh(A c) dynamics), {reps} repetitions"
+    );
     let mut results = Vec::new();
-    let cases: Vec<(&str, fn() -> Arc<Program>)> = vec![("rolled scan", rolled), ("unrolled graph", unrolled)];
+    let cases: Vec<(&str, fn() -> Arc<Program>)> =
+        vec![("rolled scan", rolled), ("unrolled graph", unrolled)];
     for (label, build) in cases {
         if only.as_ref().is_some_and(|o| !label.contains(o.as_str())) {
             continue;

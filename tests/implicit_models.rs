@@ -109,3 +109,60 @@ fn a_solve_around_a_loop_finds_the_periodic_steady_state() {
     assert!((r[4][0] - p).abs() < 2e-3 * p, "power {} vs {p}", r[4][0]);
     check(&m, "periodic_oscillator");
 }
+
+/// The implicit-midpoint oscillator over `n` steps, written as a `scan` (rolled) or as `n`
+/// chained `let`s, each with its own nested `solve` (unrolled).
+fn oscillator_text(n: usize, rolled: bool) -> String {
+    let mut s = String::from(
+        "param m = 1 [kg]\nparam dt = 0.05 [s]\ndesign k = 4 [N/m] in [1, 10]\ndesign c = 0.4 [N*s/m] in [0.1, 2]\n",
+    );
+    let step = |x: &str, v: &str| {
+        format!(
+            "solve xn = {x}, vn = {v} such that {{\n xn == {x} + dt * ({v} + vn) / 2\n vn == {v} - dt * (c * ({v} + vn) / 2 + k * ({x} + xn) / 2) / m\n}} using newton(tol = 1e-14)"
+        )
+    };
+    if rolled {
+        s += &format!(
+            "let sim = scan i in range({n}) with x = 0.1 [m], v = 0 [m/s] {{\n let mid = {}\n next x = mid.xn\n next v = mid.vn\n average x2 = x^2\n}}\nminimize sim.x2 + sim.x * 1 [m]\n",
+            step("x", "v")
+        );
+    } else {
+        s += "let x0 = 0.1 [m]\nlet v0 = 0 [m/s]\n";
+        let mut sum = String::from("x0^2");
+        for t in 0..n {
+            s += &format!("let s{t} = {}\n", step(&format!("x{t}"), &format!("v{t}")));
+            s += &format!("let x{} = s{t}.xn\nlet v{} = s{t}.vn\n", t + 1, t + 1);
+            if t + 1 < n {
+                sum += &format!(" + x{}^2", t + 1);
+            }
+        }
+        s += &format!("minimize ({sum}) / {n} + x{n} * 1 [m]\n");
+    }
+    s
+}
+
+#[test]
+fn the_rolled_oscillator_matches_the_unrolled_one_in_value_and_gradient() {
+    let n = 25;
+    let mut g = Vec::new();
+    for rolled in [true, false] {
+        let m = eel::compile_str("oscillator.eel", &oscillator_text(n, rolled))
+            .unwrap_or_else(|e| panic!("rolled {rolled}: {e}"));
+        if rolled {
+            // The rolled model against finite differences; the unrolled one against it.
+            check(&m, "rolled");
+        }
+        let mut ev = m.program.evaluator();
+        let r = m
+            .gradients(&mut ev, &m.initial_design(), eel::Mode::Reverse)
+            .unwrap();
+        let f = r.values.objective.unwrap();
+        let d: Vec<f64> = r.objective.unwrap().iter().map(|t| t.data()[0]).collect();
+        g.push((f, d));
+    }
+    let ((fa, ga), (fb, gb)) = (&g[0], &g[1]);
+    assert!((fa - fb).abs() <= 1e-13 * fb.abs(), "{fa} vs {fb}");
+    for (a, b) in ga.iter().zip(gb) {
+        assert!((a - b).abs() <= 1e-12 * b.abs().max(1e-12), "{a} vs {b}");
+    }
+}

@@ -121,8 +121,8 @@ fn main() {
         "scan of {STEPS} steps of a {N}-state system (tanh(A c) dynamics), {reps} repetitions"
     );
     let mut results = Vec::new();
-    let cases: Vec<(&str, fn() -> Arc<Program>)> =
-        vec![("rolled scan", rolled), ("unrolled graph", unrolled)];
+    type Build = fn() -> Arc<Program>;
+    let cases: Vec<(&str, Build)> = vec![("rolled scan", rolled), ("unrolled graph", unrolled)];
     for (label, build) in cases {
         if only.as_ref().is_some_and(|o| !label.contains(o.as_str())) {
             continue;

@@ -163,6 +163,19 @@ impl Evaluator {
         inputs: &[Tensor],
         plan: Option<usize>,
     ) -> Result<Vec<Tensor>, EvalError> {
+        let mut out = Vec::new();
+        self.run_forward_into(inputs, plan, &mut out)?;
+        Ok(out)
+    }
+
+    /// Runs the program and writes its outputs into `out` (resized to the output count;
+    /// tensors already there are reused as storage).
+    fn run_forward_into(
+        &mut self,
+        inputs: &[Tensor],
+        plan: Option<usize>,
+        out: &mut Vec<Tensor>,
+    ) -> Result<(), EvalError> {
         let prog = &*self.prog;
         if inputs.len() != prog.inputs.len() {
             return Err(EvalError::InputCount {
@@ -244,17 +257,56 @@ impl Evaluator {
                 self.saved[k] = saved;
             }
         }
-        Ok(prog
-            .outputs
-            .iter()
-            .map(|&(_, v)| value_ref(prog, &self.bufs, inputs, bplan, v).clone())
-            .collect())
+        out.truncate(prog.outputs.len());
+        out.resize_with(prog.outputs.len(), Tensor::default);
+        for (o, &(_, v)) in out.iter_mut().zip(&prog.outputs) {
+            let src = value_ref(prog, &self.bufs, inputs, bplan, v);
+            o.reset(src.shape());
+            o.data_mut().copy_from_slice(src.data());
+        }
+        Ok(())
     }
 
     /// Evaluates the outputs for these inputs (positional, in declaration order).
     pub fn eval(&mut self, inputs: &[Tensor]) -> Result<Vec<Tensor>, EvalError> {
         self.linearized = None;
         self.run_forward(inputs, None)
+    }
+
+    /// [`Evaluator::eval`] writing the outputs into `out`, whose tensors are reused as
+    /// storage (no allocation once their sizes fit): for loops that evaluate one small
+    /// program many times.
+    pub fn eval_into(&mut self, inputs: &[Tensor], out: &mut Vec<Tensor>) -> Result<(), EvalError> {
+        self.linearized = None;
+        self.run_forward_into(inputs, None, out)
+    }
+
+    /// [`Evaluator::linearize`] writing the outputs into `out` (see
+    /// [`Evaluator::eval_into`]).
+    pub fn linearize_into(
+        &mut self,
+        inputs: &[Tensor],
+        wrt: &[usize],
+        of: &[usize],
+        out: &mut Vec<Tensor>,
+    ) -> Result<(), EvalError> {
+        self.linearized = None;
+        let p = self.plan_for(wrt, of)?;
+        for s in &mut self.saved {
+            *s = None;
+        }
+        self.run_forward_into(inputs, Some(p), out)?;
+        self.linearized = Some(p);
+        Ok(())
+    }
+
+    /// Gives tensors (such as cotangents returned by [`Evaluator::vjp`]) back to this
+    /// evaluator's buffer pool, so that the next sweep reuses their storage.
+    pub fn recycle(&self, ts: impl IntoIterator<Item = Tensor>) {
+        let mut pool = self.pool.borrow_mut();
+        for t in ts {
+            pool.give(t.into_data());
+        }
     }
 
     fn plan_for(&mut self, wrt: &[usize], of: &[usize]) -> Result<usize, EvalError> {
@@ -349,13 +401,8 @@ impl Evaluator {
         wrt: &[usize],
         of: &[usize],
     ) -> Result<Vec<Tensor>, EvalError> {
-        self.linearized = None;
-        let p = self.plan_for(wrt, of)?;
-        for s in &mut self.saved {
-            *s = None;
-        }
-        let out = self.run_forward(inputs, Some(p))?;
-        self.linearized = Some(p);
+        let mut out = Vec::new();
+        self.linearize_into(inputs, wrt, of, &mut out)?;
         Ok(out)
     }
 

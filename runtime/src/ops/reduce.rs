@@ -188,14 +188,16 @@ impl Operator for Reduce {
     ) -> Result<Saved, OpError> {
         use ReduceKind::*;
         let x = inputs[0].data();
+        if outputs[0].numel() == 1 && matches!(self.kind, Sum | Mean) {
+            // Full reduction: a straight sum (no index map needed).
+            let count = x.len().max(1) as f64;
+            outputs[0].data_mut()[0] =
+                x.iter().sum::<f64>() / if self.kind == Mean { count } else { 1.0 };
+            return Ok(None);
+        }
         let (bc, n) = self.groups(inputs[0].shape())?;
         let y = outputs[0].data_mut();
         let count = (x.len() / n.max(1)) as f64;
-        if n == 1 && matches!(self.kind, Sum | Mean) {
-            // Full reduction: a straight sum.
-            y[0] = x.iter().sum::<f64>() / if self.kind == Mean { count } else { 1.0 };
-            return Ok(None);
-        }
         match self.kind {
             Sum | Mean => {
                 y.fill(0.0);
@@ -260,11 +262,14 @@ impl Operator for Reduce {
         let mut t = args.uninit(s);
         let gx = t.data_mut();
         let w = self.weights(args)?;
-        let (bc, n) = self.groups(s)?;
-        match (w, n) {
-            (Weights::Uniform(c), 1) => gx.fill(c * g[0]),
-            (Weights::Uniform(c), _) => bc.for_each(|i, grp, _| gx[i] = c * g[grp]),
-            (Weights::Each(w), _) => bc.for_each(|i, grp, _| gx[i] = w[i] * g[grp]),
+        if let (Weights::Uniform(c), 1) = (&w, args.output_shape(0).numel()) {
+            gx.fill(c * g[0]);
+            return Ok(smallvec![Some(t)]);
+        }
+        let (bc, _) = self.groups(s)?;
+        match w {
+            Weights::Uniform(c) => bc.for_each(|i, grp, _| gx[i] = c * g[grp]),
+            Weights::Each(w) => bc.for_each(|i, grp, _| gx[i] = w[i] * g[grp]),
         }
         Ok(smallvec![Some(t)])
     }
@@ -306,8 +311,17 @@ impl Reduce {
     fn weights(&self, args: &DerivArgs<'_>) -> Result<Weights, OpError> {
         use ReduceKind::*;
         let s = args.input_shape(0);
+        if matches!(self.kind, Sum | Mean) {
+            let n = args.output_shape(0).numel();
+            return Ok(Weights::Uniform(if self.kind == Sum {
+                1.0
+            } else {
+                n as f64 / s.numel() as f64
+            }));
+        }
         let (bc, n) = self.groups(s)?;
         Ok(match self.kind {
+            // (Returned above without the index map; kept for completeness.)
             Sum => Weights::Uniform(1.0),
             Mean => Weights::Uniform(n as f64 / s.numel() as f64),
             Prod => {

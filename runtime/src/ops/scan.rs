@@ -232,6 +232,23 @@ impl Scan {
         out.drain(..self.n_carry).collect()
     }
 
+    /// Copies step `t` of the per-step inputs into their slots of `bin`.
+    fn set_xs(&self, bin: &mut [Tensor], inputs: &[&Tensor], t: usize) {
+        for (j, &p) in self.xs_pos.iter().enumerate() {
+            let dst = bin[p].data_mut();
+            let n = dst.len();
+            dst.copy_from_slice(&inputs[self.n_carry + j].data()[t * n..(t + 1) * n]);
+        }
+    }
+
+    /// Moves the next states (the first body outputs) into the carry slots of `bin`; the
+    /// previous states go to `out`, as storage for the next step.
+    fn advance(&self, bin: &mut [Tensor], out: &mut [Tensor]) {
+        for (c, &p) in self.carry_pos.iter().enumerate() {
+            std::mem::swap(&mut bin[p], &mut out[c]);
+        }
+    }
+
     /// Adds per-step output `k` at step `t` into the scan's output.
     fn accumulate(&self, outputs: &mut [Tensor], k: usize, t: usize, y: &Tensor) {
         let o = outputs[self.n_carry + k].data_mut();
@@ -320,31 +337,28 @@ impl Operator for Scan {
             o.data_mut().fill(0.0);
         }
         let mut bin = self.body_inputs(inputs);
-        let mut carry: Vec<Tensor> = inputs[..self.n_carry]
-            .iter()
-            .map(|t| (*t).clone())
-            .collect();
+        for (c, &p) in self.carry_pos.iter().enumerate() {
+            bin[p] = inputs[c].clone();
+        }
         let mut checkpoints = Vec::new();
+        let mut out = Vec::new();
         for t in 0..self.steps {
             if save && t % self.every == 0 {
-                checkpoints.push(carry.clone());
+                checkpoints.push(self.carry_pos.iter().map(|&p| bin[p].clone()).collect());
             }
-            self.set_step(&mut bin, carry, inputs, t);
-            let mut out = match ev.eval(&bin) {
-                Ok(o) => o,
-                Err(e) => {
-                    *self.spare.lock().unwrap_or_else(|p| p.into_inner()) = Some(ev);
-                    return Err(self.inner(t, e));
-                }
-            };
-            carry = self.take_carry(&mut out);
-            for (k, y) in out.iter().enumerate() {
+            self.set_xs(&mut bin, inputs, t);
+            if let Err(e) = ev.eval_into(&bin, &mut out) {
+                *self.spare.lock().unwrap_or_else(|p| p.into_inner()) = Some(ev);
+                return Err(self.inner(t, e));
+            }
+            self.advance(&mut bin, &mut out);
+            for (k, y) in out[self.n_carry..].iter().enumerate() {
                 self.accumulate(outputs, k, t, y);
             }
         }
         self.finish(outputs);
-        for (o, c) in outputs.iter_mut().zip(carry) {
-            *o = c;
+        for (o, &p) in outputs.iter_mut().zip(&self.carry_pos) {
+            *o = std::mem::take(&mut bin[p]);
         }
         *self.spare.lock().unwrap_or_else(|p| p.into_inner()) = Some(ev);
         Ok(save.then(|| {
@@ -417,39 +431,51 @@ impl Operator for Scan {
         }
         let mut bin = self.body_inputs(&inputs);
         let nseg = s.checkpoints.len();
+        // Cotangents of the body outputs at one step, reused from step to step: the carries'
+        // (cbar) and the per-step outputs' (filled from ycot).
+        let mut w: Vec<Tensor> = std::mem::take(&mut cbar);
+        for k in 0..self.acc.len() {
+            let shape = self
+                .body
+                .outputs()
+                .nth(self.n_carry + k)
+                .map(|(_, s)| s.clone())
+                .unwrap_or_default();
+            w.push(Tensor::zeros(shape));
+        }
+        let mut out = Vec::new();
         for seg in (0..nseg).rev() {
             let t0 = seg * self.every;
             let t1 = (t0 + self.every).min(self.steps);
-            let mut carry = s.checkpoints[seg].clone();
+            for (c, &p) in self.carry_pos.iter().enumerate() {
+                bin[p].clone_from(&s.checkpoints[seg][c]);
+            }
             for t in t0..t1 {
-                self.set_step(&mut bin, carry, &inputs, t);
-                let mut out = evs[t - t0]
-                    .linearize(&bin, &wrt, &of)
+                self.set_xs(&mut bin, &inputs, t);
+                evs[t - t0]
+                    .linearize_into(&bin, &wrt, &of, &mut out)
                     .map_err(|e| self.inner(t, e))?;
-                carry = self.take_carry(&mut out);
+                self.advance(&mut bin, &mut out);
             }
             for t in (t0..t1).rev() {
-                let mut w: Vec<Tensor> = std::mem::take(&mut cbar);
                 for (k, a) in self.acc.iter().enumerate() {
-                    w.push(match a {
+                    let dst = w[self.n_carry + k].data_mut();
+                    let n = dst.len();
+                    match a {
                         Accumulate::Stack => {
-                            let s = self
-                                .body
-                                .outputs()
-                                .nth(self.n_carry + k)
-                                .map(|(_, s)| s.clone())
-                                .unwrap_or_default();
-                            let n = s.numel();
-                            Tensor::new(s, ycot[k].data()[t * n..(t + 1) * n].to_vec())?
+                            dst.copy_from_slice(&ycot[k].data()[t * n..(t + 1) * n])
                         }
-                        _ => ycot[k].clone(),
-                    });
+                        _ => dst.copy_from_slice(ycot[k].data()),
+                    }
                 }
-                let g = evs[t - t0].vjp(&w).map_err(|e| self.inner(t, e))?;
-                let mut next_cbar: Vec<Option<Tensor>> = (0..self.n_carry).map(|_| None).collect();
-                for (gi, &pos) in g.into_iter().zip(&wrt) {
+                let ev = &mut evs[t - t0];
+                let g = ev.vjp(&w).map_err(|e| self.inner(t, e))?;
+                for c in 0..self.n_carry {
+                    w[c].data_mut().fill(0.0);
+                }
+                for (gi, &pos) in g.iter().zip(&wrt) {
                     match self.roles[pos] {
-                        BodyInput::Carry(c) => next_cbar[c] = Some(gi),
+                        BodyInput::Carry(c) => w[c].data_mut().copy_from_slice(gi.data()),
                         BodyInput::Step(j) => {
                             if let Some(x) = xsbar[j].as_mut() {
                                 let n = gi.numel();
@@ -461,20 +487,16 @@ impl Operator for Scan {
                         }
                         BodyInput::Param(k) => {
                             if let Some(p) = pbar[k].as_mut() {
-                                p.add_assign(&gi);
+                                p.add_assign(gi);
                             }
                         }
                     }
                 }
-                cbar = next_cbar
-                    .into_iter()
-                    .enumerate()
-                    .map(|(c, t)| {
-                        t.unwrap_or_else(|| Tensor::zeros(self.body_shape(self.carry_pos[c])))
-                    })
-                    .collect();
+                ev.recycle(g);
             }
         }
+        w.truncate(self.n_carry);
+        let cbar = w;
         let mut r = InputCotangents::new();
         for (c, t) in cbar.into_iter().enumerate() {
             r.push(wanted[c].then_some(t));

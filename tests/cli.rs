@@ -145,6 +145,31 @@ fn bad_models_exit_with_2_and_rustc_style_diagnostics() {
         err.contains("sqrt produced NaN") && err.contains("bad.eel:2:9"),
         "{err}"
     );
+    // Inside a loop body: the step and the body's line.
+    std::fs::write(
+        &f,
+        "param p = 1\nlet s = scan k in range(5) with x = 1 {\n    next x = x + sqrt(p - k)\n}\nreport s.x\n",
+    )
+    .unwrap();
+    let (code, _, err) = eelc(&["run", f.to_str().unwrap(), "--trace-nan"]);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("loop body failed at step 2: sqrt produced NaN")
+            && err.contains("bad.eel:3:18"),
+        "{err}"
+    );
+    // A solve that cannot converge names its method, iterations and residual.
+    std::fs::write(
+        &f,
+        "param p = 0\nlet x = solve x = 0.5 such that {\n    x^2 + 1 == p\n}\nreport x\n",
+    )
+    .unwrap();
+    let (code, _, err) = eelc(&["run", f.to_str().unwrap()]);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("solve: newton did not converge") && err.contains("bad.eel:2:9"),
+        "{err}"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -17,6 +17,28 @@ use smallvec::SmallVec;
 use std::cell::RefCell;
 use std::sync::Arc;
 
+thread_local! {
+    /// Whether the evaluation running on this thread traces non-finite values, so that
+    /// operators holding sub-programs (components, implicit solves, loops) trace inside
+    /// them too.
+    static TRACING: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// Whether the evaluation calling the current operator traces non-finite values (see
+/// [`EvalOptions::trace_nonfinite`]); operators that evaluate sub-programs pass it on.
+pub fn tracing() -> bool {
+    TRACING.with(|t| t.get())
+}
+
+/// Restores the thread's tracing flag when an evaluation ends.
+struct TraceGuard(bool);
+
+impl Drop for TraceGuard {
+    fn drop(&mut self) {
+        TRACING.with(|t| t.set(self.0));
+    }
+}
+
 /// Evaluation options.
 #[derive(Clone, Debug, Default)]
 pub struct EvalOptions {
@@ -176,6 +198,8 @@ impl Evaluator {
         plan: Option<usize>,
         out: &mut Vec<Tensor>,
     ) -> Result<(), EvalError> {
+        let _guard =
+            TraceGuard(TRACING.with(|t| t.replace(self.options.trace_nonfinite || tracing())));
         let prog = &*self.prog;
         if inputs.len() != prog.inputs.len() {
             return Err(EvalError::InputCount {
@@ -190,7 +214,7 @@ impl Evaluator {
         if self.bufs.len() < bplan.n_buffers {
             self.bufs.resize_with(bplan.n_buffers, Tensor::default);
         }
-        let trace = self.options.trace_nonfinite;
+        let trace = tracing();
         for ((name, v), t) in prog.inputs.iter().zip(inputs) {
             let shape = &prog.values[*v as usize].shape;
             if t.shape() != shape {
@@ -446,7 +470,7 @@ impl Evaluator {
             plan,
             &self.bufs,
             &self.saved,
-            self.options.trace_nonfinite,
+            self.options.trace_nonfinite || tracing(),
             cotangents,
             &mut cot,
             &self.pool,
@@ -586,7 +610,7 @@ impl Evaluator {
             }
             accumulate(&mut tan[*v as usize], t.clone(), &self.pool);
         }
-        let trace = self.options.trace_nonfinite;
+        let trace = self.options.trace_nonfinite || tracing();
         for &k in &plan.active_list {
             let k = k as usize;
             let ins = &prog.instrs[k];

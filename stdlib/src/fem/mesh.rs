@@ -1,0 +1,736 @@
+//! Tetrahedral meshes: a reader for Gmsh `.msh` files (format 4.1 and 2.2, ASCII) with
+//! physical groups, and a structured box mesher for tests.
+//!
+//! A [`Mesh`] holds node coordinates, linear tetrahedra (positively oriented: the reader
+//! swaps two nodes of a tetrahedron with negative volume), the physical tag of each
+//! tetrahedron, and the triangles of the physical surface groups with their tags. Only
+//! nodes used by a tetrahedron are kept (in file order), so every node carries stiffness.
+//!
+//! Supported element types: 15 (point) and 1 (line) are skipped, 2 (3-node triangle) and
+//! 4 (4-node tetrahedron) are read; anything else (quadratic elements, hexahedra, quads)
+//! is an error naming the type and the line. Binary files and partitioned meshes are
+//! errors too.
+
+use std::collections::HashMap;
+use std::fmt;
+use std::path::Path;
+
+/// A tetrahedral mesh with tagged boundary triangles.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mesh {
+    /// Node coordinates.
+    pub nodes: Vec<[f64; 3]>,
+    /// Tetrahedra (node indices, positively oriented).
+    pub tets: Vec<[usize; 4]>,
+    /// Physical tag of each tetrahedron (0 if it belongs to no physical group).
+    pub tet_tags: Vec<i32>,
+    /// Triangles of physical surface groups (node indices, as written in the file).
+    pub tris: Vec<[usize; 3]>,
+    /// Physical tag of each triangle (a triangle in two groups appears twice).
+    pub tri_tags: Vec<i32>,
+    /// Physical names: (dimension, tag, name).
+    pub physical_names: Vec<(usize, i32, String)>,
+}
+
+/// A malformed or unsupported mesh file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct MeshError {
+    /// 1-based line number (0 if the problem is not tied to a line).
+    pub line: usize,
+    /// What was wrong or expected.
+    pub message: String,
+}
+
+impl fmt::Display for MeshError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.line > 0 {
+            write!(f, "line {}: {}", self.line, self.message)
+        } else {
+            f.write_str(&self.message)
+        }
+    }
+}
+
+impl std::error::Error for MeshError {}
+
+fn err<T>(line: usize, message: impl Into<String>) -> Result<T, MeshError> {
+    Err(MeshError {
+        line,
+        message: message.into(),
+    })
+}
+
+/// A cursor over the lines of a file, skipping blank lines.
+struct Lines<'a> {
+    lines: Vec<&'a str>,
+    pos: usize,
+}
+
+impl<'a> Lines<'a> {
+    fn new(text: &'a str) -> Self {
+        Lines {
+            lines: text.lines().collect(),
+            pos: 0,
+        }
+    }
+
+    /// The next non-blank line and its 1-based number.
+    fn next(&mut self, what: &str) -> Result<(usize, &'a str), MeshError> {
+        while self.pos < self.lines.len() {
+            let l = self.lines[self.pos].trim();
+            self.pos += 1;
+            if !l.is_empty() {
+                return Ok((self.pos, l));
+            }
+        }
+        err(
+            self.lines.len(),
+            format!("unexpected end of file, expected {what}"),
+        )
+    }
+
+    fn expect(&mut self, tag: &str) -> Result<(), MeshError> {
+        let (n, l) = self.next(tag)?;
+        if l == tag {
+            Ok(())
+        } else {
+            err(n, format!("expected `{tag}`, found `{}`", clip(l)))
+        }
+    }
+
+    /// Skips to the line after `$End<name>`.
+    fn skip_section(&mut self, name: &str) -> Result<(), MeshError> {
+        let end = format!("$End{name}");
+        loop {
+            let (_, l) = self.next(&end)?;
+            if l == end {
+                return Ok(());
+            }
+        }
+    }
+}
+
+fn clip(s: &str) -> String {
+    if s.chars().count() > 40 {
+        format!("{}...", s.chars().take(40).collect::<String>())
+    } else {
+        s.to_string()
+    }
+}
+
+/// Parses whitespace-separated numbers of one line; at least `min` of them.
+fn nums<T: std::str::FromStr>(
+    n: usize,
+    l: &str,
+    min: usize,
+    what: &str,
+) -> Result<Vec<T>, MeshError> {
+    let mut v = Vec::new();
+    for tok in l.split_whitespace() {
+        match tok.parse::<T>() {
+            Ok(x) => v.push(x),
+            Err(_) => return err(n, format!("expected {what}, found `{}`", clip(tok))),
+        }
+    }
+    if v.len() < min {
+        return err(
+            n,
+            format!(
+                "expected {what} ({min} numbers), found {} in `{}`",
+                v.len(),
+                clip(l)
+            ),
+        );
+    }
+    Ok(v)
+}
+
+fn element_name(t: i64) -> &'static str {
+    match t {
+        1 => "2-node line",
+        2 => "3-node triangle",
+        3 => "4-node quadrangle",
+        4 => "4-node tetrahedron",
+        5 => "8-node hexahedron",
+        6 => "6-node prism",
+        7 => "5-node pyramid",
+        8 => "3-node line",
+        9 => "6-node triangle",
+        11 => "10-node tetrahedron",
+        15 => "1-node point",
+        _ => "element",
+    }
+}
+
+/// Raw mesh before node compaction: node tags, tets and tris by node tag.
+#[derive(Default)]
+struct Raw {
+    node_tags: Vec<usize>,
+    coords: Vec<[f64; 3]>,
+    tets: Vec<([usize; 4], i32, usize)>,
+    tris: Vec<([usize; 3], i32, usize)>,
+    names: Vec<(usize, i32, String)>,
+}
+
+impl Mesh {
+    /// Reads a Gmsh `.msh` file (4.1 or 2.2 ASCII).
+    pub fn read_gmsh(path: &Path) -> Result<Mesh, MeshError> {
+        let text = std::fs::read(path).map_err(|e| MeshError {
+            line: 0,
+            message: format!("cannot read `{}`: {e}", path.display()),
+        })?;
+        let text = String::from_utf8(text).map_err(|_| MeshError {
+            line: 0,
+            message: format!(
+                "`{}` is not a text file (binary .msh files are not supported; save as ASCII)",
+                path.display()
+            ),
+        })?;
+        Mesh::parse_gmsh(&text)
+    }
+
+    /// Parses the text of a Gmsh `.msh` file (4.1 or 2.2 ASCII).
+    pub fn parse_gmsh(text: &str) -> Result<Mesh, MeshError> {
+        let mut ls = Lines::new(text);
+        ls.expect("$MeshFormat")?;
+        let (n, l) = ls.next("the format line `4.1 0 8`")?;
+        let f: Vec<&str> = l.split_whitespace().collect();
+        if f.len() < 3 {
+            return err(
+                n,
+                format!(
+                    "expected `version file-type data-size`, found `{}`",
+                    clip(l)
+                ),
+            );
+        }
+        if f[1] != "0" {
+            return err(
+                n,
+                "binary .msh files are not supported (file-type 1); save as ASCII",
+            );
+        }
+        let v4 = match f[0] {
+            "4.1" => true,
+            "2.2" | "2.1" | "2" => false,
+            v => {
+                return err(
+                    n,
+                    format!("unsupported .msh version {v} (supported: 4.1 and 2.2 ASCII)"),
+                );
+            }
+        };
+        ls.expect("$EndMeshFormat")?;
+        let mut raw = Raw::default();
+        // Physical tags of entities (4.1): (dim, entity tag) -> physical tags.
+        let mut ent_phys: HashMap<(usize, i64), Vec<i32>> = HashMap::new();
+        let (mut seen_nodes, mut seen_elems) = (false, false);
+        while ls.pos < ls.lines.len() {
+            let (n, l) = match ls.next("a section") {
+                Ok(x) => x,
+                Err(_) => break,
+            };
+            match l {
+                "$PhysicalNames" => read_names(&mut ls, &mut raw)?,
+                "$Entities" if v4 => read_entities(&mut ls, &mut ent_phys)?,
+                "$Nodes" => {
+                    if v4 {
+                        read_nodes4(&mut ls, &mut raw)?
+                    } else {
+                        read_nodes2(&mut ls, &mut raw)?
+                    }
+                    seen_nodes = true;
+                }
+                "$Elements" => {
+                    if v4 {
+                        read_elements4(&mut ls, &mut raw, &ent_phys)?
+                    } else {
+                        read_elements2(&mut ls, &mut raw)?
+                    }
+                    seen_elems = true;
+                }
+                "$PartitionedEntities" => {
+                    return err(n, "partitioned meshes are not supported");
+                }
+                s if s.starts_with("$End") => {
+                    return err(
+                        n,
+                        format!("unexpected `{}` without its section start", clip(s)),
+                    );
+                }
+                s if s.starts_with('$') => ls.skip_section(&s[1..])?,
+                s => {
+                    return err(
+                        n,
+                        format!("expected a section start `$Name`, found `{}`", clip(s)),
+                    );
+                }
+            }
+        }
+        if !seen_nodes {
+            return err(0, "the file has no $Nodes section");
+        }
+        if !seen_elems {
+            return err(0, "the file has no $Elements section");
+        }
+        Mesh::from_raw(raw)
+    }
+
+    fn from_raw(raw: Raw) -> Result<Mesh, MeshError> {
+        let mut by_tag: HashMap<usize, usize> = HashMap::with_capacity(raw.node_tags.len());
+        for (i, &t) in raw.node_tags.iter().enumerate() {
+            by_tag.insert(t, i);
+        }
+        if raw.tets.is_empty() {
+            return err(0, "the mesh has no tetrahedra (element type 4)");
+        }
+        // Keep the nodes used by tetrahedra, in file order.
+        let mut used = vec![false; raw.coords.len()];
+        let look = |t: usize, line: usize| -> Result<usize, MeshError> {
+            by_tag.get(&t).copied().ok_or(MeshError {
+                line,
+                message: format!("element refers to node {t}, which is not in $Nodes"),
+            })
+        };
+        let mut tets_i = Vec::with_capacity(raw.tets.len());
+        for (t, tag, line) in &raw.tets {
+            let mut e = [0; 4];
+            for k in 0..4 {
+                e[k] = look(t[k], *line)?;
+                used[e[k]] = true;
+            }
+            tets_i.push((e, *tag, *line));
+        }
+        let mut new_index = vec![usize::MAX; raw.coords.len()];
+        let mut nodes = Vec::new();
+        for (i, u) in used.iter().enumerate() {
+            if *u {
+                new_index[i] = nodes.len();
+                nodes.push(raw.coords[i]);
+            }
+        }
+        let mut mesh = Mesh {
+            nodes,
+            physical_names: raw.names,
+            ..Mesh::default()
+        };
+        for (e, tag, line) in tets_i {
+            let mut t = e.map(|i| new_index[i]);
+            let v = signed_volume(&mesh.nodes, &t);
+            if v == 0.0 || !v.is_finite() {
+                return err(line, "degenerate tetrahedron (zero volume)");
+            }
+            if v < 0.0 {
+                t.swap(1, 2);
+            }
+            mesh.tets.push(t);
+            mesh.tet_tags.push(tag);
+        }
+        for (t, tag, line) in &raw.tris {
+            let mut e = [0; 3];
+            for k in 0..3 {
+                let i = look(t[k], *line)?;
+                if new_index[i] == usize::MAX {
+                    return err(
+                        *line,
+                        format!("triangle node {} belongs to no tetrahedron", t[k]),
+                    );
+                }
+                e[k] = new_index[i];
+            }
+            mesh.tris.push(e);
+            mesh.tri_tags.push(*tag);
+        }
+        Ok(mesh)
+    }
+
+    /// A structured mesh of the box `[0, size[0]] x [0, size[1]] x [0, size[2]]` with
+    /// `cells[d]` hexahedra along axis `d`, each split into six tetrahedra around its main
+    /// diagonal (a conforming split). Boundary triangles are tagged 1..6 for the faces
+    /// x = 0, x = Lx, y = 0, y = Ly, z = 0, z = Lz; all tetrahedra get tag 1.
+    pub fn boxed(size: [f64; 3], cells: [usize; 3]) -> Result<Mesh, MeshError> {
+        if cells.contains(&0) || size.iter().any(|&s| !(s > 0.0 && s.is_finite())) {
+            return err(
+                0,
+                format!(
+                    "a box needs positive sizes and cell counts, got size {size:?} and cells {cells:?}"
+                ),
+            );
+        }
+        if cells.iter().map(|&c| c as u128 + 1).product::<u128>() > 20_000_000 {
+            return err(0, format!("box with {cells:?} cells is too large"));
+        }
+        let [nx, ny, nz] = cells;
+        let id = |i: usize, j: usize, k: usize| (k * (ny + 1) + j) * (nx + 1) + i;
+        let mut nodes = Vec::with_capacity((nx + 1) * (ny + 1) * (nz + 1));
+        for k in 0..=nz {
+            for j in 0..=ny {
+                for i in 0..=nx {
+                    nodes.push([
+                        size[0] * i as f64 / nx as f64,
+                        size[1] * j as f64 / ny as f64,
+                        size[2] * k as f64 / nz as f64,
+                    ]);
+                }
+            }
+        }
+        let mut tets = Vec::with_capacity(6 * nx * ny * nz);
+        let perms = [
+            [0, 1, 2],
+            [0, 2, 1],
+            [1, 0, 2],
+            [1, 2, 0],
+            [2, 0, 1],
+            [2, 1, 0],
+        ];
+        for k in 0..nz {
+            for j in 0..ny {
+                for i in 0..nx {
+                    for p in &perms {
+                        let mut c = [0usize; 3];
+                        let mut t = [id(i, j, k); 4];
+                        for s in 0..3 {
+                            c[p[s]] = 1;
+                            t[s + 1] = id(i + c[0], j + c[1], k + c[2]);
+                        }
+                        let v = signed_volume(&nodes, &t);
+                        if v < 0.0 {
+                            t.swap(1, 2);
+                        }
+                        tets.push(t);
+                    }
+                }
+            }
+        }
+        let mut mesh = Mesh {
+            tet_tags: vec![1; tets.len()],
+            nodes,
+            tets,
+            ..Mesh::default()
+        };
+        // Boundary faces, classified by the box face they lie on.
+        for (f, tet) in mesh.boundary_faces() {
+            let t = mesh.tets[tet];
+            let tri = [t[FACES[f][0]], t[FACES[f][1]], t[FACES[f][2]]];
+            let p = tri.map(|n| mesh.nodes[n]);
+            for d in 0..3 {
+                for (side, val) in [(0, 0.0), (1, size[d])] {
+                    if p.iter().all(|q| (q[d] - val).abs() <= 1e-12 * size[d]) {
+                        mesh.tris.push(tri);
+                        mesh.tri_tags.push((2 * d + side + 1) as i32);
+                    }
+                }
+            }
+        }
+        mesh.physical_names = ["x0", "x1", "y0", "y1", "z0", "z1"]
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (2, i as i32 + 1, s.to_string()))
+            .collect();
+        Ok(mesh)
+    }
+
+    /// Faces of tetrahedra that belong to one tetrahedron only, as (local face, tet),
+    /// in tetrahedron order.
+    pub fn boundary_faces(&self) -> Vec<(usize, usize)> {
+        let mut count: HashMap<[usize; 3], (usize, usize, usize)> = HashMap::new();
+        for (e, t) in self.tets.iter().enumerate() {
+            for (f, face) in FACES.iter().enumerate() {
+                let mut key = [t[face[0]], t[face[1]], t[face[2]]];
+                key.sort_unstable();
+                count.entry(key).or_insert((0, f, e)).0 += 1;
+            }
+        }
+        let mut out: Vec<(usize, usize)> = count
+            .values()
+            .filter(|(c, _, _)| *c == 1)
+            .map(|&(_, f, e)| (f, e))
+            .collect();
+        out.sort_unstable_by_key(|&(f, e)| (e, f));
+        out
+    }
+
+    /// Names of the physical groups, for messages: "507 (left_chamber), 509 (...)".
+    pub fn group_list(&self, dim: usize) -> String {
+        let mut tags: Vec<i32> = if dim == 2 {
+            self.tri_tags.clone()
+        } else {
+            self.tet_tags.clone()
+        };
+        tags.sort_unstable();
+        tags.dedup();
+        tags.iter()
+            .map(|t| {
+                match self
+                    .physical_names
+                    .iter()
+                    .find(|(d, g, _)| *d == dim && g == t)
+                {
+                    Some((_, _, name)) => format!("{t} ({name})"),
+                    None => t.to_string(),
+                }
+            })
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
+
+    /// Axis-aligned bounding box: (min, max).
+    pub fn bounds(&self) -> ([f64; 3], [f64; 3]) {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in &self.nodes {
+            for d in 0..3 {
+                lo[d] = lo[d].min(p[d]);
+                hi[d] = hi[d].max(p[d]);
+            }
+        }
+        (lo, hi)
+    }
+}
+
+/// Local node indices of the four faces of a tetrahedron, each oriented so that its
+/// right-hand normal points out of a positively oriented tetrahedron.
+pub const FACES: [[usize; 3]; 4] = [[1, 2, 3], [0, 3, 2], [0, 1, 3], [0, 2, 1]];
+
+/// Six times the signed volume of a tetrahedron.
+pub fn signed_volume(nodes: &[[f64; 3]], t: &[usize; 4]) -> f64 {
+    let p = t.map(|i| nodes[i]);
+    let a = sub(p[1], p[0]);
+    let b = sub(p[2], p[0]);
+    let c = sub(p[3], p[0]);
+    dot(a, cross(b, c))
+}
+
+pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+pub(crate) fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+fn read_names(ls: &mut Lines<'_>, raw: &mut Raw) -> Result<(), MeshError> {
+    let (n, l) = ls.next("the number of physical names")?;
+    let count = nums::<usize>(n, l, 1, "the number of physical names")?[0];
+    for _ in 0..count {
+        let (n, l) = ls.next("a physical name `dim tag \"name\"`")?;
+        let mut it = l.splitn(3, char::is_whitespace);
+        let dim = it.next().and_then(|s| s.parse::<usize>().ok());
+        let tag = it.next().and_then(|s| s.trim().parse::<i32>().ok());
+        let name = it.next().map(|s| s.trim().trim_matches('"').to_string());
+        match (dim, tag, name) {
+            (Some(d), Some(t), Some(s)) => raw.names.push((d, t, s)),
+            _ => {
+                return err(
+                    n,
+                    format!(
+                        "expected a physical name `dim tag \"name\"`, found `{}`",
+                        clip(l)
+                    ),
+                );
+            }
+        }
+    }
+    ls.expect("$EndPhysicalNames")
+}
+
+fn read_entities(
+    ls: &mut Lines<'_>,
+    phys: &mut HashMap<(usize, i64), Vec<i32>>,
+) -> Result<(), MeshError> {
+    let (n, l) = ls.next("entity counts")?;
+    let c = nums::<usize>(n, l, 4, "entity counts `points curves surfaces volumes`")?;
+    for dim in 0..4 {
+        for _ in 0..c[dim] {
+            let (n, l) = ls.next("an entity")?;
+            let v = nums::<f64>(n, l, if dim == 0 { 5 } else { 8 }, "an entity")?;
+            let at = if dim == 0 { 4 } else { 7 };
+            let np = v[at] as usize;
+            if v.len() < at + 1 + np {
+                return err(n, format!("entity lists {np} physical tags but has fewer"));
+            }
+            let tags = v[at + 1..at + 1 + np].iter().map(|&t| t as i32).collect();
+            phys.insert((dim, v[0] as i64), tags);
+        }
+    }
+    ls.expect("$EndEntities")
+}
+
+fn read_nodes4(ls: &mut Lines<'_>, raw: &mut Raw) -> Result<(), MeshError> {
+    let (n, l) = ls.next("node counts")?;
+    let h = nums::<usize>(n, l, 4, "`numEntityBlocks numNodes minNodeTag maxNodeTag`")?;
+    let (blocks, total) = (h[0], h[1]);
+    for _ in 0..blocks {
+        let (n, l) = ls.next("a node block header")?;
+        let b = nums::<usize>(n, l, 4, "a node block header `dim tag parametric count`")?;
+        let (parametric, count) = (b[2], b[3]);
+        if parametric != 0 {
+            return err(n, "parametric node coordinates are not supported");
+        }
+        let start = raw.node_tags.len();
+        for _ in 0..count {
+            let (n, l) = ls.next("a node tag")?;
+            raw.node_tags.push(nums::<usize>(n, l, 1, "a node tag")?[0]);
+        }
+        for k in 0..count {
+            let (n, l) = ls.next("node coordinates `x y z`")?;
+            let x = nums::<f64>(n, l, 3, "node coordinates `x y z`")?;
+            if x.iter().any(|v| !v.is_finite()) {
+                return err(
+                    n,
+                    format!(
+                        "node {} has non-finite coordinates",
+                        raw.node_tags[start + k]
+                    ),
+                );
+            }
+            raw.coords.push([x[0], x[1], x[2]]);
+        }
+    }
+    if raw.node_tags.len() != total {
+        let (n, _) = (ls.pos, ());
+        return err(
+            n,
+            format!(
+                "the header announces {total} nodes but the blocks hold {}",
+                raw.node_tags.len()
+            ),
+        );
+    }
+    ls.expect("$EndNodes")
+}
+
+fn read_elements4(
+    ls: &mut Lines<'_>,
+    raw: &mut Raw,
+    phys: &HashMap<(usize, i64), Vec<i32>>,
+) -> Result<(), MeshError> {
+    let (n, l) = ls.next("element counts")?;
+    let h = nums::<usize>(n, l, 4, "`numEntityBlocks numElements minTag maxTag`")?;
+    let (blocks, total) = (h[0], h[1]);
+    let mut seen = 0;
+    for _ in 0..blocks {
+        let (n, l) = ls.next("an element block header")?;
+        let b = nums::<i64>(n, l, 4, "an element block header `dim tag type count`")?;
+        let (dim, etag, ty, count) = (b[0] as usize, b[1], b[2], b[3].max(0) as usize);
+        let tags = phys.get(&(dim, etag)).cloned().unwrap_or_default();
+        let nn = match ty {
+            15 => 1,
+            1 => 2,
+            2 => 3,
+            4 => 4,
+            t => {
+                return err(
+                    n,
+                    format!(
+                        "unsupported element type {t} ({}); only points, lines, 3-node triangles and 4-node tetrahedra are read",
+                        element_name(t)
+                    ),
+                );
+            }
+        };
+        for _ in 0..count {
+            let (n, l) = ls.next("an element `tag node...`")?;
+            let v = nums::<usize>(n, l, nn + 1, "an element `tag node...`")?;
+            match ty {
+                4 => {
+                    let t = [v[1], v[2], v[3], v[4]];
+                    raw.tets.push((t, tags.first().copied().unwrap_or(0), n));
+                }
+                2 => {
+                    let t = [v[1], v[2], v[3]];
+                    if tags.is_empty() {
+                        raw.tris.push((t, 0, n));
+                    }
+                    for &g in &tags {
+                        raw.tris.push((t, g, n));
+                    }
+                }
+                _ => {}
+            }
+        }
+        seen += count;
+    }
+    if seen != total {
+        return err(
+            ls.pos,
+            format!("the header announces {total} elements but the blocks hold {seen}"),
+        );
+    }
+    ls.expect("$EndElements")
+}
+
+fn read_nodes2(ls: &mut Lines<'_>, raw: &mut Raw) -> Result<(), MeshError> {
+    let (n, l) = ls.next("the number of nodes")?;
+    let count = nums::<usize>(n, l, 1, "the number of nodes")?[0];
+    for _ in 0..count {
+        let (n, l) = ls.next("a node `tag x y z`")?;
+        let v = nums::<f64>(n, l, 4, "a node `tag x y z`")?;
+        if v[1..4].iter().any(|x| !x.is_finite()) {
+            return err(n, "non-finite node coordinates");
+        }
+        if v[0] < 0.0 || v[0].fract() != 0.0 {
+            return err(n, format!("expected a node tag, found {}", v[0]));
+        }
+        raw.node_tags.push(v[0] as usize);
+        raw.coords.push([v[1], v[2], v[3]]);
+    }
+    ls.expect("$EndNodes")
+}
+
+fn read_elements2(ls: &mut Lines<'_>, raw: &mut Raw) -> Result<(), MeshError> {
+    let (n, l) = ls.next("the number of elements")?;
+    let count = nums::<usize>(n, l, 1, "the number of elements")?[0];
+    for _ in 0..count {
+        let (n, l) = ls.next("an element `tag type ntags tags... nodes...`")?;
+        let v = nums::<i64>(n, l, 3, "an element `tag type ntags tags... nodes...`")?;
+        let (ty, ntags) = (v[1], v[2].max(0) as usize);
+        let nn = match ty {
+            15 => 1,
+            1 => 2,
+            2 => 3,
+            4 => 4,
+            t => {
+                return err(
+                    n,
+                    format!(
+                        "unsupported element type {t} ({}); only points, lines, 3-node triangles and 4-node tetrahedra are read",
+                        element_name(t)
+                    ),
+                );
+            }
+        };
+        if v.len() < 3 + ntags + nn {
+            return err(
+                n,
+                format!(
+                    "expected {} numbers for a {}, found {}",
+                    3 + ntags + nn,
+                    element_name(ty),
+                    v.len()
+                ),
+            );
+        }
+        let phys = if ntags > 0 { v[3] as i32 } else { 0 };
+        let nodes: Vec<usize> = v[3 + ntags..3 + ntags + nn]
+            .iter()
+            .map(|&x| x as usize)
+            .collect();
+        match ty {
+            4 => raw
+                .tets
+                .push(([nodes[0], nodes[1], nodes[2], nodes[3]], phys, n)),
+            2 => raw.tris.push(([nodes[0], nodes[1], nodes[2]], phys, n)),
+            _ => {}
+        }
+    }
+    ls.expect("$EndElements")
+}

@@ -1,0 +1,37 @@
+//! # fem: static nonlinear finite elements for the actuator module
+//!
+//! A nearly incompressible Neo-Hookean solid on linear tetrahedra (the paper's comparison
+//! method, sec. III.B.1, and PHYSICS.md §5):
+//! `psi = mu/2 (I_C - 3) - mu ln J + lambda/2 (ln J)^2`, material per cell (silicone and
+//! a stiff constraint-plate material chosen by boxes), follower pressure on tagged chamber
+//! surfaces (`+p` in one chamber, `-p` in the other, Nanson's formula with its load
+//! stiffness), clamped node sets, Newton with line search and adaptive load stepping, and
+//! sparse direct solves (faer). The derivatives of the outputs (displacements, bending
+//! angle, applied work) with respect to node coordinates, material parameters and the
+//! pressure come from the implicit function theorem: one transposed solve with the
+//! converged tangent per pressure.
+//!
+//! - [`mesh`]: Gmsh `.msh` 4.1 / 2.2 reader and a structured box mesher;
+//! - [`kernel`]: element and face kernels with their hand-derived derivatives;
+//! - [`solid`]: the problem, assembly, Newton, adjoint pieces, bending angle, work;
+//! - [`ops`]: the registered operators `fem.nodes`, `fem.solve`, `fem.csv`;
+//! - [`vtk`]: legacy VTK export of the deformed mesh with stresses.
+//!
+//! The equations and the operator reference are in `docs/stdlib-fem.md`.
+
+pub mod kernel;
+pub mod mesh;
+pub mod ops;
+pub mod solid;
+pub mod vtk;
+
+pub use mesh::{Mesh, MeshError};
+pub use ops::{FemSolve, Setup, SolveConfig};
+pub use solid::{NewtonSettings, Problem, Support};
+
+use eel_runtime::Registry;
+
+/// Registers the `fem.*` operators.
+pub fn register(r: &mut Registry) {
+    ops::register(r).expect("fem operator names are unique");
+}

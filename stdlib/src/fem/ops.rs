@@ -1,0 +1,807 @@
+//! The `fem.*` operators: `fem.nodes` (mesh node coordinates), `fem.solve` (the static
+//! nonlinear solve with its implicit-function-theorem adjoint) and `fem.csv` (a numeric
+//! table, for calibration data).
+//!
+//! `fem.solve(X, mu, lambda, p)` solves `R(u; X, mu, lambda, p) = 0` and returns the record
+//! `{displacement, angle, work}`. Its derivatives (the operator's own adjoint, since the
+//! runtime has no implicit-solve construct yet): with `K = dR/du` at the converged state
+//! (factorized once more there when derivatives are requested),
+//!
+//! - reverse: `K^T λ = ū + ᾱ dα/du + w̄ dW/du` (one transposed solve per pressure), then
+//!   `X̄ = ᾱ dα/dX + w̄ dW/dX - λ^T dR/dX`, `mū = -λ^T dR/dmu`, `λ̄ame = -λ^T dR/dlambda`,
+//!   `p̄ = w̄ dW/dp - λ^T dR/dp`;
+//! - forward: `K u̇ = -(dR/dX Ẋ + dR/dmu mu̇ + dR/dlambda λ̇ + dR/dp ṗ)`, then
+//!   `α̇ = dα/du u̇ + dα/dX Ẋ`, `Ẇ = dW/du u̇ + dW/dX Ẋ + dW/dp ṗ`.
+
+use super::mesh::Mesh;
+use super::solid::{Factor, NewtonSettings, Problem, Stats, Support};
+use super::vtk;
+use eel_runtime::operator::{InputCotangents, OutputTangents, expect_arity};
+use eel_runtime::{
+    Arity, Attr, AttrKind, AttrSpec, Attrs, DerivArgs, OpError, OpInfo, Operator, Registry, Saved,
+    Shape, Tensor, Uses,
+};
+use std::path::Path;
+use std::sync::Arc;
+
+/// Where the mesh comes from.
+#[derive(Clone, Debug, PartialEq)]
+pub enum MeshSource {
+    /// A Gmsh file.
+    File(String),
+    /// A structured box: size and cell counts.
+    Box([f64; 3], [usize; 3]),
+}
+
+/// Loads a mesh and scales its coordinates.
+pub fn load_mesh(op: &str, src: &MeshSource, scale: f64) -> Result<Mesh, OpError> {
+    if !(scale > 0.0 && scale.is_finite()) {
+        return Err(OpError::invalid(
+            op,
+            format!("scale must be positive, got {scale}"),
+        ));
+    }
+    let mut m = match src {
+        MeshSource::File(path) => Mesh::read_gmsh(Path::new(path))
+            .map_err(|e| OpError::invalid(op, format!("mesh `{path}`: {e}")))?,
+        MeshSource::Box(size, cells) => {
+            Mesh::boxed(*size, *cells).map_err(|e| OpError::invalid(op, e.to_string()))?
+        }
+    };
+    for p in m.nodes.iter_mut() {
+        for v in p.iter_mut() {
+            *v *= scale;
+        }
+    }
+    Ok(m)
+}
+
+fn mesh_source(op: &str, a: &Attrs) -> Result<MeshSource, OpError> {
+    let path = a.str(op, "mesh")?.to_string();
+    let size = a.floats(op, "box")?;
+    let cells = a.ints(op, "cells")?;
+    match (path.is_empty(), size.is_empty()) {
+        (false, true) => Ok(MeshSource::File(path)),
+        (true, false) => {
+            if size.len() != 3 || cells.len() != 3 || cells.iter().any(|&c| c < 1) {
+                return Err(OpError::invalid(
+                    op,
+                    format!(
+                        "a box mesh needs `box = [Lx, Ly, Lz]` and `cells = [nx, ny, nz]` (positive), got box {size:?} and cells {cells:?}"
+                    ),
+                ));
+            }
+            Ok(MeshSource::Box(
+                [size[0], size[1], size[2]],
+                [cells[0] as usize, cells[1] as usize, cells[2] as usize],
+            ))
+        }
+        (true, true) => Err(OpError::invalid(
+            op,
+            "give a mesh: `mesh = \"file.msh\"` or `box = [Lx, Ly, Lz], cells = [nx, ny, nz]`",
+        )),
+        (false, false) => Err(OpError::invalid(
+            op,
+            "give either `mesh` or `box`, not both",
+        )),
+    }
+}
+
+fn mesh_attrs() -> Vec<AttrSpec> {
+    vec![
+        AttrSpec::optional("mesh", AttrKind::Str, Attr::Str(String::new())),
+        AttrSpec::optional("box", AttrKind::Floats, Attr::Floats(vec![])),
+        AttrSpec::optional("cells", AttrKind::Ints, Attr::Ints(vec![])),
+        AttrSpec::optional("scale", AttrKind::Float, Attr::Float(1.0)),
+    ]
+}
+
+/// `fem.nodes`: the node coordinates `[N, 3]` of a mesh (scaled), for `fem.solve`'s `X`.
+#[derive(Debug)]
+pub struct FemNodes {
+    nodes: Vec<[f64; 3]>,
+}
+
+impl Operator for FemNodes {
+    fn name(&self) -> &str {
+        "fem.nodes"
+    }
+
+    fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
+        expect_arity("fem.nodes", inputs, 0)?;
+        Ok(vec![Shape::new(&[self.nodes.len(), 3])])
+    }
+
+    fn forward(&self, _: &[&Tensor], out: &mut [Tensor], _: bool) -> Result<Saved, OpError> {
+        for (o, v) in out[0]
+            .data_mut()
+            .iter_mut()
+            .zip(self.nodes.iter().flatten())
+        {
+            *o = *v;
+        }
+        Ok(None)
+    }
+
+    fn uses(&self, _: &[bool]) -> Uses {
+        Uses::NONE
+    }
+
+    fn vjp(
+        &self,
+        _: &DerivArgs<'_>,
+        _: &mut [Tensor],
+        _: &[bool],
+    ) -> Result<InputCotangents, OpError> {
+        Ok(InputCotangents::new())
+    }
+
+    fn jvp(&self, args: &DerivArgs<'_>, _: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+        Ok(std::iter::once(args.zeros(args.output_shape(0))).collect())
+    }
+
+    fn has_jvp(&self) -> bool {
+        true
+    }
+}
+
+/// `fem.csv`: a CSV file of numbers as a `[rows, cols]` tensor (a first line that is not
+/// numeric is a header and skipped; `#` starts a comment line).
+#[derive(Debug)]
+pub struct FemCsv {
+    rows: usize,
+    cols: usize,
+    data: Vec<f64>,
+}
+
+impl FemCsv {
+    /// Reads `path`.
+    pub fn read(path: &str) -> Result<FemCsv, OpError> {
+        let op = "fem.csv";
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| OpError::invalid(op, format!("cannot read `{path}`: {e}")))?;
+        let mut data = Vec::new();
+        let mut cols = 0;
+        let mut rows = 0;
+        for (i, line) in text.lines().enumerate() {
+            let l = line.trim();
+            if l.is_empty() || l.starts_with('#') {
+                continue;
+            }
+            let vals: Result<Vec<f64>, _> = l.split(',').map(|t| t.trim().parse::<f64>()).collect();
+            match vals {
+                Ok(v) => {
+                    if rows == 0 {
+                        cols = v.len();
+                    } else if v.len() != cols {
+                        return Err(OpError::invalid(
+                            op,
+                            format!(
+                                "`{path}` line {}: expected {cols} values, found {}",
+                                i + 1,
+                                v.len()
+                            ),
+                        ));
+                    }
+                    if v.iter().any(|x| !x.is_finite()) {
+                        return Err(OpError::invalid(
+                            op,
+                            format!("`{path}` line {}: non-finite value", i + 1),
+                        ));
+                    }
+                    data.extend(v);
+                    rows += 1;
+                }
+                Err(_) if rows == 0 && data.is_empty() && i == first_content(&text) => {}
+                Err(_) => {
+                    return Err(OpError::invalid(
+                        op,
+                        format!(
+                            "`{path}` line {}: expected comma-separated numbers, found `{l}`",
+                            i + 1
+                        ),
+                    ));
+                }
+            }
+        }
+        if rows == 0 {
+            return Err(OpError::invalid(
+                op,
+                format!("`{path}` holds no rows of numbers"),
+            ));
+        }
+        Ok(FemCsv { rows, cols, data })
+    }
+}
+
+fn first_content(text: &str) -> usize {
+    text.lines()
+        .position(|l| !l.trim().is_empty() && !l.trim().starts_with('#'))
+        .unwrap_or(0)
+}
+
+impl Operator for FemCsv {
+    fn name(&self) -> &str {
+        "fem.csv"
+    }
+
+    fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
+        expect_arity("fem.csv", inputs, 0)?;
+        Ok(vec![Shape::new(&[self.rows, self.cols])])
+    }
+
+    fn forward(&self, _: &[&Tensor], out: &mut [Tensor], _: bool) -> Result<Saved, OpError> {
+        out[0].data_mut().copy_from_slice(&self.data);
+        Ok(None)
+    }
+
+    fn uses(&self, _: &[bool]) -> Uses {
+        Uses::NONE
+    }
+
+    fn vjp(
+        &self,
+        _: &DerivArgs<'_>,
+        _: &mut [Tensor],
+        _: &[bool],
+    ) -> Result<InputCotangents, OpError> {
+        Ok(InputCotangents::new())
+    }
+
+    fn jvp(&self, args: &DerivArgs<'_>, _: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+        Ok(std::iter::once(args.zeros(args.output_shape(0))).collect())
+    }
+
+    fn has_jvp(&self) -> bool {
+        true
+    }
+}
+
+/// Configuration of `fem.solve` (everything but the tensor inputs).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SolveConfig {
+    /// The mesh.
+    pub source: MeshSource,
+    /// Coordinate scale of the mesh file (1e-3 for millimetres).
+    pub scale: f64,
+    /// Physical surface tags loaded by `+p`.
+    pub plus: Vec<i32>,
+    /// Physical surface tags loaded by `-p`.
+    pub minus: Vec<i32>,
+    /// Boxes (6 numbers each, scaled coordinates) whose nodes are clamped.
+    pub fix_box: Vec<f64>,
+    /// Physical surface tags whose nodes are clamped.
+    pub fix_tags: Vec<i32>,
+    /// Boxes whose cells (all four nodes inside) are material 1.
+    pub stiff_box: Vec<f64>,
+    /// Newton settings.
+    pub settings: NewtonSettings,
+    /// VTK output path (empty: none).
+    pub vtk: String,
+}
+
+/// The mesh and the problem built from a [`SolveConfig`].
+#[derive(Debug)]
+pub struct Setup {
+    /// The (scaled) mesh.
+    pub mesh: Mesh,
+    /// The problem.
+    pub problem: Problem,
+    /// VTK output path (empty: none).
+    pub vtk: String,
+}
+
+fn in_box(b: &[f64], p: &[f64; 3]) -> bool {
+    (0..3).all(|d| p[d] >= b[2 * d] && p[d] <= b[2 * d + 1])
+}
+
+impl Setup {
+    /// Loads the mesh and builds the problem.
+    pub fn new(c: &SolveConfig) -> Result<Setup, OpError> {
+        let op = "fem.solve";
+        let mesh = load_mesh(op, &c.source, c.scale)?;
+        Setup::from_mesh(mesh, c)
+    }
+
+    /// Builds the problem on a loaded (scaled) mesh.
+    pub fn from_mesh(mesh: Mesh, c: &SolveConfig) -> Result<Setup, OpError> {
+        let op = "fem.solve";
+        for (name, b) in [("fix_box", &c.fix_box), ("stiff_box", &c.stiff_box)] {
+            if b.len() % 6 != 0 {
+                return Err(OpError::invalid(
+                    op,
+                    format!(
+                        "`{name}` takes 6 numbers per box (xmin, xmax, ymin, ymax, zmin, zmax), got {}",
+                        b.len()
+                    ),
+                ));
+            }
+        }
+        let tags: Vec<i32> = {
+            let mut t = mesh.tri_tags.clone();
+            t.sort_unstable();
+            t.dedup();
+            t
+        };
+        for &t in c.plus.iter().chain(&c.minus).chain(&c.fix_tags) {
+            if !tags.contains(&t) {
+                return Err(OpError::invalid(
+                    op,
+                    format!(
+                        "the mesh has no surface group {t} (it has: {})",
+                        mesh.group_list(2)
+                    ),
+                ));
+            }
+        }
+        let mut faces = Vec::new();
+        for (tri, tag) in mesh.tris.iter().zip(&mesh.tri_tags) {
+            if c.plus.contains(tag) {
+                faces.push((*tri, 1.0));
+            }
+            if c.minus.contains(tag) {
+                faces.push((*tri, -1.0));
+            }
+        }
+        let mut fixed = vec![false; mesh.nodes.len()];
+        for b in c.fix_box.chunks(6) {
+            for (i, p) in mesh.nodes.iter().enumerate() {
+                if in_box(b, p) {
+                    fixed[i] = true;
+                }
+            }
+        }
+        for (tri, tag) in mesh.tris.iter().zip(&mesh.tri_tags) {
+            if c.fix_tags.contains(tag) {
+                for &n in tri {
+                    fixed[n] = true;
+                }
+            }
+        }
+        if !fixed.iter().any(|&f| f) {
+            return Err(OpError::invalid(
+                op,
+                "no node is supported: give `fix_box` or `fix_tags` that select nodes (the solid would move rigidly)",
+            ));
+        }
+        let supports: Vec<Support> = fixed
+            .iter()
+            .enumerate()
+            .filter(|(_, f)| **f)
+            .flat_map(|(n, _)| {
+                (0..3).map(move |d| Support {
+                    node: n,
+                    dir: d,
+                    value: 0.0,
+                })
+            })
+            .collect();
+        let n_materials = if c.stiff_box.is_empty() { 1 } else { 2 };
+        let material: Vec<usize> = mesh
+            .tets
+            .iter()
+            .map(|t| {
+                let stiff = c
+                    .stiff_box
+                    .chunks(6)
+                    .any(|b| t.iter().all(|&n| in_box(b, &mesh.nodes[n])));
+                usize::from(stiff)
+            })
+            .collect();
+        let ends = end_faces(&mesh);
+        let problem = Problem::new(
+            &mesh,
+            material,
+            n_materials,
+            faces,
+            supports,
+            ends,
+            c.settings.clone(),
+        )
+        .map_err(|m| OpError::invalid(op, m))?;
+        Ok(Setup {
+            mesh,
+            problem,
+            vtk: c.vtk.clone(),
+        })
+    }
+}
+
+/// Nodes on the planes x = min x and x = max x (within 1e-6 of the length).
+pub fn end_faces(mesh: &Mesh) -> (Vec<usize>, Vec<usize>) {
+    let (lo, hi) = mesh.bounds();
+    let tol = 1e-6 * (hi[0] - lo[0]);
+    let back = (0..mesh.nodes.len())
+        .filter(|&i| mesh.nodes[i][0] <= lo[0] + tol)
+        .collect();
+    let front = (0..mesh.nodes.len())
+        .filter(|&i| mesh.nodes[i][0] >= hi[0] - tol)
+        .collect();
+    (back, front)
+}
+
+/// `fem.solve`.
+#[derive(Debug)]
+pub struct FemSolve {
+    setup: Arc<Setup>,
+}
+
+/// State saved for the derivatives: per pressure level, the converged displacements and
+/// the factorized tangent there.
+struct SolveSaved {
+    levels: Vec<(Vec<f64>, Factor)>,
+}
+
+impl FemSolve {
+    /// An operator on a prepared setup.
+    pub fn new(setup: Arc<Setup>) -> Self {
+        FemSolve { setup }
+    }
+
+    /// The setup.
+    pub fn setup(&self) -> &Setup {
+        &self.setup
+    }
+
+    fn check_inputs(
+        &self,
+        x: &Tensor,
+        mu: &Tensor,
+        lam: &Tensor,
+        p: &Tensor,
+    ) -> Result<(), OpError> {
+        let op = "fem.solve";
+        for (name, t) in [("X", x), ("mu", mu), ("lambda", lam), ("p", p)] {
+            if let Some(v) = t.data().iter().find(|v| !v.is_finite()) {
+                return Err(OpError::invalid(
+                    op,
+                    format!("input `{name}` holds a non-finite value ({v})"),
+                ));
+            }
+        }
+        if let Some(m) = mu.data().iter().find(|&&m| m <= 0.0) {
+            return Err(OpError::invalid(
+                op,
+                format!("the shear modulus mu must be positive, got {m}"),
+            ));
+        }
+        if let Some(l) = lam.data().iter().find(|&&l| l < 0.0) {
+            return Err(OpError::invalid(
+                op,
+                format!("lambda must be non-negative, got {l}"),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Solves every pressure level; returns the displacements per level.
+    pub fn solve_levels(
+        &self,
+        x: &[f64],
+        mu: &[f64],
+        lam: &[f64],
+        p: &[f64],
+        stats: &mut Stats,
+    ) -> Result<Vec<Vec<f64>>, OpError> {
+        let pr = &self.setup.problem;
+        let mut order: Vec<usize> = (0..p.len()).collect();
+        order.sort_by(|&a, &b| p[a].abs().total_cmp(&p[b].abs()));
+        let mut out = vec![Vec::new(); p.len()];
+        let mut prev: Option<(Vec<f64>, f64)> = None;
+        for &k in &order {
+            let start = match &prev {
+                Some((u, pp)) if pp.signum() == p[k].signum() || *pp == 0.0 => {
+                    Some((u.as_slice(), *pp, 1.0))
+                }
+                _ => None,
+            };
+            let sol = pr
+                .solve(x, mu, lam, p[k], start, stats)
+                .map_err(|f| OpError::numerical("fem.solve", f.to_string()))?;
+            prev = Some((sol.u.clone(), p[k]));
+            out[k] = sol.u;
+        }
+        Ok(out)
+    }
+}
+
+impl Operator for FemSolve {
+    fn name(&self) -> &str {
+        "fem.solve"
+    }
+
+    fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
+        let op = "fem.solve";
+        expect_arity(op, inputs, 4)?;
+        let n = self.setup.problem.n_nodes;
+        let m = self.setup.problem.n_materials;
+        if inputs[0].dims() != [n, 3] {
+            return Err(OpError::shape(
+                op,
+                inputs,
+                format!("X must have shape [{n}, 3] (the mesh's nodes)"),
+            ));
+        }
+        for (i, name) in [(1, "mu"), (2, "lambda")] {
+            if inputs[i].dims() != [m] {
+                return Err(OpError::shape(
+                    op,
+                    inputs,
+                    format!("`{name}` must have shape [{m}] (one value per material)"),
+                ));
+            }
+        }
+        match inputs[3].dims() {
+            [] => Ok(vec![Shape::new(&[n, 3]), Shape::scalar(), Shape::scalar()]),
+            [k] if *k > 0 => Ok(vec![
+                Shape::new(&[*k, n, 3]),
+                Shape::new(&[*k]),
+                Shape::new(&[*k]),
+            ]),
+            _ => Err(OpError::shape(
+                op,
+                inputs,
+                "the pressure p must be a scalar or a vector [K]",
+            )),
+        }
+    }
+
+    fn forward(
+        &self,
+        inputs: &[&Tensor],
+        out: &mut [Tensor],
+        save: bool,
+    ) -> Result<Saved, OpError> {
+        let (x, mu, lam, p) = (inputs[0], inputs[1], inputs[2], inputs[3]);
+        self.check_inputs(x, mu, lam, p)?;
+        let pr = &self.setup.problem;
+        let mut stats = Stats::default();
+        let us = self.solve_levels(x.data(), mu.data(), lam.data(), p.data(), &mut stats)?;
+        let nd = 3 * pr.n_nodes;
+        let mut levels = Vec::new();
+        for (k, u) in us.iter().enumerate() {
+            out[0].data_mut()[k * nd..(k + 1) * nd].copy_from_slice(u);
+            out[1].data_mut()[k] = pr.bending_angle(x.data(), u, None);
+            out[2].data_mut()[k] = pr.work(x.data(), u, p.data()[k], None).0;
+            if !self.setup.vtk.is_empty() {
+                let path = if us.len() == 1 {
+                    self.setup.vtk.clone()
+                } else {
+                    vtk::numbered(&self.setup.vtk, k)
+                };
+                let st = pr
+                    .stresses(x.data(), u, mu.data(), lam.data())
+                    .map_err(|m| OpError::numerical("fem.solve", m))?;
+                vtk::write(
+                    Path::new(&path),
+                    &self.setup.mesh.tets,
+                    x.data(),
+                    u,
+                    &st,
+                    &pr.material,
+                )
+                .map_err(|e| {
+                    OpError::invalid("fem.solve", format!("cannot write `{path}`: {e}"))
+                })?;
+            }
+            if save {
+                let f = pr
+                    .factor_at(x.data(), u, mu.data(), lam.data(), p.data()[k])
+                    .map_err(|m| {
+                        OpError::numerical("fem.solve", format!("converged tangent: {m}"))
+                    })?;
+                levels.push((u.clone(), f));
+            }
+        }
+        Ok(save.then(|| Box::new(SolveSaved { levels }) as Box<dyn std::any::Any + Send + Sync>))
+    }
+
+    fn uses(&self, _: &[bool]) -> Uses {
+        Uses::INPUTS
+    }
+
+    fn vjp(
+        &self,
+        args: &DerivArgs<'_>,
+        cot: &mut [Tensor],
+        wanted: &[bool],
+    ) -> Result<InputCotangents, OpError> {
+        let saved = args.saved::<SolveSaved>()?;
+        let pr = &self.setup.problem;
+        let (x, mu, lam, p) = (
+            args.input(0)?.data(),
+            args.input(1)?.data(),
+            args.input(2)?.data(),
+            args.input(3)?.data(),
+        );
+        let nd = 3 * pr.n_nodes;
+        let mut gx = vec![0.0; nd];
+        let mut gmu = vec![0.0; mu.len()];
+        let mut glam = vec![0.0; lam.len()];
+        let mut gp = vec![0.0; p.len()];
+        for (k, (u, fac)) in saved.levels.iter().enumerate() {
+            let mut gu = cot[0].data()[k * nd..(k + 1) * nd].to_vec();
+            let wa = cot[1].data()[k];
+            let ww = cot[2].data()[k];
+            if wa != 0.0 {
+                pr.bending_angle(x, u, Some((&mut gu, &mut gx, wa)));
+            }
+            if ww != 0.0 {
+                let (_, dwdp) = pr.work(x, u, p[k], Some((&mut gu, &mut gx, ww)));
+                gp[k] += ww * dwdp;
+            }
+            let mut lf = pr.restrict(&gu);
+            if lf.iter().all(|v| *v == 0.0) {
+                continue;
+            }
+            fac.solve(&mut lf, true);
+            let neg: Vec<f64> = pr.prolong(&lf).iter().map(|v| -v).collect();
+            gp[k] += pr
+                .residual_vjp(x, u, mu, lam, p[k], &neg, &mut gx, &mut gmu, &mut glam)
+                .map_err(|m| OpError::numerical("fem.solve", m))?;
+        }
+        let shape = |i: usize| args.input_shape(i).clone();
+        let t = |i: usize, v: Vec<f64>| -> Result<Option<Tensor>, OpError> {
+            Ok(if wanted[i] {
+                Some(Tensor::new(shape(i), v)?)
+            } else {
+                None
+            })
+        };
+        Ok([t(0, gx)?, t(1, gmu)?, t(2, glam)?, t(3, gp)?]
+            .into_iter()
+            .collect())
+    }
+
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
+        let saved = args.saved::<SolveSaved>()?;
+        let pr = &self.setup.problem;
+        let (x, mu, lam, p) = (
+            args.input(0)?.data(),
+            args.input(1)?.data(),
+            args.input(2)?.data(),
+            args.input(3)?.data(),
+        );
+        let nd = 3 * pr.n_nodes;
+        let kk = saved.levels.len();
+        let mut du_all = vec![0.0; kk * nd];
+        let mut da = vec![0.0; kk];
+        let mut dw = vec![0.0; kk];
+        let dx = tan[0].map(|t| t.data());
+        for (k, (u, fac)) in saved.levels.iter().enumerate() {
+            let dp = tan[3].map_or(0.0, |t| t.data()[k]);
+            let r = pr
+                .residual_jvp(
+                    x,
+                    u,
+                    mu,
+                    lam,
+                    p[k],
+                    dx,
+                    tan[1].map(|t| t.data()),
+                    tan[2].map(|t| t.data()),
+                    dp,
+                )
+                .map_err(|m| OpError::numerical("fem.solve", m))?;
+            let mut rf = pr.restrict(&r);
+            fac.solve(&mut rf, false);
+            let du: Vec<f64> = pr.prolong(&rf).iter().map(|v| -v).collect();
+            da[k] = pr.bending_angle_jvp(x, u, &du, dx);
+            dw[k] = pr.work_jvp(x, u, p[k], &du, dx, dp);
+            du_all[k * nd..(k + 1) * nd].copy_from_slice(&du);
+        }
+        Ok([
+            Tensor::new(args.output_shape(0).clone(), du_all)?,
+            Tensor::new(args.output_shape(1).clone(), da)?,
+            Tensor::new(args.output_shape(2).clone(), dw)?,
+        ]
+        .into_iter()
+        .collect())
+    }
+
+    fn has_jvp(&self) -> bool {
+        true
+    }
+}
+
+/// Reads the `fem.solve` attributes.
+pub fn solve_config(a: &Attrs) -> Result<SolveConfig, OpError> {
+    let op = "fem.solve";
+    let tags = |name: &str| -> Result<Vec<i32>, OpError> {
+        a.ints(op, name)?
+            .into_iter()
+            .map(|t| {
+                i32::try_from(t)
+                    .map_err(|_| OpError::invalid(op, format!("`{name}`: tag {t} is out of range")))
+            })
+            .collect()
+    };
+    let int = |name: &str, lo: i64| -> Result<usize, OpError> {
+        let v = a.int(op, name)?;
+        if v < lo {
+            return Err(OpError::invalid(
+                op,
+                format!("`{name}` must be at least {lo}, got {v}"),
+            ));
+        }
+        Ok(v as usize)
+    };
+    let rtol = a.float(op, "rtol")?;
+    if !(rtol > 0.0 && rtol < 1.0) {
+        return Err(OpError::invalid(
+            op,
+            format!("`rtol` must be in (0, 1), got {rtol}"),
+        ));
+    }
+    Ok(SolveConfig {
+        source: mesh_source(op, a)?,
+        scale: a.float(op, "scale")?,
+        plus: tags("plus")?,
+        minus: tags("minus")?,
+        fix_box: a.floats(op, "fix_box")?,
+        fix_tags: tags("fix_tags")?,
+        stiff_box: a.floats(op, "stiff_box")?,
+        settings: NewtonSettings {
+            steps: int("steps", 1)?,
+            max_iter: int("max_iter", 1)?,
+            rtol,
+            max_cuts: int("max_cuts", 0)?,
+            max_total: int("max_total", 1)?,
+        },
+        vtk: a.str(op, "vtk")?.to_string(),
+    })
+}
+
+/// Registers `fem.nodes`, `fem.solve` and `fem.csv`.
+pub fn register(r: &mut Registry) -> Result<(), OpError> {
+    r.register(OpInfo::new(
+        "fem.nodes",
+        "node coordinates [N, 3] of a Gmsh tetrahedral mesh or a structured box mesh (scaled)",
+        Arity::Fixed(vec![]),
+        mesh_attrs(),
+        |a| {
+            let src = mesh_source("fem.nodes", a)?;
+            let m = load_mesh("fem.nodes", &src, a.float("fem.nodes", "scale")?)?;
+            Ok(Arc::new(FemNodes { nodes: m.nodes }) as Arc<dyn Operator>)
+        },
+    ))?;
+    let mut attrs = mesh_attrs();
+    attrs.extend([
+        AttrSpec::optional("plus", AttrKind::Ints, Attr::Ints(vec![])),
+        AttrSpec::optional("minus", AttrKind::Ints, Attr::Ints(vec![])),
+        AttrSpec::optional("fix_box", AttrKind::Floats, Attr::Floats(vec![])),
+        AttrSpec::optional("fix_tags", AttrKind::Ints, Attr::Ints(vec![])),
+        AttrSpec::optional("stiff_box", AttrKind::Floats, Attr::Floats(vec![])),
+        AttrSpec::optional("steps", AttrKind::Int, Attr::Int(1)),
+        AttrSpec::optional("max_iter", AttrKind::Int, Attr::Int(20)),
+        AttrSpec::optional("rtol", AttrKind::Float, Attr::Float(1e-10)),
+        AttrSpec::optional("max_cuts", AttrKind::Int, Attr::Int(10)),
+        AttrSpec::optional("max_total", AttrKind::Int, Attr::Int(400)),
+        AttrSpec::optional("vtk", AttrKind::Str, Attr::Str(String::new())),
+    ]);
+    r.register(
+        OpInfo::new(
+            "fem.solve",
+            "static nonlinear Neo-Hookean solid with follower chamber pressure (exact adjoint)",
+            Arity::Fixed(vec!["X", "mu", "lambda", "p"]),
+            attrs,
+            |a| {
+                let c = solve_config(a)?;
+                Ok(Arc::new(FemSolve::new(Arc::new(Setup::new(&c)?))) as Arc<dyn Operator>)
+            },
+        )
+        .with_outputs(&["displacement", "angle", "work"]),
+    )?;
+    r.register(OpInfo::new(
+        "fem.csv",
+        "a CSV file of numbers as a [rows, cols] tensor (header line skipped)",
+        Arity::Fixed(vec![]),
+        vec![AttrSpec::required("file", AttrKind::Str)],
+        |a| Ok(Arc::new(FemCsv::read(a.str("fem.csv", "file")?)?) as Arc<dyn Operator>),
+    ))?;
+    Ok(())
+}

@@ -147,6 +147,8 @@ pub struct State {
     pub f: M3,
     /// `F^{-T}`.
     pub fit: M3,
+    /// `F - F^{-T}`.
+    pub fmf: M3,
     /// `ln J`.
     pub lnj: f64,
     /// `J`.
@@ -166,22 +168,31 @@ pub fn state(geo: &Geo, u: &[[f64; 3]; 4], mu: f64, lam: f64) -> Option<State> {
     for i in 0..3 {
         f[i][i] += 1.0;
     }
-    let j = det3(&f);
-    if j.is_nan() || j <= 0.0 || !j.is_finite() {
+    // J - 1 = tr H + ((tr H)^2 - tr H^2) / 2 + det H, accurate at small strain.
+    let trh = h[0][0] + h[1][1] + h[2][2];
+    let trh2 = ddot(&h, &tr(&h));
+    let jm1 = trh + 0.5 * (trh * trh - trh2) + det3(&h);
+    let j = 1.0 + jm1;
+    if jm1.is_nan() || j <= 0.0 || !j.is_finite() {
         return None;
     }
     let fit = tr(&inv3(&f, j));
-    let lnj = j.ln();
+    let lnj = jm1.ln_1p();
+    // F - F^{-T} = H + H^T F^{-T}, without cancellation.
+    let htf = mul(&tr(&h), &fit);
+    let mut fmf = [[0.0; 3]; 3];
     let mut p = [[0.0; 3]; 3];
     for a in 0..3 {
         for b in 0..3 {
-            p[a][b] = mu * (f[a][b] - fit[a][b]) + lam * lnj * fit[a][b];
+            fmf[a][b] = h[a][b] + htf[a][b];
+            p[a][b] = mu * fmf[a][b] + lam * lnj * fit[a][b];
         }
     }
     Some(State {
         h,
         f,
         fit,
+        fmf,
         lnj,
         j,
         p,
@@ -207,7 +218,8 @@ impl State {
 
     /// Strain energy density.
     pub fn energy(&self) -> f64 {
-        self.mu / 2.0 * (ddot(&self.f, &self.f) - 3.0) - self.mu * self.lnj
+        let trh = self.h[0][0] + self.h[1][1] + self.h[2][2];
+        self.mu * (trh + 0.5 * ddot(&self.h, &self.h)) - self.mu * self.lnj
             + self.lam / 2.0 * self.lnj * self.lnj
     }
 
@@ -281,7 +293,7 @@ pub fn vjp(geo: &Geo, s: &State, lm: &[[f64; 3]; 4], gx: &mut [[f64; 3]; 4]) -> 
     let mut dlam = 0.0;
     for i in 0..3 {
         for j in 0..3 {
-            dmu += (s.f[i][j] - s.fit[i][j]) * l[i][j];
+            dmu += s.fmf[i][j] * l[i][j];
             dlam += s.lnj * s.fit[i][j] * l[i][j];
         }
     }
@@ -299,7 +311,7 @@ pub fn jvp(geo: &Geo, s: &State, dx: &[[f64; 3]; 4], dmu: f64, dlam: f64, dr: &m
     for i in 0..3 {
         for j in 0..3 {
             m[i][j] = trw * s.p[i][j] - ahw[i][j] - pwt[i][j]
-                + dmu * (s.f[i][j] - s.fit[i][j])
+                + dmu * s.fmf[i][j]
                 + dlam * s.lnj * s.fit[i][j];
         }
     }

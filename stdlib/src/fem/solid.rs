@@ -8,9 +8,12 @@
 //! `R(u) = sum_e r_e(u) + sum_faces (s p_t / 3) a_f(X + u) = 0`, where `s = ±1` is the
 //! face's chamber sign, `p_t = t p` and prescribed displacements are `t u_D`.
 //!
-//! Newton: `K du = -R`, `u <- u + alpha du` with `alpha` halved until
-//! `|R(u + alpha du)| <= (1 - 1e-4 alpha) |R(u)|` (and no element inverts). Converged when
-//! `|R|_2 <= rtol * max(|f_int|_2, |f_pressure|_2)` over all degrees of freedom. A load
+//! Newton: `K du = -R`, `u <- u + alpha du` with `alpha` halved until no element inverts
+//! and either `|R(u + alpha du)| <= (1 - 1e-4 alpha) |R(u)|` or
+//! `|du · R(u + alpha du)| <= |du · R(u)| / 2` (the projected residual, Bonet & Wood's
+//! line-search criterion). Converged when `|R|_2 <= rtol * max(|f_int|_2, |f_pressure|_2)`
+//! over all degrees of freedom, or when the Newton step is below `1e-13 |u|_inf` (the
+//! residual has reached its round-off floor). A load
 //! step that does not converge within `max_iter` iterations is halved (at most `max_cuts`
 //! times in a row); a step that converges in at most 4 iterations doubles the next one.
 //! The total number of Newton iterations is bounded by `max_total`, so a solve always
@@ -708,12 +711,28 @@ impl Problem {
             if du.iter().any(|v| !v.is_finite()) {
                 return Err("the Newton step is not finite (singular tangent)".into());
             }
+            // A step below round-off of the displacements: converged.
+            let du_max = du.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            let u_max = free.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            if du_max <= 1e-13 * u_max {
+                history.push(HistoryEntry {
+                    load,
+                    iter: it,
+                    residual: rn,
+                    alpha: 0.0,
+                });
+                return Ok(it);
+            }
+            // Backtracking: accept a decrease of |R| or of the residual projected on the
+            // step, |du . R(u + alpha du)| <= |du . R(u)| / 2 (Bonet & Wood's criterion,
+            // which bending-dominated steps need: their membrane residual grows first).
+            let s0 = dotv(&du, &r).abs();
             let mut alpha = 1.0;
             let mut accepted = None;
             for _ in 0..12 {
                 let trial: Vec<f64> = free.iter().zip(&du).map(|(a, b)| a + alpha * b).collect();
                 if let Some(e) = eval(&trial)
-                    && e.1 <= (1.0 - 1e-4 * alpha) * rn
+                    && (e.1 <= (1.0 - 1e-4 * alpha) * rn || dotv(&du, &e.0).abs() <= 0.5 * s0)
                 {
                     accepted = Some((trial, e));
                     break;
@@ -754,6 +773,17 @@ impl Problem {
             .tangent(x, &geo, u, mu, lam, p)
             .ok_or("an element is inverted")?;
         self.factor(vals, self.symmetric(p))
+    }
+
+    /// `K v` for tangent values `vals` (CSC order) and a free vector `v`.
+    pub fn matvec(&self, vals: &[f64], v: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; self.n_free];
+        for c in 0..self.n_free {
+            for k in self.col_ptr[c]..self.col_ptr[c + 1] {
+                out[self.row_idx[k]] += vals[k] * v[c];
+            }
+        }
+        out
     }
 
     /// Free part of a full vector.

@@ -343,3 +343,21 @@ fn shape_partials_match_finite_differences() {
     println!("dW/dX dX: {jw:e} vs FD {fw:e}");
     assert!((jw - fw).abs() <= 1e-6 * fw.abs(), "{jw} {fw}");
 }
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let s = Arc::new(Setup::new(&bar_config([4, 2, 2], 1e-12)).unwrap());
+    let op = FemSolve::new(s.clone());
+    let inputs = bar_inputs(&s, Tensor::vector(&[1e3, 3e3]));
+    let with = |n: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build()
+            .unwrap();
+        pool.install(|| run(&op, &inputs))
+    };
+    let (a, b) = (with(1), with(2));
+    for k in 0..3 {
+        assert_eq!(a[k].data(), b[k].data(), "output {k}");
+    }
+}

@@ -1,0 +1,83 @@
+//! The FEM calibration model `models/fem/calibration.eel` through the compiler and the
+//! optimizer: its data are angles the model itself computed at known moduli, and SQP
+//! recovers those moduli from a distant start with exact gradients (fem.solve's adjoint).
+
+use eel::lang::problem::ModelNlp;
+use eel::runtime::Tensor;
+use eel::runtime::optim::{Options, Status, sqp};
+use std::path::Path;
+
+const TRUE_E_S: f64 = 0.25e6;
+const TRUE_E_C: f64 = 2.0e6;
+
+fn model() -> eel::Model {
+    // The model's CSV path is relative to the repository root, where cargo runs tests.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    assert_eq!(std::env::current_dir().unwrap(), root);
+    eel::compile_file(root.join("models/fem/calibration.eel")).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn the_data_are_the_models_own_angles_at_the_true_moduli() {
+    let m = model();
+    let mut ev = m.program.evaluator();
+    let e = m
+        .evaluate(
+            &mut ev,
+            &[Tensor::scalar(TRUE_E_S), Tensor::scalar(TRUE_E_C)],
+        )
+        .unwrap();
+    let angles = e.reports[1].data().to_vec();
+    println!(
+        "angles at the true moduli: {angles:?}, rmse {:e}",
+        e.reports[0].item().unwrap()
+    );
+    assert!(
+        e.reports[0].item().unwrap() <= 1e-9,
+        "rmse {:?}",
+        e.reports[0]
+    );
+    // A second evaluation at the start has a clearly positive misfit.
+    let s = m.evaluate(&mut ev, &m.initial_design()).unwrap();
+    assert!(s.reports[0].item().unwrap() > 0.05, "{:?}", s.reports[0]);
+}
+
+#[test]
+fn sqp_recovers_the_moduli_with_exact_gradients() {
+    let m = model();
+    // The gradient through fem.solve against central differences (model level).
+    let mut ev = m.program.evaluator();
+    let g = m
+        .gradients(&mut ev, &m.initial_design(), eel::Mode::Auto)
+        .unwrap();
+    let g = g.objective.unwrap();
+    for (i, h) in [(0usize, 1.0), (1, 10.0)] {
+        let mut f = |d: f64| {
+            let mut x = m.initial_design();
+            x[i] = Tensor::scalar(x[i].item().unwrap() + d);
+            m.evaluate(&mut ev, &x).unwrap().objective.unwrap()
+        };
+        let fd = (f(h) - f(-h)) / (2.0 * h);
+        let ex = g[i].item().unwrap();
+        println!("d mse / d design {i}: exact {ex:.8e}, central difference {fd:.8e}");
+        assert!((ex - fd).abs() <= 1e-6 * fd.abs(), "{ex} vs {fd}");
+    }
+    let mut nlp = ModelNlp::new(&m);
+    let x0 = nlp.start();
+    let t = std::time::Instant::now();
+    let r = sqp::minimize(&mut nlp, &x0, &Options::default(), &mut |_| {});
+    let x = nlp.unflatten(&r.x);
+    let (es, ec) = (x[0].item().unwrap(), x[1].item().unwrap());
+    println!(
+        "SQP: {} after {} iterations, {} evaluations, {:.1} s: E_s = {es:.6e}, E_c = {ec:.6e}, mse {:.3e}",
+        r.status,
+        r.iterations,
+        r.evaluations,
+        t.elapsed().as_secs_f64(),
+        r.f
+    );
+    assert_eq!(r.status, Status::Converged);
+    let (rs, rc) = ((es / TRUE_E_S - 1.0).abs(), (ec / TRUE_E_C - 1.0).abs());
+    println!("relative errors: E_s {rs:.2e}, E_c {rc:.2e}");
+    assert!(rs <= 1e-5 && rc <= 1e-5, "{rs} {rc}");
+}

@@ -137,59 +137,90 @@ fn main() {
         );
     }
 
-    // Adjoint of the bending angle.
+    // Adjoints of the bending angle and of the work (one transposed solve each).
     let t = Instant::now();
     let fac = pr.factor_at(&x, &sol.u, &mu, &lam, p).unwrap();
     let refactor = t.elapsed().as_secs_f64();
-    let t = Instant::now();
-    let mut gu = vec![0.0; x.len()];
-    let mut gx = vec![0.0; x.len()];
-    pr.bending_angle(&x, &sol.u, Some((&mut gu, &mut gx, 1.0)));
-    let mut l = pr.restrict(&gu);
-    fac.solve(&mut l, true);
-    let neg: Vec<f64> = pr.prolong(&l).iter().map(|v| -v).collect();
-    let (mut gmu, mut glam) = (vec![0.0; 2], vec![0.0; 2]);
-    let gp = pr
-        .residual_vjp(&x, &sol.u, &mu, &lam, p, &neg, &mut gx, &mut gmu, &mut glam)
-        .unwrap();
-    let adjoint = t.elapsed().as_secs_f64();
+    let adjoint = |of_work: bool| {
+        let t = Instant::now();
+        let mut gu = vec![0.0; x.len()];
+        let mut gx = vec![0.0; x.len()];
+        let mut gp = 0.0;
+        if of_work {
+            gp += pr.work(&x, &sol.u, p, Some((&mut gu, &mut gx, 1.0))).1;
+        } else {
+            pr.bending_angle(&x, &sol.u, Some((&mut gu, &mut gx, 1.0)));
+        }
+        let mut l = pr.restrict(&gu);
+        fac.solve(&mut l, true);
+        let neg: Vec<f64> = pr.prolong(&l).iter().map(|v| -v).collect();
+        let (mut gmu, mut glam) = (vec![0.0; 2], vec![0.0; 2]);
+        gp += pr
+            .residual_vjp(&x, &sol.u, &mu, &lam, p, &neg, &mut gx, &mut gmu, &mut glam)
+            .unwrap();
+        (gx, gmu, gp, t.elapsed().as_secs_f64())
+    };
+    let (gxa, gmua, gpa, ta) = adjoint(false);
+    let (gxw, gmuw, gpw, _) = adjoint(true);
     println!(
         "adjoint ({}): converged-tangent factorization {:.2} s, transposed solve + partials {:.3} s; \
          adjoint / forward = {:.3} (with the refactorization {:.3})",
         fac.kind(),
         refactor,
-        adjoint,
-        adjoint / forward,
-        (adjoint + refactor) / forward
-    );
-    println!(
-        "d angle / d p = {gp:.6e} rad/Pa, d angle / d mu = {gmu:?}, d angle / d lambda = {glam:?}"
+        ta,
+        ta / forward,
+        (ta + refactor) / forward
     );
 
-    // Finite-difference checks from the converged state.
-    let h = 1e-3 * p;
-    let solve_at = |x: &[f64], q: f64| {
+    // Finite-difference checks from the converged state: pressure, silicone mu and a
+    // random perturbation of every node.
+    let solve_at = |x: &[f64], mu: &[f64], q: f64| {
         let mut st = Stats::default();
         let r = pr
-            .solve(x, &mu, &lam, q, Some((&sol.u, p, 1.0)), &mut st)
+            .solve(x, mu, &lam, q, Some((&sol.u, p, 1.0)), &mut st)
             .unwrap();
-        pr.bending_angle(x, &r.u, None)
+        (pr.bending_angle(x, &r.u, None), pr.work(x, &r.u, q, None).0)
     };
-    let fd = (solve_at(&x, p + h) - solve_at(&x, p - h)) / (2.0 * h);
-    println!(
-        "FD check d angle / d p: adjoint {gp:.8e}, central difference {fd:.8e}, rel. error {:.2e}",
-        (gp - fd).abs() / fd.abs()
+    let report = |what: &str, exact: (f64, f64), plus: (f64, f64), minus: (f64, f64), h: f64| {
+        for (name, e, fp, fm) in [
+            ("angle", exact.0, plus.0, minus.0),
+            ("work", exact.1, plus.1, minus.1),
+        ] {
+            let fd = (fp - fm) / (2.0 * h);
+            println!(
+                "FD check d {name} / d {what}: adjoint {e:.8e}, central difference {fd:.8e}, rel. error {:.2e}",
+                (e - fd).abs() / fd.abs()
+            );
+        }
+    };
+    let h = 1e-3 * p;
+    report(
+        "p",
+        (gpa, gpw),
+        solve_at(&x, &mu, p + h),
+        solve_at(&x, &mu, p - h),
+        h,
+    );
+    let hm = 1e-4 * mu[0];
+    report(
+        "mu_s",
+        (gmua[0], gmuw[0]),
+        solve_at(&x, &[mu[0] + hm, mu[1]], p),
+        solve_at(&x, &[mu[0] - hm, mu[1]], p),
+        hm,
     );
     let mut rng = eel_runtime::check::Rng::new(11);
     let dx: Vec<f64> = (0..x.len()).map(|_| rng.uniform(-1.0, 1.0)).collect();
     let hx = 1e-7; // m, against elements of about 1 mm
     let xp: Vec<f64> = x.iter().zip(&dx).map(|(a, b)| a + hx * b).collect();
     let xm: Vec<f64> = x.iter().zip(&dx).map(|(a, b)| a - hx * b).collect();
-    let fdx = (solve_at(&xp, p) - solve_at(&xm, p)) / (2.0 * hx);
-    let adx: f64 = gx.iter().zip(&dx).map(|(a, b)| a * b).sum();
-    println!(
-        "FD check d angle / dX along a random direction: adjoint {adx:.8e}, central difference {fdx:.8e}, rel. error {:.2e}",
-        (adx - fdx).abs() / fdx.abs()
+    let dot = |g: &[f64]| g.iter().zip(&dx).map(|(a, b)| a * b).sum::<f64>();
+    report(
+        "X (random direction)",
+        (dot(&gxa), dot(&gxw)),
+        solve_at(&xp, &mu, p),
+        solve_at(&xm, &mu, p),
+        hx,
     );
 
     let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/fem_module.vtk");

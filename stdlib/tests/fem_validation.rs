@@ -265,3 +265,42 @@ fn cantilever_under_a_small_load_approaches_euler_bernoulli() {
     assert!(errs[1] < errs[0] && errs[2] < errs[1], "{errs:?}");
     assert!(errs[2] <= 0.05, "{errs:?}");
 }
+
+#[test]
+fn bending_angle_converges_under_mesh_refinement() {
+    // The block actuator of models/fem/calibration.eel at 0.5 kPa, on three meshes.
+    let e = 1e-9;
+    let mut angles = Vec::new();
+    for k in [1, 2, 3] {
+        let c = SolveConfig {
+            source: MeshSource::Box([0.08, 0.02, 0.02], [8 * k, 2 * k, 5 * k]),
+            scale: 1.0,
+            plus: vec![5],
+            minus: vec![6],
+            fix_box: vec![],
+            fix_tags: vec![1],
+            stiff_box: vec![-1.0, 1.0, -1.0, 1.0, 0.008 - e, 0.012 + e],
+            settings: NewtonSettings::default(),
+            vtk: String::new(),
+        };
+        let s = Setup::new(&c).unwrap();
+        let x = flat(&s.mesh);
+        let (ms, ls) = lame(0.25e6, 0.45);
+        let (mc, lc) = lame(2e6, 0.3);
+        let sol = s
+            .problem
+            .solve(&x, &[ms, mc], &[ls, lc], 5e2, None, &mut Stats::default())
+            .unwrap();
+        angles.push(s.problem.bending_angle(&x, &sol.u, None));
+    }
+    let (d1, d2) = ((angles[1] - angles[0]).abs(), (angles[2] - angles[1]).abs());
+    println!(
+        "bending angle at 0.5 kPa on 1x, 2x, 3x refined meshes: {angles:?} (changes {d1:.3e}, {d2:.3e})"
+    );
+    // Monotone and contracting: the change from 2x to 3x is smaller than from 1x to 2x.
+    assert!(d2 < d1, "{angles:?}");
+    assert!(
+        (angles[1] - angles[0]).signum() == (angles[2] - angles[1]).signum(),
+        "{angles:?}"
+    );
+}

@@ -81,3 +81,31 @@ fn sqp_recovers_the_moduli_with_exact_gradients() {
     println!("relative errors: E_s {rs:.2e}, E_c {rc:.2e}");
     assert!(rs <= 1e-5 && rc <= 1e-5, "{rs} {rc}");
 }
+
+#[test]
+fn the_actuator_module_model_compiles() {
+    // Building fem.solve reads the 47,020-tetrahedron mesh and sets up the problem; the
+    // solve itself (about 30 s) runs in `the_actuator_module_model_runs` (ignored).
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let m = eel::compile_file(root.join("models/fem/actuator_module.eel"))
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(m.params.len(), 5);
+    assert_eq!(m.reports.len(), 2);
+}
+
+#[test]
+#[ignore = "solves the 47,020-tetrahedron module (about 30 s on two cores)"]
+fn the_actuator_module_model_runs() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let m = eel::compile_file(root.join("models/fem/actuator_module.eel"))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let mut ev = m.program.evaluator();
+    let e = m.evaluate(&mut ev, &[]).unwrap();
+    let (angle, work) = (e.reports[0].item().unwrap(), e.reports[1].item().unwrap());
+    println!("module at 20 kPa: angle {angle} rad, work {work} J");
+    // The benchmark's figures (stdlib/benches/fem.rs).
+    assert!(
+        (angle - 0.0658).abs() < 1e-3 && (work - 0.1577).abs() < 1e-3,
+        "{angle} {work}"
+    );
+}

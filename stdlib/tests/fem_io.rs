@@ -25,7 +25,7 @@ fn fem_nodes_gives_scaled_coordinates() {
     let attrs = Attrs::new()
         .with("box", Attr::Floats(vec![2.0, 1.0, 1.0]))
         .with("cells", Attr::Ints(vec![2, 1, 1]))
-        .with("scale", Attr::Float(0.5));
+        .with("length_scale", Attr::Float(0.5));
     let x = g.call(&r, "fem.nodes", &attrs, &[]).unwrap()[0];
     g.output("x", x).unwrap();
     let prog = g.compile().unwrap();

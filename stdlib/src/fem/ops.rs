@@ -38,7 +38,7 @@ pub fn load_mesh(op: &str, src: &MeshSource, scale: f64) -> Result<Mesh, OpError
     if !(scale > 0.0 && scale.is_finite()) {
         return Err(OpError::invalid(
             op,
-            format!("scale must be positive, got {scale}"),
+            format!("length_scale must be positive, got {scale}"),
         ));
     }
     let mut m = match src {
@@ -92,7 +92,7 @@ fn mesh_attrs() -> Vec<AttrSpec> {
         AttrSpec::optional("mesh", AttrKind::Str, Attr::Str(String::new())),
         AttrSpec::optional("box", AttrKind::Floats, Attr::Floats(vec![])),
         AttrSpec::optional("cells", AttrKind::Ints, Attr::Ints(vec![])),
-        AttrSpec::optional("scale", AttrKind::Float, Attr::Float(1.0)),
+        AttrSpec::optional("length_scale", AttrKind::Float, Attr::Float(1.0)),
     ]
 }
 
@@ -739,7 +739,7 @@ pub fn solve_config(a: &Attrs) -> Result<SolveConfig, OpError> {
     }
     Ok(SolveConfig {
         source: mesh_source(op, a)?,
-        scale: a.float(op, "scale")?,
+        scale: a.float(op, "length_scale")?,
         plus: tags("plus")?,
         minus: tags("minus")?,
         fix_box: a.floats(op, "fix_box")?,
@@ -765,7 +765,7 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         mesh_attrs(),
         |a| {
             let src = mesh_source("fem.nodes", a)?;
-            let m = load_mesh("fem.nodes", &src, a.float("fem.nodes", "scale")?)?;
+            let m = load_mesh("fem.nodes", &src, a.float("fem.nodes", "length_scale")?)?;
             Ok(Arc::new(FemNodes { nodes: m.nodes }) as Arc<dyn Operator>)
         },
     ))?;

@@ -8,7 +8,7 @@
 
 use eel_stdlib::fem::ops::{MeshSource, Setup, SolveConfig};
 use eel_stdlib::fem::solid::Stats;
-use eel_stdlib::fem::{NewtonSettings, vtk};
+use eel_stdlib::fem::{FemSolve, NewtonSettings, vtk};
 use std::path::Path;
 use std::time::Instant;
 
@@ -221,6 +221,43 @@ fn main() {
         solve_at(&xp, &mu, p),
         solve_at(&xm, &mu, p),
         hx,
+    );
+
+    // Through the operator, as a model evaluates it: value, then value and gradient of
+    // the angle with respect to every input (forward with the converged-tangent
+    // factorization, then one reverse sweep).
+    let setup = std::sync::Arc::new(Setup::new(&module_config()).unwrap());
+    let mut g = eel_runtime::Graph::new();
+    let xv = g.input("X", [s.mesh.nodes.len(), 3]).unwrap();
+    let muv = g.input("mu", [2]).unwrap();
+    let lamv = g.input("lambda", [2]).unwrap();
+    let pv = g.input("p", []).unwrap();
+    let outs = g
+        .apply(
+            std::sync::Arc::new(FemSolve::new(setup)),
+            &[xv, muv, lamv, pv],
+        )
+        .unwrap();
+    g.output("angle", outs[1]).unwrap();
+    let prog = g.compile().unwrap();
+    let mut ev = prog.evaluator();
+    let inputs = vec![
+        eel_runtime::Tensor::new([s.mesh.nodes.len(), 3], x.clone()).unwrap(),
+        eel_runtime::Tensor::vector(&mu),
+        eel_runtime::Tensor::vector(&lam),
+        eel_runtime::Tensor::scalar(p),
+    ];
+    let t = Instant::now();
+    ev.eval(&inputs).unwrap();
+    let t_eval = t.elapsed().as_secs_f64();
+    let t = Instant::now();
+    let (_, grad) = ev.gradient(&inputs, &[0, 1, 2, 3], 0).unwrap();
+    let t_grad = t.elapsed().as_secs_f64();
+    println!(
+        "operator: evaluation {t_eval:.2} s, value + gradient {t_grad:.2} s: (gradient - evaluation) time / evaluation time = {:.3} \
+         (d angle / d p = {:.6e})",
+        (t_grad - t_eval) / t_eval,
+        grad[3].item().unwrap()
     );
 
     let out = Path::new(env!("CARGO_MANIFEST_DIR")).join("../target/fem_module.vtk");

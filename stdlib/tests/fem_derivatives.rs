@@ -152,8 +152,8 @@ fn fem_solve_adjoint_with_several_pressures_and_load_steps() {
 
 #[test]
 fn the_outputs_are_consistent() {
-    // Zero pressure: no displacement, no angle, no work; the work is positive otherwise,
-    // and linear in p at small p (W ~ p^2 / 2k... since u ~ p, W = p u ~ p^2).
+    // Zero pressure: no displacement, no angle, no work. Otherwise the work is positive
+    // and, at small p, quadratic in p (u grows like p, and W = p u).
     let s = Arc::new(Setup::new(&bar_config([4, 1, 1], 1e-13)).unwrap());
     let op = FemSolve::new(s.clone());
     let z = run(&op, &bar_inputs(&s, Tensor::scalar(0.0)));

@@ -315,10 +315,27 @@ impl<'r> Lowerer<'r> {
                     .iter()
                     .any(|o| o.name.starts_with(&format!("{target}.")));
                 if !known {
+                    let mut mods: Vec<&str> = self
+                        .registry
+                        .iter()
+                        .filter_map(|o| o.name.split_once('.').map(|(m, _)| m))
+                        .collect();
+                    mods.sort_unstable();
+                    mods.dedup();
+                    let hint = match closest(target, mods.iter().copied()) {
+                        Some(m) => format!("did you mean `{m}`?"),
+                        None if mods.is_empty() => {
+                            "no standard-library module is registered; the runtime primitives need no `use`".to_string()
+                        }
+                        None => format!(
+                            "the modules are {}; the runtime primitives need no `use`",
+                            mods.join(", ")
+                        ),
+                    };
                     self.err(
                         Diagnostic::error(*span, format!("unknown module `{target}`"))
                             .with_label("not a standard-library module")
-                            .with_hint("no physics module is registered yet; the runtime primitives need no `use`"),
+                            .with_hint(hint),
                     );
                     continue;
                 }

@@ -1,11 +1,13 @@
 //! # eel-stdlib
 //!
 //! Physics operators (geometry, beam, panel method, FEM) registered into an
-//! [`eel_runtime::Registry`]. No physics operator has landed yet; [`register`] is the
-//! entry point the compiler and user programs call, and today it registers the
-//! runtime's primitives only.
+//! [`eel_runtime::Registry`]. [`register`] is the entry point the compiler and user
+//! programs call. Modules: [`beam`] (3D Euler–Bernoulli frames: static, modal, periodic
+//! generalized-alpha dynamics, composite sections, actuator loads and input power).
 
 use eel_runtime::Registry;
+
+pub mod beam;
 
 /// A registry with the runtime primitives and every stdlib operator.
 pub fn registry() -> Registry {
@@ -14,7 +16,7 @@ pub fn registry() -> Registry {
     r
 }
 
-/// Adds the stdlib operators to `r` (none yet; see the module docs).
+/// Adds the stdlib operators to `r`.
 pub fn register(r: &mut Registry) {
-    let _ = r;
+    beam::register(r).expect("beam operator names are unique");
 }

@@ -276,6 +276,13 @@ fn the_periodic_solution_closes_under_the_time_stepping_recurrence() {
             d.max_abs()
         );
     }
+    // The reference model's heavy damping (a_K = 0.4, b_M = 1): the harmonic systems
+    // are then badly scaled but not singular.
+    let (prog, mut inputs) = actuated(&nodes, &props, &modules, 40, 0.9, &[]);
+    inputs[4] = Tensor::vector(&[0.4, 1.0]);
+    let out = prog.evaluator().eval(&inputs).unwrap();
+    let e = closure_error(&out, &k, &m, &free, [0.4, 1.0], 0.77, 0.9);
+    assert!(e < 1e-10, "a_K = 0.4: closure error {e:e}");
     // A clamped frame under the same loads.
     let (k, m, free) = matrices(&nodes, &props, vec![0]);
     let (prog, inputs) = actuated(&nodes, &props, &modules, 40, 0.8, &[0]);

@@ -243,7 +243,7 @@ pub struct PeriodicSolver {
     /// DOFs (free-index) whose mean is pinned at zero (free-free frames).
     anchor: Vec<usize>,
     k0: Llt<f64>,
-    lus: Vec<Option<PartialPivLu<c64>>>,
+    lus: Vec<Option<(PartialPivLu<c64>, Vec<f64>)>>,
 }
 
 /// A periodic solution: histories `[N][n_free]` and the harmonics needed by derivatives.
@@ -406,7 +406,18 @@ impl PeriodicSolver {
                 continue;
             }
             let c = s.coefs(h);
-            let z = Mat::from_fn(nf, nf, |i, j| c.alpha * s.k[(i, j)] + c.mu * s.m[(i, j)]);
+            // Symmetric diagonal scaling D Z D (D real, so Z's complex symmetry is kept):
+            // the frame's DOFs differ by orders of magnitude in stiffness and inertia.
+            let dsc: Vec<f64> = (0..nf)
+                .map(|i| {
+                    1.0 / (c.alpha.norm() * s.k[(i, i)].abs() + c.mu.norm() * s.m[(i, i)].abs())
+                        .max(1e-300)
+                        .sqrt()
+                })
+                .collect();
+            let z = Mat::from_fn(nf, nf, |i, j| {
+                (c.alpha * s.k[(i, j)] + c.mu * s.m[(i, j)]) * (dsc[i] * dsc[j])
+            });
             let lu = PartialPivLu::new(z.as_ref());
             let u = lu.U();
             let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
@@ -424,16 +435,18 @@ impl PeriodicSolver {
                     ),
                 ));
             }
-            lus.push(Some(lu));
+            lus.push(Some((lu, dsc)));
         }
         s.lus = lus;
         Ok(s)
     }
 
-    fn solve_c(lu: &PartialPivLu<c64>, b: &[c64], conj: bool) -> Vec<c64> {
-        let mut m = Mat::from_fn(b.len(), 1, |i, _| b[i]);
+    /// `Z⁻¹ b` (or `conj(Z)⁻¹ b`) from the factorization of `D Z D`.
+    fn solve_c(f: &(PartialPivLu<c64>, Vec<f64>), b: &[c64], conj: bool) -> Vec<c64> {
+        let (lu, d) = f;
+        let mut m = Mat::from_fn(b.len(), 1, |i, _| b[i] * d[i]);
         lu.solve_in_place_with_conj(if conj { Conj::Yes } else { Conj::No }, m.as_mut());
-        (0..b.len()).map(|i| m[(i, 0)]).collect()
+        (0..b.len()).map(|i| m[(i, 0)] * d[i]).collect()
     }
 
     fn mat_c(a: &Mat<f64>, x: &[c64]) -> Vec<c64> {

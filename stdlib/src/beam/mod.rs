@@ -12,15 +12,19 @@
 //!   discrete Fourier transform over the period, with its own exact adjoint;
 //! - [`section`]: `beam.section`, composite cross-section properties from a wire-frame;
 //! - [`actuation`]: `beam.actuator_loads` (equal and opposite module end moments) and
-//!   `beam.power` (instantaneous and mean input power).
+//!   `beam.power` (instantaneous and mean input power);
+//! - [`body`]: `beam.body_displacements`, body points moving with the beam states;
+//! - [`export`]: histories as CSV/JSON and the deformed center-line as SVG (Rust API).
 //!
 //! Node DOFs are `[u_x, u_y, u_z, θ_x, θ_y, θ_z]` in global axes; section properties per
 //! element are `[EA, EI_y, EI_z, GJ, rho_A, rho_J]` in the element's local axes.
 
 pub mod actuation;
+pub mod body;
 pub mod dual;
 pub mod dynamics;
 pub mod element;
+pub mod export;
 pub mod modal;
 pub mod section;
 pub mod statics;
@@ -35,6 +39,7 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
     dynamics::register(r)?;
     section::register(r)?;
     actuation::register(r)?;
+    body::register(r)?;
     Ok(())
 }
 

@@ -69,7 +69,8 @@ fn main() {
     let mut ev = prog.evaluator();
     ev.eval(&inputs).unwrap();
     ev.gradient(&inputs, &wrt, 0).unwrap();
-    let (mut tf, mut tg, mut ratio) = (vec![], vec![], vec![]);
+    let (mut tf, mut tg, mut tv, mut ratio) = (vec![], vec![], vec![], vec![]);
+    let seed = [Tensor::scalar(1.0)];
     for _ in 0..reps {
         let s = Instant::now();
         ev.eval(&inputs).unwrap();
@@ -77,14 +78,20 @@ fn main() {
         let s = Instant::now();
         ev.gradient(&inputs, &wrt, 0).unwrap();
         let gr = s.elapsed().as_secs_f64();
+        // The reverse sweep alone, after the linearization `gradient` left in place.
+        let s = Instant::now();
+        ev.vjp(&seed).unwrap();
+        let v = s.elapsed().as_secs_f64();
         tf.push(f);
         tg.push(gr);
+        tv.push(v);
         ratio.push(gr / f);
     }
     println!(
-        "beam.periodic robot (14 nodes, 84 DOFs, {steps} steps/period, free-free): forward {:.2} ms, gradient {:.2} ms, gradient/forward {:.2} (median of {reps})",
+        "beam.periodic robot (14 nodes, 84 DOFs, {steps} steps/period, free-free): forward {:.2} ms, gradient {:.2} ms (of which the reverse sweep {:.2} ms), gradient/forward {:.2} (median of {reps})",
         1e3 * median(tf),
         1e3 * median(tg),
+        1e3 * median(tv),
         median(ratio)
     );
 }

@@ -597,3 +597,155 @@ fn bad_input_is_a_clear_error() {
             .contains("anchor node 20")
     );
 }
+
+fn transient(attrs: Attrs) -> Arc<dyn Operator> {
+    eel_stdlib::registry()
+        .build("beam.transient", &attrs)
+        .unwrap()
+}
+
+#[test]
+fn a_suddenly_loaded_cantilever_settles_on_the_static_deflection() {
+    // Tip load P from t = 0 on a 6-element cantilever: undamped (rho_inf = 1) the tip
+    // oscillates about P L^3/(3EI) and overshoots to nearly twice it; damped it settles
+    // on it.
+    let (l, ei, m) = (1.0, 1.0, 1.0);
+    let nodes = Tensor::new(
+        [7, 3],
+        (0..7)
+            .flat_map(|i| [i as f64 * l / 6.0, 0.0, 0.0])
+            .collect(),
+    )
+    .unwrap();
+    let props = Tensor::vector(&[1e4, ei, 5.0, 2.0, m, 0.05]);
+    let p = 0.3;
+    let period = 2.0 * std::f64::consts::PI / 3.516;
+    let steps = 50 * 40;
+    let mut f = vec![0.0; (steps + 1) * 42];
+    for k in 0..=steps {
+        f[k * 42 + 36 + 2] = p;
+    }
+    let loads = Tensor::new([steps + 1, 7, 6], f).unwrap();
+    let dt = Tensor::scalar(period / 40.0);
+    let stat = p * l.powi(3) / (3.0 * ei);
+    let attrs = || Attrs::new().with("fixed", Attr::Ints(vec![0]));
+    let out = run(
+        &transient(attrs().with("rho_inf", Attr::Float(1.0))),
+        &[
+            nodes.clone(),
+            props.clone(),
+            loads.clone(),
+            dt.clone(),
+            Tensor::vector(&[0.0, 0.0]),
+        ],
+    )
+    .unwrap();
+    let tip: Vec<f64> = (0..=steps)
+        .map(|k| out[0].data()[k * 42 + 36 + 2])
+        .collect();
+    let mean = tip.iter().sum::<f64>() / tip.len() as f64;
+    let max = tip.iter().fold(0.0f64, |a, &b| a.max(b));
+    println!(
+        "undamped: mean/static {}, max/static {}",
+        mean / stat,
+        max / stat
+    );
+    assert!(
+        (mean / stat - 1.0).abs() < 0.01,
+        "mean {mean} vs static {stat}"
+    );
+    assert!(
+        max / stat > 1.8 && max / stat < 2.1,
+        "overshoot {}",
+        max / stat
+    );
+    let out = run(
+        &transient(attrs()),
+        &[nodes, props, loads, dt, Tensor::vector(&[0.01, 2.0])],
+    )
+    .unwrap();
+    let end = out[0].data()[steps * 42 + 36 + 2];
+    assert!(
+        (end / stat - 1.0).abs() < 1e-8,
+        "damped end {end} vs static {stat}"
+    );
+}
+
+#[test]
+fn transient_derivatives_match_finite_differences() {
+    let (nodes, props) = skew_frame();
+    let loads = Tensor::from_fn([7, 4, 6], |i| ((i * 37) % 17) as f64 / 17.0 - 0.45);
+    let r = eel_stdlib::registry();
+    for (rho, fixed) in [(0.8, vec![0]), (1.0, vec![0]), (0.5, vec![])] {
+        let mut g = Graph::new();
+        let ins: Vec<_> = [
+            ("nodes", Shape::new(&[4, 3])),
+            ("props", Shape::new(&[3, 6])),
+            ("loads", Shape::new(&[7, 4, 6])),
+            ("dt", Shape::scalar()),
+            ("damping", Shape::new(&[2])),
+        ]
+        .into_iter()
+        .map(|(n, s)| g.input(n, s).unwrap())
+        .collect();
+        let attrs = Attrs::new()
+            .with("fixed", Attr::Ints(fixed.clone()))
+            .with("rho_inf", Attr::Float(rho));
+        let h = g.call(&r, "beam.transient", &attrs, &ins).unwrap();
+        for (name, v) in ["d", "v", "a"].iter().zip(&h) {
+            g.output(name, *v).unwrap();
+        }
+        let prog = g.compile().unwrap();
+        let inputs = [
+            nodes.clone(),
+            props.clone(),
+            loads.clone(),
+            Tensor::scalar(0.1),
+            Tensor::vector(&[0.2, 1.0]),
+        ];
+        // The time step, like the node coordinates, needs 2e-5 (1e-4 leaves 2e-5 of
+        // truncation error).
+        let steps = [2e-5, 2e-5, 1e-4, 2e-5, 6e-6];
+        check_inputs(
+            &prog,
+            &inputs,
+            &[0, 1, 2],
+            &steps,
+            &format!("transient, rho_inf {rho}, fixed {fixed:?}"),
+        );
+    }
+}
+
+#[test]
+fn transient_bad_input_is_a_clear_error() {
+    let (nodes, props) = skew_frame();
+    let op = transient(Attrs::new());
+    let ok = [
+        nodes,
+        props,
+        Tensor::zeros([3, 4, 6]),
+        Tensor::scalar(0.1),
+        Tensor::vector(&[0.0, 0.0]),
+    ];
+    assert!(run(&op, &ok).is_ok());
+    let mut bad = ok.to_vec();
+    bad[3] = Tensor::scalar(-0.1);
+    assert_eq!(
+        run(&op, &bad).unwrap_err(),
+        "beam.transient: the time step must be positive and finite, got -0.1"
+    );
+    let bad_loads = Shape::new(&[3, 5, 6]);
+    let refs: Vec<&Shape> = vec![
+        ok[0].shape(),
+        ok[1].shape(),
+        &bad_loads,
+        ok[3].shape(),
+        ok[4].shape(),
+    ];
+    assert!(
+        op.output_shapes(&refs)
+            .unwrap_err()
+            .to_string()
+            .contains("loads must have shape [steps + 1, 4, 6]")
+    );
+}

@@ -10,6 +10,8 @@
 //! - [`dynamics`]: generalized-alpha time stepping (Rust API) and `beam.periodic`, the
 //!   periodic steady state of the generalized-alpha recurrence, solved exactly by a
 //!   discrete Fourier transform over the period, with its own exact adjoint;
+//! - [`transient`]: `beam.transient`, the generalized-alpha response from rest, with the
+//!   transposed recurrence as its adjoint;
 //! - [`section`]: `beam.section`, composite cross-section properties from a wire-frame;
 //! - [`actuation`]: `beam.actuator_loads` (equal and opposite module end moments) and
 //!   `beam.power` (instantaneous and mean input power);
@@ -28,6 +30,7 @@ pub mod export;
 pub mod modal;
 pub mod section;
 pub mod statics;
+pub mod transient;
 
 use eel_runtime::{Attr, AttrKind, AttrSpec, Attrs, OpError, Registry, Shape, Tensor};
 use element::{Frame, N_PROPS, NODE_DOF};
@@ -40,6 +43,7 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
     section::register(r)?;
     actuation::register(r)?;
     body::register(r)?;
+    transient::register(r)?;
     Ok(())
 }
 

@@ -270,7 +270,18 @@ fn bad_input_is_a_clear_error() {
             .to_string()
             .contains("amplitudes must have shape [1]")
     );
+    assert_eq!(
+        run(&op, &[Tensor::vector(&[f64::NAN])]).unwrap_err(),
+        "beam.actuator_loads: amplitudes must be finite (got NaN or infinity)"
+    );
     let p = build("beam.power", &Attrs::new());
+    let mut v = Tensor::zeros([4, 3, 6]);
+    v.data_mut()[7] = f64::INFINITY;
+    assert!(
+        run(&p, &[Tensor::zeros([4, 3, 6]), v])
+            .unwrap_err()
+            .contains("velocity must be finite")
+    );
     let e = p
         .output_shapes(&[&Shape::new(&[4, 3, 6]), &Shape::new(&[4, 2, 6])])
         .unwrap_err()

@@ -132,6 +132,7 @@ impl Operator for ActuatorLoads {
         outputs: &mut [Tensor],
         _save: bool,
     ) -> Result<Saved, OpError> {
+        super::check_finite(LOADS, "amplitudes", inputs[0])?;
         let amp = inputs[0].data();
         let out = outputs[0].data_mut();
         out.fill(0.0);
@@ -234,6 +235,8 @@ impl Operator for Power {
         outputs: &mut [Tensor],
         _save: bool,
     ) -> Result<Saved, OpError> {
+        super::check_finite(POWER, "loads", inputs[0])?;
+        super::check_finite(POWER, "velocity", inputs[1])?;
         let s = inputs[0].dims()[0];
         let per = inputs[0].numel() / s;
         let (f, v) = (inputs[0].data(), inputs[1].data());

@@ -367,3 +367,43 @@ fn frame_api_assembles_what_the_operator_solves() {
         skip: 0,
     };
 }
+
+#[test]
+fn repeated_frequencies_have_no_derivative_and_say_so() {
+    // A straight cantilever with EI_y = EI_z bends alike in both planes: every bending
+    // frequency is double. The values are fine; their derivatives do not exist.
+    use eel_runtime::{Graph, Mode};
+    let r = eel_stdlib::registry();
+    let mut g = Graph::new();
+    let x = g.input("nodes", [4, 3]).unwrap();
+    let p = g.input("props", [6]).unwrap();
+    let w = g
+        .call(
+            &r,
+            "beam.modes",
+            &fixed0().with("count", Attr::Int(2)),
+            &[x, p],
+        )
+        .unwrap()[0];
+    g.output("omega", w).unwrap();
+    let prog = g.compile().unwrap();
+    let inputs = [
+        line([0.0; 3], [1.0, 0.0, 0.0], 3),
+        Tensor::vector(&[100.0, 1.0, 1.0, 1.0, 1.0, 0.01]),
+    ];
+    let mut ev = prog.evaluator();
+    let w = ev.eval(&inputs).unwrap().remove(0);
+    assert!(
+        (w.data()[0] - w.data()[1]).abs() < 1e-10 * w.data()[0],
+        "{:?}",
+        w.data()
+    );
+    let e = ev
+        .jacobian(&inputs, &[1], &[0], Mode::Reverse)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("is zero or repeated: it has no derivative"),
+        "{e}"
+    );
+}

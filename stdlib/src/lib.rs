@@ -1,13 +1,15 @@
 //! # eel-stdlib
 //!
-//! Physics operators (geometry, beam, panel method, FEM) registered into an
-//! [`eel_runtime::Registry`]; [`register`] is the entry point the compiler and user
-//! programs call. Modules: [`fem`] (static nonlinear Neo-Hookean solid with follower
-//! pressure, `fem.*`).
-
-pub mod fem;
+//! Physics operators registered into an [`eel_runtime::Registry`]; [`register`] is the
+//! entry point the compiler and user programs call. Modules:
+//! - [`beam`]: 3D Euler–Bernoulli frames (static, modal, periodic generalized-alpha
+//!   dynamics, composite sections, actuator loads and input power), `beam.*`;
+//! - [`fem`]: static nonlinear Neo-Hookean solid with follower pressure, `fem.*`.
 
 use eel_runtime::Registry;
+
+pub mod beam;
+pub mod fem;
 
 /// A registry with the runtime primitives and every stdlib operator.
 pub fn registry() -> Registry {
@@ -18,5 +20,6 @@ pub fn registry() -> Registry {
 
 /// Adds the stdlib operators to `r`.
 pub fn register(r: &mut Registry) {
+    beam::register(r).expect("beam operator names are unique");
     fem::register(r);
 }

@@ -1,9 +1,10 @@
 //! # eel-stdlib
 //!
-//! Physics operators (geometry, beam, panel method, FEM) registered into an
-//! [`eel_runtime::Registry`]. No physics operator has landed yet; [`register`] is the
-//! entry point the compiler and user programs call, and today it registers the
-//! runtime's primitives only.
+//! Physics operators registered into an [`eel_runtime::Registry`]. Today: the unsteady
+//! source–doublet panel method [`panel`] (`panel.steady`, `panel.unsteady`). [`register`]
+//! is the entry point the compiler and user programs call.
+
+pub mod panel;
 
 use eel_runtime::Registry;
 
@@ -14,7 +15,11 @@ pub fn registry() -> Registry {
     r
 }
 
-/// Adds the stdlib operators to `r` (none yet; see the module docs).
+/// Adds the stdlib operators to `r`.
+///
+/// # Panics
+/// If one of their names is already registered (a programming error: the stdlib names
+/// are fixed and distinct from the primitives).
 pub fn register(r: &mut Registry) {
-    let _ = r;
+    panel::register(r).expect("stdlib operator names are unique");
 }

@@ -1,0 +1,964 @@
+//! The source–doublet panel solver (steady and unsteady, Dirichlet formulation) and its
+//! exact adjoint. The equations are in `docs/stdlib-panel.md` and in the module docs of
+//! [`crate::panel`]; this file holds the implementation.
+//!
+//! Forward, per time step `n`: panel geometry and source strengths from the nodes
+//! (generic code, [`Real`]); the wake lines from the trailing-edge history; the dense
+//! system `M μ = r` assembled row by row in parallel (each row independently, so the
+//! result does not depend on the thread count); one LU (`faer`); post-processing
+//! (surface velocity, unsteady Bernoulli, Thwaites friction, forces).
+//!
+//! Reverse, steps in reverse order: the O(N) parts are re-run on the tape ([`Var`]); the
+//! matrix and its LU are recomputed (nothing of size N² is kept between steps, only the
+//! doublet strengths of every step); `λ = M⁻ᵀ μ̄`; then one pass over all panel pairs,
+//! column blocks in parallel, contracts `λ` with the hand-written kernel derivatives.
+
+use super::kernel::{self, Panel, PanelBar};
+use super::real::{Real, Tape, V3, Var, add, cross, dot, norm, scale, sub, vals};
+use faer::MatRef;
+use faer::linalg::solvers::{PartialPivLu, Solve};
+use rayon::prelude::*;
+use std::f64::consts::PI;
+
+/// Solver settings (the operator attributes).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Config {
+    /// The `i = 0` node row is a trailing edge with a Kutta condition and a wake.
+    pub lifting: bool,
+    /// Fluid density.
+    pub rho: f64,
+    /// Kinematic viscosity.
+    pub nu: f64,
+    /// Far-field distance in panel diameters (`<= 0`: exact formulas everywhere).
+    pub far: f64,
+    /// Most wake rows kept (`0`: all).
+    pub wake_rows: usize,
+    /// Length of the newest wake row as a fraction of `U dt`.
+    pub first_wake: f64,
+    /// Steady mode: one wake row of this length, no `dμ/dt`.
+    pub steady_wake: Option<f64>,
+    /// Thwaites skin friction on.
+    pub friction: bool,
+    /// Steps averaged for the mean outputs (the last ones).
+    pub average_steps: usize,
+    /// Reference point of the moments.
+    pub moment_ref: [f64; 3],
+}
+
+/// The inputs of one solve. `nodes` and `vel` are `[steps, n_around + 1, n_along, 3]`.
+#[derive(Clone, Copy, Debug)]
+pub struct Problem<'a> {
+    /// Panels around.
+    pub ni: usize,
+    /// Nodes along.
+    pub nj: usize,
+    /// Time steps.
+    pub steps: usize,
+    /// Node positions per step (body frame moving with the swim speed).
+    pub nodes: &'a [f64],
+    /// Node velocities per step (deformation velocity in that frame).
+    pub vel: &'a [f64],
+    /// Swim speed `U` (the body moves toward `+x`; the free stream is `-U x̂`).
+    pub speed: f64,
+    /// Time step.
+    pub dt: f64,
+    /// Scale of the pressure force.
+    pub f_inv: f64,
+    /// Scale of the friction force.
+    pub f_fric: f64,
+}
+
+impl Problem<'_> {
+    fn n_panels(&self) -> usize {
+        self.ni * (self.nj - 1)
+    }
+    fn stride(&self) -> usize {
+        (self.ni + 1) * self.nj * 3
+    }
+}
+
+/// The forward results.
+#[derive(Clone, Debug, Default)]
+pub struct Solution {
+    /// Net force per step.
+    pub force: Vec<[f64; 3]>,
+    /// Net moment per step.
+    pub moment: Vec<[f64; 3]>,
+    /// Scaled pressure force per step.
+    pub pressure: Vec<[f64; 3]>,
+    /// Scaled friction force per step.
+    pub friction: Vec<[f64; 3]>,
+    /// Doublet strengths per step.
+    pub mu: Vec<Vec<f64>>,
+    /// Source strengths per step.
+    pub sigma: Vec<Vec<f64>>,
+    /// Pressure coefficients per step (`(p - p∞) / (½ ρ |V_kin|²)`).
+    pub cp: Vec<Vec<f64>>,
+    /// Wake node lines per step (`[rows + 1][n_along]`) and wake strengths per row.
+    pub wake: Vec<(Vec<Vec<[f64; 3]>>, Vec<Vec<f64>>)>,
+}
+
+/// Cotangents of the per-step outputs.
+#[derive(Clone, Debug, Default)]
+pub struct OutputBars {
+    /// Of the net force per step.
+    pub force: Vec<[f64; 3]>,
+    /// Of the net moment per step.
+    pub moment: Vec<[f64; 3]>,
+    /// Of the scaled pressure force per step.
+    pub pressure: Vec<[f64; 3]>,
+    /// Of the scaled friction force per step.
+    pub friction: Vec<[f64; 3]>,
+}
+
+/// Cotangents of the inputs.
+#[derive(Clone, Debug, Default)]
+pub struct Gradient {
+    /// Of the nodes.
+    pub nodes: Vec<f64>,
+    /// Of the node velocities.
+    pub vel: Vec<f64>,
+    /// Of the speed.
+    pub speed: f64,
+    /// Of the time step.
+    pub dt: f64,
+    /// Of the pressure scale.
+    pub f_inv: f64,
+    /// Of the friction scale.
+    pub f_fric: f64,
+}
+
+/// Geometry and kinematics of one panel.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Geo<T> {
+    pub r: [V3<T>; 4],
+    pub c: V3<T>,
+    pub n: V3<T>,
+    pub area: T,
+    pub l: V3<T>,
+    pub m: V3<T>,
+    pub vkin: V3<T>,
+    pub sigma: T,
+}
+
+fn zero<T: Real>() -> T {
+    T::cst(0.0)
+}
+
+/// Centroid, unit normal, area and tangent axes of a quad.
+fn quad<T: Real>(r: [V3<T>; 4]) -> Result<(V3<T>, V3<T>, T, V3<T>, V3<T>), String> {
+    let d1 = sub(r[2], r[0]);
+    let d2 = sub(r[3], r[1]);
+    let av = scale(cross(d1, d2), T::cst(0.5));
+    let area = norm(av);
+    let scale_len = norm(d1).val().max(norm(d2).val());
+    if !(area.val() > 1e-14 * scale_len * scale_len) {
+        return Err(format!(
+            "degenerate panel (area {:e}) with vertices {:?}",
+            area.val(),
+            r.map(vals)
+        ));
+    }
+    let n = scale(av, T::cst(1.0) / area);
+    let c = scale(add(add(r[0], r[1]), add(r[2], r[3])), T::cst(0.25));
+    let e = scale(sub(add(r[1], r[2]), add(r[0], r[3])), T::cst(0.5));
+    let et = sub(e, scale(n, dot(e, n)));
+    let le = norm(et);
+    if !(le.val() > 0.0) {
+        return Err("panel without an around direction".into());
+    }
+    let l = scale(et, T::cst(1.0) / le);
+    let m = cross(n, l);
+    Ok((c, n, area, l, m))
+}
+
+fn node<T: Real>(x: &[T], nj: usize, i: usize, j: usize) -> V3<T> {
+    let k = (i * nj + j) * 3;
+    [x[k], x[k + 1], x[k + 2]]
+}
+
+/// Panel geometry, kinematic velocity `V_kin = -(U x̂ + v)` and source strength
+/// `σ = -n·V_kin` of every body panel (panel `(i, j)` is `i * (nj - 1) + j`).
+pub(crate) fn body<T: Real>(
+    ni: usize,
+    nj: usize,
+    x: &[T],
+    v: &[T],
+    u: T,
+) -> Result<Vec<Geo<T>>, String> {
+    let mut out = Vec::with_capacity(ni * (nj - 1));
+    for i in 0..ni {
+        for j in 0..nj - 1 {
+            let r = [
+                node(x, nj, i, j),
+                node(x, nj, i + 1, j),
+                node(x, nj, i + 1, j + 1),
+                node(x, nj, i, j + 1),
+            ];
+            let (c, n, area, l, m) =
+                quad(r).map_err(|e| format!("body panel (i = {i}, j = {j}): {e}"))?;
+            let vs = [
+                node(v, nj, i, j),
+                node(v, nj, i + 1, j),
+                node(v, nj, i + 1, j + 1),
+                node(v, nj, i, j + 1),
+            ];
+            let vm = scale(add(add(vs[0], vs[1]), add(vs[2], vs[3])), T::cst(0.25));
+            let vkin = [-(u + vm[0]), -vm[1], -vm[2]];
+            let sigma = -dot(n, vkin);
+            out.push(Geo {
+                r,
+                c,
+                n,
+                area,
+                l,
+                m,
+                vkin,
+                sigma,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Wake panels between consecutive lines (`[rows + 1][nj]`), row-major (row, strip).
+fn wake_panels<T: Real>(lines: &[Vec<V3<T>>]) -> Result<Vec<Geo<T>>, String> {
+    let mut out = Vec::new();
+    for k in 0..lines.len().saturating_sub(1) {
+        for j in 0..lines[k].len() - 1 {
+            let r = [lines[k][j], lines[k + 1][j], lines[k + 1][j + 1], lines[k][j + 1]];
+            let (c, n, area, l, m) =
+                quad(r).map_err(|e| format!("wake panel (row {k}, strip {j}): {e}"))?;
+            out.push(Geo {
+                r,
+                c,
+                n,
+                area,
+                l,
+                m,
+                vkin: [zero(); 3],
+                sigma: zero(),
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Number of wake rows at step `n`.
+fn wake_rows(cfg: &Config, n: usize) -> usize {
+    if cfg.steady_wake.is_some() {
+        1
+    } else if cfg.wake_rows > 0 {
+        (n + 1).min(cfg.wake_rows)
+    } else {
+        n + 1
+    }
+}
+
+/// Wake lines at step `n` from the trailing-edge lines `te(m)` of steps `m <= n`:
+/// line 0 is `T(n)`; line `k >= 1` is `T(n - k + 1) - (k - 1 + f) U dt x̂`
+/// (steady: one line `T(n) - L x̂`).
+fn wake_lines<T: Real>(
+    cfg: &Config,
+    n: usize,
+    te: &dyn Fn(usize) -> Vec<V3<T>>,
+    u: T,
+    dt: T,
+) -> Vec<Vec<V3<T>>> {
+    let rows = wake_rows(cfg, n);
+    let mut lines = vec![te(n)];
+    for k in 1..=rows {
+        let (base, shift) = match cfg.steady_wake {
+            Some(len) => (te(n), T::cst(len)),
+            None => (te(n + 1 - k), u * dt * (k as f64 - 1.0 + cfg.first_wake)),
+        };
+        lines.push(base.iter().map(|p| [p[0] - shift, p[1], p[2]]).collect());
+    }
+    lines
+}
+
+/// Trailing-edge line of a node array: `T_j = (X[0, j] + X[ni, j]) / 2`.
+fn te_line<T: Real>(ni: usize, nj: usize, x: &[T]) -> Vec<V3<T>> {
+    (0..nj)
+        .map(|j| scale(add(node(x, nj, 0, j), node(x, nj, ni, j)), T::cst(0.5)))
+        .collect()
+}
+
+fn to_kernel<T: Real>(g: &Geo<T>) -> Panel {
+    let r = g.r.map(vals);
+    let d1 = kernel_sub(r[2], r[0]);
+    let d2 = kernel_sub(r[3], r[1]);
+    Panel {
+        r,
+        c: vals(g.c),
+        n: vals(g.n),
+        area: g.area.val(),
+        diam: norm(d1).max(norm(d2)),
+    }
+}
+
+fn kernel_sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+
+/// Thwaites' method along one strip: `x[0] = 0` and `ue[0]` at the start (0 at a
+/// stagnation point), then the stations. Returns `(θ, C_f)` at stations `1..`.
+///
+/// `θ² = 0.45 ν / U_e⁶ ∫ U_e⁵ dx` (exact for `U_e` linear between stations),
+/// `λ = θ² U_e'/ν` (clamped at the separation value -0.09), `l(λ)` from PHYSICS.md §4,
+/// `C_f = 2 ν l⁺ / (U_e θ)` with the smooth positive part `l⁺ = (l + sqrt(l² + 1e-8))/2`.
+pub fn thwaites<T: Real>(x: &[T], ue: &[T], nu: f64) -> Vec<(T, T)> {
+    let m = x.len();
+    let mut out = Vec::with_capacity(m.saturating_sub(1));
+    let mut integral = zero::<T>();
+    for q in 1..m {
+        let (a, b) = (ue[q - 1], ue[q]);
+        let dx = x[q] - x[q - 1];
+        let (a2, b2) = (a * a, b * b);
+        let poly = a2 * a2 * a + a2 * a2 * b + a2 * a * b2 + a2 * b2 * b + a * b2 * b2 + b2 * b2 * b;
+        integral = integral + dx * poly / 6.0;
+        let theta2 = integral * (0.45 * nu) / b.powi(6);
+        let dudx = if q + 1 < m {
+            (ue[q + 1] - ue[q - 1]) / (x[q + 1] - x[q - 1])
+        } else {
+            (ue[q] - ue[q - 1]) / (x[q] - x[q - 1])
+        };
+        let mut lam = theta2 * dudx / nu;
+        if lam.val() < -0.09 {
+            lam = T::cst(-0.09);
+        }
+        let l = if lam.val() >= 0.0 {
+            lam * 1.57 - lam * lam * 1.8 + 0.22
+        } else {
+            lam * 1.402 + lam * 0.018 / (lam + 0.107) + 0.22
+        };
+        let lp = (l + (l * l + 1e-8).sqrt()) * 0.5;
+        let theta = theta2.sqrt();
+        out.push((theta, lp * (2.0 * nu) / (b * theta)));
+    }
+    out
+}
+
+/// Per-step results of the post-processing.
+pub(crate) struct Post<T> {
+    pub force: V3<T>,
+    pub moment: V3<T>,
+    pub pressure: V3<T>,
+    pub friction: V3<T>,
+    pub cp: Vec<f64>,
+}
+
+/// Surface velocity, pressure, friction and forces of one step.
+pub(crate) fn post<T: Real>(
+    ni: usize,
+    nj: usize,
+    cfg: &Config,
+    geo: &[Geo<T>],
+    mu: &[T],
+    mu_prev: Option<&[T]>,
+    dt: T,
+    f_inv: T,
+    f_fric: T,
+) -> Result<Post<T>, String> {
+    let npj = nj - 1;
+    let np = geo.len();
+    let idx = |i: usize, j: usize| i * npj + j;
+    let mut q = Vec::with_capacity(np);
+    let mut pres = Vec::with_capacity(np);
+    let mut cp = Vec::with_capacity(np);
+    let rho = cfg.rho;
+    for i in 0..ni {
+        for j in 0..npj {
+            let p = idx(i, j);
+            let g = &geo[p];
+            let mut nb: [Option<usize>; 4] = [None; 4];
+            if i > 0 {
+                nb[0] = Some(idx(i - 1, j));
+            } else if !cfg.lifting {
+                nb[0] = Some(idx(ni - 1, j));
+            }
+            if i + 1 < ni {
+                nb[1] = Some(idx(i + 1, j));
+            } else if !cfg.lifting {
+                nb[1] = Some(idx(0, j));
+            }
+            if j > 0 {
+                nb[2] = Some(idx(i, j - 1));
+            }
+            if j + 1 < npj {
+                nb[3] = Some(idx(i, j + 1));
+            }
+            let (mut sxx, mut sxy, mut syy, mut sxd, mut syd) =
+                (zero::<T>(), zero::<T>(), zero::<T>(), zero::<T>(), zero::<T>());
+            for k in nb.iter().flatten() {
+                let e = sub(geo[*k].c, g.c);
+                let x = dot(e, g.l);
+                let y = dot(e, g.m);
+                let w = T::cst(1.0) / (x * x + y * y);
+                let d = mu[*k] - mu[p];
+                sxx = sxx + w * x * x;
+                sxy = sxy + w * x * y;
+                syy = syy + w * y * y;
+                sxd = sxd + w * x * d;
+                syd = syd + w * y * d;
+            }
+            let det = sxx * syy - sxy * sxy;
+            if !(det.val().abs() > 1e-12 * (sxx.val() * syy.val()).abs()) {
+                return Err(format!(
+                    "panel (i = {i}, j = {j}): the doublet gradient is undetermined (neighbours are collinear)"
+                ));
+            }
+            let gl = (syy * sxd - sxy * syd) / det;
+            let gm = (sxx * syd - sxy * sxd) / det;
+            let vt = sub(g.vkin, scale(g.n, dot(g.vkin, g.n)));
+            let qv = add(vt, add(scale(g.l, gl), scale(g.m, gm)));
+            let dmudt = match mu_prev {
+                Some(prev) => (mu[p] - prev[p]) / dt,
+                None => zero(),
+            };
+            let vk2 = dot(g.vkin, g.vkin);
+            let pr = (vk2 * 0.5 - dot(qv, qv) * 0.5 - dmudt) * rho;
+            cp.push(pr.val() / (0.5 * rho * vk2.val().max(1e-300)));
+            q.push(qv);
+            pres.push(pr);
+        }
+    }
+    let mut fp = [zero::<T>(); 3];
+    let mut ff = [zero::<T>(); 3];
+    let mut mo = [zero::<T>(); 3];
+    let rf = [
+        T::cst(cfg.moment_ref[0]),
+        T::cst(cfg.moment_ref[1]),
+        T::cst(cfg.moment_ref[2]),
+    ];
+    let mut dfs: Vec<V3<T>> = Vec::with_capacity(np);
+    for p in 0..np {
+        let g = &geo[p];
+        dfs.push(scale(g.n, -(pres[p] * g.area)));
+    }
+    let mut dff: Vec<V3<T>> = vec![[zero(); 3]; np];
+    if cfg.friction {
+        for j in 0..npj {
+            let ue: Vec<T> = (0..ni).map(|i| norm(q[idx(i, j)])).collect();
+            let mut s = 0;
+            for i in 1..ni {
+                if ue[i].val() < ue[s].val() {
+                    s = i;
+                }
+            }
+            let up: Vec<usize> = (s + 1..ni).collect();
+            let down: Vec<usize> = (0..s).rev().collect();
+            for branch in [up, down] {
+                if branch.is_empty() {
+                    continue;
+                }
+                let mut xs = vec![zero::<T>()];
+                let mut us = vec![zero::<T>()];
+                let mut prev = geo[idx(s, j)].c;
+                for &i in &branch {
+                    let c = geo[idx(i, j)].c;
+                    let last = xs[xs.len() - 1];
+                    xs.push(last + norm(sub(c, prev)));
+                    us.push(ue[i]);
+                    prev = c;
+                }
+                let res = thwaites(&xs, &us, cfg.nu);
+                for (k, &i) in branch.iter().enumerate() {
+                    let p = idx(i, j);
+                    let (_, cf) = res[k];
+                    let u = us[k + 1];
+                    // tau = ½ ρ U_e² C_f along Q / U_e.
+                    let tau_a = cf * u * (0.5 * rho) * geo[p].area;
+                    dff[p] = scale(q[p], tau_a);
+                }
+            }
+        }
+    }
+    for p in 0..np {
+        let d = add(scale(dfs[p], f_inv), scale(dff[p], f_fric));
+        fp = add(fp, dfs[p]);
+        ff = add(ff, dff[p]);
+        mo = add(mo, cross(sub(geo[p].c, rf), d));
+    }
+    let pressure = scale(fp, f_inv);
+    let friction = scale(ff, f_fric);
+    Ok(Post {
+        force: add(pressure, friction),
+        moment: mo,
+        pressure,
+        friction,
+        cp,
+    })
+}
+
+/// Factorizes the row-major `n x n` matrix `m`.
+fn factor(m: &[f64], n: usize) -> Result<PartialPivLu<f64>, String> {
+    let lu = PartialPivLu::new(MatRef::from_row_major_slice(m, n, n));
+    let u = lu.U();
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for i in 0..n {
+        let p = u[(i, i)].abs();
+        lo = lo.min(p);
+        hi = hi.max(p);
+    }
+    if !(lo > f64::EPSILON * n as f64 * hi && hi.is_finite()) {
+        return Err(format!(
+            "the {n}x{n} influence matrix is singular to working precision (pivot ratio {:.3e}); check the mesh",
+            lo / hi
+        ));
+    }
+    Ok(lu)
+}
+
+fn lu_solve(lu: &PartialPivLu<f64>, rhs: &mut [f64], transpose: bool) {
+    let n = rhs.len();
+    let mut m = faer::Mat::from_fn(n, 1, |i, _| rhs[i]);
+    if transpose {
+        lu.solve_transpose_in_place(m.as_mut());
+    } else {
+        lu.solve_in_place(m.as_mut());
+    }
+    for i in 0..n {
+        rhs[i] = m[(i, 0)];
+    }
+}
+
+/// Index of the first (`i = 0`) and last (`i = ni - 1`) panel of strip `j`.
+fn te_panels(ni: usize, nj: usize, j: usize) -> (usize, usize) {
+    (j, (ni - 1) * (nj - 1) + j)
+}
+
+/// Assembles `M` (row-major) and `r` for `M μ = r`:
+/// `M_ij = Ω_ij / 4π` plus the Kutta columns of wake row 0,
+/// `r_i = Σ_j I_ij σ_j / 4π - Σ_{w, row >= 1} Ω_iw μ_w / 4π`.
+fn assemble(
+    ni: usize,
+    nj: usize,
+    cfg: &Config,
+    body: &[Panel],
+    sigma: &[f64],
+    wake: &[Panel],
+    mu_wake: &[f64],
+) -> (Vec<f64>, Vec<f64>) {
+    let np = body.len();
+    let nstrip = nj - 1;
+    let mut m = vec![0.0; np * np];
+    let mut r = vec![0.0; np];
+    let c4 = 1.0 / (4.0 * PI);
+    m.par_chunks_mut(np)
+        .zip(r.par_iter_mut())
+        .enumerate()
+        .for_each(|(i, (row, ri))| {
+            let p = body[i].c;
+            let mut acc = 0.0;
+            for (j, pan) in body.iter().enumerate() {
+                let reg = kernel::regime(p, pan, cfg.far, i == j);
+                let (om, src) = kernel::influence(p, pan, reg, true);
+                row[j] = om * c4;
+                acc += src * sigma[j] * c4;
+            }
+            for (w, pan) in wake.iter().enumerate() {
+                let reg = kernel::regime(p, pan, cfg.far, false);
+                let (om, _) = kernel::influence(p, pan, reg, false);
+                if w < nstrip {
+                    let (first, last) = te_panels(ni, nj, w);
+                    row[last] += om * c4;
+                    row[first] -= om * c4;
+                } else {
+                    acc -= om * c4 * mu_wake[w];
+                }
+            }
+            *ri = acc;
+        });
+    (m, r)
+}
+
+/// Wake strengths at step `n` (row 0: the current Kutta difference, unknown here, 0).
+fn wake_strengths(ni: usize, nj: usize, n: usize, rows: usize, mu: &[Vec<f64>]) -> Vec<f64> {
+    let nstrip = nj - 1;
+    let mut out = vec![0.0; rows * nstrip];
+    for k in 1..rows {
+        for j in 0..nstrip {
+            let (first, last) = te_panels(ni, nj, j);
+            let h = &mu[n - k];
+            out[k * nstrip + j] = h[last] - h[first];
+        }
+    }
+    out
+}
+
+/// Validates the problem's sizes and values.
+pub fn validate(p: &Problem<'_>) -> Result<(), String> {
+    if p.ni < 3 || p.nj < 3 {
+        return Err(format!(
+            "the mesh needs at least 3 panels around and 3 nodes along, got {} and {}",
+            p.ni, p.nj
+        ));
+    }
+    if p.steps == 0 {
+        return Err("no time steps".into());
+    }
+    let n = p.steps * p.stride();
+    if p.nodes.len() != n || p.vel.len() != n {
+        return Err(format!(
+            "nodes and velocities must have {n} values, got {} and {}",
+            p.nodes.len(),
+            p.vel.len()
+        ));
+    }
+    if let Some(k) = p.nodes.iter().chain(p.vel).position(|v| !v.is_finite()) {
+        return Err(format!("non-finite node coordinate or velocity at flat index {k}"));
+    }
+    for (name, v) in [
+        ("speed", p.speed),
+        ("dt", p.dt),
+        ("inviscid_scale", p.f_inv),
+        ("friction_scale", p.f_fric),
+    ] {
+        if !v.is_finite() {
+            return Err(format!("{name} must be finite, got {v}"));
+        }
+    }
+    if !(p.dt > 0.0) {
+        return Err(format!("dt must be positive, got {}", p.dt));
+    }
+    Ok(())
+}
+
+/// Signed volume of a closed node grid (positive when the normals point outward).
+pub fn volume(ni: usize, nj: usize, x: &[f64]) -> f64 {
+    let mut v = 0.0;
+    for i in 0..ni {
+        for j in 0..nj - 1 {
+            let r = [
+                node(x, nj, i, j),
+                node(x, nj, i + 1, j),
+                node(x, nj, i + 1, j + 1),
+                node(x, nj, i, j + 1),
+            ];
+            for (a, b, c) in [(0, 1, 2), (0, 2, 3)] {
+                v += dot(r[a], cross(r[b], r[c])) / 6.0;
+            }
+        }
+    }
+    v
+}
+
+/// Runs the forward solve over all steps. `keep` stores σ, Cp and the wake for export.
+pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool) -> Result<Solution, String> {
+    validate(p)?;
+    let (ni, nj) = (p.ni, p.nj);
+    let stride = p.stride();
+    let nstrip = nj - 1;
+    let mut sol = Solution::default();
+    for n in 0..p.steps {
+        let x = &p.nodes[n * stride..(n + 1) * stride];
+        let v = &p.vel[n * stride..(n + 1) * stride];
+        if n == 0 && volume(ni, nj, x) <= 0.0 {
+            return Err(
+                "the mesh encloses a negative volume: its normals point inward (reverse the around direction)"
+                    .into(),
+            );
+        }
+        let geo = body::<f64>(ni, nj, x, v, p.speed).map_err(|e| format!("step {n}: {e}"))?;
+        let kp: Vec<Panel> = geo.iter().map(to_kernel).collect();
+        let sigma: Vec<f64> = geo.iter().map(|g| g.sigma).collect();
+        let (kw, muw, lines) = if cfg.lifting {
+            let te = |m: usize| {
+                te_line(ni, nj, &p.nodes[m * stride..(m + 1) * stride])
+            };
+            let lines = wake_lines::<f64>(cfg, n, &te, p.speed, p.dt);
+            let wg = wake_panels(&lines).map_err(|e| format!("step {n}: {e}"))?;
+            let rows = lines.len() - 1;
+            let muw = wake_strengths(ni, nj, n, rows, &sol.mu);
+            (wg.iter().map(to_kernel).collect::<Vec<_>>(), muw, lines)
+        } else {
+            (Vec::new(), Vec::new(), Vec::new())
+        };
+        let (m, mut mu) = assemble(ni, nj, cfg, &kp, &sigma, &kw, &muw);
+        let lu = factor(&m, kp.len()).map_err(|e| format!("step {n}: {e}"))?;
+        lu_solve(&lu, &mut mu, false);
+        if let Some(k) = mu.iter().position(|v| !v.is_finite()) {
+            return Err(format!("step {n}: non-finite doublet strength at panel {k}"));
+        }
+        let prev = if n > 0 && cfg.steady_wake.is_none() {
+            Some(sol.mu[n - 1].as_slice())
+        } else {
+            None
+        };
+        let out = post::<f64>(ni, nj, cfg, &geo, &mu, prev, p.dt, p.f_inv, p.f_fric)
+            .map_err(|e| format!("step {n}: {e}"))?;
+        sol.force.push(out.force);
+        sol.moment.push(out.moment);
+        sol.pressure.push(out.pressure);
+        sol.friction.push(out.friction);
+        if keep {
+            let mut wmu = muw.clone();
+            for j in 0..nstrip.min(wmu.len()) {
+                let (first, last) = te_panels(ni, nj, j);
+                wmu[j] = mu[last] - mu[first];
+            }
+            let rows = lines.len().saturating_sub(1);
+            let strengths = (0..rows)
+                .map(|k| wmu[k * nstrip..(k + 1) * nstrip].to_vec())
+                .collect();
+            sol.wake.push((
+                lines.iter().map(|l| l.clone()).collect(),
+                strengths,
+            ));
+            sol.sigma.push(sigma);
+            sol.cp.push(out.cp);
+        }
+        sol.mu.push(mu);
+    }
+    Ok(sol)
+}
+
+/// Block of columns handled by one task in the reverse pass (fixed, so the summation
+/// order does not depend on the thread count).
+const BLOCK: usize = 32;
+
+/// The exact adjoint: input cotangents for the per-step output cotangents `bars`, given
+/// the forward solution `sol` (only its doublet strengths are read).
+pub fn adjoint(
+    cfg: &Config,
+    p: &Problem<'_>,
+    sol: &Solution,
+    bars: &OutputBars,
+) -> Result<Gradient, String> {
+    let (ni, nj) = (p.ni, p.nj);
+    let stride = p.stride();
+    let np = p.n_panels();
+    let nstrip = nj - 1;
+    let steps = p.steps;
+    let c4 = 1.0 / (4.0 * PI);
+    let mut grad = Gradient {
+        nodes: vec![0.0; p.nodes.len()],
+        vel: vec![0.0; p.vel.len()],
+        ..Default::default()
+    };
+    let mut mubar: Vec<Vec<f64>> = vec![vec![0.0; np]; steps];
+    let unsteady = cfg.steady_wake.is_none();
+    for n in (0..steps).rev() {
+        Tape::start();
+        let xs: Vec<Var> = p.nodes[n * stride..(n + 1) * stride]
+            .iter()
+            .map(|&v| Var::leaf(v))
+            .collect();
+        let vs: Vec<Var> = p.vel[n * stride..(n + 1) * stride]
+            .iter()
+            .map(|&v| Var::leaf(v))
+            .collect();
+        let u = Var::leaf(p.speed);
+        let dt = Var::leaf(p.dt);
+        let fi = Var::leaf(p.f_inv);
+        let ff = Var::leaf(p.f_fric);
+        let mus: Vec<Var> = sol.mu[n].iter().map(|&v| Var::leaf(v)).collect();
+        let prev: Option<Vec<Var>> = (n > 0 && unsteady)
+            .then(|| sol.mu[n - 1].iter().map(|&v| Var::leaf(v)).collect());
+        let geo = body::<Var>(ni, nj, &xs, &vs, u)?;
+        // Wake geometry on the tape, with leaves for the trailing edges of older steps.
+        let mut te_leaves: Vec<(usize, Vec<Var>)> = Vec::new();
+        let (wgeo, lines_len) = if cfg.lifting {
+            let rows = wake_rows(cfg, n);
+            let lo = if unsteady { n + 1 - rows } else { n };
+            for m in lo..n {
+                let xm = &p.nodes[m * stride..(m + 1) * stride];
+                let mut leaves = Vec::with_capacity(nj * 6);
+                for i in [0, ni] {
+                    for j in 0..nj {
+                        for d in 0..3 {
+                            leaves.push(Var::leaf(xm[(i * nj + j) * 3 + d]));
+                        }
+                    }
+                }
+                te_leaves.push((m, leaves));
+            }
+            let te = |m: usize| -> Vec<V3<Var>> {
+                if m == n {
+                    te_line(ni, nj, &xs)
+                } else {
+                    let lv = &te_leaves[m - lo].1;
+                    (0..nj)
+                        .map(|j| {
+                            let a = [lv[j * 3], lv[j * 3 + 1], lv[j * 3 + 2]];
+                            let k = (nj + j) * 3;
+                            let b = [lv[k], lv[k + 1], lv[k + 2]];
+                            scale(add(a, b), Var::cst(0.5))
+                        })
+                        .collect()
+                }
+            };
+            let lines = wake_lines::<Var>(cfg, n, &te, u, dt);
+            (wake_panels(&lines)?, lines.len())
+        } else {
+            (Vec::new(), 0)
+        };
+        let out = post::<Var>(ni, nj, cfg, &geo, &mus, prev.as_deref(), dt, fi, ff)?;
+        // Sweep 1: the output cotangents of this step.
+        let mut seeds = Vec::new();
+        for d in 0..3 {
+            seeds.push((out.force[d], bars.force.get(n).map_or(0.0, |b| b[d])));
+            seeds.push((out.moment[d], bars.moment.get(n).map_or(0.0, |b| b[d])));
+            seeds.push((out.pressure[d], bars.pressure.get(n).map_or(0.0, |b| b[d])));
+            seeds.push((out.friction[d], bars.friction.get(n).map_or(0.0, |b| b[d])));
+        }
+        let g1 = Tape::gradient(&seeds);
+        for (k, m) in mus.iter().enumerate() {
+            mubar[n][k] += m.adj(&g1);
+        }
+        if let Some(pv) = &prev {
+            for (k, m) in pv.iter().enumerate() {
+                mubar[n - 1][k] += m.adj(&g1);
+            }
+        }
+        // The linear system of this step, recomputed.
+        let kp: Vec<Panel> = geo.iter().map(to_kernel).collect();
+        let sigma: Vec<f64> = geo.iter().map(|g| g.sigma.val()).collect();
+        let kw: Vec<Panel> = wgeo.iter().map(to_kernel).collect();
+        let rows = lines_len.saturating_sub(1);
+        let muw_rest = if cfg.lifting {
+            wake_strengths(ni, nj, n, rows, &sol.mu)
+        } else {
+            Vec::new()
+        };
+        let (m, _) = assemble(ni, nj, cfg, &kp, &sigma, &kw, &muw_rest);
+        let lu = factor(&m, np).map_err(|e| format!("step {n}: {e}"))?;
+        drop(m);
+        let mut lam = mubar[n].clone();
+        lu_solve(&lu, &mut lam, true);
+        drop(lu);
+        // Strengths of every wake panel (row 0: the current Kutta difference).
+        let mu = &sol.mu[n];
+        let mut muw = muw_rest;
+        for j in 0..nstrip.min(muw.len()) {
+            let (first, last) = te_panels(ni, nj, j);
+            muw[j] = mu[last] - mu[first];
+        }
+        // Pair pass, column blocks in parallel.
+        let body_blocks: Vec<(Vec<PanelBar>, Vec<f64>, Vec<[f64; 3]>)> = (0..np.div_ceil(BLOCK))
+            .into_par_iter()
+            .map(|b| {
+                let cols = b * BLOCK..((b + 1) * BLOCK).min(np);
+                let mut pb = vec![PanelBar::default(); cols.len()];
+                let mut sb = vec![0.0; cols.len()];
+                let mut cb = vec![[0.0; 3]; np];
+                for (jj, j) in cols.enumerate() {
+                    let pan = &kp[j];
+                    for i in 0..np {
+                        let pt = kp[i].c;
+                        let reg = kernel::regime(pt, pan, cfg.far, i == j);
+                        let wo = -lam[i] * mu[j] * c4;
+                        let ws = lam[i] * sigma[j] * c4;
+                        let (_, src) = kernel::influence_rev(
+                            pt, pan, reg, true, wo, ws, &mut cb[i], &mut pb[jj],
+                        );
+                        sb[jj] += lam[i] * src * c4;
+                    }
+                }
+                (pb, sb, cb)
+            })
+            .collect();
+        let nw = kw.len();
+        let wake_blocks: Vec<(Vec<PanelBar>, Vec<f64>, Vec<[f64; 3]>)> = (0..nw.div_ceil(BLOCK))
+            .into_par_iter()
+            .map(|b| {
+                let cols = b * BLOCK..((b + 1) * BLOCK).min(nw);
+                let mut pb = vec![PanelBar::default(); cols.len()];
+                let mut wb = vec![0.0; cols.len()];
+                let mut cb = vec![[0.0; 3]; np];
+                for (jj, w) in cols.enumerate() {
+                    let pan = &kw[w];
+                    for i in 0..np {
+                        let pt = kp[i].c;
+                        let reg = kernel::regime(pt, pan, cfg.far, false);
+                        let wo = -lam[i] * muw[w] * c4;
+                        let (om, _) = kernel::influence_rev(
+                            pt, pan, reg, false, wo, 0.0, &mut cb[i], &mut pb[jj],
+                        );
+                        wb[jj] -= lam[i] * om * c4;
+                    }
+                }
+                (pb, wb, cb)
+            })
+            .collect();
+        // Sweep 2: the geometry cotangents of the linear system.
+        let mut cbar = vec![[0.0f64; 3]; np];
+        let mut seeds: Vec<(Var, f64)> = Vec::new();
+        let push_bar = |g: &Geo<Var>, bar: &PanelBar, seeds: &mut Vec<(Var, f64)>| {
+            for k in 0..4 {
+                for d in 0..3 {
+                    seeds.push((g.r[k][d], bar.r[k][d]));
+                }
+            }
+            for d in 0..3 {
+                seeds.push((g.c[d], bar.c[d]));
+                seeds.push((g.n[d], bar.n[d]));
+            }
+            seeds.push((g.area, bar.area));
+        };
+        let mut j0 = 0;
+        for (pb, sb, cb) in &body_blocks {
+            for (jj, bar) in pb.iter().enumerate() {
+                push_bar(&geo[j0 + jj], bar, &mut seeds);
+                seeds.push((geo[j0 + jj].sigma, sb[jj]));
+            }
+            j0 += pb.len();
+            for i in 0..np {
+                for d in 0..3 {
+                    cbar[i][d] += cb[i][d];
+                }
+            }
+        }
+        let mut w0 = 0;
+        let mut wbar_mu = vec![0.0; nw];
+        for (pb, wb, cb) in &wake_blocks {
+            for (jj, bar) in pb.iter().enumerate() {
+                push_bar(&wgeo[w0 + jj], bar, &mut seeds);
+                wbar_mu[w0 + jj] = wb[jj];
+            }
+            w0 += pb.len();
+            for i in 0..np {
+                for d in 0..3 {
+                    cbar[i][d] += cb[i][d];
+                }
+            }
+        }
+        for i in 0..np {
+            for d in 0..3 {
+                seeds.push((geo[i].c[d], cbar[i][d]));
+            }
+        }
+        let g2 = Tape::gradient(&seeds);
+        // Wake strengths of older steps (rows >= 1).
+        for k in 1..rows {
+            for j in 0..nstrip {
+                let (first, last) = te_panels(ni, nj, j);
+                let b = wbar_mu[k * nstrip + j];
+                mubar[n - k][last] += b;
+                mubar[n - k][first] -= b;
+            }
+        }
+        for g in [&g1, &g2] {
+            for (k, x) in xs.iter().enumerate() {
+                grad.nodes[n * stride + k] += x.adj(g);
+            }
+            for (k, x) in vs.iter().enumerate() {
+                grad.vel[n * stride + k] += x.adj(g);
+            }
+            for (m, leaves) in &te_leaves {
+                for (q, x) in leaves.iter().enumerate() {
+                    let (side, rest) = (q / (nj * 3), q % (nj * 3));
+                    let i = if side == 0 { 0 } else { ni };
+                    grad.nodes[m * stride + i * nj * 3 + rest] += x.adj(g);
+                }
+            }
+            grad.speed += u.adj(g);
+            grad.dt += dt.adj(g);
+            grad.f_inv += fi.adj(g);
+            grad.f_fric += ff.adj(g);
+        }
+    }
+    Tape::start();
+    Ok(grad)
+}

@@ -1,0 +1,236 @@
+//! Derivative checks of `panel.steady` and `panel.unsteady` against central finite
+//! differences (`check_operator`, full Jacobians on small meshes), bad-input errors and
+//! thread-count independence.
+
+use eel_runtime::{Attr, Attrs, CheckOptions, Operator, Registry, Tensor, check::Rng, check_operator};
+use eel_stdlib::panel::mesh;
+use std::sync::Arc;
+
+fn registry() -> Registry {
+    eel_stdlib::registry()
+}
+
+fn build(name: &str, attrs: Attrs) -> Arc<dyn Operator> {
+    registry().build(name, &attrs).unwrap()
+}
+
+/// A small deforming wing: `steps` meshes with a heave and a twist-like perturbation,
+/// plus random velocities.
+fn deforming_wing(steps: usize, rng: &mut Rng) -> (Tensor, Tensor) {
+    let m = mesh::wing(1.0, 3.0, 0.12, 8, 4);
+    let nn = m.nodes.len();
+    let mut x = Vec::with_capacity(steps * nn);
+    let mut v = Vec::with_capacity(steps * nn);
+    for n in 0..steps {
+        let t = n as f64 * 0.3;
+        for c in m.nodes.chunks_exact(3) {
+            let dz = 0.05 * t.sin() + 0.03 * c[0] * c[1] * t.cos();
+            x.extend_from_slice(&[
+                c[0] + rng.uniform(-0.004, 0.004),
+                c[1] + rng.uniform(-0.004, 0.004),
+                c[2] + dz + rng.uniform(-0.004, 0.004),
+            ]);
+            v.extend_from_slice(&[
+                rng.uniform(-0.05, 0.05),
+                rng.uniform(-0.05, 0.05),
+                0.05 * t.cos() + rng.uniform(-0.05, 0.05),
+            ]);
+        }
+    }
+    let shape = [steps, m.n_around + 1, m.n_along, 3];
+    (Tensor::new(shape, x).unwrap(), Tensor::new(shape, v).unwrap())
+}
+
+/// Relative FD tolerance of these checks (the issue asks for <= 1e-5).
+const FD_TOL: f64 = 1e-5;
+
+#[test]
+fn unsteady_lifting_derivatives_match_finite_differences() {
+    let mut rng = Rng::new(3);
+    let (x, v) = deforming_wing(3, &mut rng);
+    for friction in [false, true] {
+        let op = build(
+            "panel.unsteady",
+            Attrs::new()
+                .with("friction", Attr::Bool(friction))
+                .with("average_steps", Attr::Int(2))
+                .with("nu", Attr::Float(1e-3)),
+        );
+        let inputs = [
+            x.clone(),
+            v.clone(),
+            Tensor::scalar(1.1),
+            Tensor::scalar(0.3),
+            Tensor::scalar(1.3),
+            Tensor::scalar(2.0),
+        ];
+        let r = check_operator(op, &inputs, &CheckOptions::default()).unwrap();
+        println!("unsteady wing, friction {friction}: {r}");
+        r.verify(FD_TOL, 1e-12).unwrap();
+    }
+}
+
+#[test]
+fn unsteady_capped_wake_and_far_field_derivatives() {
+    let mut rng = Rng::new(5);
+    let (x, v) = deforming_wing(4, &mut rng);
+    let op = build(
+        "panel.unsteady",
+        Attrs::new()
+            .with("wake_rows", Attr::Int(2))
+            .with("far_field", Attr::Float(1.5))
+            .with("moment_ref", Attr::Floats(vec![-0.3, 0.1, 0.2])),
+    );
+    let inputs = [
+        x,
+        v,
+        Tensor::scalar(0.9),
+        Tensor::scalar(0.25),
+        Tensor::scalar(1.0),
+        Tensor::scalar(1.0),
+    ];
+    let r = check_operator(op, &inputs, &CheckOptions::default()).unwrap();
+    println!("unsteady wing, 2 wake rows, far field 1.5: {r}");
+    r.verify(FD_TOL, 1e-12).unwrap();
+}
+
+#[test]
+fn unsteady_closed_body_derivatives() {
+    let mut rng = Rng::new(9);
+    let m = mesh::spheroid(1.5, 0.6, 6, 5);
+    let steps = 3;
+    let mut x = Vec::new();
+    let mut v = Vec::new();
+    for _ in 0..steps {
+        for c in m.nodes.chunks_exact(3) {
+            for d in 0..3 {
+                x.push(c[d] + rng.uniform(-0.01, 0.01));
+                v.push(rng.uniform(-0.1, 0.1));
+            }
+        }
+    }
+    let shape = [steps, m.n_around + 1, m.n_along, 3];
+    let op = build("panel.unsteady", Attrs::new().with("lifting", Attr::Bool(false)));
+    let inputs = [
+        Tensor::new(shape, x).unwrap(),
+        Tensor::new(shape, v).unwrap(),
+        Tensor::scalar(1.0),
+        Tensor::scalar(0.2),
+        Tensor::scalar(1.0),
+        Tensor::scalar(1.0),
+    ];
+    let r = check_operator(op, &inputs, &CheckOptions::default()).unwrap();
+    println!("unsteady spheroid: {r}");
+    r.verify(FD_TOL, 1e-12).unwrap();
+}
+
+#[test]
+fn steady_derivatives_match_finite_differences() {
+    let m = mesh::wing(1.0, 4.0, 0.1, 8, 5).map(|p| {
+        // 4 degrees angle of attack about y (leading edge up).
+        let (s, c) = 4f64.to_radians().sin_cos();
+        [c * p[0] - s * p[2], p[1], s * p[0] + c * p[2]]
+    });
+    let nodes = Tensor::new([m.n_around + 1, m.n_along, 3], m.nodes.clone()).unwrap();
+    for friction in [false, true] {
+        let op = build(
+            "panel.steady",
+            Attrs::new()
+                .with("friction", Attr::Bool(friction))
+                .with("wake_length", Attr::Float(20.0)),
+        );
+        let r = check_operator(op, &[nodes.clone(), Tensor::scalar(1.2)], &CheckOptions::default())
+            .unwrap();
+        println!("steady wing, friction {friction}: {r}");
+        r.verify(FD_TOL, 1e-12).unwrap();
+    }
+}
+
+#[test]
+fn bad_inputs_are_errors() {
+    let r = registry();
+    let op = r.build("panel.unsteady", &Attrs::new()).unwrap();
+    let s = |d: &[usize]| eel_runtime::Shape::new(d);
+    let (a, b, sc) = (s(&[2, 9, 4, 3]), s(&[2, 9, 4, 2]), s(&[]));
+    let e = op.output_shapes(&[&a, &b, &sc, &sc, &sc, &sc]).unwrap_err().to_string();
+    assert!(e.starts_with("panel.unsteady: incompatible shapes"), "{e}");
+    let e = op.output_shapes(&[&a]).unwrap_err().to_string();
+    assert_eq!(e, "panel.unsteady: expects 6 input(s), got 1");
+    let e = r
+        .build("panel.unsteady", &Attrs::new().with("rho", Attr::Float(-1.0)))
+        .unwrap_err()
+        .to_string();
+    assert_eq!(e, "panel.unsteady: rho must be positive and finite, got -1");
+    let e = r
+        .build("panel.steady", &Attrs::new().with("moment_ref", Attr::Floats(vec![1.0])))
+        .unwrap_err()
+        .to_string();
+    assert_eq!(e, "panel.steady: moment_ref must have 3 values, got 1");
+    // Data errors: NaN, a degenerate mesh, inward normals.
+    let m = mesh::wing(1.0, 3.0, 0.12, 8, 4);
+    let shape = [1, m.n_around + 1, m.n_along, 3];
+    let mut bad = m.nodes.clone();
+    bad[5] = f64::NAN;
+    let run = |nodes: Vec<f64>| {
+        let inputs = [
+            Tensor::new(shape, nodes).unwrap(),
+            Tensor::zeros(shape),
+            Tensor::scalar(1.0),
+            Tensor::scalar(0.1),
+            Tensor::scalar(1.0),
+            Tensor::scalar(1.0),
+        ];
+        let refs: Vec<&Tensor> = inputs.iter().collect();
+        let mut outs: Vec<Tensor> = op
+            .output_shapes(&refs.iter().map(|t| t.shape()).collect::<Vec<_>>())
+            .unwrap()
+            .into_iter()
+            .map(Tensor::zeros)
+            .collect();
+        op.forward(&refs, &mut outs, false).map(|_| ()).unwrap_err().to_string()
+    };
+    let e = run(bad);
+    assert!(e.contains("non-finite node coordinate"), "{e}");
+    let flat = vec![0.0; m.nodes.len()];
+    let e = run(flat);
+    assert!(e.contains("negative volume") || e.contains("degenerate panel"), "{e}");
+    // Inward normals: mirror z.
+    let mirrored: Vec<f64> = m
+        .nodes
+        .chunks_exact(3)
+        .flat_map(|c| [c[0], c[1], -c[2]])
+        .collect();
+    let e = run(mirrored);
+    assert!(e.contains("normals point inward"), "{e}");
+}
+
+#[test]
+fn results_do_not_depend_on_the_thread_count() {
+    let mut rng = Rng::new(11);
+    let (x, v) = deforming_wing(3, &mut rng);
+    let op = build("panel.unsteady", Attrs::new().with("friction", Attr::Bool(true)));
+    let inputs = [
+        x,
+        v,
+        Tensor::scalar(1.0),
+        Tensor::scalar(0.2),
+        Tensor::scalar(1.0),
+        Tensor::scalar(1.0),
+    ];
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let refs: Vec<&Tensor> = inputs.iter().collect();
+            let mut outs: Vec<Tensor> = op
+                .output_shapes(&refs.iter().map(|t| t.shape()).collect::<Vec<_>>())
+                .unwrap()
+                .into_iter()
+                .map(Tensor::zeros)
+                .collect();
+            op.forward(&refs, &mut outs, false).unwrap();
+            outs.iter().flat_map(|t| t.data().to_vec()).collect::<Vec<f64>>()
+        })
+    };
+    assert_eq!(run(1), run(2));
+    assert_eq!(run(1), run(3));
+}

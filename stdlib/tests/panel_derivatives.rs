@@ -2,7 +2,8 @@
 //! differences (`check_operator`, full Jacobians on small meshes), bad-input errors and
 //! thread-count independence.
 
-use eel_runtime::{Attr, Attrs, CheckOptions, Operator, Registry, Tensor, check::Rng, check_operator};
+use eel_runtime::check::Rng;
+use eel_runtime::{Attr, Attrs, CheckOptions, Operator, Registry, Tensor, check_operator};
 use eel_stdlib::panel::mesh;
 use std::sync::Arc;
 
@@ -38,11 +39,24 @@ fn deforming_wing(steps: usize, rng: &mut Rng) -> (Tensor, Tensor) {
         }
     }
     let shape = [steps, m.n_around + 1, m.n_along, 3];
-    (Tensor::new(shape, x).unwrap(), Tensor::new(shape, v).unwrap())
+    (
+        Tensor::new(shape, x).unwrap(),
+        Tensor::new(shape, v).unwrap(),
+    )
 }
 
 /// Relative FD tolerance of these checks (the issue asks for <= 1e-5).
 const FD_TOL: f64 = 1e-5;
+
+/// Central differences with a relative step of 1e-6: on these coarse, strongly
+/// nonlinear meshes the truncation error of the default 6e-6 is already ~1e-5 (the
+/// error falls as h², 2.3e-3 at 1e-4, 9.3e-5 at 2e-5, 8.3e-6 at 6e-6, 2.4e-6 at 1e-6).
+fn opts() -> CheckOptions {
+    CheckOptions {
+        step: 1e-6,
+        ..CheckOptions::default()
+    }
+}
 
 #[test]
 fn unsteady_lifting_derivatives_match_finite_differences() {
@@ -64,7 +78,7 @@ fn unsteady_lifting_derivatives_match_finite_differences() {
             Tensor::scalar(1.3),
             Tensor::scalar(2.0),
         ];
-        let r = check_operator(op, &inputs, &CheckOptions::default()).unwrap();
+        let r = check_operator(op, &inputs, &opts()).unwrap();
         println!("unsteady wing, friction {friction}: {r}");
         r.verify(FD_TOL, 1e-12).unwrap();
     }
@@ -89,7 +103,7 @@ fn unsteady_capped_wake_and_far_field_derivatives() {
         Tensor::scalar(1.0),
         Tensor::scalar(1.0),
     ];
-    let r = check_operator(op, &inputs, &CheckOptions::default()).unwrap();
+    let r = check_operator(op, &inputs, &opts()).unwrap();
     println!("unsteady wing, 2 wake rows, far field 1.5: {r}");
     r.verify(FD_TOL, 1e-12).unwrap();
 }
@@ -110,7 +124,10 @@ fn unsteady_closed_body_derivatives() {
         }
     }
     let shape = [steps, m.n_around + 1, m.n_along, 3];
-    let op = build("panel.unsteady", Attrs::new().with("lifting", Attr::Bool(false)));
+    let op = build(
+        "panel.unsteady",
+        Attrs::new().with("lifting", Attr::Bool(false)),
+    );
     let inputs = [
         Tensor::new(shape, x).unwrap(),
         Tensor::new(shape, v).unwrap(),
@@ -119,7 +136,7 @@ fn unsteady_closed_body_derivatives() {
         Tensor::scalar(1.0),
         Tensor::scalar(1.0),
     ];
-    let r = check_operator(op, &inputs, &CheckOptions::default()).unwrap();
+    let r = check_operator(op, &inputs, &opts()).unwrap();
     println!("unsteady spheroid: {r}");
     r.verify(FD_TOL, 1e-12).unwrap();
 }
@@ -127,9 +144,12 @@ fn unsteady_closed_body_derivatives() {
 #[test]
 fn steady_derivatives_match_finite_differences() {
     let m = mesh::wing(1.0, 4.0, 0.1, 8, 5).map(|p| {
-        // 4 degrees angle of attack about y (leading edge up).
+        // 4 degrees angle of attack about y (leading edge up), 2 degrees of yaw (so that no
+        // output is zero by symmetry).
         let (s, c) = 4f64.to_radians().sin_cos();
-        [c * p[0] - s * p[2], p[1], s * p[0] + c * p[2]]
+        let p = [c * p[0] - s * p[2], p[1], s * p[0] + c * p[2]];
+        let (s, c) = 2f64.to_radians().sin_cos();
+        [c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]]
     });
     let nodes = Tensor::new([m.n_around + 1, m.n_along, 3], m.nodes.clone()).unwrap();
     for friction in [false, true] {
@@ -139,8 +159,7 @@ fn steady_derivatives_match_finite_differences() {
                 .with("friction", Attr::Bool(friction))
                 .with("wake_length", Attr::Float(20.0)),
         );
-        let r = check_operator(op, &[nodes.clone(), Tensor::scalar(1.2)], &CheckOptions::default())
-            .unwrap();
+        let r = check_operator(op, &[nodes.clone(), Tensor::scalar(1.2)], &opts()).unwrap();
         println!("steady wing, friction {friction}: {r}");
         r.verify(FD_TOL, 1e-12).unwrap();
     }
@@ -152,17 +171,26 @@ fn bad_inputs_are_errors() {
     let op = r.build("panel.unsteady", &Attrs::new()).unwrap();
     let s = |d: &[usize]| eel_runtime::Shape::new(d);
     let (a, b, sc) = (s(&[2, 9, 4, 3]), s(&[2, 9, 4, 2]), s(&[]));
-    let e = op.output_shapes(&[&a, &b, &sc, &sc, &sc, &sc]).unwrap_err().to_string();
+    let e = op
+        .output_shapes(&[&a, &b, &sc, &sc, &sc, &sc])
+        .unwrap_err()
+        .to_string();
     assert!(e.starts_with("panel.unsteady: incompatible shapes"), "{e}");
     let e = op.output_shapes(&[&a]).unwrap_err().to_string();
     assert_eq!(e, "panel.unsteady: expects 6 input(s), got 1");
     let e = r
-        .build("panel.unsteady", &Attrs::new().with("rho", Attr::Float(-1.0)))
+        .build(
+            "panel.unsteady",
+            &Attrs::new().with("rho", Attr::Float(-1.0)),
+        )
         .unwrap_err()
         .to_string();
     assert_eq!(e, "panel.unsteady: rho must be positive and finite, got -1");
     let e = r
-        .build("panel.steady", &Attrs::new().with("moment_ref", Attr::Floats(vec![1.0])))
+        .build(
+            "panel.steady",
+            &Attrs::new().with("moment_ref", Attr::Floats(vec![1.0])),
+        )
         .unwrap_err()
         .to_string();
     assert_eq!(e, "panel.steady: moment_ref must have 3 values, got 1");
@@ -187,13 +215,19 @@ fn bad_inputs_are_errors() {
             .into_iter()
             .map(Tensor::zeros)
             .collect();
-        op.forward(&refs, &mut outs, false).map(|_| ()).unwrap_err().to_string()
+        op.forward(&refs, &mut outs, false)
+            .map(|_| ())
+            .unwrap_err()
+            .to_string()
     };
     let e = run(bad);
     assert!(e.contains("non-finite node coordinate"), "{e}");
     let flat = vec![0.0; m.nodes.len()];
     let e = run(flat);
-    assert!(e.contains("negative volume") || e.contains("degenerate panel"), "{e}");
+    assert!(
+        e.contains("negative volume") || e.contains("degenerate panel"),
+        "{e}"
+    );
     // Inward normals: mirror z.
     let mirrored: Vec<f64> = m
         .nodes
@@ -208,7 +242,10 @@ fn bad_inputs_are_errors() {
 fn results_do_not_depend_on_the_thread_count() {
     let mut rng = Rng::new(11);
     let (x, v) = deforming_wing(3, &mut rng);
-    let op = build("panel.unsteady", Attrs::new().with("friction", Attr::Bool(true)));
+    let op = build(
+        "panel.unsteady",
+        Attrs::new().with("friction", Attr::Bool(true)),
+    );
     let inputs = [
         x,
         v,
@@ -218,7 +255,10 @@ fn results_do_not_depend_on_the_thread_count() {
         Tensor::scalar(1.0),
     ];
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         pool.install(|| {
             let refs: Vec<&Tensor> = inputs.iter().collect();
             let mut outs: Vec<Tensor> = op
@@ -228,7 +268,9 @@ fn results_do_not_depend_on_the_thread_count() {
                 .map(Tensor::zeros)
                 .collect();
             op.forward(&refs, &mut outs, false).unwrap();
-            outs.iter().flat_map(|t| t.data().to_vec()).collect::<Vec<f64>>()
+            outs.iter()
+                .flat_map(|t| t.data().to_vec())
+                .collect::<Vec<f64>>()
         })
     };
     assert_eq!(run(1), run(2));

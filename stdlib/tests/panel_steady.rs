@@ -79,11 +79,14 @@ fn sphere_pressure_converges_to_the_exact_solution() {
 fn prolate_spheroid_minimum_pressure() {
     // Cp_min = 1 - (U_max/U)^2, U_max/U = 2/(2 - alpha0) (PHYSICS.md §3).
     for (ratio, exact) in [(4.0, -0.1698), (6.0, -0.0924), (10.0, -0.0418)] {
-        let m = mesh::spheroid(ratio, 1.0, 16, 41);
+        let m = mesh::spheroid(ratio, 1.0, 24, 41);
         let sol = steady(&config(false), &m, 1.0);
         let cpmin = sol.cp[0].iter().cloned().fold(f64::INFINITY, f64::min);
         let err = (cpmin - exact).abs() / exact.abs();
-        println!("spheroid a/b = {ratio}: Cp_min {cpmin:.5} vs {exact} ({:.2} %)", 100.0 * err);
+        println!(
+            "spheroid a/b = {ratio}: Cp_min {cpmin:.5} vs {exact} ({:.2} %)",
+            100.0 * err
+        );
         assert!(err <= 0.02, "a/b = {ratio}: {cpmin} vs {exact}");
     }
 }
@@ -92,7 +95,7 @@ fn prolate_spheroid_minimum_pressure() {
 fn rectangular_wing_lift_slope_matches_helmbold() {
     let alpha = 4f64.to_radians();
     for (ar, helmbold) in [(4.0, 3.88), (6.0, 4.53), (10.0, 5.15)] {
-        let m = mesh::wing(1.0, ar, 0.06, 24, 21).map(|p| {
+        let m = mesh::wing(1.0, ar, 0.12, 48, 17).map(|p| {
             let (s, c) = alpha.sin_cos();
             [c * p[0] - s * p[2], p[1], s * p[0] + c * p[2]]
         });
@@ -101,7 +104,10 @@ fn rectangular_wing_lift_slope_matches_helmbold() {
         let cl = sol.force[0][2] / (0.5 * 1000.0 * u * u * ar);
         let slope = cl / alpha;
         let err = (slope - helmbold) / helmbold;
-        println!("AR {ar}: dCL/dalpha = {slope:.3} vs Helmbold {helmbold} ({:+.1} %)", 100.0 * err);
+        println!(
+            "AR {ar}: dCL/dalpha = {slope:.3} vs Helmbold {helmbold} ({:+.1} %)",
+            100.0 * err
+        );
         assert!(err.abs() <= 0.08, "AR {ar}: {slope} vs {helmbold}");
     }
 }

@@ -369,7 +369,10 @@ mod tests {
             let nn = [nv[0] / norm(nv), nv[1] / norm(nv), nv[2] / norm(nv)];
             for u in 0..m {
                 for w in 0..m - u {
-                    for (du, dw, ok) in [(1.0 / 3.0, 1.0 / 3.0, true), (2.0 / 3.0, 2.0 / 3.0, w + u + 1 < m)] {
+                    for (du, dw, ok) in [
+                        (1.0 / 3.0, 1.0 / 3.0, true),
+                        (2.0 / 3.0, 2.0 / 3.0, w + u + 1 < m),
+                    ] {
                         if !ok {
                             continue;
                         }
@@ -398,10 +401,18 @@ mod tests {
             [1.2, 0.8, 0.0],
             [0.1, 1.0, 0.0],
         ]);
-        for p in [[0.3, 0.4, 0.7], [0.5, 0.2, -0.3], [2.0, -1.0, 0.5], [0.6, 0.5, 0.05]] {
+        for p in [
+            [0.3, 0.4, 0.7],
+            [0.5, 0.2, -0.3],
+            [2.0, -1.0, 0.5],
+            [0.6, 0.5, 0.05],
+        ] {
             let (om, src) = influence(p, &pan, Regime::Near, true);
             let (oq, sq) = quadrature(p, &pan);
-            assert!((om - oq).abs() < 2e-3 * oq.abs().max(0.1), "{p:?}: {om} vs {oq}");
+            assert!(
+                (om - oq).abs() < 2e-3 * oq.abs().max(0.1),
+                "{p:?}: {om} vs {oq}"
+            );
             assert!((src - sq).abs() < 2e-3 * sq, "{p:?}: {src} vs {sq}");
         }
         // Just above / below the centre: ±2π.

@@ -37,8 +37,8 @@ pub mod vtk;
 
 use eel_runtime::operator::{InputCotangents, expect_arity};
 use eel_runtime::{
-    Arity, Attr, AttrKind, AttrSpec, Attrs, DerivArgs, OpError, OpInfo, Operator, Registry,
-    Saved, Shape, Tensor, Uses,
+    Arity, Attr, AttrKind, AttrSpec, Attrs, DerivArgs, OpError, OpInfo, Operator, Registry, Saved,
+    Shape, Tensor, Uses,
 };
 use solver::{Config, OutputBars, Problem, Solution};
 use std::sync::Arc;
@@ -113,7 +113,11 @@ fn grid_of(op: &str, shapes: &[&Shape], s: &Shape, lead: usize) -> Result<(usize
 
 fn scalar_input(op: &str, shapes: &[&Shape], i: usize, name: &str) -> Result<(), OpError> {
     if !shapes[i].is_scalar() && shapes[i].numel() != 1 {
-        return Err(OpError::shape(op, shapes, format!("{name} must be a scalar")));
+        return Err(OpError::shape(
+            op,
+            shapes,
+            format!("{name} must be a scalar"),
+        ));
     }
     Ok(())
 }
@@ -195,14 +199,22 @@ impl Operator for Unsteady {
                 "velocities must have the shape of nodes",
             ));
         }
-        for (i, name) in [(2, "speed"), (3, "dt"), (4, "inviscid_scale"), (5, "friction_scale")] {
+        for (i, name) in [
+            (2, "speed"),
+            (3, "dt"),
+            (4, "inviscid_scale"),
+            (5, "friction_scale"),
+        ] {
             scalar_input(Self::NAME, inputs, i, name)?;
         }
         let s = inputs[0].dim(0);
         if self.cfg.average_steps > s {
             return Err(OpError::invalid(
                 Self::NAME,
-                format!("average_steps {} exceeds the {s} steps", self.cfg.average_steps),
+                format!(
+                    "average_steps {} exceeds the {s} steps",
+                    self.cfg.average_steps
+                ),
             ));
         }
         Ok(vec![
@@ -223,7 +235,8 @@ impl Operator for Unsteady {
     ) -> Result<Saved, OpError> {
         let p = self.problem(inputs);
         let keep = !self.vtk.is_empty();
-        let sol = solver::solve(&self.cfg, &p, keep).map_err(|e| OpError::numerical(Self::NAME, e))?;
+        let sol =
+            solver::solve(&self.cfg, &p, keep).map_err(|e| OpError::numerical(Self::NAME, e))?;
         if keep {
             vtk::write(&self.vtk, p.ni, p.nj, p.nodes, &sol)
                 .map_err(|e| OpError::numerical(Self::NAME, e))?;
@@ -233,8 +246,12 @@ impl Operator for Unsteady {
         write_steps(&mut outputs[1], &sol.moment);
         outputs[2].data_mut().copy_from_slice(&mean(&sol.force, k));
         outputs[3].data_mut().copy_from_slice(&mean(&sol.moment, k));
-        outputs[4].data_mut().copy_from_slice(&mean(&sol.pressure, k));
-        outputs[5].data_mut().copy_from_slice(&mean(&sol.friction, k));
+        outputs[4]
+            .data_mut()
+            .copy_from_slice(&mean(&sol.pressure, k));
+        outputs[5]
+            .data_mut()
+            .copy_from_slice(&mean(&sol.friction, k));
         Ok(save.then(|| Box::new(strip(sol)) as Box<dyn std::any::Any + Send + Sync>))
     }
 
@@ -273,10 +290,18 @@ impl Operator for Unsteady {
         let out: Vec<Option<Tensor>> = vec![
             wanted[0].then(|| Tensor::new(sh(0), g.nodes)).transpose()?,
             wanted[1].then(|| Tensor::new(sh(1), g.vel)).transpose()?,
-            wanted[2].then(|| Tensor::new(sh(2), vec![g.speed])).transpose()?,
-            wanted[3].then(|| Tensor::new(sh(3), vec![g.dt])).transpose()?,
-            wanted[4].then(|| Tensor::new(sh(4), vec![g.f_inv])).transpose()?,
-            wanted[5].then(|| Tensor::new(sh(5), vec![g.f_fric])).transpose()?,
+            wanted[2]
+                .then(|| Tensor::new(sh(2), vec![g.speed]))
+                .transpose()?,
+            wanted[3]
+                .then(|| Tensor::new(sh(3), vec![g.dt]))
+                .transpose()?,
+            wanted[4]
+                .then(|| Tensor::new(sh(4), vec![g.f_inv]))
+                .transpose()?,
+            wanted[5]
+                .then(|| Tensor::new(sh(5), vec![g.f_fric]))
+                .transpose()?,
         ];
         Ok(out.into())
     }
@@ -297,7 +322,10 @@ fn write_steps(t: &mut Tensor, v: &[[f64; 3]]) {
 }
 
 fn steps_of(t: &Tensor) -> Vec<[f64; 3]> {
-    t.data().chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+    t.data()
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect()
 }
 
 /// `panel.steady`: a steady solve on one mesh with a flat wake (lifting bodies).
@@ -358,7 +386,8 @@ impl Operator for Steady {
         let zeros = vec![0.0; inputs[0].numel()];
         let p = self.problem(inputs, &zeros);
         let keep = !self.vtk.is_empty();
-        let sol = solver::solve(&self.cfg, &p, keep).map_err(|e| OpError::numerical(Self::NAME, e))?;
+        let sol =
+            solver::solve(&self.cfg, &p, keep).map_err(|e| OpError::numerical(Self::NAME, e))?;
         if keep {
             vtk::write(&self.vtk, p.ni, p.nj, p.nodes, &sol)
                 .map_err(|e| OpError::numerical(Self::NAME, e))?;
@@ -407,7 +436,11 @@ impl Operator for Steady {
 /// Registers `panel.steady` and `panel.unsteady`.
 pub fn register(r: &mut Registry) -> Result<(), OpError> {
     let mut steady_attrs = common_attrs();
-    steady_attrs.push(AttrSpec::optional("wake_length", AttrKind::Float, Attr::Float(50.0)));
+    steady_attrs.push(AttrSpec::optional(
+        "wake_length",
+        AttrKind::Float,
+        Attr::Float(50.0),
+    ));
     r.register(
         OpInfo::new(
             Steady::NAME,
@@ -431,8 +464,16 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
     )?;
     let mut attrs = common_attrs();
     attrs.push(AttrSpec::optional("wake_rows", AttrKind::Int, Attr::Int(0)));
-    attrs.push(AttrSpec::optional("first_wake", AttrKind::Float, Attr::Float(0.25)));
-    attrs.push(AttrSpec::optional("average_steps", AttrKind::Int, Attr::Int(0)));
+    attrs.push(AttrSpec::optional(
+        "first_wake",
+        AttrKind::Float,
+        Attr::Float(0.25),
+    ));
+    attrs.push(AttrSpec::optional(
+        "average_steps",
+        AttrKind::Int,
+        Attr::Int(0),
+    ));
     r.register(
         OpInfo::new(
             Unsteady::NAME,

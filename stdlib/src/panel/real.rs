@@ -233,11 +233,7 @@ impl Real for Var {
         Var::unary(self.v.ln(), self, 1.0 / self.v)
     }
     fn powi(self, n: i32) -> Self {
-        Var::unary(
-            self.v.powi(n),
-            self,
-            f64::from(n) * self.v.powi(n - 1),
-        )
+        Var::unary(self.v.powi(n), self, f64::from(n) * self.v.powi(n - 1))
     }
 }
 

@@ -226,7 +226,12 @@ fn wake_panels<T: Real>(lines: &[Vec<V3<T>>]) -> Result<Vec<Geo<T>>, String> {
     let mut out = Vec::new();
     for k in 0..lines.len().saturating_sub(1) {
         for j in 0..lines[k].len() - 1 {
-            let r = [lines[k][j], lines[k + 1][j], lines[k + 1][j + 1], lines[k][j + 1]];
+            let r = [
+                lines[k][j],
+                lines[k + 1][j],
+                lines[k + 1][j + 1],
+                lines[k][j + 1],
+            ];
             let (c, n, area, l, m) =
                 quad(r).map_err(|e| format!("wake panel (row {k}, strip {j}): {e}"))?;
             out.push(Geo {
@@ -315,7 +320,8 @@ pub fn thwaites<T: Real>(x: &[T], ue: &[T], nu: f64) -> Vec<(T, T)> {
         let (a, b) = (ue[q - 1], ue[q]);
         let dx = x[q] - x[q - 1];
         let (a2, b2) = (a * a, b * b);
-        let poly = a2 * a2 * a + a2 * a2 * b + a2 * a * b2 + a2 * b2 * b + a * b2 * b2 + b2 * b2 * b;
+        let poly =
+            a2 * a2 * a + a2 * a2 * b + a2 * a * b2 + a2 * b2 * b + a * b2 * b2 + b2 * b2 * b;
         integral = integral + dx * poly / 6.0;
         let theta2 = integral * (0.45 * nu) / b.powi(6);
         let dudx = if q + 1 < m {
@@ -388,8 +394,13 @@ pub(crate) fn post<T: Real>(
             if j + 1 < npj {
                 nb[3] = Some(idx(i, j + 1));
             }
-            let (mut sxx, mut sxy, mut syy, mut sxd, mut syd) =
-                (zero::<T>(), zero::<T>(), zero::<T>(), zero::<T>(), zero::<T>());
+            let (mut sxx, mut sxy, mut syy, mut sxd, mut syd) = (
+                zero::<T>(),
+                zero::<T>(),
+                zero::<T>(),
+                zero::<T>(),
+                zero::<T>(),
+            );
             for k in nb.iter().flatten() {
                 let e = sub(geo[*k].c, g.c);
                 let x = dot(e, g.l);
@@ -607,7 +618,9 @@ pub fn validate(p: &Problem<'_>) -> Result<(), String> {
         ));
     }
     if let Some(k) = p.nodes.iter().chain(p.vel).position(|v| !v.is_finite()) {
-        return Err(format!("non-finite node coordinate or velocity at flat index {k}"));
+        return Err(format!(
+            "non-finite node coordinate or velocity at flat index {k}"
+        ));
     }
     for (name, v) in [
         ("speed", p.speed),
@@ -664,9 +677,7 @@ pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool) -> Result<Solution, Stri
         let kp: Vec<Panel> = geo.iter().map(to_kernel).collect();
         let sigma: Vec<f64> = geo.iter().map(|g| g.sigma).collect();
         let (kw, muw, lines) = if cfg.lifting {
-            let te = |m: usize| {
-                te_line(ni, nj, &p.nodes[m * stride..(m + 1) * stride])
-            };
+            let te = |m: usize| te_line(ni, nj, &p.nodes[m * stride..(m + 1) * stride]);
             let lines = wake_lines::<f64>(cfg, n, &te, p.speed, p.dt);
             let wg = wake_panels(&lines).map_err(|e| format!("step {n}: {e}"))?;
             let rows = lines.len() - 1;
@@ -679,7 +690,9 @@ pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool) -> Result<Solution, Stri
         let lu = factor(&m, kp.len()).map_err(|e| format!("step {n}: {e}"))?;
         lu_solve(&lu, &mut mu, false);
         if let Some(k) = mu.iter().position(|v| !v.is_finite()) {
-            return Err(format!("step {n}: non-finite doublet strength at panel {k}"));
+            return Err(format!(
+                "step {n}: non-finite doublet strength at panel {k}"
+            ));
         }
         let prev = if n > 0 && cfg.steady_wake.is_none() {
             Some(sol.mu[n - 1].as_slice())
@@ -702,10 +715,8 @@ pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool) -> Result<Solution, Stri
             let strengths = (0..rows)
                 .map(|k| wmu[k * nstrip..(k + 1) * nstrip].to_vec())
                 .collect();
-            sol.wake.push((
-                lines.iter().map(|l| l.clone()).collect(),
-                strengths,
-            ));
+            sol.wake
+                .push((lines.iter().map(|l| l.clone()).collect(), strengths));
             sol.sigma.push(sigma);
             sol.cp.push(out.cp);
         }
@@ -754,8 +765,8 @@ pub fn adjoint(
         let fi = Var::leaf(p.f_inv);
         let ff = Var::leaf(p.f_fric);
         let mus: Vec<Var> = sol.mu[n].iter().map(|&v| Var::leaf(v)).collect();
-        let prev: Option<Vec<Var>> = (n > 0 && unsteady)
-            .then(|| sol.mu[n - 1].iter().map(|&v| Var::leaf(v)).collect());
+        let prev: Option<Vec<Var>> =
+            (n > 0 && unsteady).then(|| sol.mu[n - 1].iter().map(|&v| Var::leaf(v)).collect());
         let geo = body::<Var>(ni, nj, &xs, &vs, u)?;
         // Wake geometry on the tape, with leaves for the trailing edges of older steps.
         let mut te_leaves: Vec<(usize, Vec<Var>)> = Vec::new();
@@ -851,7 +862,14 @@ pub fn adjoint(
                         let wo = -lam[i] * mu[j] * c4;
                         let ws = lam[i] * sigma[j] * c4;
                         let (_, src) = kernel::influence_rev(
-                            pt, pan, reg, true, wo, ws, &mut cb[i], &mut pb[jj],
+                            pt,
+                            pan,
+                            reg,
+                            true,
+                            wo,
+                            ws,
+                            &mut cb[i],
+                            &mut pb[jj],
                         );
                         sb[jj] += lam[i] * src * c4;
                     }
@@ -874,7 +892,14 @@ pub fn adjoint(
                         let reg = kernel::regime(pt, pan, cfg.far, false);
                         let wo = -lam[i] * muw[w] * c4;
                         let (om, _) = kernel::influence_rev(
-                            pt, pan, reg, false, wo, 0.0, &mut cb[i], &mut pb[jj],
+                            pt,
+                            pan,
+                            reg,
+                            false,
+                            wo,
+                            0.0,
+                            &mut cb[i],
+                            &mut pb[jj],
                         );
                         wb[jj] -= lam[i] * om * c4;
                     }

@@ -62,7 +62,10 @@ pub fn write(
 
 fn grid(title: &str, pts: &[[f64; 3]], quads: &[[usize; 4]], fields: &[(&str, &[f64])]) -> String {
     let mut s = String::new();
-    let _ = writeln!(s, "# vtk DataFile Version 3.0\n{title}\nASCII\nDATASET POLYDATA");
+    let _ = writeln!(
+        s,
+        "# vtk DataFile Version 3.0\n{title}\nASCII\nDATASET POLYDATA"
+    );
     let _ = writeln!(s, "POINTS {} double", pts.len());
     for p in pts {
         let _ = writeln!(s, "{:e} {:e} {:e}", p[0], p[1], p[2]);

@@ -77,6 +77,16 @@ impl Problem<'_> {
     }
 }
 
+/// The wake of one step: node lines `[rows + 1][n_along]` and strengths `[rows][n_along - 1]`.
+pub type WakeSnapshot = (Vec<Vec<[f64; 3]>>, Vec<Vec<f64>>);
+
+/// Centroid, unit normal, area and the two tangent axes of a quad.
+type QuadGeo<T> = (V3<T>, V3<T>, T, V3<T>, V3<T>);
+
+/// Per column block of the reverse pass: panel cotangents, strength cotangents, and
+/// the cotangents of every collocation point.
+type BlockBars = (Vec<PanelBar>, Vec<f64>, Vec<[f64; 3]>);
+
 /// The forward results.
 #[derive(Clone, Debug, Default)]
 pub struct Solution {
@@ -95,7 +105,7 @@ pub struct Solution {
     /// Pressure coefficients per step (`(p - p∞) / (½ ρ |V_kin|²)`).
     pub cp: Vec<Vec<f64>>,
     /// Wake node lines per step (`[rows + 1][n_along]`) and wake strengths per row.
-    pub wake: Vec<(Vec<Vec<[f64; 3]>>, Vec<Vec<f64>>)>,
+    pub wake: Vec<WakeSnapshot>,
 }
 
 /// Cotangents of the per-step outputs.
@@ -146,13 +156,13 @@ fn zero<T: Real>() -> T {
 }
 
 /// Centroid, unit normal, area and tangent axes of a quad.
-fn quad<T: Real>(r: [V3<T>; 4]) -> Result<(V3<T>, V3<T>, T, V3<T>, V3<T>), String> {
+fn quad<T: Real>(r: [V3<T>; 4]) -> Result<QuadGeo<T>, String> {
     let d1 = sub(r[2], r[0]);
     let d2 = sub(r[3], r[1]);
     let av = scale(cross(d1, d2), T::cst(0.5));
     let area = norm(av);
     let scale_len = norm(d1).val().max(norm(d2).val());
-    if !(area.val() > 1e-14 * scale_len * scale_len) {
+    if area.val().is_nan() || area.val() <= 1e-14 * scale_len * scale_len {
         return Err(format!(
             "degenerate panel (area {:e}) with vertices {:?}",
             area.val(),
@@ -164,7 +174,7 @@ fn quad<T: Real>(r: [V3<T>; 4]) -> Result<(V3<T>, V3<T>, T, V3<T>, V3<T>), Strin
     let e = scale(sub(add(r[1], r[2]), add(r[0], r[3])), T::cst(0.5));
     let et = sub(e, scale(n, dot(e, n)));
     let le = norm(et);
-    if !(le.val() > 0.0) {
+    if le.val().is_nan() || le.val() <= 0.0 {
         return Err("panel without an around direction".into());
     }
     let l = scale(et, T::cst(1.0) / le);
@@ -414,7 +424,7 @@ pub(crate) fn post<T: Real>(
                 syd = syd + w * y * d;
             }
             let det = sxx * syy - sxy * sxy;
-            if !(det.val().abs() > 1e-12 * (sxx.val() * syy.val()).abs()) {
+            if det.val().is_nan() || det.val().abs() <= 1e-12 * (sxx.val() * syy.val()).abs() {
                 return Err(format!(
                     "panel (i = {i}, j = {j}): the doublet gradient is undetermined (neighbours are collinear)"
                 ));
@@ -632,7 +642,7 @@ pub fn validate(p: &Problem<'_>) -> Result<(), String> {
             return Err(format!("{name} must be finite, got {v}"));
         }
     }
-    if !(p.dt > 0.0) {
+    if p.dt <= 0.0 {
         return Err(format!("dt must be positive, got {}", p.dt));
     }
     Ok(())
@@ -715,8 +725,7 @@ pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool) -> Result<Solution, Stri
             let strengths = (0..rows)
                 .map(|k| wmu[k * nstrip..(k + 1) * nstrip].to_vec())
                 .collect();
-            sol.wake
-                .push((lines.iter().map(|l| l.clone()).collect(), strengths));
+            sol.wake.push((lines.to_vec(), strengths));
             sol.sigma.push(sigma);
             sol.cp.push(out.cp);
         }
@@ -847,7 +856,7 @@ pub fn adjoint(
             muw[j] = mu[last] - mu[first];
         }
         // Pair pass, column blocks in parallel.
-        let body_blocks: Vec<(Vec<PanelBar>, Vec<f64>, Vec<[f64; 3]>)> = (0..np.div_ceil(BLOCK))
+        let body_blocks: Vec<BlockBars> = (0..np.div_ceil(BLOCK))
             .into_par_iter()
             .map(|b| {
                 let cols = b * BLOCK..((b + 1) * BLOCK).min(np);
@@ -878,7 +887,7 @@ pub fn adjoint(
             })
             .collect();
         let nw = kw.len();
-        let wake_blocks: Vec<(Vec<PanelBar>, Vec<f64>, Vec<[f64; 3]>)> = (0..nw.div_ceil(BLOCK))
+        let wake_blocks: Vec<BlockBars> = (0..nw.div_ceil(BLOCK))
             .into_par_iter()
             .map(|b| {
                 let cols = b * BLOCK..((b + 1) * BLOCK).min(nw);

@@ -92,6 +92,7 @@ fn unsteady_capped_wake_and_far_field_derivatives() {
         "panel.unsteady",
         Attrs::new()
             .with("wake_rows", Attr::Int(2))
+            .with("lu_memory_mb", Attr::Int(0))
             .with("far_field", Attr::Float(1.5))
             .with("moment_ref", Attr::Floats(vec![-0.3, 0.1, 0.2])),
     );
@@ -104,7 +105,7 @@ fn unsteady_capped_wake_and_far_field_derivatives() {
         Tensor::scalar(1.0),
     ];
     let r = check_operator(op, &inputs, &opts()).unwrap();
-    println!("unsteady wing, 2 wake rows, far field 1.5: {r}");
+    println!("unsteady wing, 2 wake rows, far field 1.5, LUs recomputed: {r}");
     r.verify(FD_TOL, 1e-12).unwrap();
 }
 
@@ -275,4 +276,119 @@ fn results_do_not_depend_on_the_thread_count() {
     };
     assert_eq!(run(1), run(2));
     assert_eq!(run(1), run(3));
+}
+
+#[test]
+fn gradients_do_not_depend_on_the_thread_count() {
+    use eel_stdlib::panel::solver::{self, Config, OutputBars, Problem};
+    let mut rng = Rng::new(13);
+    let (x, v) = deforming_wing(3, &mut rng);
+    let d = x.dims().to_vec();
+    let cfg = Config {
+        lifting: true,
+        rho: 1000.0,
+        nu: 1e-3,
+        far: 2.0,
+        wake_rows: 0,
+        first_wake: 0.25,
+        steady_wake: None,
+        friction: true,
+        average_steps: 2,
+        moment_ref: [0.0; 3],
+        lu_budget: 0,
+    };
+    let p = Problem {
+        ni: d[1] - 1,
+        nj: d[2],
+        steps: d[0],
+        nodes: x.data(),
+        vel: v.data(),
+        speed: 1.0,
+        dt: 0.2,
+        f_inv: 1.0,
+        f_fric: 1.0,
+    };
+    let bars = OutputBars {
+        force: vec![[1.0, -0.5, 0.25]; 3],
+        moment: vec![[0.1, 0.2, 0.3]; 3],
+        pressure: vec![[0.0; 3]; 3],
+        friction: vec![[0.3, 0.0, 0.0]; 3],
+    };
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let sol = solver::solve(&cfg, &p, false, false).unwrap();
+            let g = solver::adjoint(&cfg, &p, &sol, &bars).unwrap();
+            let mut all = g.nodes;
+            all.extend(g.vel);
+            all.extend([g.speed, g.dt, g.f_inv, g.f_fric]);
+            all
+        })
+    };
+    assert_eq!(run(1), run(2));
+    assert_eq!(run(1), run(3));
+}
+
+#[test]
+fn vtk_export_writes_body_and_wake() {
+    let mut rng = Rng::new(17);
+    let (x, v) = deforming_wing(2, &mut rng);
+    let dir = std::env::temp_dir().join(format!("eel_panel_vtk_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let prefix = dir.join("wing").to_string_lossy().into_owned();
+    let op = build(
+        "panel.unsteady",
+        Attrs::new().with("vtk", Attr::Str(prefix.clone())),
+    );
+    let inputs = [
+        x,
+        v,
+        Tensor::scalar(1.0),
+        Tensor::scalar(0.2),
+        Tensor::scalar(1.0),
+        Tensor::scalar(1.0),
+    ];
+    let refs: Vec<&Tensor> = inputs.iter().collect();
+    let mut outs: Vec<Tensor> = op
+        .output_shapes(&refs.iter().map(|t| t.shape()).collect::<Vec<_>>())
+        .unwrap()
+        .into_iter()
+        .map(Tensor::zeros)
+        .collect();
+    op.forward(&refs, &mut outs, false).unwrap();
+    let body = std::fs::read_to_string(format!("{prefix}_body_0001.vtk")).unwrap();
+    assert!(body.starts_with("# vtk DataFile Version 3.0"));
+    // 8 x 3 panels on 9 x 4 nodes, with sigma, mu and cp.
+    assert!(
+        body.contains("POINTS 36 double") && body.contains("POLYGONS 24 120"),
+        "{body}"
+    );
+    for f in ["SCALARS sigma", "SCALARS mu", "SCALARS cp"] {
+        assert!(body.contains(f), "{f}");
+    }
+    let wake = std::fs::read_to_string(format!("{prefix}_wake_0001.vtk")).unwrap();
+    // Step 1: two wake rows of 3 panels on 3 lines of 4 nodes.
+    assert!(
+        wake.contains("POINTS 12 double") && wake.contains("POLYGONS 6 30"),
+        "{wake}"
+    );
+    assert!(wake.contains("SCALARS mu"));
+    // A bad path is an error, not a panic.
+    let op = build(
+        "panel.unsteady",
+        Attrs::new().with("vtk", Attr::Str("/nonexistent-dir/x".into())),
+    );
+    let e = op
+        .forward(&refs, &mut outs, false)
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("cannot write /nonexistent-dir/x_body_0000.vtk"),
+        "{e}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -16,6 +16,7 @@ fn config(lifting: bool) -> Config {
         friction: false,
         average_steps: 0,
         moment_ref: [0.0; 3],
+        lu_budget: 0,
     }
 }
 
@@ -32,7 +33,7 @@ fn steady(cfg: &Config, m: &mesh::Mesh, speed: f64) -> Solution {
         f_inv: 1.0,
         f_fric: 1.0,
     };
-    solver::solve(cfg, &p, true).unwrap()
+    solver::solve(cfg, &p, true, false).unwrap()
 }
 
 fn centroids(m: &mesh::Mesh) -> Vec<[f64; 3]> {

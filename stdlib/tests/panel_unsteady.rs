@@ -18,6 +18,7 @@ fn config(lifting: bool) -> Config {
         friction: false,
         average_steps: 0,
         moment_ref: [0.0; 3],
+        lu_budget: 0,
     }
 }
 
@@ -45,7 +46,7 @@ fn accelerating_sphere_added_mass() {
         f_inv: 1.0,
         f_fric: 1.0,
     };
-    let sol = solver::solve(&config(false), &p, false).unwrap();
+    let sol = solver::solve(&config(false), &p, false, false).unwrap();
     let exact = -0.5 * 1000.0 * 4.0 / 3.0 * PI * a;
     for n in 1..steps {
         let fx = sol.force[n][0];
@@ -126,7 +127,7 @@ fn heaving_wing_matches_theodorsen() {
         };
         let mut cfg = config(true);
         cfg.wake_rows = 2 * per;
-        let sol = solver::solve(&cfg, &p, true).unwrap();
+        let sol = solver::solve(&cfg, &p, true, false).unwrap();
         // Sectional lift of the two mid-span strips, per unit span.
         let nj = m.n_along;
         let mid = [(nj - 1) / 2 - 1, (nj - 1) / 2];

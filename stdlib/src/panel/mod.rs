@@ -57,6 +57,7 @@ fn common_attrs() -> Vec<AttrSpec> {
             Attr::Floats(vec![0.0, 0.0, 0.0]),
         ),
         AttrSpec::optional("vtk", AttrKind::Str, Attr::Str(String::new())),
+        AttrSpec::optional("lu_memory_mb", AttrKind::Int, Attr::Int(512)),
     ]
 }
 
@@ -68,7 +69,7 @@ fn base_config(op: &str, a: &Attrs) -> Result<(Config, String), OpError> {
             format!("moment_ref must have 3 values, got {}", mr.len()),
         ));
     }
-    let cfg = Config {
+    let mut cfg = Config {
         lifting: a.bool(op, "lifting")?,
         rho: a.float(op, "rho")?,
         nu: a.float(op, "nu")?,
@@ -79,7 +80,16 @@ fn base_config(op: &str, a: &Attrs) -> Result<(Config, String), OpError> {
         friction: a.bool(op, "friction")?,
         average_steps: 0,
         moment_ref: [mr[0], mr[1], mr[2]],
+        lu_budget: 0,
     };
+    let mb = a.int(op, "lu_memory_mb")?;
+    if mb < 0 {
+        return Err(OpError::invalid(
+            op,
+            format!("lu_memory_mb must be >= 0, got {mb}"),
+        ));
+    }
+    cfg.lu_budget = (mb as usize).saturating_mul(1 << 20);
     for (name, v) in [("rho", cfg.rho), ("nu", cfg.nu)] {
         if !(v > 0.0 && v.is_finite()) {
             return Err(OpError::invalid(
@@ -235,8 +245,8 @@ impl Operator for Unsteady {
     ) -> Result<Saved, OpError> {
         let p = self.problem(inputs);
         let keep = !self.vtk.is_empty();
-        let sol =
-            solver::solve(&self.cfg, &p, keep).map_err(|e| OpError::numerical(Self::NAME, e))?;
+        let sol = solver::solve(&self.cfg, &p, keep, save)
+            .map_err(|e| OpError::numerical(Self::NAME, e))?;
         if keep {
             vtk::write(&self.vtk, p.ni, p.nj, p.nodes, &sol)
                 .map_err(|e| OpError::numerical(Self::NAME, e))?;
@@ -307,10 +317,11 @@ impl Operator for Unsteady {
     }
 }
 
-/// Keeps only what the adjoint reads (the doublet strengths).
+/// Keeps only what the adjoint reads (the doublet strengths and the factorizations).
 fn strip(sol: Solution) -> Solution {
     Solution {
         mu: sol.mu,
+        lu: sol.lu,
         ..Default::default()
     }
 }
@@ -386,8 +397,8 @@ impl Operator for Steady {
         let zeros = vec![0.0; inputs[0].numel()];
         let p = self.problem(inputs, &zeros);
         let keep = !self.vtk.is_empty();
-        let sol =
-            solver::solve(&self.cfg, &p, keep).map_err(|e| OpError::numerical(Self::NAME, e))?;
+        let sol = solver::solve(&self.cfg, &p, keep, save)
+            .map_err(|e| OpError::numerical(Self::NAME, e))?;
         if keep {
             vtk::write(&self.vtk, p.ni, p.nj, p.nodes, &sol)
                 .map_err(|e| OpError::numerical(Self::NAME, e))?;

@@ -9,8 +9,9 @@
 //! (surface velocity, unsteady Bernoulli, Thwaites friction, forces).
 //!
 //! Reverse, steps in reverse order: the O(N) parts are re-run on the tape ([`Var`]); the
-//! matrix and its LU are recomputed (nothing of size N² is kept between steps, only the
-//! doublet strengths of every step); `λ = M⁻ᵀ μ̄`; then one pass over all panel pairs,
+//! LU of every step is kept by the forward solve if all of them fit in
+//! [`Config::lu_budget`], otherwise the matrix and its LU are recomputed (then nothing of
+//! size N² is kept between steps, only the doublet strengths of every step); `λ = M⁻ᵀ μ̄`; then one pass over all panel pairs,
 //! column blocks in parallel, contracts `λ` with the hand-written kernel derivatives.
 
 use super::kernel::{self, Panel, PanelBar};
@@ -43,6 +44,9 @@ pub struct Config {
     pub average_steps: usize,
     /// Reference point of the moments.
     pub moment_ref: [f64; 3],
+    /// Memory (bytes) the forward solve may use to keep every step's LU factorization for
+    /// the adjoint (kept only if all steps fit; otherwise the adjoint recomputes them).
+    pub lu_budget: usize,
 }
 
 /// The inputs of one solve. `nodes` and `vel` are `[steps, n_around + 1, n_along, 3]`.
@@ -106,6 +110,8 @@ pub struct Solution {
     pub cp: Vec<Vec<f64>>,
     /// Wake node lines per step (`[rows + 1][n_along]`) and wake strengths per row.
     pub wake: Vec<WakeSnapshot>,
+    /// LU factorizations per step (only when asked for and within `lu_budget`).
+    pub lu: Vec<PartialPivLu<f64>>,
 }
 
 /// Cotangents of the per-step outputs.
@@ -667,9 +673,17 @@ pub fn volume(ni: usize, nj: usize, x: &[f64]) -> f64 {
     v
 }
 
-/// Runs the forward solve over all steps. `keep` stores σ, Cp and the wake for export.
-pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool) -> Result<Solution, String> {
+/// Runs the forward solve over all steps. `keep` stores σ, Cp and the wake for export;
+/// `keep_lu` keeps the factorizations for the adjoint if they fit in `cfg.lu_budget`.
+pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool, keep_lu: bool) -> Result<Solution, String> {
     validate(p)?;
+    let npan = p.n_panels();
+    let keep_lu = keep_lu
+        && p.steps
+            .saturating_mul(npan)
+            .saturating_mul(npan)
+            .saturating_mul(8)
+            <= cfg.lu_budget;
     let (ni, nj) = (p.ni, p.nj);
     let stride = p.stride();
     let nstrip = nj - 1;
@@ -730,6 +744,9 @@ pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool) -> Result<Solution, Stri
             sol.cp.push(out.cp);
         }
         sol.mu.push(mu);
+        if keep_lu {
+            sol.lu.push(lu);
+        }
     }
     Ok(sol)
 }
@@ -842,12 +859,15 @@ pub fn adjoint(
         } else {
             Vec::new()
         };
-        let (m, _) = assemble(ni, nj, cfg, &kp, &sigma, &kw, &muw_rest);
-        let lu = factor(&m, np).map_err(|e| format!("step {n}: {e}"))?;
-        drop(m);
         let mut lam = mubar[n].clone();
-        lu_solve(&lu, &mut lam, true);
-        drop(lu);
+        if sol.lu.len() == steps {
+            lu_solve(&sol.lu[n], &mut lam, true);
+        } else {
+            let (m, _) = assemble(ni, nj, cfg, &kp, &sigma, &kw, &muw_rest);
+            let lu = factor(&m, np).map_err(|e| format!("step {n}: {e}"))?;
+            drop(m);
+            lu_solve(&lu, &mut lam, true);
+        }
         // Strengths of every wake panel (row 0: the current Kutta difference).
         let mu = &sol.mu[n];
         let mut muw = muw_rest;

@@ -48,6 +48,7 @@ fn run(ni: usize, nj: usize, per: usize, threads: usize, store: bool) -> (f64, f
         average_steps: per,
         moment_ref: [0.0; 3],
         lu_budget: if store { 4 << 30 } else { 0 },
+        dmu_order: 2,
     };
     let p = Problem {
         ni: m.n_around,

@@ -93,6 +93,7 @@ fn unsteady_capped_wake_and_far_field_derivatives() {
         Attrs::new()
             .with("wake_rows", Attr::Int(2))
             .with("lu_memory_mb", Attr::Int(0))
+            .with("dmu_order", Attr::Int(1))
             .with("far_field", Attr::Float(1.5))
             .with("moment_ref", Attr::Floats(vec![-0.3, 0.1, 0.2])),
     );
@@ -105,7 +106,7 @@ fn unsteady_capped_wake_and_far_field_derivatives() {
         Tensor::scalar(1.0),
     ];
     let r = check_operator(op, &inputs, &opts()).unwrap();
-    println!("unsteady wing, 2 wake rows, far field 1.5, LUs recomputed: {r}");
+    println!("unsteady wing, 2 wake rows, far field 1.5, LUs recomputed, first-order dmu/dt: {r}");
     r.verify(FD_TOL, 1e-12).unwrap();
 }
 
@@ -195,6 +196,14 @@ fn bad_inputs_are_errors() {
         .unwrap_err()
         .to_string();
     assert_eq!(e, "panel.steady: moment_ref must have 3 values, got 1");
+    let e = r
+        .build(
+            "panel.unsteady",
+            &Attrs::new().with("dmu_order", Attr::Int(3)),
+        )
+        .unwrap_err()
+        .to_string();
+    assert_eq!(e, "panel.unsteady: dmu_order must be 1 or 2, got 3");
     // Data errors: NaN, a degenerate mesh, inward normals.
     let m = mesh::wing(1.0, 3.0, 0.12, 8, 4);
     let shape = [1, m.n_around + 1, m.n_along, 3];
@@ -296,6 +305,7 @@ fn gradients_do_not_depend_on_the_thread_count() {
         average_steps: 2,
         moment_ref: [0.0; 3],
         lu_budget: 0,
+        dmu_order: 2,
     };
     let p = Problem {
         ni: d[1] - 1,

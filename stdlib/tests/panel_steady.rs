@@ -17,6 +17,7 @@ fn config(lifting: bool) -> Config {
         average_steps: 0,
         moment_ref: [0.0; 3],
         lu_budget: 0,
+        dmu_order: 2,
     }
 }
 

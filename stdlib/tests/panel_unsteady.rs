@@ -19,6 +19,7 @@ fn config(lifting: bool) -> Config {
         average_steps: 0,
         moment_ref: [0.0; 3],
         lu_budget: 0,
+        dmu_order: 2,
     }
 }
 
@@ -97,10 +98,8 @@ fn harmonic(ts: &[f64], fs: &[f64], w: f64) -> (f64, f64) {
 fn heaving_wing_matches_theodorsen() {
     // h(t) = h0 sin(w t) along z, chord 1, U = 1, reduced frequency k = w c / (2 U).
     let (chord, span, u, h0) = (1.0, 16.0, 1.0, 0.05);
-    let m = mesh::wing(chord, span, 0.12, 40, 13);
-    // k = 1.0 (F = 0.5394, G = -0.1003) gives +5.1 % and -5.4 deg with 32 steps per period
-    // (the first-order dmu/dt lags by half a step); k = 0.5 is checked here.
-    for (k, f_ref, g_ref) in [(0.5, 0.5979, -0.1507)] {
+    let m = mesh::wing(chord, span, 0.12, 32, 13);
+    for (k, f_ref, g_ref) in [(0.5, 0.5979, -0.1507), (1.0, 0.5394, -0.1003)] {
         let w = 2.0 * k * u / chord;
         let per = 32;
         let dt = 2.0 * PI / w / per as f64;

@@ -19,7 +19,7 @@
 //! edge `T(n)`, line `k` `T(n - k + 1) - (k - 1 + f) U dt x̂`, row `k` frozen at the Kutta
 //! value of step `n - k`. Surface velocity `Q = V_kin,t + ∇_s μ` (weighted least squares
 //! over the four neighbours), `p - p∞ = ρ(½|V_kin|² - ½|Q|² - dμ/dt)` (backward
-//! difference, 0 at the first step), pressure force `-Σ (p - p∞) A n`; Thwaites friction
+//! difference of order `dmu_order`, 0 at the first step), pressure force `-Σ (p - p∞) A n`; Thwaites friction
 //! `½ ρ U_e² C_f A Q/|Q|` along each strip `j` from the stagnation panel toward both
 //! ends of the around index. Net force `f_inv F_p + f_fric F_f`.
 //!
@@ -81,6 +81,7 @@ fn base_config(op: &str, a: &Attrs) -> Result<(Config, String), OpError> {
         average_steps: 0,
         moment_ref: [mr[0], mr[1], mr[2]],
         lu_budget: 0,
+        dmu_order: 1,
     };
     let mb = a.int(op, "lu_memory_mb")?;
     if mb < 0 {
@@ -485,6 +486,7 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         AttrKind::Int,
         Attr::Int(0),
     ));
+    attrs.push(AttrSpec::optional("dmu_order", AttrKind::Int, Attr::Int(2)));
     r.register(
         OpInfo::new(
             Unsteady::NAME,
@@ -518,6 +520,14 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
                 cfg.wake_rows = wr as usize;
                 cfg.average_steps = av as usize;
                 cfg.first_wake = fw;
+                let order = a.int(Unsteady::NAME, "dmu_order")?;
+                if order != 1 && order != 2 {
+                    return Err(OpError::invalid(
+                        Unsteady::NAME,
+                        format!("dmu_order must be 1 or 2, got {order}"),
+                    ));
+                }
+                cfg.dmu_order = order as u8;
                 Ok(Arc::new(Unsteady { cfg, vtk }) as Arc<dyn Operator>)
             },
         )

@@ -44,6 +44,9 @@ pub struct Config {
     pub average_steps: usize,
     /// Reference point of the moments.
     pub moment_ref: [f64; 3],
+    /// Order of the backward difference for `dμ/dt`: 1 (`(μ_n - μ_{n-1})/dt`) or 2
+    /// (`(3μ_n - 4μ_{n-1} + μ_{n-2})/(2dt)`, first order at the second step).
+    pub dmu_order: u8,
     /// Memory (bytes) the forward solve may use to keep every step's LU factorization for
     /// the adjoint (kept only if all steps fit; otherwise the adjoint recomputes them).
     pub lu_budget: usize,
@@ -378,6 +381,7 @@ pub(crate) fn post<T: Real>(
     geo: &[Geo<T>],
     mu: &[T],
     mu_prev: Option<&[T]>,
+    mu_prev2: Option<&[T]>,
     dt: T,
     f_inv: T,
     f_fric: T,
@@ -439,9 +443,10 @@ pub(crate) fn post<T: Real>(
             let gm = (sxx * syd - sxy * sxd) / det;
             let vt = sub(g.vkin, scale(g.n, dot(g.vkin, g.n)));
             let qv = add(vt, add(scale(g.l, gl), scale(g.m, gm)));
-            let dmudt = match mu_prev {
-                Some(prev) => (mu[p] - prev[p]) / dt,
-                None => zero(),
+            let dmudt = match (mu_prev, mu_prev2) {
+                (Some(p1), Some(p2)) => (mu[p] * 3.0 - p1[p] * 4.0 + p2[p]) / (dt * 2.0),
+                (Some(p1), None) => (mu[p] - p1[p]) / dt,
+                _ => zero(),
             };
             let vk2 = dot(g.vkin, g.vkin);
             let pr = (vk2 * 0.5 - dot(qv, qv) * 0.5 - dmudt) * rho;
@@ -723,8 +728,19 @@ pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool, keep_lu: bool) -> Result
         } else {
             None
         };
-        let out = post::<f64>(ni, nj, cfg, &geo, &mu, prev, p.dt, p.f_inv, p.f_fric)
+        let prev2 = if n > 1 && cfg.steady_wake.is_none() && cfg.dmu_order == 2 {
+            Some(sol.mu[n - 2].as_slice())
+        } else {
+            None
+        };
+        let out = post::<f64>(ni, nj, cfg, &geo, &mu, prev, prev2, p.dt, p.f_inv, p.f_fric)
             .map_err(|e| format!("step {n}: {e}"))?;
+        if out.force.iter().chain(&out.moment).any(|v| !v.is_finite()) {
+            return Err(format!(
+                "step {n}: non-finite force {:?} (a zero edge velocity in the friction model?)",
+                out.force
+            ));
+        }
         sol.force.push(out.force);
         sol.moment.push(out.moment);
         sol.pressure.push(out.pressure);
@@ -793,6 +809,8 @@ pub fn adjoint(
         let mus: Vec<Var> = sol.mu[n].iter().map(|&v| Var::leaf(v)).collect();
         let prev: Option<Vec<Var>> =
             (n > 0 && unsteady).then(|| sol.mu[n - 1].iter().map(|&v| Var::leaf(v)).collect());
+        let prev2: Option<Vec<Var>> = (n > 1 && unsteady && cfg.dmu_order == 2)
+            .then(|| sol.mu[n - 2].iter().map(|&v| Var::leaf(v)).collect());
         let geo = body::<Var>(ni, nj, &xs, &vs, u)?;
         // Wake geometry on the tape, with leaves for the trailing edges of older steps.
         let mut te_leaves: Vec<(usize, Vec<Var>)> = Vec::new();
@@ -831,7 +849,18 @@ pub fn adjoint(
         } else {
             (Vec::new(), 0)
         };
-        let out = post::<Var>(ni, nj, cfg, &geo, &mus, prev.as_deref(), dt, fi, ff)?;
+        let out = post::<Var>(
+            ni,
+            nj,
+            cfg,
+            &geo,
+            &mus,
+            prev.as_deref(),
+            prev2.as_deref(),
+            dt,
+            fi,
+            ff,
+        )?;
         // Sweep 1: the output cotangents of this step.
         let mut seeds = Vec::new();
         for d in 0..3 {
@@ -847,6 +876,11 @@ pub fn adjoint(
         if let Some(pv) = &prev {
             for (k, m) in pv.iter().enumerate() {
                 mubar[n - 1][k] += m.adj(&g1);
+            }
+        }
+        if let Some(pv) = &prev2 {
+            for (k, m) in pv.iter().enumerate() {
+                mubar[n - 2][k] += m.adj(&g1);
             }
         }
         // The linear system of this step, recomputed.

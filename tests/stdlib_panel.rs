@@ -62,8 +62,10 @@ fn wing_model_lift_and_its_speed_derivative() {
     assert_eq!(g.values.reports[0].data(), &sol.force[0][..]);
     // Potential flow without friction: L ∝ U², so dL/dU = 2 L / U.
     let dlift = -g.objective.unwrap()[0].data()[0];
+    let speed = 2.0;
+    let exact = 2.0 * lift / speed;
     assert!(
-        (dlift - 2.0 * lift / 2.0).abs() <= 1e-9 * lift,
-        "dL/dU = {dlift}, 2 L / U = {lift}"
+        (dlift - exact).abs() <= 1e-9 * exact,
+        "dL/dU = {dlift}, 2 L / U = {exact}"
     );
 }

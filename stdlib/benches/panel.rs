@@ -3,7 +3,7 @@
 //! and influence pairs per second.
 //!
 //! `cargo bench -p eel-stdlib --bench panel`; `PANEL_BENCH=quick` runs only the small
-//! case; `PANEL_STEPS` sets the steps per period (default 40, two periods are run).
+//! case (336 panels), `PANEL_BENCH=medium` also 672 panels; `PANEL_STEPS` sets the steps per period (default 40, two periods are run).
 
 use eel_stdlib::panel::mesh;
 use eel_stdlib::panel::solver::{self, Config, OutputBars, Problem};
@@ -100,8 +100,11 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(40);
+    let medium = std::env::var("PANEL_BENCH").is_ok_and(|v| v == "medium");
     let cases: &[(usize, usize)] = if quick {
         &[(42, 9)]
+    } else if medium {
+        &[(42, 9), (42, 17)]
     } else {
         &[(42, 9), (42, 17), (42, 31)]
     };

@@ -402,3 +402,117 @@ fn vtk_export_writes_body_and_wake() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A directional derivative on a robot-sized section (42 panels around, a travelling
+/// wave, far field active, friction on): the adjoint's `<ḡ, d>` against central
+/// differences of `w · mean_force + Σ_n w_n · force_n` along a random direction `d` of
+/// all node coordinates (every step), velocities, speed and time step.
+#[test]
+fn directional_derivative_on_a_robot_sized_mesh() {
+    use eel_stdlib::panel::solver::{self, Config, OutputBars, Problem};
+    let mut rng = Rng::new(21);
+    let (ni, nj, steps, per) = (42, 7, 6, 3);
+    let m = mesh::wing(0.45, 0.067, 0.09, ni, nj);
+    let w = 2.0 * std::f64::consts::PI * 0.767;
+    let dt = 1.0 / 0.767 / 8.0;
+    let (mut x, mut v) = (Vec::new(), Vec::new());
+    for n in 0..steps {
+        let t = n as f64 * dt;
+        for c in m.nodes.chunks_exact(3) {
+            let a = 0.02 * (0.1 + (c[0] / 0.45).powi(2));
+            let ph = 12.0 * c[0] + w * t;
+            x.extend_from_slice(&[c[0], c[1], c[2] + a * ph.sin()]);
+            v.extend_from_slice(&[0.0, 0.0, a * w * ph.cos()]);
+        }
+    }
+    let cfg = Config {
+        lifting: true,
+        rho: 1000.0,
+        nu: 1.002e-6,
+        far: 4.0,
+        wake_rows: 0,
+        first_wake: 0.25,
+        steady_wake: None,
+        friction: true,
+        average_steps: per,
+        moment_ref: [0.0; 3],
+        lu_budget: 1 << 30,
+        dmu_order: 2,
+    };
+    let wts: Vec<[f64; 3]> = (0..steps)
+        .map(|_| {
+            [
+                rng.uniform(-1.0, 1.0),
+                rng.uniform(-1.0, 1.0),
+                rng.uniform(-1.0, 1.0),
+            ]
+        })
+        .collect();
+    let objective = |x: &[f64], v: &[f64], u: f64, dt: f64| {
+        let p = Problem {
+            ni,
+            nj,
+            steps,
+            nodes: x,
+            vel: v,
+            speed: u,
+            dt,
+            f_inv: 1.8,
+            f_fric: 24.0,
+        };
+        let sol = solver::solve(&cfg, &p, false, true).unwrap();
+        let mut f = 0.0;
+        for n in 0..steps {
+            for d in 0..3 {
+                f += wts[n][d] * sol.force[n][d];
+                if n >= steps - per {
+                    f += sol.force[n][d] / per as f64; // mean force, weight 1
+                }
+            }
+        }
+        (f, sol, p.nodes.len())
+    };
+    let (_, sol, _) = objective(&x, &v, 0.3, dt);
+    let mut bars = OutputBars {
+        force: wts.clone(),
+        moment: vec![[0.0; 3]; steps],
+        pressure: vec![[0.0; 3]; steps],
+        friction: vec![[0.0; 3]; steps],
+    };
+    for n in steps - per..steps {
+        for d in 0..3 {
+            bars.force[n][d] += 1.0 / per as f64;
+        }
+    }
+    let p = Problem {
+        ni,
+        nj,
+        steps,
+        nodes: &x,
+        vel: &v,
+        speed: 0.3,
+        dt,
+        f_inv: 1.8,
+        f_fric: 24.0,
+    };
+    let g = solver::adjoint(&cfg, &p, &sol, &bars).unwrap();
+    let dx: Vec<f64> = x.iter().map(|_| rng.uniform(-1e-3, 1e-3)).collect();
+    let dv: Vec<f64> = v.iter().map(|_| rng.uniform(-1e-2, 1e-2)).collect();
+    let (du, ddt) = (0.05, 0.01 * dt);
+    let exact: f64 = g.nodes.iter().zip(&dx).map(|(a, b)| a * b).sum::<f64>()
+        + g.vel.iter().zip(&dv).map(|(a, b)| a * b).sum::<f64>()
+        + g.speed * du
+        + g.dt * ddt;
+    let h = 1e-4;
+    let shift = |s: f64| {
+        let xs: Vec<f64> = x.iter().zip(&dx).map(|(a, b)| a + s * b).collect();
+        let vs: Vec<f64> = v.iter().zip(&dv).map(|(a, b)| a + s * b).collect();
+        objective(&xs, &vs, 0.3 + s * du, dt + s * ddt).0
+    };
+    let fd = (shift(h) - shift(-h)) / (2.0 * h);
+    let err = (exact - fd).abs() / fd.abs();
+    println!(
+        "robot-sized directional derivative: adjoint {exact:e}, fd {fd:e}, relative error {err:.2e}"
+    );
+    assert!(err <= FD_TOL, "{exact} vs {fd}");
+}

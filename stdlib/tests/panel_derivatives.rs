@@ -516,3 +516,67 @@ fn directional_derivative_on_a_robot_sized_mesh() {
     );
     assert!(err <= FD_TOL, "{exact} vs {fd}");
 }
+
+/// Adjoints running concurrently in one rayon pool (as in a parallel multi-start): a
+/// thread waiting inside one adjoint's parallel pass may run another adjoint, whose tape
+/// must not disturb the first one's.
+#[test]
+fn concurrent_adjoints_in_one_pool_agree() {
+    use eel_stdlib::panel::solver::{self, Config, OutputBars, Problem};
+    use rayon::prelude::*;
+    // 24 x 10 = 240 panels: eight column blocks, so the adjoint's pair pass is parallel.
+    let m = mesh::wing(1.0, 3.0, 0.12, 24, 11);
+    let mut x = Vec::new();
+    for n in 0..3 {
+        for c in m.nodes.chunks_exact(3) {
+            x.extend_from_slice(&[c[0], c[1], c[2] + 0.02 * n as f64 * c[0]]);
+        }
+    }
+    let shape = [3, m.n_around + 1, m.n_along, 3];
+    let x = Tensor::new(shape, x).unwrap();
+    let v = Tensor::full(shape, 0.01);
+    let d = x.dims().to_vec();
+    let cfg = Config {
+        lifting: true,
+        rho: 1000.0,
+        nu: 1e-3,
+        far: 2.0,
+        wake_rows: 0,
+        first_wake: 0.25,
+        steady_wake: None,
+        friction: true,
+        average_steps: 2,
+        moment_ref: [0.0; 3],
+        lu_budget: 1 << 30,
+        dmu_order: 2,
+    };
+    let bars = OutputBars {
+        force: vec![[1.0, -0.5, 0.25]; 3],
+        moment: vec![[0.1, 0.2, 0.3]; 3],
+        pressure: vec![[0.0; 3]; 3],
+        friction: vec![[0.3, 0.0, 0.0]; 3],
+    };
+    let grad = |speed: f64| {
+        let p = Problem {
+            ni: d[1] - 1,
+            nj: d[2],
+            steps: d[0],
+            nodes: x.data(),
+            vel: v.data(),
+            speed,
+            dt: 0.2,
+            f_inv: 1.0,
+            f_fric: 1.0,
+        };
+        let sol = solver::solve(&cfg, &p, false, true).unwrap();
+        solver::adjoint(&cfg, &p, &sol, &bars).unwrap().nodes
+    };
+    let speeds: Vec<f64> = (0..8).map(|k| 0.8 + 0.05 * k as f64).collect();
+    let serial: Vec<Vec<f64>> = speeds.iter().map(|&s| grad(s)).collect();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let parallel: Vec<Vec<f64>> = pool.install(|| speeds.par_iter().map(|&s| grad(s)).collect());
+    assert_eq!(serial, parallel);
+}

@@ -4,8 +4,8 @@
 //!
 //! The same generic code runs on `f64` in the forward solve and on [`Var`] in the
 //! adjoint, so the derivative is the derivative of the code that produced the values.
-//! The tape is thread-local: record with [`Tape::start`], read gradients with
-//! [`Tape::gradient`]. The O(N²) influence kernel does not use the tape; it has a
+//! The tape is thread-local: record with [`Tape::start`], then move the recording out
+//! with [`Tape::take`] and read gradients with [`Recording::gradient`]. The O(N²) influence kernel does not use the tape; it has a
 //! hand-written reverse pass (see `kernel.rs`).
 
 use std::cell::RefCell;
@@ -80,29 +80,16 @@ impl Tape {
         TAPE.with(|t| t.borrow().len())
     }
 
-    /// Adjoints of every entry for the given seeds `(var, cotangent)`.
+    /// Ends the recording and moves it out of the thread-local storage, so that work run
+    /// on this thread afterwards (a rayon task stolen while this thread waits, which may
+    /// record a tape of its own) cannot disturb it.
+    pub fn take() -> Recording {
+        Recording(TAPE.with(|t| std::mem::take(&mut *t.borrow_mut())))
+    }
+
+    /// Adjoints of every entry of the current recording for the given seeds.
     pub fn gradient(seeds: &[(Var, f64)]) -> Vec<f64> {
-        TAPE.with(|t| {
-            let t = t.borrow();
-            let mut adj = vec![0.0; t.len()];
-            for &(v, s) in seeds {
-                if v.i != NONE {
-                    adj[v.i as usize] += s;
-                }
-            }
-            for i in (0..t.len()).rev() {
-                let a = adj[i];
-                if a == 0.0 {
-                    continue;
-                }
-                for &(p, d) in &t[i].p {
-                    if p != NONE {
-                        adj[p as usize] += a * d;
-                    }
-                }
-            }
-            adj
-        })
+        TAPE.with(|t| sweep(&t.borrow(), seeds))
     }
 
     fn push(p: [(u32, f64); 2]) -> u32 {
@@ -112,6 +99,38 @@ impl Tape {
             (t.len() - 1) as u32
         })
     }
+}
+
+/// A finished recording (see [`Tape::take`]).
+pub struct Recording(Vec<Node>);
+
+impl Recording {
+    /// Adjoints of every entry for the given seeds `(var, cotangent)`.
+    pub fn gradient(&self, seeds: &[(Var, f64)]) -> Vec<f64> {
+        sweep(&self.0, seeds)
+    }
+}
+
+/// The reverse sweep over a tape.
+fn sweep(t: &[Node], seeds: &[(Var, f64)]) -> Vec<f64> {
+    let mut adj = vec![0.0; t.len()];
+    for &(v, s) in seeds {
+        if v.i != NONE {
+            adj[v.i as usize] += s;
+        }
+    }
+    for i in (0..t.len()).rev() {
+        let a = adj[i];
+        if a == 0.0 {
+            continue;
+        }
+        for &(p, d) in &t[i].p {
+            if p != NONE {
+                adj[p as usize] += a * d;
+            }
+        }
+    }
+    adj
 }
 
 /// A scalar recorded on the thread-local tape.
@@ -130,7 +149,7 @@ impl Var {
         }
     }
 
-    /// The adjoint of this variable in a gradient returned by [`Tape::gradient`].
+    /// The adjoint of this variable in a gradient returned by [`Recording::gradient`].
     pub fn adj(&self, g: &[f64]) -> f64 {
         if self.i == NONE {
             0.0

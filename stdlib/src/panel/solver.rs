@@ -869,7 +869,8 @@ pub fn adjoint(
             seeds.push((out.pressure[d], bars.pressure.get(n).map_or(0.0, |b| b[d])));
             seeds.push((out.friction[d], bars.friction.get(n).map_or(0.0, |b| b[d])));
         }
-        let g1 = Tape::gradient(&seeds);
+        let rec = Tape::take();
+        let g1 = rec.gradient(&seeds);
         for (k, m) in mus.iter().enumerate() {
             mubar[n][k] += m.adj(&g1);
         }
@@ -1017,7 +1018,7 @@ pub fn adjoint(
                 seeds.push((geo[i].c[d], cbar[i][d]));
             }
         }
-        let g2 = Tape::gradient(&seeds);
+        let g2 = rec.gradient(&seeds);
         // Wake strengths of older steps (rows >= 1).
         for k in 1..rows {
             for j in 0..nstrip {

@@ -118,9 +118,12 @@ fn unsteady_closed_body_derivatives() {
     let mut x = Vec::new();
     let mut v = Vec::new();
     for _ in 0..steps {
-        for c in m.nodes.chunks_exact(3) {
+        for (k, c) in m.nodes.chunks_exact(3).enumerate() {
+            // The poles (j = 0 and j = n_along - 1) stay collapsed: the finite differences
+            // then split them, which checks the derivative of the collapsed edges.
+            let pole = k % m.n_along == 0 || k % m.n_along == m.n_along - 1;
             for d in 0..3 {
-                x.push(c[d] + rng.uniform(-0.01, 0.01));
+                x.push(c[d] + if pole { 0.0 } else { rng.uniform(-0.01, 0.01) });
                 v.push(rng.uniform(-0.1, 0.1));
             }
         }
@@ -138,8 +141,10 @@ fn unsteady_closed_body_derivatives() {
         Tensor::scalar(1.0),
         Tensor::scalar(1.0),
     ];
-    let r = check_operator(op, &inputs, &opts()).unwrap();
-    println!("unsteady spheroid: {r}");
+    let r = // Step 3e-6: at 1e-6 the round-off of the large moments (rho = 1000) reaches 1e-5
+    // on the small pole-velocity entries.
+    check_operator(op, &inputs, &CheckOptions { step: 3e-6, ..opts() }).unwrap();
+    println!("unsteady spheroid with collapsed poles: {r}");
     r.verify(FD_TOL, 1e-12).unwrap();
 }
 

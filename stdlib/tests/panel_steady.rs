@@ -113,3 +113,38 @@ fn rectangular_wing_lift_slope_matches_helmbold() {
         assert!(err.abs() <= 0.08, "AR {ar}: {slope} vs {helmbold}");
     }
 }
+
+/// The robot's topology: a closed lifting body whose top and bottom node lines collapse
+/// to points (an elliptic-planform wing, chord and thickness `∝ sqrt(1 - η²)`), so the
+/// panels next to them are triangles and the last wake strips end at a point. Helmbold's
+/// formula was derived for elliptic wings.
+#[test]
+fn elliptic_wing_with_point_tips_matches_helmbold() {
+    let alpha = 4f64.to_radians();
+    for ar in [4.0f64, 8.0] {
+        let c0 = 1.0;
+        let b = ar * std::f64::consts::PI * c0 / 4.0;
+        let m = mesh::wing(c0, b, 0.12, 48, 17).map(|p| {
+            let eta = 2.0 * p[1] / b;
+            let s = (1.0 - eta * eta).max(0.0).sqrt();
+            let f = (1.0 - eta.powi(4)).max(0.0).sqrt();
+            let z = if f > 0.0 { p[2] / f * s } else { 0.0 };
+            let x = -0.25 * c0 + (p[0] + 0.25 * c0) * s;
+            let (sa, ca) = alpha.sin_cos();
+            [ca * x - sa * z, p[1], sa * x + ca * z]
+        });
+        // Both tips are single points.
+        assert_eq!(m.node(0, 0), m.node(24, 0));
+        let u = 1.5;
+        let sol = steady(&config(true), &m, u);
+        let area = std::f64::consts::PI * b * c0 / 4.0;
+        let slope = sol.force[0][2] / (0.5 * 1000.0 * u * u * area) / alpha;
+        let helmbold = 2.0 * std::f64::consts::PI * ar / (2.0 + (ar * ar + 4.0).sqrt());
+        let err = slope / helmbold - 1.0;
+        println!(
+            "elliptic AR {ar}: dCL/dalpha = {slope:.3} vs Helmbold {helmbold:.3} ({:+.1} %)",
+            100.0 * err
+        );
+        assert!(err.abs() <= 0.08, "AR {ar}: {slope} vs {helmbold}");
+    }
+}

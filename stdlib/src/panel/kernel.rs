@@ -16,7 +16,8 @@
 //!   `GL_k = ln((A + B + S)/(A + B - S)) / S` (`A = |P - R_k|`, `B = |P - R_{k+1}|`,
 //!   `S = |s_k|`) and `h = d·n`. A unit source panel induces `φ = -I / 4π`.
 //!   Edges shorter than `1e-12` times the panel diameter (collapsed poles) contribute
-//!   nothing (their term tends to zero).
+//!   nothing (their term tends to zero); their derivative is the limit
+//!   `∂(A1 GL)/∂s = 2 (a × n)/(A + B)`.
 //! - far field (`|d| > far · diameter`, `far > 0`): point doublet `Ω = area n·d / |d|³`
 //!   and point source `I = area / |d|`.
 //! - self influence (the collocation point is the panel's own centroid, approached from
@@ -276,6 +277,18 @@ pub fn influence_rev(
             let s = sub(pan.r[k1], pan.r[k]);
             let sl = norm(s);
             if sl <= tiny {
+                // Collapsed edge: the term is 0, but its gradient in s is the limit
+                // GL (a × n) with GL -> 2 / (A + B) (the term is ~ s·(a × n) GL).
+                let u = len[k] + len[k1];
+                if u > 0.0 {
+                    let a = [-v[k][0], -v[k][1], -v[k][2]];
+                    let mut sbar = cross(a, pan.n);
+                    for e in &mut sbar {
+                        *e *= w_src * 2.0 / u;
+                    }
+                    axpy(&mut bar.r[k1], 1.0, sbar);
+                    axpy(&mut bar.r[k], -1.0, sbar);
+                }
                 continue;
             }
             let u = len[k] + len[k1];
@@ -429,7 +442,22 @@ mod tests {
 
     #[test]
     fn reverse_pass_matches_central_differences() {
-        let pan = skewed();
+        for pan in [skewed(), collapsed()] {
+            reverse_check(pan);
+        }
+    }
+
+    /// A triangle: vertices 0 and 1 coincide (a collapsed pole).
+    fn collapsed() -> Panel {
+        panel([
+            [0.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0],
+            [1.0, 0.9, -0.04],
+            [-0.1, 1.0, 0.02],
+        ])
+    }
+
+    fn reverse_check(pan: Panel) {
         let points = [
             ([0.4, 0.6, 0.5], Regime::Near),
             ([1.5, -0.3, -0.4], Regime::Near),

@@ -36,6 +36,7 @@ fn wing_model_lift_and_its_speed_derivative() {
         first_wake: 0.25,
         steady_wake: Some(50.0),
         friction: false,
+        friction_kinematic: false,
         average_steps: 0,
         moment_ref: [0.0; 3],
         lu_budget: 0,

@@ -45,6 +45,7 @@ fn run(ni: usize, nj: usize, per: usize, threads: usize, store: bool) -> (f64, f
         first_wake: 0.25,
         steady_wake: None,
         friction: true,
+        friction_kinematic: false,
         average_steps: per,
         moment_ref: [0.0; 3],
         lu_budget: if store { 4 << 30 } else { 0 },

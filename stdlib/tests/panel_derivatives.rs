@@ -62,11 +62,12 @@ fn opts() -> CheckOptions {
 fn unsteady_lifting_derivatives_match_finite_differences() {
     let mut rng = Rng::new(3);
     let (x, v) = deforming_wing(3, &mut rng);
-    for friction in [false, true] {
+    for (friction, fv) in [(false, "edge"), (true, "edge"), (true, "kinematic")] {
         let op = build(
             "panel.unsteady",
             Attrs::new()
                 .with("friction", Attr::Bool(friction))
+                .with("friction_velocity", Attr::Str(fv.into()))
                 .with("average_steps", Attr::Int(2))
                 .with("nu", Attr::Float(1e-3)),
         );
@@ -78,8 +79,12 @@ fn unsteady_lifting_derivatives_match_finite_differences() {
             Tensor::scalar(1.3),
             Tensor::scalar(2.0),
         ];
-        let r = check_operator(op, &inputs, &opts()).unwrap();
-        println!("unsteady wing, friction {friction}: {r}");
+        // With |V_kin|² / U_e the friction near the stagnation panel is strongly curved:
+        // the truncation error at the entry [1, 69] falls from 5.7e-5 (2e-6) to 1.4e-5
+        // (1e-6), so that case uses a step of 5e-7.
+        let step = if fv == "kinematic" { 5e-7 } else { 1e-6 };
+        let r = check_operator(op, &inputs, &CheckOptions { step, ..opts() }).unwrap();
+        println!("unsteady wing, friction {friction} ({fv}): {r}");
         r.verify(FD_TOL, 1e-12).unwrap();
     }
 }
@@ -209,6 +214,17 @@ fn bad_inputs_are_errors() {
         .unwrap_err()
         .to_string();
     assert_eq!(e, "panel.unsteady: dmu_order must be 1 or 2, got 3");
+    let e = r
+        .build(
+            "panel.steady",
+            &Attrs::new().with("friction_velocity", Attr::Str("wall".into())),
+        )
+        .unwrap_err()
+        .to_string();
+    assert_eq!(
+        e,
+        "panel.steady: friction_velocity must be \"edge\" or \"kinematic\", got \"wall\""
+    );
     // Data errors: NaN, a degenerate mesh, inward normals.
     let m = mesh::wing(1.0, 3.0, 0.12, 8, 4);
     let shape = [1, m.n_around + 1, m.n_along, 3];
@@ -307,6 +323,7 @@ fn gradients_do_not_depend_on_the_thread_count() {
         first_wake: 0.25,
         steady_wake: None,
         friction: true,
+        friction_kinematic: false,
         average_steps: 2,
         moment_ref: [0.0; 3],
         lu_budget: 0,
@@ -439,6 +456,7 @@ fn directional_derivative_on_a_robot_sized_mesh() {
         first_wake: 0.25,
         steady_wake: None,
         friction: true,
+        friction_kinematic: false,
         average_steps: per,
         moment_ref: [0.0; 3],
         lu_budget: 1 << 30,
@@ -550,6 +568,7 @@ fn concurrent_adjoints_in_one_pool_agree() {
         first_wake: 0.25,
         steady_wake: None,
         friction: true,
+        friction_kinematic: false,
         average_steps: 2,
         moment_ref: [0.0; 3],
         lu_budget: 1 << 30,

@@ -14,6 +14,7 @@ fn config(lifting: bool) -> Config {
         first_wake: 0.25,
         steady_wake: Some(50.0),
         friction: false,
+        friction_kinematic: false,
         average_steps: 0,
         moment_ref: [0.0; 3],
         lu_budget: 0,

@@ -58,6 +58,7 @@ fn common_attrs() -> Vec<AttrSpec> {
         ),
         AttrSpec::optional("vtk", AttrKind::Str, Attr::Str(String::new())),
         AttrSpec::optional("lu_memory_mb", AttrKind::Int, Attr::Int(512)),
+        AttrSpec::optional("friction_velocity", AttrKind::Str, Attr::Str("edge".into())),
     ]
 }
 
@@ -78,6 +79,16 @@ fn base_config(op: &str, a: &Attrs) -> Result<(Config, String), OpError> {
         first_wake: 0.25,
         steady_wake: None,
         friction: a.bool(op, "friction")?,
+        friction_kinematic: match a.str(op, "friction_velocity")? {
+            "edge" => false,
+            "kinematic" => true,
+            other => {
+                return Err(OpError::invalid(
+                    op,
+                    format!("friction_velocity must be \"edge\" or \"kinematic\", got \"{other}\""),
+                ));
+            }
+        },
         average_steps: 0,
         moment_ref: [mr[0], mr[1], mr[2]],
         lu_budget: 0,

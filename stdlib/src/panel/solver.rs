@@ -40,6 +40,9 @@ pub struct Config {
     pub steady_wake: Option<f64>,
     /// Thwaites skin friction on.
     pub friction: bool,
+    /// Dynamic pressure of the friction force from `|V_kin|` (PHYSICS.md §4 as written)
+    /// instead of the edge velocity `U_e = |Q|` (the default).
+    pub friction_kinematic: bool,
     /// Steps averaged for the mean outputs (the last ones).
     pub average_steps: usize,
     /// Reference point of the moments.
@@ -499,8 +502,13 @@ pub(crate) fn post<T: Real>(
                     let p = idx(i, j);
                     let (_, cf) = res[k];
                     let u = us[k + 1];
-                    // tau = ½ ρ U_e² C_f along Q / U_e.
-                    let tau_a = cf * u * (0.5 * rho) * geo[p].area;
+                    // tau = ½ ρ U_e² C_f (or ½ ρ |V_kin|² C_f) along Q / U_e.
+                    let q2 = if cfg.friction_kinematic {
+                        dot(geo[p].vkin, geo[p].vkin) / u
+                    } else {
+                        u
+                    };
+                    let tau_a = cf * q2 * (0.5 * rho) * geo[p].area;
                     dff[p] = scale(q[p], tau_a);
                 }
             }

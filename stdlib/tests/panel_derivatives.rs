@@ -273,6 +273,16 @@ fn bad_inputs_are_errors() {
 fn results_do_not_depend_on_the_thread_count() {
     let mut rng = Rng::new(11);
     let (x, v) = deforming_wing(3, &mut rng);
+    check_thread_independence(x, v);
+    // A 640-panel mesh, so that the LU is large enough for faer to run in parallel too.
+    let m = mesh::wing(1.0, 3.0, 0.12, 40, 17);
+    let shape = [2, m.n_around + 1, m.n_along, 3];
+    let x: Vec<f64> = [m.nodes.clone(), m.nodes.clone()].concat();
+    let v = Tensor::full(shape, 0.02);
+    check_thread_independence(Tensor::new(shape, x).unwrap(), v);
+}
+
+fn check_thread_independence(x: Tensor, v: Tensor) {
     let op = build(
         "panel.unsteady",
         Attrs::new().with("friction", Attr::Bool(true)),

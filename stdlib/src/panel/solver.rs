@@ -16,8 +16,10 @@
 
 use super::kernel::{self, Panel, PanelBar};
 use super::real::{Real, Tape, V3, Var, add, cross, dot, norm, scale, sub, vals};
-use faer::MatRef;
-use faer::linalg::solvers::{PartialPivLu, Solve};
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::lu::partial_pivoting::{factor as lu_factor, solve as lu_solve_imp};
+use faer::perm::PermRef;
+use faer::{Conj, Mat, MatRef, Par};
 use rayon::prelude::*;
 use std::f64::consts::PI;
 
@@ -117,7 +119,7 @@ pub struct Solution {
     /// Wake node lines per step (`[rows + 1][n_along]`) and wake strengths per row.
     pub wake: Vec<WakeSnapshot>,
     /// LU factorizations per step (only when asked for and within `lu_budget`).
-    pub lu: Vec<PartialPivLu<f64>>,
+    pub lu: Vec<Lu>,
 }
 
 /// Cotangents of the per-step outputs.
@@ -531,32 +533,83 @@ pub(crate) fn post<T: Real>(
     })
 }
 
+/// A packed LU factorization with partial pivoting (`faer`), computed sequentially
+/// (`Par::Seq`) so that its rounding, and with it every result, is the same for any
+/// thread count (faer's parallel LU splits its updates by the number of threads).
+#[derive(Clone, Debug)]
+pub struct Lu {
+    lu: Mat<f64>,
+    fwd: Vec<usize>,
+    bwd: Vec<usize>,
+}
+
 /// Factorizes the row-major `n x n` matrix `m`.
-fn factor(m: &[f64], n: usize) -> Result<PartialPivLu<f64>, String> {
-    let lu = PartialPivLu::new(MatRef::from_row_major_slice(m, n, n));
-    let u = lu.U();
+fn factor(m: &[f64], n: usize) -> Result<Lu, String> {
+    let mut lu = MatRef::from_row_major_slice(m, n, n).to_owned();
+    let mut fwd = vec![0usize; n];
+    let mut bwd = vec![0usize; n];
+    let par = Par::Seq;
+    let mut buf = MemBuffer::new(lu_factor::lu_in_place_scratch::<usize, f64>(
+        n,
+        n,
+        par,
+        Default::default(),
+    ));
+    lu_factor::lu_in_place(
+        lu.as_mut(),
+        &mut fwd,
+        &mut bwd,
+        par,
+        MemStack::new(&mut buf),
+        Default::default(),
+    );
     let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
     for i in 0..n {
-        let p = u[(i, i)].abs();
+        let p = lu[(i, i)].abs();
         lo = lo.min(p);
         hi = hi.max(p);
     }
-    if !(lo > f64::EPSILON * n as f64 * hi && hi.is_finite()) {
+    if lo.is_nan() || lo <= f64::EPSILON * n as f64 * hi || !hi.is_finite() {
         return Err(format!(
             "the {n}x{n} influence matrix is singular to working precision (pivot ratio {:.3e}); check the mesh",
             lo / hi
         ));
     }
-    Ok(lu)
+    Ok(Lu { lu, fwd, bwd })
 }
 
-fn lu_solve(lu: &PartialPivLu<f64>, rhs: &mut [f64], transpose: bool) {
+/// Solves `M x = rhs` (or `Mᵀ x = rhs`) in place with the factorization of `M`.
+fn lu_solve(lu: &Lu, rhs: &mut [f64], transpose: bool) {
     let n = rhs.len();
-    let mut m = faer::Mat::from_fn(n, 1, |i, _| rhs[i]);
+    let mut m = Mat::from_fn(n, 1, |i, _| rhs[i]);
+    let perm = PermRef::new_checked(&lu.fwd, &lu.bwd, n);
+    let par = Par::Seq;
+    let a = lu.lu.as_ref();
     if transpose {
-        lu.solve_transpose_in_place(m.as_mut());
+        let mut buf =
+            MemBuffer::new(lu_solve_imp::solve_transpose_in_place_scratch::<usize, f64>(n, 1, par));
+        lu_solve_imp::solve_transpose_in_place_with_conj(
+            a,
+            a,
+            perm,
+            Conj::No,
+            m.as_mut(),
+            par,
+            MemStack::new(&mut buf),
+        );
     } else {
-        lu.solve_in_place(m.as_mut());
+        let mut buf = MemBuffer::new(lu_solve_imp::solve_in_place_scratch::<usize, f64>(
+            n, 1, par,
+        ));
+        lu_solve_imp::solve_in_place_with_conj(
+            a,
+            a,
+            perm,
+            Conj::No,
+            m.as_mut(),
+            par,
+            MemStack::new(&mut buf),
+        );
     }
     for i in 0..n {
         rhs[i] = m[(i, 0)];

@@ -533,14 +533,11 @@ pub(crate) fn post<T: Real>(
     })
 }
 
-/// Number of parallel tasks of the LU factorization: fixed, not the thread count, so
-/// that faer splits its updates the same way (and rounds the same) on any pool; a pool
-/// with fewer threads runs the tasks one after the other.
-const LU_TASKS: usize = 2;
-
-/// A packed LU factorization with partial pivoting (`faer`), computed with a fixed split
-/// into [`LU_TASKS`] tasks so that its rounding, and with it every result, is the same
-/// for any thread count (faer's default splits by the number of threads of the pool).
+/// A packed LU factorization with partial pivoting (`faer`), computed sequentially
+/// (`Par::Seq`) so that its rounding, and with it every result, is the same for any
+/// thread count (faer's default parallel LU splits its updates by the number of threads
+/// of the pool). A fixed 2-task split (`Par::rayon(2)`) is deterministic too, but it was
+/// slower on the 2-core development machine at every size up to 1260 panels.
 #[derive(Clone, Debug)]
 pub struct Lu {
     lu: Mat<f64>,
@@ -553,7 +550,7 @@ fn factor(m: &[f64], n: usize) -> Result<Lu, String> {
     let mut lu = MatRef::from_row_major_slice(m, n, n).to_owned();
     let mut fwd = vec![0usize; n];
     let mut bwd = vec![0usize; n];
-    let par = Par::rayon(LU_TASKS);
+    let par = Par::Seq;
     let mut buf = MemBuffer::new(lu_factor::lu_in_place_scratch::<usize, f64>(
         n,
         n,

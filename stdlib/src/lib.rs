@@ -4,12 +4,15 @@
 //! entry point the compiler and user programs call. Modules:
 //! - [`beam`]: 3D Euler–Bernoulli frames (static, modal, periodic generalized-alpha
 //!   dynamics, composite sections, actuator loads and input power), `beam.*`;
-//! - [`fem`]: static nonlinear Neo-Hookean solid with follower pressure, `fem.*`.
+//! - [`fem`]: static nonlinear Neo-Hookean solid with follower pressure, `fem.*`;
+//! - [`panel`]: unsteady source–doublet panel method with Kutta condition, prescribed
+//!   wake, unsteady Bernoulli pressure and Thwaites skin friction, `panel.*`.
 
 use eel_runtime::Registry;
 
 pub mod beam;
 pub mod fem;
+pub mod panel;
 
 /// A registry with the runtime primitives and every stdlib operator.
 pub fn registry() -> Registry {
@@ -22,4 +25,5 @@ pub fn registry() -> Registry {
 pub fn register(r: &mut Registry) {
     beam::register(r).expect("beam operator names are unique");
     fem::register(r);
+    panel::register(r).expect("panel operator names are unique");
 }

@@ -39,7 +39,9 @@ struct TVal {
 #[derive(Clone, Debug)]
 enum Val {
     T(TVal),
-    Str(String),
+    /// A string and the file it is written in (a relative path resolves against that
+    /// file's directory).
+    Str(String, usize),
     Bool(bool),
     /// A component instance: its outputs by name.
     Instance(String, BTreeMap<String, TVal>),
@@ -141,6 +143,8 @@ pub(crate) struct Lowerer<'r> {
     outputs: usize,
     modules: Vec<String>,
     expanding: Vec<String>,
+    /// The directory of each source file (by file index), for relative paths.
+    dirs: Vec<Option<PathBuf>>,
 }
 
 /// The files to compile (with `use "file.eel"` resolved relative to each file).
@@ -184,6 +188,7 @@ fn collect_files(
                     seen.push(canon);
                     let id = l.sources.add(&path.display().to_string(), &text);
                     let sub_dir = path.parent().map(Path::to_path_buf);
+                    l.set_dir(id, sub_dir.clone());
                     let mut sub_items = Vec::new();
                     collect_files(l, id, sub_dir, &mut sub_items, seen, depth + 1);
                     // Only definitions are imported from used files: components, lets,
@@ -225,6 +230,25 @@ impl<'r> Lowerer<'r> {
             outputs: 0,
             modules: Vec::new(),
             expanding: Vec::new(),
+            dirs: Vec::new(),
+        }
+    }
+
+    fn set_dir(&mut self, file: usize, dir: Option<PathBuf>) {
+        if self.dirs.len() <= file {
+            self.dirs.resize(file + 1, None);
+        }
+        self.dirs[file] = dir;
+    }
+
+    /// A path written in `file`, resolved against that file's directory (absolute paths
+    /// and files without a directory are left as they are).
+    fn resolve(&self, path: &str, file: usize) -> String {
+        match self.dirs.get(file) {
+            Some(Some(d)) if !Path::new(path).is_absolute() && !d.as_os_str().is_empty() => {
+                d.join(path).display().to_string()
+            }
+            _ => path.to_string(),
         }
     }
 
@@ -264,6 +288,7 @@ impl<'r> Lowerer<'r> {
         if let Ok(root) = Path::new(self.sources.name(0)).canonicalize() {
             seen.push(root);
         }
+        self.set_dir(0, dir.clone());
         collect_files(&mut self, 0, dir, &mut items, &mut seen, 0);
         if self.diags.iter().any(|d| d.is_error()) {
             return Err((self.sources, self.diags));
@@ -988,7 +1013,7 @@ impl<'r> Lowerer<'r> {
     fn tensor(&mut self, scope: &mut Scope, e: &Expr) -> R<TVal> {
         match self.value(scope, e)? {
             Val::T(t) => Ok(t),
-            Val::Str(_) | Val::Bool(_) => {
+            Val::Str(..) | Val::Bool(_) => {
                 self.err(
                     Diagnostic::error(
                         e.span,
@@ -1140,7 +1165,7 @@ impl<'r> Lowerer<'r> {
                 let t = Tensor::new(shape, data).map_err(|_| ())?;
                 self.konst_value(t, dim, e.span, ws).map(Val::T)
             }
-            ExprKind::Str(s) => Ok(Val::Str(s.clone())),
+            ExprKind::Str(s) => Ok(Val::Str(s.clone(), e.span.file)),
             ExprKind::Bool(b) => Ok(Val::Bool(*b)),
             ExprKind::Name(id) => self.name_value(scope, id),
             ExprKind::Field(base, field) => {
@@ -1476,7 +1501,8 @@ impl<'r> Lowerer<'r> {
 
     fn attr_of(&mut self, scope: &mut Scope, e: &Expr, kind: AttrKind, name: &str) -> R<Attr> {
         match self.value(scope, e)? {
-            Val::Str(s) => Ok(Attr::Str(s)),
+            Val::Str(s, file) if kind == AttrKind::Path => Ok(Attr::Str(self.resolve(&s, file))),
+            Val::Str(s, _) => Ok(Attr::Str(s)),
             Val::Bool(b) => Ok(Attr::Bool(b)),
             Val::T(tv) => {
                 let t = self.konst_of(&tv, e.span, &format!("the argument `{name}`"))?;

@@ -40,6 +40,10 @@ pub enum AttrKind {
     Ints,
     /// [`Attr::Floats`] (integers are accepted and converted).
     Floats,
+    /// A file path, held as an [`Attr::Str`]. The language resolves a relative path
+    /// against the directory of the `.eel` file in which the string is written; from Rust
+    /// it is used as given (relative to the current directory).
+    Path,
 }
 
 impl AttrKind {
@@ -76,6 +80,7 @@ impl fmt::Display for AttrKind {
             AttrKind::Str => "string",
             AttrKind::Ints => "list of integers",
             AttrKind::Floats => "list of numbers",
+            AttrKind::Path => "path",
         };
         f.write_str(s)
     }
@@ -88,7 +93,7 @@ impl Attr {
             (Attr::Int(i), AttrKind::Float) => Attr::Float(i as f64),
             (a @ Attr::Float(_), AttrKind::Float) => a,
             (a @ Attr::Bool(_), AttrKind::Bool) => a,
-            (a @ Attr::Str(_), AttrKind::Str) => a,
+            (a @ Attr::Str(_), AttrKind::Str | AttrKind::Path) => a,
             (a @ Attr::Ints(_), AttrKind::Ints) => a,
             (Attr::Int(i), AttrKind::Ints) => Attr::Ints(vec![i]),
             (a @ Attr::Floats(_), AttrKind::Floats) => a,

@@ -5,6 +5,8 @@
 //! entry point the compiler and user programs call, and today it registers the
 //! runtime's primitives only.
 
+pub mod geometry;
+
 use eel_runtime::Registry;
 
 /// A registry with the runtime primitives and every stdlib operator.
@@ -16,5 +18,5 @@ pub fn registry() -> Registry {
 
 /// Adds the stdlib operators to `r` (none yet; see the module docs).
 pub fn register(r: &mut Registry) {
-    let _ = r;
+    geometry::register(r);
 }

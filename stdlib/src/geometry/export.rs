@@ -1,0 +1,398 @@
+//! Output for inspection: legacy ASCII VTK files (ParaView, VisIt) of volumes, FFD blocks,
+//! panel meshes, beam lines and section grids, and an SVG overlay of cross-sections (a
+//! baseline against designs, like the paper's Fig. 7). The writers return the file
+//! contents; writing them is the caller's business.
+//!
+//! VTK layouts: a volume or block is a `STRUCTURED_GRID` whose points are the control
+//! points in their row-major order (`DIMENSIONS n_w n_v n_u`: VTK's first index runs
+//! fastest, which is the last parametric index here). A quad grid `[na + 1][nb + 1]` is
+//! `POLYDATA` with one `POLYGONS` cell per quad, vertices `(a, b), (a, b + 1),
+//! (a + 1, b + 1), (a + 1, b)`, so VTK's right-hand normal is the panel mesh's outward
+//! normal. A line of points is `POLYDATA` with one `LINES` cell.
+
+use super::bspline::BSpline;
+use std::fmt::Write;
+
+fn header(out: &mut String, title: &str, kind: &str) {
+    let title: String = title.chars().filter(|c| *c != '\n').take(250).collect();
+    let _ = write!(
+        out,
+        "# vtk DataFile Version 3.0\n{title}\nASCII\nDATASET {kind}\n"
+    );
+}
+
+fn points(out: &mut String, pts: &[f64]) {
+    let _ = writeln!(out, "POINTS {} double", pts.len() / 3);
+    for p in pts.chunks_exact(3) {
+        let _ = writeln!(out, "{:e} {:e} {:e}", p[0], p[1], p[2]);
+    }
+}
+
+/// A structured grid of `dims = [n_0, n_1, n_2]` points stored row-major (last index
+/// fastest), such as a volume's control points.
+pub fn vtk_structured_grid(title: &str, dims: [usize; 3], pts: &[f64]) -> String {
+    assert_eq!(pts.len(), 3 * dims[0] * dims[1] * dims[2]);
+    let mut out = String::new();
+    header(&mut out, title, "STRUCTURED_GRID");
+    let _ = writeln!(out, "DIMENSIONS {} {} {}", dims[2], dims[1], dims[0]);
+    points(&mut out, pts);
+    out
+}
+
+/// The control points of a volume (or FFD block) as a structured grid.
+pub fn vtk_control_grid(title: &str, v: &BSpline) -> String {
+    let c = v.counts();
+    vtk_structured_grid(title, [c[0], c[1], c[2]], v.control_points())
+}
+
+/// Quads of a structured grid of `[na + 1][nb + 1]` nodes (row-major, three coordinates).
+pub fn vtk_quads(title: &str, na: usize, nb: usize, nodes: &[f64]) -> String {
+    assert_eq!(nodes.len(), 3 * (na + 1) * (nb + 1));
+    let mut out = String::new();
+    header(&mut out, title, "POLYDATA");
+    points(&mut out, nodes);
+    quads(&mut out, 0, na, nb, true);
+    out
+}
+
+fn quads(out: &mut String, offset: usize, na: usize, nb: usize, head: bool) {
+    let id = |a: usize, b: usize| offset + a * (nb + 1) + b;
+    if head {
+        let _ = writeln!(out, "POLYGONS {} {}", na * nb, 5 * na * nb);
+    }
+    for a in 0..na {
+        for b in 0..nb {
+            let _ = writeln!(
+                out,
+                "4 {} {} {} {}",
+                id(a, b),
+                id(a, b + 1),
+                id(a + 1, b + 1),
+                id(a + 1, b)
+            );
+        }
+    }
+}
+
+/// A polyline through `pts` (such as the beam's center line).
+pub fn vtk_polyline(title: &str, pts: &[f64]) -> String {
+    let n = pts.len() / 3;
+    let mut out = String::new();
+    header(&mut out, title, "POLYDATA");
+    points(&mut out, pts);
+    let _ = writeln!(out, "LINES 1 {}", n + 1);
+    let ids: Vec<String> = (0..n).map(|i| i.to_string()).collect();
+    let _ = writeln!(out, "{n} {}", ids.join(" "));
+    out
+}
+
+/// Several quad grids in one file (such as the cross-section grids of every station):
+/// `grids` lists `(na, nb, nodes)`.
+pub fn vtk_quad_grids(title: &str, grids: &[(usize, usize, &[f64])]) -> String {
+    let mut out = String::new();
+    header(&mut out, title, "POLYDATA");
+    let all: Vec<f64> = grids.iter().flat_map(|g| g.2.iter().copied()).collect();
+    points(&mut out, &all);
+    let cells: usize = grids.iter().map(|g| g.0 * g.1).sum();
+    let _ = writeln!(out, "POLYGONS {cells} {}", 5 * cells);
+    let mut offset = 0;
+    for &(na, nb, nodes) in grids {
+        quads(&mut out, offset, na, nb, false);
+        offset += nodes.len() / 3;
+    }
+    out
+}
+
+/// The outer surface of a volume (its six boundary faces), each sampled on a grid of
+/// `n` intervals per parametric direction, as quads.
+pub fn vtk_volume_surface(title: &str, v: &BSpline, n: [usize; 3]) -> String {
+    let mut faces: Vec<(usize, usize, Vec<f64>)> = Vec::new();
+    // (fixed direction, value, the two running directions)
+    for (fixed, a, b) in [(0, 1, 2), (1, 0, 2), (2, 0, 1)] {
+        for side in [0.0, 1.0] {
+            let mut nodes = Vec::with_capacity(3 * (n[a] + 1) * (n[b] + 1));
+            for i in 0..=n[a] {
+                for j in 0..=n[b] {
+                    let mut t = [0.0; 3];
+                    t[fixed] = side;
+                    t[a] = i as f64 / n[a] as f64;
+                    t[b] = j as f64 / n[b] as f64;
+                    nodes.extend(v.evaluate(&t));
+                }
+            }
+            faces.push((n[a], n[b], nodes));
+        }
+    }
+    let grids: Vec<(usize, usize, &[f64])> =
+        faces.iter().map(|f| (f.0, f.1, f.2.as_slice())).collect();
+    vtk_quad_grids(title, &grids)
+}
+
+/// One cross-section outline for [`svg_sections`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outline {
+    /// Legend text.
+    pub label: String,
+    /// An SVG color (`#888888`, `crimson`).
+    pub color: String,
+    /// The closed outline as `(z, y)` points (width, height), metres.
+    pub points: Vec<[f64; 2]>,
+}
+
+/// The boundary of one section grid `[nv + 1][nw + 1]` (the layout of
+/// `geometry.sections`) as a closed loop of `(z, y)` points: bottom edge (`v = 0`, `w`
+/// increasing), the `w = 1` side upward, the top edge back and the `w = 0` side down.
+pub fn section_outline(grid: &[f64], nv: usize, nw: usize) -> Vec<[f64; 2]> {
+    let at = |i: usize, k: usize| {
+        let p = &grid[3 * (i * (nw + 1) + k)..3 * (i * (nw + 1) + k) + 3];
+        [p[2], p[1]]
+    };
+    let mut out = Vec::with_capacity(2 * (nv + nw));
+    for k in 0..nw {
+        out.push(at(0, k));
+    }
+    for i in 0..nv {
+        out.push(at(i, nw));
+    }
+    for k in (1..=nw).rev() {
+        out.push(at(nv, k));
+    }
+    for i in (1..=nv).rev() {
+        out.push(at(i, 0));
+    }
+    out
+}
+
+fn esc(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// An SVG drawing of cross-sections overlaid at one scale (z to the right, y up), with
+/// millimetre axes and a legend.
+pub fn svg_sections(title: &str, outlines: &[Outline]) -> String {
+    let (mut zmin, mut zmax, mut ymin, mut ymax) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for o in outlines {
+        for p in &o.points {
+            zmin = zmin.min(p[0]);
+            zmax = zmax.max(p[0]);
+            ymin = ymin.min(p[1]);
+            ymax = ymax.max(p[1]);
+        }
+    }
+    // Symmetric square extent in mm, rounded up to 10 mm.
+    let ext = zmin.abs().max(zmax.abs()).max(ymin.abs()).max(ymax.abs()) * 1e3;
+    let ext = ((ext / 10.0).ceil() * 10.0).max(10.0);
+    let (w, h, m) = (520.0f64, 560.0f64, 50.0f64);
+    let plot = (w - 2.0 * m).min(h - 2.0 * m - 60.0);
+    let s = plot / (2.0 * ext); // px per mm
+    let cx = m + plot / 2.0;
+    let cy = m + 20.0 + plot / 2.0;
+    let px = |z: f64| cx + z * 1e3 * s;
+    let py = |y: f64| cy - y * 1e3 * s;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = writeln!(out, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
+    let _ = writeln!(
+        out,
+        r#"<text x="{}" y="24" text-anchor="middle" font-size="15">{}</text>"#,
+        w / 2.0,
+        esc(title)
+    );
+    // Grid and ticks every 10 mm.
+    let n = (ext / 10.0) as i64;
+    for i in -n..=n {
+        let v = i as f64 * 10.0;
+        let (x, y) = (cx + v * s, cy - v * s);
+        let _ = writeln!(
+            out,
+            r##"<line x1="{x:.2}" y1="{:.2}" x2="{x:.2}" y2="{:.2}" stroke="#e4e4e4"/>"##,
+            cy - ext * s,
+            cy + ext * s
+        );
+        let _ = writeln!(
+            out,
+            r##"<line x1="{:.2}" y1="{y:.2}" x2="{:.2}" y2="{y:.2}" stroke="#e4e4e4"/>"##,
+            cx - ext * s,
+            cx + ext * s
+        );
+        let _ = writeln!(
+            out,
+            r#"<text x="{x:.2}" y="{:.2}" text-anchor="middle" font-size="10">{v}</text>"#,
+            cy + ext * s + 14.0
+        );
+        let _ = writeln!(
+            out,
+            r#"<text x="{:.2}" y="{:.2}" text-anchor="end" font-size="10">{v}</text>"#,
+            cx - ext * s - 4.0,
+            y + 3.0
+        );
+    }
+    let _ = writeln!(
+        out,
+        r#"<text x="{cx:.2}" y="{:.2}" text-anchor="middle">z (width), mm</text>"#,
+        cy + ext * s + 32.0
+    );
+    let _ = writeln!(
+        out,
+        r#"<text x="{:.2}" y="{cy:.2}" text-anchor="middle" transform="rotate(-90 {:.2} {cy:.2})">y (height), mm</text>"#,
+        m - 28.0,
+        m - 28.0
+    );
+    for o in outlines {
+        let pts: Vec<String> = o
+            .points
+            .iter()
+            .map(|p| format!("{:.2},{:.2}", px(p[0]), py(p[1])))
+            .collect();
+        let _ = writeln!(
+            out,
+            r#"<polygon points="{}" fill="none" stroke="{}" stroke-width="2"/>"#,
+            pts.join(" "),
+            esc(&o.color)
+        );
+    }
+    for (i, o) in outlines.iter().enumerate() {
+        let y = h - 16.0 - 18.0 * (outlines.len() - 1 - i) as f64;
+        let _ = writeln!(
+            out,
+            r#"<line x1="{m}" y1="{:.1}" x2="{}" y2="{:.1}" stroke="{}" stroke-width="3"/>"#,
+            y - 4.0,
+            m + 24.0,
+            y - 4.0,
+            esc(&o.color)
+        );
+        let _ = writeln!(
+            out,
+            r#"<text x="{}" y="{y:.1}">{}</text>"#,
+            m + 30.0,
+            esc(&o.label)
+        );
+    }
+    out.push_str("</svg>\n");
+    out
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::geometry::bspline::Basis;
+
+    /// Parses a legacy ASCII VTK file written here: the point count and coordinates, and
+    /// the cell connectivity, checking every index.
+    pub(crate) fn parse_vtk(text: &str) -> (Vec<[f64; 3]>, Vec<Vec<usize>>) {
+        let mut lines = text.lines();
+        assert_eq!(lines.next(), Some("# vtk DataFile Version 3.0"));
+        lines.next().unwrap();
+        assert_eq!(lines.next(), Some("ASCII"));
+        let kind = lines.next().unwrap();
+        assert!(kind.starts_with("DATASET "), "{kind}");
+        let mut pts = Vec::new();
+        let mut cells = Vec::new();
+        let mut dims = None;
+        while let Some(l) = lines.next() {
+            let w: Vec<&str> = l.split_whitespace().collect();
+            match w.first().copied() {
+                Some("DIMENSIONS") => {
+                    dims = Some(
+                        w[1..]
+                            .iter()
+                            .map(|x| x.parse::<usize>().unwrap())
+                            .product::<usize>(),
+                    )
+                }
+                Some("POINTS") => {
+                    let n: usize = w[1].parse().unwrap();
+                    for _ in 0..n {
+                        let c: Vec<f64> = lines
+                            .next()
+                            .unwrap()
+                            .split_whitespace()
+                            .map(|x| x.parse().unwrap())
+                            .collect();
+                        assert_eq!(c.len(), 3);
+                        pts.push([c[0], c[1], c[2]]);
+                    }
+                }
+                Some("POLYGONS") | Some("LINES") => {
+                    let (n, size): (usize, usize) = (w[1].parse().unwrap(), w[2].parse().unwrap());
+                    let mut total = 0;
+                    for _ in 0..n {
+                        let c: Vec<usize> = lines
+                            .next()
+                            .unwrap()
+                            .split_whitespace()
+                            .map(|x| x.parse().unwrap())
+                            .collect();
+                        assert_eq!(c[0] + 1, c.len());
+                        total += c.len();
+                        cells.push(c[1..].to_vec());
+                    }
+                    assert_eq!(total, size);
+                }
+                Some(other) => panic!("unexpected VTK line `{other}`"),
+                None => {}
+            }
+        }
+        if let Some(d) = dims {
+            assert_eq!(d, pts.len());
+        }
+        assert!(cells.iter().flatten().all(|&i| i < pts.len()));
+        (pts, cells)
+    }
+
+    #[test]
+    fn vtk_files_parse_back() {
+        let v = BSpline::volume(
+            Basis::uniform(1, 2).unwrap(),
+            Basis::uniform(2, 3).unwrap(),
+            Basis::uniform(1, 2).unwrap(),
+            3,
+            (0..36).map(|i| i as f64 * 0.1).collect(),
+        )
+        .unwrap();
+        let (p, c) = parse_vtk(&vtk_control_grid("block", &v));
+        assert_eq!((p.len(), c.len()), (12, 0));
+        assert_eq!(p[5], [15.0 * 0.1, 16.0 * 0.1, 17.0 * 0.1]);
+        let (p, c) = parse_vtk(&vtk_volume_surface("surface", &v, [2, 3, 4]));
+        assert_eq!(c.len(), 2 * (3 * 4 + 2 * 4 + 2 * 3));
+        assert_eq!(p.len(), 2 * (4 * 5 + 3 * 5 + 3 * 4));
+        let (p, c) = parse_vtk(&vtk_polyline(
+            "line",
+            &[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 2.0, 0.0, 0.0],
+        ));
+        assert_eq!((p.len(), c), (3, vec![vec![0, 1, 2]]));
+    }
+
+    #[test]
+    fn svg_overlay_is_well_formed() {
+        let square = |a: f64| vec![[-a, -a], [a, -a], [a, a], [-a, a]];
+        let s = svg_sections(
+            "sections <x = 0>",
+            &[
+                Outline {
+                    label: "baseline".into(),
+                    color: "#888888".into(),
+                    points: square(0.02),
+                },
+                Outline {
+                    label: "design & co".into(),
+                    color: "crimson".into(),
+                    points: square(0.03),
+                },
+            ],
+        );
+        assert!(s.starts_with("<svg ") && s.trim_end().ends_with("</svg>"));
+        assert_eq!(s.matches("<polygon ").count(), 2);
+        assert!(s.contains("sections &lt;x = 0&gt;") && s.contains("design &amp; co"));
+        // Every element is closed.
+        let opened = s.matches('<').count();
+        let closed = s.matches("/>").count() + 2 * s.matches("</").count();
+        assert_eq!(opened, closed, "{s}");
+    }
+}

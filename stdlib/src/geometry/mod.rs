@@ -1,0 +1,341 @@
+//! # Geometry
+//!
+//! The geometry-centric approach of PHYSICS.md §1: one B-spline volume is the truth, every
+//! discipline's mesh is a fixed set of parametric coordinates in it, and design variables
+//! move the volume through free-form deformation. Everything downstream of the design
+//! variables is linear in control points except the small parameterization solve, so the
+//! derivatives are exact sparse maps.
+//!
+//! | module | what it holds |
+//! |---|---|
+//! | [`bspline`] | bases (Cox–de Boor, clamped knots, any degree), curves, surfaces, volumes, JSON |
+//! | [`sparse`] | the sparse evaluation maps `P = B C` and their transposes |
+//! | [`linear`] | operators that are such maps, and constants |
+//! | [`project`] | Newton projection of points to parametric coordinates (`geometry.project`) |
+//! | [`fit`] | least-squares fitting of control points (`geometry.fit`) |
+//! | [`ffd`] | free-form deformation blocks (`geometry.ffd_block`, `geometry.ffd`) |
+//! | [`sectional`] | the sectional parameterization with its height/length solve (`geometry.sectional_ffd`) |
+//! | [`mesh`] | panel mesh, beam nodes and cross-section wire-frames (`geometry.panel_mesh`, ...) |
+//! | [`export`] | VTK (legacy ASCII) and SVG writers |
+//!
+//! Operators take the volume as the attribute `volume`, the path of a JSON file (relative
+//! to the `.eel` file that names it), read once per process and cached. Layouts of every
+//! output are in `docs/stdlib-geometry.md`.
+
+pub mod bspline;
+pub mod error;
+pub mod export;
+pub mod ffd;
+pub mod fit;
+pub mod linear;
+pub mod mesh;
+pub mod project;
+pub mod sectional;
+pub mod sparse;
+
+pub use bspline::{BSpline, Basis};
+pub use error::GeometryError;
+pub use sparse::BasisMatrix;
+
+use eel_runtime::{
+    Arity, Attr, AttrKind, AttrSpec, Attrs, OpError, OpInfo, Operator, Registry, Shape, Tensor,
+};
+use linear::{Constant, LinearMap};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::SystemTime;
+
+/// Volumes read so far, by canonical path, with the modification time and length of
+/// the file they were read from (a changed file is read again).
+type VolumeCache = HashMap<PathBuf, (Option<SystemTime>, u64, Arc<BSpline>)>;
+
+fn cache() -> &'static Mutex<VolumeCache> {
+    static CACHE: OnceLock<Mutex<VolumeCache>> = OnceLock::new();
+    CACHE.get_or_init(|| Mutex::new(HashMap::new()))
+}
+
+/// Reads the B-spline volume (three parametric directions, three coordinates) in the
+/// JSON file `path`, once per process while the file is unchanged.
+pub fn load_volume(path: &Path) -> Result<Arc<BSpline>, GeometryError> {
+    let meta = std::fs::metadata(path)
+        .map_err(|e| GeometryError::Io(format!("cannot read `{}`: {e}", path.display())))?;
+    let key = path.canonicalize().unwrap_or_else(|_| path.to_path_buf());
+    let stamp = (meta.modified().ok(), meta.len());
+    if let Some((t, n, v)) = cache().lock().map_err(poisoned)?.get(&key)
+        && (*t, *n) == stamp
+    {
+        return Ok(v.clone());
+    }
+    let v = BSpline::read(path)?;
+    if v.param_dims() != 3 || v.dim() != 3 {
+        return Err(GeometryError::invalid(format!(
+            "`{}` holds a B-spline with {} parametric direction(s) and {} coordinate(s); a volume in 3D is needed",
+            path.display(),
+            v.param_dims(),
+            v.dim()
+        )));
+    }
+    let v = Arc::new(v);
+    cache()
+        .lock()
+        .map_err(poisoned)?
+        .insert(key, (stamp.0, stamp.1, v.clone()));
+    Ok(v)
+}
+
+fn poisoned<T>(_: T) -> GeometryError {
+    GeometryError::Io("the volume cache is poisoned".into())
+}
+
+/// The volume named by the `volume` attribute of operator `op`.
+pub(crate) fn volume_attr(op: &str, a: &Attrs) -> Result<Arc<BSpline>, OpError> {
+    let p = a.str(op, "volume")?;
+    load_volume(Path::new(p)).map_err(|e| e.at(op))
+}
+
+/// The shape `[n_u, n_v, n_w, 3]` of a volume's control points.
+pub(crate) fn cp_shape(v: &BSpline) -> Shape {
+    let mut d = v.counts();
+    d.push(v.dim());
+    Shape::from(d)
+}
+
+/// The control points of a volume as a tensor of shape `[n_u, n_v, n_w, 3]`.
+pub fn control_points(v: &BSpline) -> Tensor {
+    Tensor::new(cp_shape(v), v.control_points().to_vec()).expect("the shape matches")
+}
+
+/// Parametric coordinates from a `Floats` attribute: whole triples, finite, inside the
+/// volume's domain (a round-off excess of 1e-12 is clamped).
+pub(crate) fn param_triples(
+    op: &str,
+    name: &str,
+    v: &BSpline,
+    a: &Attrs,
+) -> Result<Vec<f64>, OpError> {
+    let mut t = a.floats(op, name)?;
+    if t.is_empty() || t.len() % 3 != 0 {
+        return Err(OpError::invalid(
+            op,
+            format!(
+                "`{name}` must list (u, v, w) triples, got {} number(s)",
+                t.len()
+            ),
+        ));
+    }
+    let dom = v.domain();
+    for (i, x) in t.iter_mut().enumerate() {
+        let (lo, hi) = dom[i % 3];
+        let tol = 1e-12 * (hi - lo);
+        if !x.is_finite() || *x < lo - tol || *x > hi + tol {
+            return Err(OpError::invalid(
+                op,
+                format!(
+                    "`{name}`: point {} has parametric coordinate {} = {x}, outside [{lo}, {hi}]",
+                    i / 3,
+                    ["u", "v", "w"][i % 3]
+                ),
+            ));
+        }
+        *x = x.clamp(lo, hi);
+    }
+    Ok(t)
+}
+
+/// A non-negative integer attribute.
+pub(crate) fn count_attr(op: &str, a: &Attrs, name: &str, min: usize) -> Result<usize, OpError> {
+    let n = a.int(op, name)?;
+    match usize::try_from(n) {
+        Ok(n) if n >= min => Ok(n),
+        _ => Err(OpError::invalid(
+            op,
+            format!("`{name}` must be an integer of at least {min}, got {n}"),
+        )),
+    }
+}
+
+/// The evaluation operator of `v` at `params` as `name`, output `[n, 3]` (or `output`).
+pub(crate) fn evaluation_op(
+    name: &str,
+    v: &BSpline,
+    params: &[f64],
+    orders: &[usize],
+    output: Option<Shape>,
+) -> Result<Arc<dyn Operator>, OpError> {
+    let map = v.basis_matrix(params, orders).map_err(|e| e.at(name))?;
+    let n = map.rows();
+    let out = output.unwrap_or_else(|| Shape::new(&[n, 3]));
+    Ok(Arc::new(LinearMap::new(name, Arc::new(map), 3, cp_shape(v), out)?) as Arc<dyn Operator>)
+}
+
+/// The `volume` attribute (a path to a volume JSON file, required).
+pub(crate) fn volume_spec() -> AttrSpec {
+    AttrSpec::required("volume", AttrKind::Path)
+}
+
+/// Registers the `geometry.*` operators.
+pub fn register(r: &mut Registry) {
+    let mut add = |info: OpInfo| r.register(info).expect("geometry names are unique");
+    add(OpInfo::new(
+        "geometry.volume",
+        "the control points [n_u, n_v, n_w, 3] of the B-spline volume in a JSON file",
+        Arity::Fixed(vec![]),
+        vec![volume_spec()],
+        |a| {
+            let v = volume_attr("geometry.volume", a)?;
+            Ok(Arc::new(Constant::new("geometry.volume", control_points(&v))) as Arc<dyn Operator>)
+        },
+    ));
+    add(OpInfo::new(
+        "geometry.evaluate",
+        "points [n, 3] (or parametric derivatives) of a volume at fixed (u, v, w), a sparse linear map of the control points",
+        Arity::Fixed(vec!["control_points"]),
+        vec![
+            volume_spec(),
+            AttrSpec::required("points", AttrKind::Floats),
+            AttrSpec::optional("derivative", AttrKind::Ints, Attr::Ints(vec![0, 0, 0])),
+        ],
+        |a| {
+            let op = "geometry.evaluate";
+            let v = volume_attr(op, a)?;
+            let t = param_triples(op, "points", &v, a)?;
+            let d = a.ints(op, "derivative")?;
+            if d.len() != 3 || d.iter().any(|&k| !(0..=8).contains(&k)) {
+                return Err(OpError::invalid(
+                    op,
+                    format!("`derivative` must be three orders (du, dv, dw) in 0..=8, got {d:?}"),
+                ));
+            }
+            let orders: Vec<usize> = d.iter().map(|&k| k as usize).collect();
+            evaluation_op(op, &v, &t, &orders, None)
+        },
+    ));
+    project::register(r);
+    fit::register(r);
+    ffd::register(r);
+    sectional::register(r);
+    mesh::register(r);
+}
+
+/// The baseline volume of the eel robot shipped with the repository (for tests).
+#[cfg(test)]
+pub(crate) fn baseline_path() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/eel/data/baseline_volume.json")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use eel_runtime::{CheckOptions, Graph, check_operator};
+
+    pub(crate) fn registry() -> Registry {
+        crate::registry()
+    }
+
+    fn attrs_with_volume() -> Attrs {
+        Attrs::new().with("volume", Attr::Str(baseline_path().display().to_string()))
+    }
+
+    #[test]
+    fn the_baseline_volume_loads_with_its_documented_size() {
+        let v = load_volume(&baseline_path()).unwrap();
+        assert_eq!(v.counts(), vec![51, 15, 15]);
+        assert!(v.bases().iter().all(|b| b.degree() == 2));
+        assert_eq!(v.bases()[0].knots().len(), 54);
+        // A second load is the cached one.
+        let w = load_volume(&baseline_path()).unwrap();
+        assert!(Arc::ptr_eq(&v, &w));
+        let e = load_volume(Path::new("/nonexistent/volume.json")).unwrap_err();
+        assert!(e.to_string().contains("cannot read"), "{e}");
+    }
+
+    #[test]
+    fn evaluate_operator_values_and_derivatives() {
+        let r = registry();
+        let t = vec![0.1, 0.2, 0.3, 0.5, 0.5, 0.5, 1.0, 0.0, 0.7, 0.0, 1.0, 1.0];
+        let a = attrs_with_volume().with("points", Attr::Floats(t.clone()));
+        let op = r.build("geometry.evaluate", &a).unwrap();
+        let v = load_volume(&baseline_path()).unwrap();
+        let cp = control_points(&v);
+        let mut g = Graph::new();
+        let x = g.input("cp", cp.shape().clone()).unwrap();
+        let y = g.apply(op.clone(), &[x]).unwrap()[0];
+        g.output("y", y).unwrap();
+        let prog = g.compile().unwrap();
+        let out = prog.evaluator().eval(std::slice::from_ref(&cp)).unwrap();
+        for (i, p) in t.chunks(3).enumerate() {
+            let e = v.evaluate(p);
+            for c in 0..3 {
+                assert!((out[0].data()[i * 3 + c] - e[c]).abs() < 1e-15);
+            }
+        }
+        // Derivatives with respect to the control points (11475 x 3 inputs; a small
+        // random perturbation keeps the check honest about every column).
+        let rep = check_operator(op, &[cp], &CheckOptions::default()).unwrap();
+        rep.verify_both_modes(1e-8, 1e-13).unwrap();
+        // A parametric derivative operator.
+        let a = attrs_with_volume()
+            .with("points", Attr::Floats(vec![0.3, 0.4, 0.6]))
+            .with("derivative", Attr::Ints(vec![1, 0, 0]));
+        let op = r.build("geometry.evaluate", &a).unwrap();
+        let mut g = Graph::new();
+        let x = g.input("cp", cp_shape(&v)).unwrap();
+        let y = g.apply(op, &[x]).unwrap()[0];
+        g.output("y", y).unwrap();
+        let out = g
+            .compile()
+            .unwrap()
+            .evaluator()
+            .eval(&[control_points(&v)])
+            .unwrap();
+        let d = v.derivative(&[0.3, 0.4, 0.6], &[1, 0, 0]);
+        assert!((out[0].data()[0] - d[0]).abs() < 1e-14);
+    }
+
+    #[test]
+    fn bad_attributes_are_errors() {
+        let r = registry();
+        let e = r
+            .build(
+                "geometry.evaluate",
+                &attrs_with_volume().with("points", Attr::Floats(vec![0.1, 0.2])),
+            )
+            .unwrap_err();
+        assert!(e.to_string().contains("(u, v, w) triples"), "{e}");
+        let e = r
+            .build(
+                "geometry.evaluate",
+                &attrs_with_volume().with("points", Attr::Floats(vec![0.1, 1.2, 0.0])),
+            )
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "geometry.evaluate: `points`: point 0 has parametric coordinate v = 1.2, outside [0, 1]"
+        );
+        let e = r
+            .build(
+                "geometry.volume",
+                &Attrs::new().with("volume", Attr::Str("no/such/file.json".into())),
+            )
+            .unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("geometry.volume: cannot read `no/such/file.json`"),
+            "{e}"
+        );
+        let mut g = Graph::new();
+        let x = g.input("cp", [3, 3]).unwrap();
+        let op = r
+            .build(
+                "geometry.evaluate",
+                &attrs_with_volume().with("points", Attr::Floats(vec![0.1, 0.2, 0.3])),
+            )
+            .unwrap();
+        let e = g.apply(op, &[x]).unwrap_err().to_string();
+        assert!(
+            e.contains("the control points must have shape [51, 15, 15, 3]"),
+            "{e}"
+        );
+    }
+}

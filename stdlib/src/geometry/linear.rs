@@ -1,11 +1,11 @@
 //! Operators that are fixed linear maps of control points: `Y = B X` with a constant
-//! sparse [`BasisMatrix`] `B` (evaluation of a B-spline at fixed parametric coordinates,
+//! sparse map `B` ([`LinearKernel`]) (evaluation of a B-spline at fixed parametric coordinates,
 //! an FFD embedding, a mesh), and constants (a volume's control points).
 //!
 //! Forward `Y = B X`; vjp `X̄ = Bᵀ Ȳ`; jvp `Ẏ = B Ẋ`. The derivatives read nothing
 //! (`Uses::NONE`): the map is the derivative.
 
-use super::sparse::BasisMatrix;
+use super::sparse::LinearKernel;
 use eel_runtime::operator::{DerivArgs, InputCotangents, OutputTangents, Saved, Uses};
 use eel_runtime::{OpError, Operator, Shape, Tensor};
 use std::fmt;
@@ -18,7 +18,7 @@ pub struct LinearMap {
     input: Shape,
     output: Shape,
     width: usize,
-    map: Arc<BasisMatrix>,
+    map: Arc<dyn LinearKernel>,
 }
 
 impl fmt::Debug for LinearMap {
@@ -37,7 +37,7 @@ impl LinearMap {
     /// elements) to `output` (`map.rows() * width` elements).
     pub fn new(
         name: &str,
-        map: Arc<BasisMatrix>,
+        map: Arc<dyn LinearKernel>,
         width: usize,
         input: Shape,
         output: Shape,
@@ -62,8 +62,8 @@ impl LinearMap {
     }
 
     /// The map.
-    pub fn map(&self) -> &BasisMatrix {
-        &self.map
+    pub fn map(&self) -> &dyn LinearKernel {
+        &*self.map
     }
 }
 

@@ -35,7 +35,7 @@ pub mod sparse;
 
 pub use bspline::{BSpline, Basis};
 pub use error::GeometryError;
-pub use sparse::BasisMatrix;
+pub use sparse::{BasisMatrix, LinearKernel};
 
 use eel_runtime::{
     Arity, Attr, AttrKind, AttrSpec, Attrs, OpError, OpInfo, Operator, Registry, Shape, Tensor,
@@ -164,7 +164,7 @@ pub(crate) fn evaluation_op(
     output: Option<Shape>,
 ) -> Result<Arc<dyn Operator>, OpError> {
     let map = v.basis_matrix(params, orders).map_err(|e| e.at(name))?;
-    let n = map.rows();
+    let n = LinearKernel::rows(&map);
     let out = output.unwrap_or_else(|| Shape::new(&[n, 3]));
     Ok(Arc::new(LinearMap::new(name, Arc::new(map), 3, cp_shape(v), out)?) as Arc<dyn Operator>)
 }

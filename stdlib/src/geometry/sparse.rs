@@ -58,6 +58,23 @@ impl Csr {
         debug_assert_eq!(y.len(), self.rows * width);
         let work = self.vals.len() * width;
         let rows = |r0: usize, out: &mut [f64]| {
+            if width == 3 {
+                // Points in 3D: the sums stay in registers.
+                for (i, yr) in out.chunks_exact_mut(3).enumerate() {
+                    let r = r0 + i;
+                    let (a, b) = (self.row_ptr[r], self.row_ptr[r + 1]);
+                    let mut acc = [0.0f64; 3];
+                    for (&c, &w) in self.col_idx[a..b].iter().zip(&self.vals[a..b]) {
+                        let c = c as usize * 3;
+                        let xc = &x[c..c + 3];
+                        acc[0] += w * xc[0];
+                        acc[1] += w * xc[1];
+                        acc[2] += w * xc[2];
+                    }
+                    yr.copy_from_slice(&acc);
+                }
+                return;
+            }
             for (i, yr) in out.chunks_exact_mut(width).enumerate() {
                 let r = r0 + i;
                 yr.fill(0.0);
@@ -226,6 +243,39 @@ impl BasisMatrix {
             row_ptr.push(col_idx.len());
         }
         BasisMatrix::from_csr(self.rows(), n, row_ptr, col_idx, vals)
+    }
+}
+
+/// A fixed linear map `Y = B X` between row-major arrays with `width` numbers per row,
+/// with its transpose: what the linear geometry operators apply.
+pub trait LinearKernel: Send + Sync + std::fmt::Debug {
+    /// Rows of `Y` (points).
+    fn rows(&self) -> usize;
+    /// Rows of `X` (control points).
+    fn cols(&self) -> usize;
+    /// Stored weights.
+    fn nnz(&self) -> usize;
+    /// `y = B x` (`y` overwritten).
+    fn apply(&self, x: &[f64], width: usize, y: &mut [f64]);
+    /// `x̄ = Bᵀ ȳ` (`x̄` overwritten).
+    fn apply_transpose(&self, y: &[f64], width: usize, x: &mut [f64]);
+}
+
+impl LinearKernel for BasisMatrix {
+    fn rows(&self) -> usize {
+        BasisMatrix::rows(self)
+    }
+    fn cols(&self) -> usize {
+        BasisMatrix::cols(self)
+    }
+    fn nnz(&self) -> usize {
+        BasisMatrix::nnz(self)
+    }
+    fn apply(&self, x: &[f64], width: usize, y: &mut [f64]) {
+        BasisMatrix::apply(self, x, width, y);
+    }
+    fn apply_transpose(&self, y: &[f64], width: usize, x: &mut [f64]) {
+        BasisMatrix::apply_transpose(self, y, width, x);
     }
 }
 

@@ -278,73 +278,104 @@ pub fn svg_sections(title: &str, outlines: &[Outline]) -> String {
     out
 }
 
+/// What [`parse_vtk`] found in a legacy ASCII VTK file.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VtkSummary {
+    /// The dataset kind (`STRUCTURED_GRID`, `POLYDATA`).
+    pub kind: String,
+    /// The points.
+    pub points: Vec<[f64; 3]>,
+    /// The cells (polygons and lines) as point indices.
+    pub cells: Vec<Vec<usize>>,
+}
+
+/// Reads back a legacy ASCII VTK file of the kinds written here, checking its header, the
+/// point count against `DIMENSIONS`, the cell sizes and every point index.
+pub fn parse_vtk(text: &str) -> Result<VtkSummary, String> {
+    let mut lines = text.lines();
+    if lines.next() != Some("# vtk DataFile Version 3.0") {
+        return Err("not a legacy VTK file (version line)".into());
+    }
+    lines.next().ok_or("no title line")?;
+    if lines.next() != Some("ASCII") {
+        return Err("not an ASCII VTK file".into());
+    }
+    let kind = lines
+        .next()
+        .and_then(|l| l.strip_prefix("DATASET "))
+        .ok_or("no DATASET line")?
+        .to_string();
+    let num = |x: &str| {
+        x.parse::<f64>()
+            .map_err(|e| format!("bad number `{x}`: {e}"))
+    };
+    let int = |x: &str| {
+        x.parse::<usize>()
+            .map_err(|e| format!("bad integer `{x}`: {e}"))
+    };
+    let mut points = Vec::new();
+    let mut cells = Vec::new();
+    let mut dims = None;
+    while let Some(l) = lines.next() {
+        let w: Vec<&str> = l.split_whitespace().collect();
+        match w.first().copied() {
+            Some("DIMENSIONS") if w.len() == 4 => {
+                let mut n = 1;
+                for x in &w[1..] {
+                    n *= int(x)?;
+                }
+                dims = Some(n);
+            }
+            Some("POINTS") if w.len() == 3 => {
+                for _ in 0..int(w[1])? {
+                    let c = lines.next().ok_or("missing points")?;
+                    let c: Vec<f64> = c.split_whitespace().map(num).collect::<Result<_, _>>()?;
+                    if c.len() != 3 {
+                        return Err(format!("a point with {} coordinates", c.len()));
+                    }
+                    points.push([c[0], c[1], c[2]]);
+                }
+            }
+            Some("POLYGONS" | "LINES") if w.len() == 3 => {
+                let (n, size) = (int(w[1])?, int(w[2])?);
+                let mut total = 0;
+                for _ in 0..n {
+                    let c = lines.next().ok_or("missing cells")?;
+                    let c: Vec<usize> = c.split_whitespace().map(int).collect::<Result<_, _>>()?;
+                    if c.is_empty() || c[0] + 1 != c.len() {
+                        return Err("a cell whose size does not match its indices".into());
+                    }
+                    total += c.len();
+                    cells.push(c[1..].to_vec());
+                }
+                if total != size {
+                    return Err(format!("cell list size {size}, counted {total}"));
+                }
+            }
+            None => {}
+            Some(_) => return Err(format!("unexpected line `{l}`")),
+        }
+    }
+    if dims.is_some_and(|d| d != points.len()) {
+        return Err(format!(
+            "DIMENSIONS give {dims:?} points, {} listed",
+            points.len()
+        ));
+    }
+    if cells.iter().flatten().any(|&i| i >= points.len()) {
+        return Err("a cell refers to a missing point".into());
+    }
+    Ok(VtkSummary {
+        kind,
+        points,
+        cells,
+    })
+}
+
 #[cfg(test)]
-pub(crate) mod tests {
+mod tests {
     use super::*;
     use crate::geometry::bspline::Basis;
-
-    /// Parses a legacy ASCII VTK file written here: the point count and coordinates, and
-    /// the cell connectivity, checking every index.
-    pub(crate) fn parse_vtk(text: &str) -> (Vec<[f64; 3]>, Vec<Vec<usize>>) {
-        let mut lines = text.lines();
-        assert_eq!(lines.next(), Some("# vtk DataFile Version 3.0"));
-        lines.next().unwrap();
-        assert_eq!(lines.next(), Some("ASCII"));
-        let kind = lines.next().unwrap();
-        assert!(kind.starts_with("DATASET "), "{kind}");
-        let mut pts = Vec::new();
-        let mut cells = Vec::new();
-        let mut dims = None;
-        while let Some(l) = lines.next() {
-            let w: Vec<&str> = l.split_whitespace().collect();
-            match w.first().copied() {
-                Some("DIMENSIONS") => {
-                    dims = Some(
-                        w[1..]
-                            .iter()
-                            .map(|x| x.parse::<usize>().unwrap())
-                            .product::<usize>(),
-                    )
-                }
-                Some("POINTS") => {
-                    let n: usize = w[1].parse().unwrap();
-                    for _ in 0..n {
-                        let c: Vec<f64> = lines
-                            .next()
-                            .unwrap()
-                            .split_whitespace()
-                            .map(|x| x.parse().unwrap())
-                            .collect();
-                        assert_eq!(c.len(), 3);
-                        pts.push([c[0], c[1], c[2]]);
-                    }
-                }
-                Some("POLYGONS") | Some("LINES") => {
-                    let (n, size): (usize, usize) = (w[1].parse().unwrap(), w[2].parse().unwrap());
-                    let mut total = 0;
-                    for _ in 0..n {
-                        let c: Vec<usize> = lines
-                            .next()
-                            .unwrap()
-                            .split_whitespace()
-                            .map(|x| x.parse().unwrap())
-                            .collect();
-                        assert_eq!(c[0] + 1, c.len());
-                        total += c.len();
-                        cells.push(c[1..].to_vec());
-                    }
-                    assert_eq!(total, size);
-                }
-                Some(other) => panic!("unexpected VTK line `{other}`"),
-                None => {}
-            }
-        }
-        if let Some(d) = dims {
-            assert_eq!(d, pts.len());
-        }
-        assert!(cells.iter().flatten().all(|&i| i < pts.len()));
-        (pts, cells)
-    }
 
     #[test]
     fn vtk_files_parse_back() {
@@ -356,17 +387,27 @@ pub(crate) mod tests {
             (0..36).map(|i| i as f64 * 0.1).collect(),
         )
         .unwrap();
-        let (p, c) = parse_vtk(&vtk_control_grid("block", &v));
+        let parse = |t: &str| {
+            let s = parse_vtk(t).unwrap();
+            (s.points, s.cells)
+        };
+        let (p, c) = parse(&vtk_control_grid("block", &v));
         assert_eq!((p.len(), c.len()), (12, 0));
         assert_eq!(p[5], [15.0 * 0.1, 16.0 * 0.1, 17.0 * 0.1]);
-        let (p, c) = parse_vtk(&vtk_volume_surface("surface", &v, [2, 3, 4]));
+        let (p, c) = parse(&vtk_volume_surface("surface", &v, [2, 3, 4]));
         assert_eq!(c.len(), 2 * (3 * 4 + 2 * 4 + 2 * 3));
         assert_eq!(p.len(), 2 * (4 * 5 + 3 * 5 + 3 * 4));
-        let (p, c) = parse_vtk(&vtk_polyline(
+        let (p, c) = parse(&vtk_polyline(
             "line",
             &[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 2.0, 0.0, 0.0],
         ));
         assert_eq!((p.len(), c), (3, vec![vec![0, 1, 2]]));
+        assert!(
+            parse_vtk(
+                "# vtk DataFile Version 3.0\nx\nASCII\nDATASET POLYDATA\nPOINTS 2 double\n0 0 0\n"
+            )
+            .is_err()
+        );
     }
 
     #[test]

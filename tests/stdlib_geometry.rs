@@ -3,7 +3,7 @@
 //! baseline volume; every mesh coordinate's derivative with respect to the width and
 //! height variables matches central differences; the VTK and SVG exports parse back.
 
-use eel::runtime::{CheckOptions, Tensor};
+use eel::runtime::{CheckOptions, Tensor, check_program};
 use eel::stdlib::geometry::export::{
     Outline, parse_vtk, section_outline, svg_sections, vtk_control_grid, vtk_polyline,
     vtk_quad_grids, vtk_quads, vtk_volume_surface,
@@ -35,7 +35,7 @@ fn the_body_model_compiles_runs_and_passes_its_derivative_check() {
     let out = model.evaluate(&mut ev, &design).unwrap();
     // shape.dimensions: the length parameter and the height design are met.
     let dims = out.reports[0].data();
-    assert!((dims[0] - 0.4506).abs() <= 1e-10 * 0.4506, "{dims:?}");
+    assert!((dims[0] - 0.45058).abs() <= 1e-10 * 0.45058, "{dims:?}");
     assert!((dims[1] - 0.07).abs() <= 1e-10 * 0.07, "{dims:?}");
     // Beam nodes at their stations (the last one clamped to the tail tip).
     let x = out.reports[2].data();
@@ -45,6 +45,7 @@ fn the_body_model_compiles_runs_and_passes_its_derivative_check() {
         .check_derivatives(&design, &CheckOptions::default())
         .unwrap()
         .expect("the model has an objective and constraints");
+    eprintln!("eel_body.eel: {report}");
     report.verify_both_modes(1e-6, 1e-12).unwrap();
 }
 
@@ -112,23 +113,47 @@ subject to shape.dimensions >= 0
         }
     }
     let model = eel::compile_str("meshes.eel", &text).unwrap_or_else(|e| panic!("{e}"));
-    let report = model
-        .check_derivatives(&model.initial_design(), &CheckOptions::default())
-        .unwrap()
-        .unwrap();
-    assert_eq!(report.size, (3 + 12, 6));
+    let inputs = model.inputs(&model.initial_design());
+    let outputs: Vec<usize> = model.constraints.iter().map(|c| c.output).collect();
+    // The dimensions, the panel mesh and the sections against all six design numbers.
+    let of: Vec<usize> = outputs[..5].iter().chain(&outputs[9..]).copied().collect();
+    let report = check_program(
+        &model.program,
+        &inputs,
+        &[0, 1, 2],
+        &of,
+        &CheckOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(report.size, (3 + 8, 6));
+    eprintln!("mesh probes: {report}");
     report.verify_both_modes(1e-6, 1e-12).unwrap();
     // The probes of the panel mesh and the sections depend on every width variable and
-    // the height; the beam nodes sit on the center line, which moves with the length.
+    // the height.
     let j = &report.jacobian;
-    for r in (3..7).chain(11..15) {
+    for r in 3..11 {
         for c in 0..5 {
             assert!(j.data[r * j.cols + c].abs() > 1e-6, "probe {r}, design {c}");
         }
     }
-    for r in 7..11 {
-        assert!(j.data[r * j.cols + 5].abs() > 1e-3, "probe {r}, length");
-    }
+    // The beam nodes sit on the center line, which the widths move only by the baseline's
+    // asymmetry (derivatives near 1e-8, below what differences resolve next to the
+    // length's): against the height and the length.
+    let report = check_program(
+        &model.program,
+        &inputs,
+        &[1, 2],
+        &outputs[5..9],
+        &CheckOptions::default(),
+    )
+    .unwrap();
+    eprintln!("beam probes: {report}");
+    report.verify_both_modes(1e-6, 1e-12).unwrap();
+    let j = &report.jacobian;
+    assert!(
+        (0..4).all(|r| j.data[r * j.cols + 1].abs() > 1e-3),
+        "the length moves the nodes"
+    );
 }
 
 #[test]

@@ -327,10 +327,28 @@ impl<'r> Lowerer<'r> {
                     .iter()
                     .any(|o| o.name.starts_with(&format!("{target}.")));
                 if !known {
+                    let modules: std::collections::BTreeSet<&str> = self
+                        .registry
+                        .iter()
+                        .filter_map(|o| o.name.split_once('.').map(|(m, _)| m))
+                        .collect();
+                    let hint = if modules.is_empty() {
+                        "no physics module is registered; the runtime primitives need no `use`"
+                            .to_string()
+                    } else {
+                        format!(
+                            "the modules are {}; the runtime primitives need no `use`",
+                            modules
+                                .iter()
+                                .map(|m| format!("`{m}`"))
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        )
+                    };
                     self.err(
                         Diagnostic::error(*span, format!("unknown module `{target}`"))
                             .with_label("not a standard-library module")
-                            .with_hint("no physics module is registered yet; the runtime primitives need no `use`"),
+                            .with_hint(hint),
                     );
                     continue;
                 }

@@ -39,6 +39,7 @@ fn candidates(kind: AttrKind) -> Vec<Attr> {
             Attr::Ints(vec![1, 0, 1]),
         ],
         AttrKind::Floats => vec![Attr::Floats(vec![]), Attr::Floats(vec![1.0, f64::NAN])],
+        AttrKind::Path => vec![Attr::Str(String::new()), Attr::Str("/no/such/file".into())],
     }
 }
 

@@ -1,9 +1,9 @@
 //! # eel-stdlib
 //!
 //! Physics operators (geometry, beam, panel method, FEM) registered into an
-//! [`eel_runtime::Registry`]. No physics operator has landed yet; [`register`] is the
-//! entry point the compiler and user programs call, and today it registers the
-//! runtime's primitives only.
+//! [`eel_runtime::Registry`]. [`register`] is the entry point the compiler and user
+//! programs call; each physics family is a module that registers its operators under its
+//! name (`geometry.*`, see [`geometry`]).
 
 pub mod geometry;
 
@@ -16,7 +16,7 @@ pub fn registry() -> Registry {
     r
 }
 
-/// Adds the stdlib operators to `r` (none yet; see the module docs).
+/// Adds the stdlib operators to `r`.
 pub fn register(r: &mut Registry) {
     geometry::register(r);
 }

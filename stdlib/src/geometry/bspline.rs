@@ -32,6 +32,9 @@ use serde::{Deserialize, Serialize};
 /// The largest supported degree (the basis routines keep their work arrays on the stack).
 pub const MAX_DEGREE: usize = 12;
 
+/// The most basis functions per direction (and the most points of one mesh operator).
+pub const MAX_COUNT: usize = 10_000_000;
+
 /// A B-spline basis: a degree and a clamped knot vector.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Basis {
@@ -110,6 +113,11 @@ impl Basis {
     /// The clamped basis of `degree` with `count` functions and uniformly spaced interior
     /// knots on `[0, 1]`.
     pub fn uniform(degree: usize, count: usize) -> GeoResult<Self> {
+        if count > MAX_COUNT {
+            return Err(GeometryError::invalid(format!(
+                "{count} basis functions are more than the supported {MAX_COUNT}"
+            )));
+        }
         if count < degree + 1 {
             return Err(GeometryError::invalid(format!(
                 "a basis of degree {degree} needs at least {} functions, got {count}",
@@ -327,8 +335,11 @@ impl BSpline {
                 "control points need at least one coordinate",
             ));
         }
-        let n: usize = bases.iter().map(Basis::count).product();
-        if n > u32::MAX as usize {
+        let n = bases
+            .iter()
+            .try_fold(1usize, |n, b| n.checked_mul(b.count()))
+            .unwrap_or(usize::MAX);
+        if n > MAX_COUNT {
             return Err(GeometryError::invalid("too many control points"));
         }
         if control_points.len() != n * dim {
@@ -805,6 +816,7 @@ mod tests {
                 }
             }
         }
+        eprintln!("basis vs recursive Cox–de Boor {worst:.1e}, partition of unity {worst_sum:.1e}");
         assert!(worst < 1e-14, "basis vs recursive Cox–de Boor: {worst:e}");
         assert!(worst_sum < 1e-14, "partition of unity: {worst_sum:e}");
     }
@@ -851,6 +863,7 @@ mod tests {
                 assert!(big[(p + 1) * w..].iter().all(|&x| x == 0.0));
             }
         }
+        eprintln!("basis derivatives vs central differences {worst:.1e}");
         assert!(
             worst < 1e-6,
             "basis derivatives vs central differences: {worst:e}"
@@ -894,6 +907,7 @@ mod tests {
                 }
             }
         }
+        eprintln!("volume evaluation vs de Boor {worst:.1e}");
         assert!(worst < 1e-13, "volume vs de Boor: {worst:e}");
     }
 
@@ -937,6 +951,7 @@ mod tests {
             }
         }
         // Kinks at knots can sit inside the stencil; with these random knots they do not.
+        eprintln!("dP/dt and d2P/dt2 vs central differences {worst:.1e}");
         assert!(worst < 1e-5, "dP/dt vs central differences: {worst:e}");
     }
 

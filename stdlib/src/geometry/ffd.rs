@@ -13,7 +13,7 @@
 //! `geometry.ffd_block` returns the block's initial control points; `geometry.ffd` maps
 //! block control points to body control points (vjp `C̄_block = Eᵀ C̄_body`).
 
-use super::bspline::{BSpline, Basis};
+use super::bspline::{BSpline, Basis, MAX_COUNT};
 use super::error::{GeoResult, GeometryError};
 use super::linear::{Constant, LinearMap};
 use super::sparse::BasisMatrix;
@@ -47,6 +47,16 @@ impl FfdBlock {
                     lo[a], hi[a]
                 )));
             }
+        }
+        let n = bases
+            .iter()
+            .try_fold(1usize, |n, b| n.checked_mul(b.count()))
+            .unwrap_or(usize::MAX);
+        if n > MAX_COUNT {
+            return Err(GeometryError::invalid(format!(
+                "an FFD block of {:?} control points is larger than the supported {MAX_COUNT}",
+                bases.iter().map(Basis::count).collect::<Vec<_>>()
+            )));
         }
         let g: Vec<Vec<f64>> = bases.iter().map(Basis::greville).collect();
         let mut cp = Vec::with_capacity(g[0].len() * g[1].len() * g[2].len() * 3);
@@ -293,10 +303,9 @@ mod tests {
         assert!(err < 1e-15);
         let mut rng = Rng::new(3);
         let x = rng.tensor([2, 3, 2, 3], -0.1, 0.1);
-        check_operator(ffd, &[x], &CheckOptions::default())
-            .unwrap()
-            .verify_both_modes(1e-8, 1e-13)
-            .unwrap();
+        let rep = check_operator(ffd, &[x], &CheckOptions::default()).unwrap();
+        eprintln!("{rep}");
+        rep.verify_both_modes(1e-8, 1e-13).unwrap();
         let e = r
             .build(
                 "geometry.ffd",

@@ -345,6 +345,7 @@ mod tests {
             .iter()
             .zip(v.control_points())
             .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()));
+        eprintln!("fit recovers the baseline control points to {err:.1e}");
         assert!(err < 1e-12, "recovered control points differ by {err:e}");
         // With smoothing and points in a fifth of the volume only, control points that
         // are linear in their indices are still recovered exactly (the penalty vanishes
@@ -423,6 +424,7 @@ mod tests {
             ..CheckOptions::default()
         };
         let rep = check_operator(op, &[x], &opts).unwrap();
+        eprintln!("{rep}");
         rep.verify_both_modes(1e-8, 1e-12).unwrap();
     }
 }

@@ -35,7 +35,7 @@
 use super::bspline::BSpline;
 use super::error::{GeoResult, GeometryError};
 use super::linear::Constant;
-use super::{count_attr, cp_shape, evaluation_op, volume_attr, volume_spec};
+use super::{count_attr, cp_shape, evaluation_op, mesh_size, volume_attr, volume_spec};
 use eel_runtime::{
     Arity, Attr, AttrKind, AttrSpec, Attrs, OpError, OpInfo, Operator, Registry, Shape, Tensor,
 };
@@ -54,7 +54,7 @@ pub const BEAM_STATIONS: [f64; 14] = [
 /// first crossing from the tail, refined by safeguarded Newton steps; an `x` beyond the
 /// line's range is clamped to the nearer end.
 pub fn u_at_x(body: &BSpline, v: f64, w: f64, x: f64) -> f64 {
-    const N: usize = 256;
+    const N: usize = 64;
     let xs = |u: f64| body.evaluate(&[u, v, w])[0];
     let mut prev = (0.0, xs(0.0) - x);
     if prev.1 == 0.0 {
@@ -244,6 +244,7 @@ fn mesh_op(
     dims: &[usize],
     a: &Attrs,
 ) -> Result<Arc<dyn Operator>, OpError> {
+    mesh_size(name, dims)?;
     let mut d = dims.to_vec();
     d.push(3);
     let shape = Shape::from(d);
@@ -293,6 +294,7 @@ pub(crate) fn register(r: &mut Registry) {
                 nose: count_attr(op, a, "nose", 1)?,
                 cap: count_attr(op, a, "cap", 1)?,
             };
+            mesh_size(op, &[o.around + 1, o.span + 1])?;
             let t = panel_params(&o).map_err(|e| e.at(op))?;
             mesh_op(op, &v, t, &[o.around + 1, o.span + 1], a)
         },
@@ -332,6 +334,7 @@ pub(crate) fn register(r: &mut Registry) {
             let x = stations(op, a)?;
             let nv = count_attr(op, a, "nv", 1)?;
             let nw = count_attr(op, a, "nw", 1)?;
+            mesh_size(op, &[x.len(), nv + 1, nw + 1])?;
             mesh_op(op, &v, section_params(&v, &x, nv, nw), &[x.len(), nv + 1, nw + 1], a)
         },
     ))

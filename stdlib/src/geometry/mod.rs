@@ -147,12 +147,30 @@ pub(crate) fn param_triples(
 pub(crate) fn count_attr(op: &str, a: &Attrs, name: &str, min: usize) -> Result<usize, OpError> {
     let n = a.int(op, name)?;
     match usize::try_from(n) {
-        Ok(n) if n >= min => Ok(n),
+        Ok(n) if n >= min && n <= 100_000 => Ok(n),
         _ => Err(OpError::invalid(
             op,
-            format!("`{name}` must be an integer of at least {min}, got {n}"),
+            format!("`{name}` must be an integer from {min} to 100000, got {n}"),
         )),
     }
+}
+
+/// Checks that a mesh of `dims` nodes is not larger than [`bspline::MAX_COUNT`].
+pub(crate) fn mesh_size(op: &str, dims: &[usize]) -> Result<(), OpError> {
+    let n = dims
+        .iter()
+        .try_fold(1usize, |n, &d| n.checked_mul(d))
+        .unwrap_or(usize::MAX);
+    if n > bspline::MAX_COUNT {
+        return Err(OpError::invalid(
+            op,
+            format!(
+                "a mesh of {dims:?} nodes is larger than the supported {}",
+                bspline::MAX_COUNT
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The evaluation operator of `v` at `params` as `name`, output `[n, 3]` (or `output`).
@@ -273,6 +291,7 @@ mod tests {
         // Derivatives with respect to the control points (11475 x 3 inputs; a small
         // random perturbation keeps the check honest about every column).
         let rep = check_operator(op, &[cp], &CheckOptions::default()).unwrap();
+        eprintln!("{rep}");
         rep.verify_both_modes(1e-8, 1e-13).unwrap();
         // A parametric derivative operator.
         let a = attrs_with_volume()
@@ -337,5 +356,151 @@ mod tests {
             e.contains("the control points must have shape [51, 15, 15, 3]"),
             "{e}"
         );
+    }
+}
+
+#[cfg(test)]
+mod robustness {
+    use super::*;
+    use eel_runtime::check::Rng;
+    use eel_runtime::{Graph, Mode};
+    use std::panic::{AssertUnwindSafe, catch_unwind};
+
+    fn candidates(kind: AttrKind) -> Vec<Attr> {
+        match kind {
+            AttrKind::Int => [0, 1, -1, 3, 7, i64::MAX, i64::MIN].map(Attr::Int).to_vec(),
+            AttrKind::Float => [0.0, 2.5, -1.0, 0.003, f64::NAN, f64::INFINITY]
+                .map(Attr::Float)
+                .to_vec(),
+            AttrKind::Bool => vec![Attr::Bool(true), Attr::Bool(false)],
+            AttrKind::Str => vec![Attr::Str(String::new())],
+            AttrKind::Path => vec![
+                Attr::Str(String::new()),
+                Attr::Str("/no/such/file.json".into()),
+                Attr::Str(
+                    baseline_path()
+                        .with_file_name("README.md")
+                        .display()
+                        .to_string(),
+                ),
+            ],
+            AttrKind::Ints => vec![
+                Attr::Ints(vec![]),
+                Attr::Ints(vec![2, 2]),
+                Attr::Ints(vec![2, 3, 4]),
+                Attr::Ints(vec![1, 0, 1]),
+                Attr::Ints(vec![i64::MAX, 2, 2]),
+                Attr::Ints(vec![-1, 2, 2]),
+                Attr::Ints(vec![100_000, 100_000, 100_000]),
+            ],
+            AttrKind::Floats => vec![
+                Attr::Floats(vec![]),
+                Attr::Floats(vec![0.5, 0.5, 0.5]),
+                Attr::Floats(vec![0.5, f64::NAN, 0.5]),
+                Attr::Floats(vec![1e9]),
+                Attr::Floats(vec![0.0, 1.0, 1.0, 1.0, 0.0, 0.0]),
+            ],
+        }
+    }
+
+    /// Every `geometry.*` operator, with every attribute varied alone over hostile values
+    /// and inputs of right and wrong shapes and values: errors are fine, panics are not.
+    #[test]
+    fn no_geometry_operator_panics() {
+        let r = crate::registry();
+        let v = load_volume(&baseline_path()).unwrap();
+        let good = Attrs::new().with("volume", Attr::Str(baseline_path().display().to_string()));
+        let mut rng = Rng::new(5);
+        let mut built = 0;
+        for info in r.iter().filter(|i| i.name.starts_with("geometry.")) {
+            let base: Attrs = info
+                .attrs
+                .iter()
+                .fold(good.clone(), |a, s| match &s.default {
+                    Some(d) => a.with(s.name, d.clone()),
+                    None if s.name == "points" => a.with(s.name, Attr::Floats(vec![0.2, 0.4, 0.6])),
+                    None => a,
+                });
+            let mut sets = vec![base.clone()];
+            for s in &info.attrs {
+                for c in candidates(s.kind) {
+                    sets.push(base.clone().with(s.name, c));
+                }
+            }
+            let n_in = match &info.inputs {
+                Arity::Fixed(n) => n.len(),
+                Arity::Variadic(_) => 1,
+            };
+            for attrs in &sets {
+                let shapes: Vec<Vec<Shape>> = vec![
+                    // The operator's own input shapes (control points, points, widths).
+                    (0..n_in)
+                        .map(|i| match (info.name.as_str(), i) {
+                            ("geometry.sectional_ffd", 0) => Shape::new(&[4]),
+                            ("geometry.sectional_ffd", _) => Shape::scalar(),
+                            ("geometry.project", 1) | ("geometry.fit", 0) => Shape::new(&[1, 3]),
+                            ("geometry.ffd", _) => Shape::new(&[2, 2, 2, 3]),
+                            _ => cp_shape(&v),
+                        })
+                        .collect(),
+                    (0..n_in).map(|_| Shape::new(&[3])).collect(),
+                    (0..n_in + 1).map(|_| Shape::new(&[2, 3])).collect(),
+                ];
+                for s in shapes {
+                    let result = catch_unwind(AssertUnwindSafe(|| {
+                        let mut g = Graph::new();
+                        let ins: Vec<_> = s
+                            .iter()
+                            .enumerate()
+                            .map(|(i, sh)| g.input(&format!("x{i}"), sh.clone()).unwrap())
+                            .collect();
+                        let Ok(outs) = g.call(&r, &info.name, attrs, &ins) else {
+                            return false;
+                        };
+                        for (j, o) in outs.iter().enumerate() {
+                            g.output(&format!("y{j}"), *o).unwrap();
+                        }
+                        let Ok(prog) = g.compile() else { return true };
+                        let mut ev = prog.evaluator();
+                        for values in [0.3, f64::NAN, 1e6] {
+                            let x: Vec<Tensor> = s
+                                .iter()
+                                .map(|sh| {
+                                    if sh == &cp_shape(&v) && values == 0.3 {
+                                        control_points(&v)
+                                    } else {
+                                        let mut t = rng.tensor(sh.clone(), 0.0, 0.1);
+                                        if !values.is_nan() || rng.uniform(0.0, 1.0) < 0.5 {
+                                            t.data_mut()[0] = values;
+                                        }
+                                        t
+                                    }
+                                })
+                                .collect();
+                            let _ = ev.eval(&x);
+                            let wrt: Vec<usize> = (0..x.len()).collect();
+                            let of: Vec<usize> = (0..outs.len()).collect();
+                            // Both modes where the Jacobian is small (reverse mode is one
+                            // sweep per output, forward mode one per input).
+                            if outs.iter().all(|o| g.shape(*o).unwrap().numel() <= 400) {
+                                let _ = ev.jacobian(&x, &wrt, &of, Mode::Reverse);
+                                if x.iter().all(|t| t.numel() <= 400) {
+                                    let _ = ev.jacobian(&x, &wrt, &of, Mode::Forward);
+                                }
+                            }
+                        }
+                        true
+                    }));
+                    match result {
+                        Ok(true) => built += 1,
+                        Ok(false) => {}
+                        Err(_) => {
+                            panic!("`{}` panicked with {attrs:?} and inputs {s:?}", info.name)
+                        }
+                    }
+                }
+            }
+        }
+        assert!(built > 50, "only {built} operators built");
     }
 }

@@ -675,6 +675,9 @@ mod tests {
                 }
             }
         }
+        eprintln!(
+            "projection: |P(project(X)) - X| {worst_x:.1e}, |project(P(t)) - t| {worst_t:.1e}"
+        );
         assert!(worst_x < 1e-14, "|P(project(X)) - X| = {worst_x:e}");
         assert!(worst_t < 1e-10, "|project(P(t)) - t| = {worst_t:e}");
     }
@@ -761,6 +764,7 @@ mod tests {
             &CheckOptions::default(),
         )
         .unwrap();
+        eprintln!("{rep}");
         rep.verify_both_modes(1e-6, 1e-12).unwrap();
         let _ = v;
     }

@@ -733,6 +733,7 @@ mod tests {
             .iter()
             .zip(v.control_points())
             .fold(0.0f64, |e, (a, b)| e.max((a - b).abs()));
+        eprintln!("zero design reproduces the baseline to {err:.1e} m; dimensions {l} {h} {w}");
         assert!(err < 1e-12, "baseline reproduced to {err:e}");
     }
 
@@ -740,7 +741,7 @@ mod tests {
     fn targets_are_met_and_symmetry_is_kept_for_any_design() {
         let (_, m) = model();
         let mut rng = Rng::new(7);
-        let b = m.ffd().bounds();
+        let (mut worst_target, mut worst_mirror, mut most_steps) = (0.0f64, 0.0f64, 0);
         for _ in 0..20 {
             let w: Vec<f64> = (0..4).map(|_| rng.uniform(-0.4, 1.0)).collect();
             let h = rng.uniform(0.04, 0.1335);
@@ -752,6 +753,8 @@ mod tests {
                 "{d:?}"
             );
             assert!(sol.iterations <= 4, "{} Newton steps", sol.iterations);
+            worst_target = worst_target.max(((d[0] - l) / l).abs().max(((d[1] - h) / h).abs()));
+            most_steps = most_steps.max(sol.iterations);
             // The deformation maps mirrored points (about y = 0 and about z = 0) to
             // mirrored points: evaluate the deformed block at random points and their
             // mirror images.
@@ -774,6 +777,10 @@ mod tests {
                     let q = block.evaluate(&t);
                     let sy = if flip_y { -1.0 } else { 1.0 };
                     let sz = if flip_z { -1.0 } else { 1.0 };
+                    worst_mirror = worst_mirror
+                        .max((q[0] - p[0]).abs())
+                        .max((q[1] - sy * p[1]).abs())
+                        .max((q[2] - sz * p[2]).abs());
                     assert!((q[0] - p[0]).abs() < 1e-15);
                     assert!((q[1] - sy * p[1]).abs() < 1e-15, "{p:?} {q:?}");
                     assert!((q[2] - sz * p[2]).abs() < 1e-15, "{p:?} {q:?}");
@@ -789,8 +796,10 @@ mod tests {
                     assert_eq!(blk[3 * p + 2], m.ffd().control_points()[3 * p + 2]);
                 }
             }
-            let _ = b;
         }
+        eprintln!(
+            "targets met to {worst_target:.1e} (relative) in at most {most_steps} Newton steps; mirror symmetry {worst_mirror:.1e} m"
+        );
     }
 
     #[test]
@@ -866,6 +875,7 @@ mod tests {
             &CheckOptions::default(),
         )
         .unwrap();
+        eprintln!("sectional_ffd {rep}");
         rep.verify_both_modes(1e-7, 1e-12).unwrap();
         // Each input alone (partial `wanted` sets), through the projected control points:
         // the other outputs have entries that are round-off in exact zero (the length

@@ -17,15 +17,6 @@ use eel::stdlib::geometry::sectional::{SectionalFfd, SectionalOptions};
 use eel::stdlib::geometry::{BSpline, load_volume};
 use std::path::{Path, PathBuf};
 
-fn evaluate(v: &BSpline, t: &[f64]) -> Vec<f64> {
-    let b = v
-        .basis_matrix(t, &[0, 0, 0])
-        .expect("parametric points are valid");
-    let mut out = vec![0.0; b.rows() * 3];
-    b.apply(v.control_points(), 3, &mut out);
-    out
-}
-
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out: PathBuf = std::env::args()
         .nth(1)
@@ -102,17 +93,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             vtk_control_grid(&format!("FFD block control points, {label}"), &block),
         )?;
         let o = PanelMeshOptions::default();
-        let panels = evaluate(&v, &panel_params(&o)?);
+        let panels = v.evaluate_many(&panel_params(&o)?)?;
         std::fs::write(
             out.join(format!("{tag}_panel_mesh.vtk")),
             vtk_quads(&format!("panel mesh, {label}"), o.around, o.span, &panels),
         )?;
-        let beam = evaluate(&v, &beam_params(&body, &BEAM_STATIONS));
+        let beam = v.evaluate_many(&beam_params(&body, &BEAM_STATIONS))?;
         std::fs::write(
             out.join(format!("{tag}_beam.vtk")),
             vtk_polyline(&format!("beam center line, {label}"), &beam),
         )?;
-        let grids = evaluate(&v, &section_params(&body, &BEAM_STATIONS, 16, 8));
+        let grids = v.evaluate_many(&section_params(&body, &BEAM_STATIONS, 16, 8))?;
         let per = 17 * 9 * 3;
         let list: Vec<(usize, usize, &[f64])> = grids.chunks(per).map(|g| (16, 8, g)).collect();
         std::fs::write(
@@ -129,7 +120,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 w[3] * 100.0
             ),
             color: color.to_string(),
-            points: section_outline(&evaluate(&v, &ts), nv, nw),
+            points: section_outline(&v.evaluate_many(&ts)?, nv, nw),
         });
     }
     std::fs::write(

@@ -166,12 +166,7 @@ fn exports_parse_back() {
     let mut cp = vec![0.0; body.control_points().len()];
     model.body_control_points(&sol.q, &mut cp);
     let design = BSpline::new(body.bases().to_vec(), 3, cp).unwrap();
-    let eval = |v: &BSpline, t: &[f64]| {
-        let b = v.basis_matrix(t, &[0, 0, 0]).unwrap();
-        let mut out = vec![0.0; b.rows() * 3];
-        b.apply(v.control_points(), 3, &mut out);
-        out
-    };
+    let eval = |v: &BSpline, t: &[f64]| v.evaluate_many(t).unwrap();
     let dir = std::env::temp_dir().join(format!("eel-geometry-export-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let o = PanelMeshOptions::default();

@@ -509,6 +509,15 @@ impl BSpline {
         out
     }
 
+    /// The points at many parametric points (`params`: one `param_dims`-tuple after the
+    /// other), row-major with `dim` coordinates each.
+    pub fn evaluate_many(&self, params: &[f64]) -> GeoResult<Vec<f64>> {
+        let b = self.basis_matrix(params, &vec![0; self.bases.len()])?;
+        let mut out = vec![0.0; b.rows() * self.dim];
+        b.apply(&self.control_points, self.dim, &mut out);
+        Ok(out)
+    }
+
     /// The parametric derivative with orders `orders` (one per direction) at `t`.
     pub fn derivative(&self, t: &[f64], orders: &[usize]) -> Vec<f64> {
         let mut out = vec![0.0; self.dim];

@@ -426,10 +426,7 @@ mod tests {
     }
 
     fn evaluate(v: &BSpline, t: &[f64]) -> Vec<f64> {
-        let b = v.basis_matrix(t, &[0, 0, 0]).unwrap();
-        let mut out = vec![0.0; b.rows() * 3];
-        b.apply(v.control_points(), 3, &mut out);
-        out
+        v.evaluate_many(t).unwrap()
     }
 
     #[test]

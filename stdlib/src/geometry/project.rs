@@ -52,50 +52,62 @@ pub struct Local {
     pub d2: [[Vector3<f64>; 3]; 3],
 }
 
-/// Basis values and first two derivatives per direction at `t`: `(first index, values)`
-/// with `vals[a][k * (p_a + 1) + j]` the `k`-th derivative.
-fn basis3(v: &BSpline, t: &[f64; 3]) -> ([usize; 3], [[f64; 3 * (MAX_DEGREE + 1)]; 3]) {
+/// Calls `f(flat control point index, d)` for every control point whose basis function
+/// is nonzero at `t`, with `d` = the basis function and its derivatives
+/// `[N, N_u, N_v, N_w, N_uu, N_vv, N_ww, N_uv, N_uw, N_vw]`.
+fn for_each_term(v: &BSpline, t: &[f64; 3], mut f: impl FnMut(usize, &[f64; 10])) {
     let mut first = [0; 3];
     let mut vals = [[0.0; 3 * (MAX_DEGREE + 1)]; 3];
+    let w: [usize; 3] = [0, 1, 2].map(|a| v.bases()[a].degree() + 1);
     for (a, b) in v.bases().iter().enumerate() {
-        let w = b.degree() + 1;
-        first[a] = b.eval_derivs(t[a], 2, &mut vals[a][..3 * w]);
+        first[a] = b.eval_derivs(t[a], 2, &mut vals[a][..3 * w[a]]);
     }
-    (first, vals)
+    let c = v.counts();
+    let n = |dir: usize, ord: usize, i: usize| vals[dir][ord * w[dir] + i];
+    for a in 0..w[0] {
+        let (u0, u1, u2) = (n(0, 0, a), n(0, 1, a), n(0, 2, a));
+        for b in 0..w[1] {
+            let (v0, v1, v2) = (n(1, 0, b), n(1, 1, b), n(1, 2, b));
+            let base = ((first[0] + a) * c[1] + first[1] + b) * c[2] + first[2];
+            for k in 0..w[2] {
+                let (w0, w1, w2) = (n(2, 0, k), n(2, 1, k), n(2, 2, k));
+                f(
+                    base + k,
+                    &[
+                        u0 * v0 * w0,
+                        u1 * v0 * w0,
+                        u0 * v1 * w0,
+                        u0 * v0 * w1,
+                        u2 * v0 * w0,
+                        u0 * v2 * w0,
+                        u0 * v0 * w2,
+                        u1 * v1 * w0,
+                        u1 * v0 * w1,
+                        u0 * v1 * w1,
+                    ],
+                );
+            }
+        }
+    }
 }
 
 /// `P`, `dP/dt` and `d²P/dt²` at `t` (three parametric directions, three coordinates).
 pub fn local(v: &BSpline, t: &[f64; 3]) -> Local {
-    let (first, vals) = basis3(v, t);
-    let c = v.counts();
-    let w: Vec<usize> = v.bases().iter().map(|b| b.degree() + 1).collect();
     let cp = v.control_points();
     let mut p = Vector3::zeros();
     let mut j = Matrix3::zeros();
     let mut d2 = [[Vector3::zeros(); 3]; 3];
-    // (derivative order per direction) -> slot
-    for a in 0..w[0] {
-        for b in 0..w[1] {
-            for k in 0..w[2] {
-                let idx = ((first[0] + a) * c[1] + first[1] + b) * c[2] + first[2] + k;
-                let x = Vector3::new(cp[3 * idx], cp[3 * idx + 1], cp[3 * idx + 2]);
-                let n = |dir: usize, ord: usize, i: usize| vals[dir][ord * w[dir] + i];
-                let (u0, u1, u2) = (n(0, 0, a), n(0, 1, a), n(0, 2, a));
-                let (v0, v1, v2) = (n(1, 0, b), n(1, 1, b), n(1, 2, b));
-                let (w0, w1, w2) = (n(2, 0, k), n(2, 1, k), n(2, 2, k));
-                p += x * (u0 * v0 * w0);
-                j.column_mut(0).axpy(u1 * v0 * w0, &x, 1.0);
-                j.column_mut(1).axpy(u0 * v1 * w0, &x, 1.0);
-                j.column_mut(2).axpy(u0 * v0 * w1, &x, 1.0);
-                d2[0][0] += x * (u2 * v0 * w0);
-                d2[1][1] += x * (u0 * v2 * w0);
-                d2[2][2] += x * (u0 * v0 * w2);
-                d2[0][1] += x * (u1 * v1 * w0);
-                d2[0][2] += x * (u1 * v0 * w1);
-                d2[1][2] += x * (u0 * v1 * w1);
-            }
+    for_each_term(v, t, |idx, d| {
+        let x = Vector3::new(cp[3 * idx], cp[3 * idx + 1], cp[3 * idx + 2]);
+        p += x * d[0];
+        for i in 0..3 {
+            j.column_mut(i).axpy(d[1 + i], &x, 1.0);
+            d2[i][i] += x * d[4 + i];
         }
-    }
+        d2[0][1] += x * d[7];
+        d2[0][2] += x * d[8];
+        d2[1][2] += x * d[9];
+    });
     d2[1][0] = d2[0][1];
     d2[2][0] = d2[0][2];
     d2[2][1] = d2[1][2];
@@ -405,55 +417,29 @@ impl Project {
         BSpline::new(self.template.bases().to_vec(), 3, cp.data().to_vec()).map_err(|e| e.at(NAME))
     }
 
-    /// `(dG/dC) dC` for one point, as the bracket of the jvp formula.
+    /// `(dG/dC) dC` for one point, the bracket of the jvp formula:
+    /// `sum_a [∂N_a (r · dC_a) + N_a (Jᵀ dC_a)]`.
     fn dg_dc(v: &BSpline, s: &SavedPoint, dc: &[f64]) -> Vector3<f64> {
-        let (first, vals) = basis3(v, &s.t);
-        let c = v.counts();
-        let w: Vec<usize> = v.bases().iter().map(|b| b.degree() + 1).collect();
         let mut out = Vector3::zeros();
-        for a in 0..w[0] {
-            for b in 0..w[1] {
-                for k in 0..w[2] {
-                    let idx = ((first[0] + a) * c[1] + first[1] + b) * c[2] + first[2] + k;
-                    let d = Vector3::new(dc[3 * idx], dc[3 * idx + 1], dc[3 * idx + 2]);
-                    let n = |dir: usize, ord: usize, i: usize| vals[dir][ord * w[dir] + i];
-                    let n0 = n(0, 0, a) * n(1, 0, b) * n(2, 0, k);
-                    let dn = [
-                        n(0, 1, a) * n(1, 0, b) * n(2, 0, k),
-                        n(0, 0, a) * n(1, 1, b) * n(2, 0, k),
-                        n(0, 0, a) * n(1, 0, b) * n(2, 1, k),
-                    ];
-                    let rd = s.r.dot(&d);
-                    for i in 0..3 {
-                        out[i] += dn[i] * rd + n0 * s.j.column(i).dot(&d);
-                    }
-                }
+        for_each_term(v, &s.t, |idx, d| {
+            let dca = Vector3::new(dc[3 * idx], dc[3 * idx + 1], dc[3 * idx + 2]);
+            let rd = s.r.dot(&dca);
+            for i in 0..3 {
+                out[i] += d[1 + i] * rd + d[0] * s.j.column(i).dot(&dca);
             }
-        }
+        });
         out
     }
 
-    /// `C̄ += -[(sum_i λ_i ∂_i N_a) r + N_a (J λ)]` for one point.
+    /// `C̄_a -= (sum_i λ_i ∂_i N_a) r + N_a (J λ)` for one point.
     fn add_cbar(v: &BSpline, s: &SavedPoint, lambda: &Vector3<f64>, cbar: &mut [f64]) {
-        let (first, vals) = basis3(v, &s.t);
-        let c = v.counts();
-        let w: Vec<usize> = v.bases().iter().map(|b| b.degree() + 1).collect();
         let jl = s.j * lambda;
-        for a in 0..w[0] {
-            for b in 0..w[1] {
-                for k in 0..w[2] {
-                    let idx = ((first[0] + a) * c[1] + first[1] + b) * c[2] + first[2] + k;
-                    let n = |dir: usize, ord: usize, i: usize| vals[dir][ord * w[dir] + i];
-                    let n0 = n(0, 0, a) * n(1, 0, b) * n(2, 0, k);
-                    let dl = lambda[0] * n(0, 1, a) * n(1, 0, b) * n(2, 0, k)
-                        + lambda[1] * n(0, 0, a) * n(1, 1, b) * n(2, 0, k)
-                        + lambda[2] * n(0, 0, a) * n(1, 0, b) * n(2, 1, k);
-                    for q in 0..3 {
-                        cbar[3 * idx + q] -= dl * s.r[q] + n0 * jl[q];
-                    }
-                }
+        for_each_term(v, &s.t, |idx, d| {
+            let dl = lambda[0] * d[1] + lambda[1] * d[2] + lambda[2] * d[3];
+            for q in 0..3 {
+                cbar[3 * idx + q] -= dl * s.r[q] + d[0] * jl[q];
             }
-        }
+        });
     }
 }
 

@@ -17,19 +17,15 @@
 //! control point (else the factorization fails, which is an error).
 //!
 //! The map `X -> C` is linear and fixed: `A` is factored once (sparse Cholesky, faer,
-//! sequential, so results do not depend on the thread count). vjp `X̄ = B A⁻¹ C̄`; jvp
-//! `Ċ = A⁻¹ Bᵀ Ẋ`. Nothing is read from the evaluation (`Uses::NONE`).
+//! sequential, so results do not depend on the thread count), and the operator is a
+//! [`LinearMap`] over it: vjp `X̄ = B A⁻¹ C̄`; jvp `Ċ = A⁻¹ Bᵀ Ẋ`.
 
 use super::bspline::BSpline;
 use super::error::{GeoResult, GeometryError};
-use super::sparse::BasisMatrix;
+use super::linear::LinearMap;
+use super::sparse::{BasisMatrix, LinearKernel};
 use super::{cp_shape, param_triples, volume_attr, volume_spec};
-use eel_runtime::operator::{
-    DerivArgs, InputCotangents, OutputTangents, Saved, Uses, expect_arity,
-};
-use eel_runtime::{
-    Arity, Attr, AttrKind, AttrSpec, OpError, OpInfo, Operator, Registry, Shape, Tensor,
-};
+use eel_runtime::{Arity, Attr, AttrKind, AttrSpec, OpError, OpInfo, Operator, Registry, Shape};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::sparse::linalg::cholesky::{LltRef, SymbolicCholesky, factorize_symbolic_cholesky};
 use faer::sparse::{SparseColMat, Triplet};
@@ -201,90 +197,30 @@ impl Fit {
 
 const NAME: &str = "geometry.fit";
 
-/// The `geometry.fit` operator: points `[n, 3]` at fixed parametric coordinates to control
-/// points `[n_u, n_v, n_w, 3]`.
-#[derive(Debug)]
-pub struct FitOp {
-    fit: Arc<Fit>,
-    input: Shape,
-    output: Shape,
-}
-
-impl FitOp {
-    /// The operator for a factored fit, with the control point shape `output`.
-    pub fn new(fit: Arc<Fit>, output: Shape) -> Self {
-        FitOp {
-            input: Shape::new(&[fit.n_points(), 3]),
-            fit,
-            output,
-        }
+/// The fit as a fixed linear map from points (`cols`) to control points (`rows`), for
+/// [`LinearMap`]: `apply` solves, `apply_transpose` is the adjoint.
+impl LinearKernel for Fit {
+    fn rows(&self) -> usize {
+        self.n_control
+    }
+    fn cols(&self) -> usize {
+        self.basis.rows()
+    }
+    fn nnz(&self) -> usize {
+        self.values.len()
+    }
+    fn apply(&self, x: &[f64], width: usize, y: &mut [f64]) {
+        self.solve(x, width, y);
+    }
+    fn apply_transpose(&self, y: &[f64], width: usize, x: &mut [f64]) {
+        self.solve_adjoint(y, width, x);
     }
 }
 
-impl Operator for FitOp {
-    fn name(&self) -> &str {
-        NAME
-    }
-
-    fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
-        expect_arity(NAME, inputs, 1)?;
-        if inputs[0] != &self.input {
-            return Err(OpError::shape(
-                NAME,
-                inputs,
-                format!(
-                    "the points must have shape {} (one per parametric point)",
-                    self.input
-                ),
-            ));
-        }
-        Ok(vec![self.output.clone()])
-    }
-
-    fn forward(
-        &self,
-        inputs: &[&Tensor],
-        outputs: &mut [Tensor],
-        _save: bool,
-    ) -> Result<Saved, OpError> {
-        self.fit.solve(inputs[0].data(), 3, outputs[0].data_mut());
-        Ok(None)
-    }
-
-    fn uses(&self, _wanted: &[bool]) -> Uses {
-        Uses::NONE
-    }
-
-    fn vjp(
-        &self,
-        args: &DerivArgs<'_>,
-        cotangents: &mut [Tensor],
-        wanted: &[bool],
-    ) -> Result<InputCotangents, OpError> {
-        if !wanted[0] {
-            return Ok(InputCotangents::from_iter([None]));
-        }
-        let mut g = args.uninit(&self.input);
-        self.fit
-            .solve_adjoint(cotangents[0].data(), 3, g.data_mut());
-        Ok(InputCotangents::from_iter([Some(g)]))
-    }
-
-    fn jvp(
-        &self,
-        args: &DerivArgs<'_>,
-        tangents: &[Option<&Tensor>],
-    ) -> Result<OutputTangents, OpError> {
-        let mut y = args.zeros(&self.output);
-        if let Some(t) = tangents[0] {
-            self.fit.solve(t.data(), 3, y.data_mut());
-        }
-        Ok(OutputTangents::from_iter([y]))
-    }
-
-    fn has_jvp(&self) -> bool {
-        true
-    }
+/// The `geometry.fit` operator for a factored fit onto control points of shape `output`.
+pub fn fit_op(fit: Arc<Fit>, output: Shape) -> Result<LinearMap, OpError> {
+    let input = Shape::new(&[fit.n_points(), 3]);
+    Ok(LinearMap::new(NAME, fit, 3, input, output)?.input_named("the points"))
 }
 
 pub(crate) fn register(r: &mut Registry) {
@@ -301,7 +237,7 @@ pub(crate) fn register(r: &mut Registry) {
             let v = volume_attr(NAME, a)?;
             let t = param_triples(NAME, "points", &v, a)?;
             let fit = Fit::new(&v, &t, a.float(NAME, "smoothing")?).map_err(|e| e.at(NAME))?;
-            Ok(Arc::new(FitOp::new(Arc::new(fit), cp_shape(&v))) as Arc<dyn Operator>)
+            Ok(Arc::new(fit_op(Arc::new(fit), cp_shape(&v))?) as Arc<dyn Operator>)
         },
     ))
     .expect("geometry names are unique");
@@ -415,7 +351,7 @@ mod tests {
         .unwrap();
         let t: Vec<f64> = (0..3 * 120).map(|_| rng.uniform(0.0, 1.0)).collect();
         let fit = Arc::new(Fit::new(&v, &t, 1e-2).unwrap());
-        let op = Arc::new(FitOp::new(fit, Shape::new(&[5, 3, 3, 3])));
+        let op = Arc::new(fit_op(fit, Shape::new(&[5, 3, 3, 3])).unwrap());
         let x = rng.tensor([120, 3], -1.0, 1.0);
         // The map is linear: a large step has no truncation error and keeps the
         // differences clear of the solve's round-off.

@@ -15,6 +15,7 @@ use std::sync::Arc;
 #[derive(Clone)]
 pub struct LinearMap {
     name: String,
+    what: &'static str,
     input: Shape,
     output: Shape,
     width: usize,
@@ -54,11 +55,18 @@ impl LinearMap {
         }
         Ok(LinearMap {
             name: name.to_string(),
+            what: "the control points",
             input,
             output,
             width,
             map,
         })
+    }
+
+    /// Names the input in shape errors (default "the control points").
+    pub fn input_named(mut self, what: &'static str) -> Self {
+        self.what = what;
+        self
     }
 
     /// The map.
@@ -78,7 +86,7 @@ impl Operator for LinearMap {
             return Err(OpError::shape(
                 &self.name,
                 inputs,
-                format!("the control points must have shape {}", self.input),
+                format!("{} must have shape {}", self.what, self.input),
             ));
         }
         Ok(vec![self.output.clone()])

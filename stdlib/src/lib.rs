@@ -1,17 +1,21 @@
 //! # eel-stdlib
 //!
 //! Physics operators registered into an [`eel_runtime::Registry`]; [`register`] is the
-//! entry point the compiler and user programs call. Modules:
+//! entry point the compiler and user programs call. Each family is a module registering
+//! its operators under its name:
+//! - [`geometry`]: B-spline volumes, projection, fitting, FFD with the sectional
+//!   parameterization, mesh extraction for the eel body, `geometry.*`;
 //! - [`beam`]: 3D Euler–Bernoulli frames (static, modal, periodic generalized-alpha
 //!   dynamics, composite sections, actuator loads and input power), `beam.*`;
-//! - [`fem`]: static nonlinear Neo-Hookean solid with follower pressure, `fem.*`;
 //! - [`panel`]: unsteady source–doublet panel method with Kutta condition, prescribed
-//!   wake, unsteady Bernoulli pressure and Thwaites skin friction, `panel.*`.
+//!   wake, unsteady Bernoulli pressure and Thwaites skin friction, `panel.*`;
+//! - [`fem`]: static nonlinear Neo-Hookean solid with follower pressure, `fem.*`.
 
 use eel_runtime::Registry;
 
 pub mod beam;
 pub mod fem;
+pub mod geometry;
 pub mod panel;
 
 /// A registry with the runtime primitives and every stdlib operator.
@@ -23,7 +27,8 @@ pub fn registry() -> Registry {
 
 /// Adds the stdlib operators to `r`.
 pub fn register(r: &mut Registry) {
+    geometry::register(r);
     beam::register(r).expect("beam operator names are unique");
-    fem::register(r);
     panel::register(r).expect("panel operator names are unique");
+    fem::register(r);
 }

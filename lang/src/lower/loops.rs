@@ -344,10 +344,7 @@ impl Lowerer<'_> {
     ) -> R<usize> {
         match opts.get(name) {
             None => Ok(default),
-            Some(&(v, span)) if v >= 1.0 && v.fract() == 0.0 && v < 1e9 => {
-                let _ = span;
-                Ok(v as usize)
-            }
+            Some(&(v, _)) if v >= 1.0 && v.fract() == 0.0 && v < 1e9 => Ok(v as usize),
             Some(&(v, span)) => {
                 self.err(Diagnostic::error(
                     span,
@@ -491,8 +488,7 @@ impl Lowerer<'_> {
             by_name.is_some() && matches!(method, Method::GaussSeidel(_)),
         );
         let (body, frame) = self.pop_frame();
-        let (residuals, updates) = r?;
-        let _ = residuals;
+        let updates = r?;
         let compile = |l: &mut Self, g: &Graph| match g.compile() {
             Ok(p) => Ok(p),
             Err(e) => {
@@ -524,8 +520,8 @@ impl Lowerer<'_> {
     }
 
     /// Lowers the body of a solve into the current (fresh) graph: its outputs are the
-    /// residuals in state order. With `gauss_seidel`, also returns a copy of the graph whose
-    /// outputs are the right-hand sides.
+    /// residuals in state order. With `gauss_seidel`, returns a copy of the graph (same
+    /// inputs) whose outputs are the right-hand sides.
     fn solve_body(
         &mut self,
         scope: &Scope,
@@ -533,7 +529,7 @@ impl Lowerer<'_> {
         inits: &[TVal],
         order: &[usize],
         gauss_seidel: bool,
-    ) -> R<(Vec<TVal>, Option<Graph>)> {
+    ) -> R<Option<Graph>> {
         let mut states = Vec::new();
         for (i, (st, init)) in se.states.iter().zip(inits).enumerate() {
             let tv = self.state_input(&st.name.name, i, init, st.name.span)?;
@@ -598,9 +594,7 @@ impl Lowerer<'_> {
                 return Err(());
             }
         }
-        // Captured values referenced only by the update program must be inputs of the
-        // residual graph too: both share the inputs, since the update graph is a copy.
-        Ok((residuals, upd_graph))
+        Ok(upd_graph)
     }
 
     /// `f[k, ...]` inside a loop whose step variable is `k`: row `k` of the outer tensor `f`

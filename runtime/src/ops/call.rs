@@ -43,23 +43,7 @@ impl Operator for Call {
     }
 
     fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
-        let want: Vec<&Shape> = self.prog.inputs().map(|(_, s)| s).collect();
-        if inputs.len() != want.len() {
-            return Err(OpError::arity(
-                &self.name,
-                want.len().to_string(),
-                inputs.len(),
-            ));
-        }
-        for (i, (got, want)) in inputs.iter().zip(&want).enumerate() {
-            if got != want {
-                return Err(OpError::shape(
-                    &self.name,
-                    inputs,
-                    format!("input {i} must have shape {want}"),
-                ));
-            }
-        }
+        check_program_inputs(&self.name, &self.prog, inputs)?;
         Ok(self.prog.outputs().map(|(_, s)| s.clone()).collect())
     }
 
@@ -133,6 +117,29 @@ impl Operator for Call {
     fn foldable(&self) -> bool {
         true
     }
+}
+
+/// Checks that `inputs` match the inputs of `prog` in number and shapes (for operators
+/// that hold a sub-program; `op` names the operator in the error).
+pub(crate) fn check_program_inputs(
+    op: &str,
+    prog: &Program,
+    inputs: &[&Shape],
+) -> Result<(), OpError> {
+    let want: Vec<&Shape> = prog.inputs().map(|(_, s)| s).collect();
+    if inputs.len() != want.len() {
+        return Err(OpError::arity(op, want.len().to_string(), inputs.len()));
+    }
+    for (i, (got, want)) in inputs.iter().zip(&want).enumerate() {
+        if got != want {
+            return Err(OpError::shape(
+                op,
+                inputs,
+                format!("input {i} must have shape {want}"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 impl Graph {

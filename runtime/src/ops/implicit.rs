@@ -25,6 +25,7 @@
 use crate::error::{EvalError, OpError};
 use crate::eval::{Evaluator, Mode};
 use crate::operator::{DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses};
+use crate::ops::call::check_program_inputs;
 use crate::ops::solve::{factor_rows, solve_rows};
 use crate::program::Program;
 use crate::shape::Shape;
@@ -626,23 +627,8 @@ impl Operator for Implicit {
     }
 
     fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
+        check_program_inputs(&self.name, &self.residual, inputs)?;
         let want: Vec<&Shape> = self.residual.inputs().map(|(_, s)| s).collect();
-        if inputs.len() != want.len() {
-            return Err(OpError::arity(
-                &self.name,
-                want.len().to_string(),
-                inputs.len(),
-            ));
-        }
-        for (i, (got, want)) in inputs.iter().zip(&want).enumerate() {
-            if got != want {
-                return Err(OpError::shape(
-                    &self.name,
-                    inputs,
-                    format!("input {i} must have shape {want}"),
-                ));
-            }
-        }
         Ok(want[..self.n_states].iter().map(|s| (*s).clone()).collect())
     }
 

@@ -4,8 +4,9 @@
 //! (attribute `modules`, flat node pairs `[a_0, b_0, a_1, b_1, ...]`) applies equal and
 //! opposite end moments about `axis` (default the height axis `[0, 1, 0]`, bending in the
 //! x-z plane): `+m_i(t) axis` at node `b_i` and `-m_i(t) axis` at node `a_i`, with
-//! `m_i(t_n) = M_i cos(2π n/steps - i φ)` at `t_n = n T/steps` (phase offset `φ`,
-//! default `2π/3`: a wave travelling from module 0 to the last). The amplitude of a
+//! `m_i(t_n) = M_i cos(2π n/steps - φ_i)` at `t_n = n T/steps`, with the phase lags
+//! `φ_i = i φ` (attribute `phase`, default `2π/3`: a wave travelling from module 0 to the
+//! last) or the list `phases` (one lag per module, for studies of other wave patterns). The amplitude of a
 //! pressure-driven module is `M_i = 2 p A_half zbar` (from `beam.section`'s `chamber`);
 //! tuning factors multiply it upstream. Linear: the vjp is the transposed sum
 //! `M̄_i = Σ_n cos(2π n/steps - i φ) axis·(F̄[n, b_i] - F̄[n, a_i])` (rotation DOFs).
@@ -37,16 +38,16 @@ pub struct ActuatorLoads {
     pub modules: Vec<[usize; 2]>,
     /// Samples per period.
     pub steps: usize,
-    /// Phase offset between consecutive modules (rad).
-    pub phase: f64,
+    /// Phase lag of each module (rad).
+    pub lags: Vec<f64>,
     /// Unit moment axis.
     pub axis: [f64; 3],
 }
 
 impl ActuatorLoads {
-    /// `cos(2π n/steps - i φ)`.
+    /// `cos(2π n/steps - φ_i)`.
     pub fn wave(&self, n: usize, i: usize) -> f64 {
-        (2.0 * PI * n as f64 / self.steps as f64 - i as f64 * self.phase).cos()
+        (2.0 * PI * n as f64 / self.steps as f64 - self.lags[i]).cos()
     }
 
     fn build(a: &eel_runtime::Attrs) -> Result<Self, OpError> {
@@ -65,7 +66,7 @@ impl ActuatorLoads {
                 format!("modules must hold node pairs [a0, b0, a1, b1, ...], got {m:?}"),
             ));
         }
-        let modules = m
+        let modules: Vec<[usize; 2]> = m
             .chunks(2)
             .map(|p| {
                 if p.iter().all(|&v| v >= 0 && v < nodes) && p[0] != p[1] {
@@ -96,11 +97,30 @@ impl ActuatorLoads {
                 format!("phase must be finite, got {phase}"),
             ));
         }
+        let given = a.floats(LOADS, "phases")?;
+        let lags: Vec<f64> = if given.is_empty() {
+            (0..modules.len()).map(|i| i as f64 * phase).collect()
+        } else if given.len() != modules.len() {
+            return Err(OpError::invalid(
+                LOADS,
+                format!(
+                    "phases must give one lag per module ({}), got {given:?}",
+                    modules.len()
+                ),
+            ));
+        } else if let Some(bad) = given.iter().find(|v| !v.is_finite()) {
+            return Err(OpError::invalid(
+                LOADS,
+                format!("phases must be finite, got {bad}"),
+            ));
+        } else {
+            given
+        };
         Ok(ActuatorLoads {
             nodes: nodes as usize,
             modules,
             steps: steps as usize,
-            phase,
+            lags,
             axis: [ax[0] / norm, ax[1] / norm, ax[2] / norm],
         })
     }
@@ -321,6 +341,7 @@ pub(crate) fn register(r: &mut Registry) -> Result<(), OpError> {
             AttrSpec::required("modules", AttrKind::Ints),
             AttrSpec::optional("steps", AttrKind::Int, Attr::Int(40)),
             AttrSpec::optional("phase", AttrKind::Float, Attr::Float(2.0 * PI / 3.0)),
+            AttrSpec::optional("phases", AttrKind::Floats, Attr::Floats(vec![])),
             AttrSpec::optional("axis", AttrKind::Floats, Attr::Floats(vec![0.0, 1.0, 0.0])),
         ],
         |a| Ok(Arc::new(ActuatorLoads::build(a)?) as Arc<dyn Operator>),

@@ -73,6 +73,32 @@ impl LinearMap {
     pub fn map(&self) -> &dyn LinearKernel {
         &*self.map
     }
+
+    /// `y_b = B x_b` (or `Bᵀ`) for every batch entry `b`, in parallel over the batch.
+    fn apply_batched(&self, x: &[f64], y: &mut [f64], transpose: bool) {
+        let (nx, ny) = if transpose {
+            (self.output.numel(), self.input.numel())
+        } else {
+            (self.input.numel(), self.output.numel())
+        };
+        let run = |xb: &[f64], yb: &mut [f64]| {
+            if transpose {
+                self.map.apply_transpose(xb, self.width, yb);
+            } else {
+                self.map.apply(xb, self.width, yb);
+            }
+        };
+        if y.len() == ny || nx == 0 || ny == 0 {
+            if y.len() == ny {
+                run(x, y);
+            }
+            return;
+        }
+        use rayon::prelude::*;
+        y.par_chunks_mut(ny)
+            .zip(x.par_chunks(nx))
+            .for_each(|(yb, xb)| run(xb, yb));
+    }
 }
 
 impl Operator for LinearMap {
@@ -82,14 +108,26 @@ impl Operator for LinearMap {
 
     fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
         eel_runtime::operator::expect_arity(&self.name, inputs, 1)?;
-        if inputs[0] != &self.input {
+        let dims = inputs[0].dims();
+        let own = self.input.dims();
+        if dims.len() < own.len() || dims[dims.len() - own.len()..] != *own {
             return Err(OpError::shape(
                 &self.name,
                 inputs,
-                format!("{} must have shape {}", self.what, self.input),
+                format!(
+                    "{} must have shape {} (or [..., {}] for a batch)",
+                    self.what,
+                    self.input,
+                    own.iter()
+                        .map(|d| d.to_string())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
             ));
         }
-        Ok(vec![self.output.clone()])
+        let mut out = dims[..dims.len() - own.len()].to_vec();
+        out.extend_from_slice(self.output.dims());
+        Ok(vec![Shape::new(&out)])
     }
 
     fn forward(
@@ -98,8 +136,7 @@ impl Operator for LinearMap {
         outputs: &mut [Tensor],
         _save: bool,
     ) -> Result<Saved, OpError> {
-        self.map
-            .apply(inputs[0].data(), self.width, outputs[0].data_mut());
+        self.apply_batched(inputs[0].data(), outputs[0].data_mut(), false);
         Ok(None)
     }
 
@@ -116,9 +153,8 @@ impl Operator for LinearMap {
         if !wanted[0] {
             return Ok(InputCotangents::from_iter([None]));
         }
-        let mut g = args.uninit(&self.input);
-        self.map
-            .apply_transpose(cotangents[0].data(), self.width, g.data_mut());
+        let mut g = args.uninit(args.input_shape(0));
+        self.apply_batched(cotangents[0].data(), g.data_mut(), true);
         Ok(InputCotangents::from_iter([Some(g)]))
     }
 
@@ -129,11 +165,11 @@ impl Operator for LinearMap {
     ) -> Result<OutputTangents, OpError> {
         Ok(match tangents[0] {
             Some(t) => {
-                let mut y = args.uninit(&self.output);
-                self.map.apply(t.data(), self.width, y.data_mut());
+                let mut y = args.uninit(args.output_shape(0));
+                self.apply_batched(t.data(), y.data_mut(), false);
                 OutputTangents::from_iter([y])
             }
-            None => OutputTangents::from_iter([args.zeros(&self.output)]),
+            None => OutputTangents::from_iter([args.zeros(args.output_shape(0))]),
         })
     }
 

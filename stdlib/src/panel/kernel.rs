@@ -111,12 +111,17 @@ pub enum Regime {
     Far,
     /// The panel's own collocation point.
     SelfPanel,
+    /// A panel of zero area (a wake panel behind a trailing-edge segment of zero length):
+    /// no influence.
+    Null,
 }
 
 /// The regime of `pan` seen from `p` (`far <= 0` disables the far field).
 #[inline]
 pub fn regime(p: [f64; 3], pan: &Panel, far: f64, is_self: bool) -> Regime {
-    if is_self {
+    if pan.area == 0.0 {
+        Regime::Null
+    } else if is_self {
         Regime::SelfPanel
     } else if far > 0.0 && norm(sub(p, pan.c)) > far * pan.diam {
         Regime::Far
@@ -128,6 +133,9 @@ pub fn regime(p: [f64; 3], pan: &Panel, far: f64, is_self: bool) -> Regime {
 /// `(Ω, I)` of `pan` at `p`; `I` is computed only if `want_source` (else 0).
 #[inline]
 pub fn influence(p: [f64; 3], pan: &Panel, reg: Regime, want_source: bool) -> (f64, f64) {
+    if reg == Regime::Null {
+        return (0.0, 0.0);
+    }
     let d = sub(p, pan.c);
     if reg == Regime::Far {
         let r2 = dot(d, d);
@@ -197,6 +205,9 @@ pub fn influence_rev(
     pbar: &mut [f64; 3],
     bar: &mut PanelBar,
 ) -> (f64, f64) {
+    if reg == Regime::Null {
+        return (0.0, 0.0);
+    }
     let d = sub(p, pan.c);
     let w_src = if want_source { w_src } else { 0.0 };
     if reg == Regime::Far {

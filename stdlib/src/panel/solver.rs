@@ -256,6 +256,23 @@ fn wake_panels<T: Real>(lines: &[Vec<V3<T>>]) -> Result<Vec<Geo<T>>, String> {
                 lines[k + 1][j + 1],
                 lines[k][j + 1],
             ];
+            // A strip behind a trailing-edge segment of zero length (the robot's
+            // collapsed cap rows) has panels of exactly zero area: they shed nothing
+            // (kernel::Regime::Null) and stay degenerate as long as the segment does.
+            let te = sub(lines[0][j + 1], lines[0][j]);
+            if [te[0].val(), te[1].val(), te[2].val()] == [0.0; 3] {
+                out.push(Geo {
+                    r,
+                    c: scale(add(add(r[0], r[1]), add(r[2], r[3])), T::cst(0.25)),
+                    n: [zero(); 3],
+                    area: zero(),
+                    l: [zero(); 3],
+                    m: [zero(); 3],
+                    vkin: [zero(); 3],
+                    sigma: zero(),
+                });
+                continue;
+            }
             let (c, n, area, l, m) =
                 quad(r).map_err(|e| format!("wake panel (row {k}, strip {j}): {e}"))?;
             out.push(Geo {

@@ -37,6 +37,7 @@ fn wing_model_lift_and_its_speed_derivative() {
         steady_wake: Some(50.0),
         friction: false,
         friction_kinematic: false,
+        stagnation_blend: 0.02,
         average_steps: 0,
         moment_ref: [0.0; 3],
         lu_budget: 0,

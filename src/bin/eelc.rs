@@ -65,6 +65,26 @@ enum Command {
         /// Tolerance of `--check` (relative error).
         #[arg(long, default_value_t = 1e-5)]
         tol: f64,
+        /// Relative step of the central differences of `--check`:
+        /// `h = step * max(|x|, 1)` for each design number.
+        #[arg(long, default_value_t = 6e-6)]
+        step: f64,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Time one evaluation and one gradient (values and every derivative of the objective
+    /// and constraints) at the initial design, in this process; prints medians and their
+    /// ratio.
+    Bench {
+        /// The `.eel` file.
+        file: PathBuf,
+        /// Override a parameter: `NAME=VALUE`.
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// Timed repetitions of each (after one untimed warm-up of each).
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
         /// Machine-readable output.
         #[arg(long)]
         json: bool,
@@ -793,7 +813,18 @@ fn run(file: &Path, sets: &[String], json_out: bool, trace: bool) -> ExitCode {
     ExitCode::SUCCESS
 }
 
-fn grad(file: &Path, sets: &[String], check: bool, tol: f64, json_out: bool) -> ExitCode {
+fn grad(
+    file: &Path,
+    sets: &[String],
+    check: bool,
+    tol: f64,
+    step: f64,
+    json_out: bool,
+) -> ExitCode {
+    if !(step > 0.0 && step.is_finite()) {
+        eprintln!("error: `--step` must be a positive number, got {step}");
+        return ExitCode::from(2);
+    }
     let Some(model) = load(file, sets) else {
         return ExitCode::from(2);
     };
@@ -808,7 +839,11 @@ fn grad(file: &Path, sets: &[String], check: bool, tol: f64, json_out: bool) -> 
     };
     let mut report = None;
     if check {
-        match model.check_derivatives(&design, &CheckOptions::default()) {
+        let opts = CheckOptions {
+            step,
+            ..CheckOptions::default()
+        };
+        match model.check_derivatives(&design, &opts) {
             Ok(r) => report = r,
             Err(err) => {
                 eprintln!("error: derivative check failed to run: {err}");
@@ -828,7 +863,7 @@ fn grad(file: &Path, sets: &[String], check: bool, tol: f64, json_out: bool) -> 
                 "label": c.label,
                 "value": tensor_json(val, c.dim),
                 "jacobian": rows.iter().enumerate().map(|(i, t)| json!({"design": dname(i), "value": tensor_json(t, c.dim.div(model.designs[i].dim))})).collect::<Vec<_>>()})).collect::<Vec<_>>(),
-            "check": report.as_ref().map(|r| json!({"fd_error": r.fd_error, "fwd_rev_error": r.fwd_rev_error, "dot_error": r.dot_error, "tolerance": tol})),
+            "check": report.as_ref().map(|r| json!({"fd_error": r.fd_error, "fwd_rev_error": r.fwd_rev_error, "dot_error": r.dot_error, "tolerance": tol, "step": step})),
         });
         out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
@@ -863,6 +898,73 @@ fn grad(file: &Path, sets: &[String], check: bool, tol: f64, json_out: bool) -> 
     {
         eprintln!("error: derivative check failed: {r}");
         return ExitCode::from(1);
+    }
+    ExitCode::SUCCESS
+}
+
+/// Median of timings (seconds).
+fn median(mut t: Vec<f64>) -> f64 {
+    t.sort_by(f64::total_cmp);
+    let n = t.len();
+    if n == 0 {
+        f64::NAN
+    } else if n % 2 == 1 {
+        t[n / 2]
+    } else {
+        (t[n / 2 - 1] + t[n / 2]) / 2.0
+    }
+}
+
+fn bench(file: &Path, sets: &[String], repeat: usize, json_out: bool) -> ExitCode {
+    let started = std::time::Instant::now();
+    let Some(model) = load(file, sets) else {
+        return ExitCode::from(2);
+    };
+    let compile = started.elapsed().as_secs_f64();
+    let mut ev = model.program.evaluator();
+    let design = model.initial_design();
+    let repeat = repeat.max(1);
+    let mut evals = Vec::with_capacity(repeat);
+    let mut grads = Vec::with_capacity(repeat);
+    for k in 0..=repeat {
+        let t = std::time::Instant::now();
+        if let Err(err) = model.evaluate(&mut ev, &design) {
+            eprintln!("error: evaluation failed: {err}");
+            return ExitCode::from(1);
+        }
+        let e = t.elapsed().as_secs_f64();
+        let t = std::time::Instant::now();
+        if let Err(err) = model.gradients(&mut ev, &design, Mode::Auto) {
+            eprintln!("error: evaluation failed: {err}");
+            return ExitCode::from(1);
+        }
+        let g = t.elapsed().as_secs_f64();
+        if k > 0 {
+            evals.push(e);
+            grads.push(g);
+        }
+    }
+    let (e, g) = (median(evals.clone()), median(grads.clone()));
+    let threads = rayon::current_num_threads();
+    if json_out {
+        let v = json!({
+            "model": file.display().to_string(),
+            "threads": threads,
+            "repeat": repeat,
+            "compile_seconds": compile,
+            "evaluation_seconds": e,
+            "gradient_seconds": g,
+            "ratio": g / e,
+            "evaluations": evals,
+            "gradients": grads,
+        });
+        out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+    } else {
+        out!("{}: {threads} threads, {repeat} repetitions (medians)", file.display());
+        out!("  compile      {compile:.3} s");
+        out!("  evaluation   {e:.3} s");
+        out!("  gradient     {g:.3} s  (values and all derivatives of objective and constraints)");
+        out!("  gradient / evaluation = {:.2}", g / e);
     }
     ExitCode::SUCCESS
 }
@@ -914,8 +1016,15 @@ fn main() -> ExitCode {
             set,
             check,
             tol,
+            step,
             json,
-        } => grad(&file, &set, check, tol, json),
+        } => grad(&file, &set, check, tol, step, json),
+        Command::Bench {
+            file,
+            set,
+            repeat,
+            json,
+        } => bench(&file, &set, repeat, json),
         Command::Optimize {
             file,
             set,

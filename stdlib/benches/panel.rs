@@ -46,6 +46,7 @@ fn run(ni: usize, nj: usize, per: usize, threads: usize, store: bool) -> (f64, f
         steady_wake: None,
         friction: true,
         friction_kinematic: false,
+        stagnation_blend: 0.02,
         average_steps: per,
         moment_ref: [0.0; 3],
         lu_budget: if store { 4 << 30 } else { 0 },

@@ -17,6 +17,7 @@ fn config(lifting: bool) -> Config {
         steady_wake: None,
         friction: false,
         friction_kinematic: false,
+        stagnation_blend: 0.02,
         average_steps: 0,
         moment_ref: [0.0; 3],
         lu_budget: 0,

@@ -269,6 +269,62 @@ mod tests {
     }
 
     #[test]
+    fn linear_maps_apply_to_batches() {
+        // geometry.fit on [2, n, 3] equals the fit of each batch entry, its outputs
+        // stacked; derivatives of the batched operator against central differences.
+        let r = registry();
+        let t: Vec<f64> = (0..40)
+            .flat_map(|i| {
+                let f = i as f64 / 39.0;
+                [f, (0.3 + 0.4 * f) % 1.0, (0.9 - 0.7 * f).abs()]
+            })
+            .collect();
+        let a = attrs_with_volume()
+            .with("points", Attr::Floats(t.clone()))
+            .with("smoothing", Attr::Float(1e-3));
+        let op = r.build("geometry.fit", &a).unwrap();
+        let n = t.len() / 3;
+        let item = |k: usize| -> Vec<f64> {
+            (0..n * 3).map(|i| ((i * 7 + k * 13) % 11) as f64 * 1e-3).collect()
+        };
+        let batch: Vec<f64> = item(0).into_iter().chain(item(1)).collect();
+        let shape = op.output_shapes(&[&Shape::new(&[2, n, 3])]).unwrap();
+        let cp_shape = op.output_shapes(&[&Shape::new(&[n, 3])]).unwrap()[0].clone();
+        let mut dims = vec![2];
+        dims.extend_from_slice(cp_shape.dims());
+        assert_eq!(shape[0], Shape::new(&dims));
+        let run = |x: Vec<f64>, s: &[usize]| {
+            let mut g = Graph::new();
+            let v = g.input("x", Shape::new(s)).unwrap();
+            let y = g.apply(op.clone(), &[v]).unwrap()[0];
+            g.output("y", y).unwrap();
+            let p = g.compile().unwrap();
+            let out = p.evaluator().eval(&[Tensor::new(Shape::new(s), x).unwrap()]).unwrap();
+            out[0].data().to_vec()
+        };
+        let both = run(batch.clone(), &[2, n, 3]);
+        let m = cp_shape.numel();
+        assert_eq!(both[..m], run(item(0), &[n, 3])[..]);
+        assert_eq!(both[m..], run(item(1), &[n, 3])[..]);
+        // A wrong trailing shape names the expected one.
+        let err = op.output_shapes(&[&Shape::new(&[2, n + 1, 3])]).unwrap_err();
+        assert!(err.to_string().contains("for a batch"), "{err}");
+        // Derivatives (evaluation: [2, 3 points, 3] -> [2, 3, 3]).
+        let a = attrs_with_volume().with("points", Attr::Floats(t[..9].to_vec()));
+        let op = r.build("geometry.evaluate", &a).unwrap();
+        let v = load_volume(&baseline_path()).unwrap();
+        let cp = control_points(&v);
+        let mut two = cp.data().to_vec();
+        two.extend(cp.data().iter().map(|x| 0.5 * x));
+        let mut d = vec![2];
+        d.extend_from_slice(cp.shape().dims());
+        let x = Tensor::new(Shape::new(&d), two).unwrap();
+        let rep = check_operator(op, &[x], &CheckOptions::default()).unwrap();
+        eprintln!("{rep}");
+        rep.verify_both_modes(1e-8, 1e-13).unwrap();
+    }
+
+    #[test]
     fn evaluate_operator_values_and_derivatives() {
         let r = registry();
         let t = vec![0.1, 0.2, 0.3, 0.5, 0.5, 0.5, 1.0, 0.0, 0.7, 0.0, 1.0, 1.0];

@@ -59,6 +59,7 @@ fn common_attrs() -> Vec<AttrSpec> {
         AttrSpec::optional("vtk", AttrKind::Str, Attr::Str(String::new())),
         AttrSpec::optional("lu_memory_mb", AttrKind::Int, Attr::Int(512)),
         AttrSpec::optional("friction_velocity", AttrKind::Str, Attr::Str("edge".into())),
+        AttrSpec::optional("stagnation_blend", AttrKind::Float, Attr::Float(0.02)),
     ]
 }
 
@@ -89,6 +90,7 @@ fn base_config(op: &str, a: &Attrs) -> Result<(Config, String), OpError> {
                 ));
             }
         },
+        stagnation_blend: a.float(op, "stagnation_blend")?,
         average_steps: 0,
         moment_ref: [mr[0], mr[1], mr[2]],
         lu_budget: 0,
@@ -102,6 +104,15 @@ fn base_config(op: &str, a: &Attrs) -> Result<(Config, String), OpError> {
         ));
     }
     cfg.lu_budget = (mb as usize).saturating_mul(1 << 20);
+    if !(cfg.stagnation_blend >= 0.0 && cfg.stagnation_blend.is_finite()) {
+        return Err(OpError::invalid(
+            op,
+            format!(
+                "stagnation_blend must be >= 0 and finite, got {}",
+                cfg.stagnation_blend
+            ),
+        ));
+    }
     for (name, v) in [("rho", cfg.rho), ("nu", cfg.nu)] {
         if !(v > 0.0 && v.is_finite()) {
             return Err(OpError::invalid(

@@ -45,6 +45,10 @@ pub struct Config {
     /// Dynamic pressure of the friction force from `|V_kin|` (PHYSICS.md §4 as written)
     /// instead of the edge velocity `U_e = |Q|` (the default).
     pub friction_kinematic: bool,
+    /// Width of the blend between the two slowest panels of a strip as its stagnation
+    /// point, as a fraction of the strip's fastest edge velocity (`0`: the slowest
+    /// panel alone, which makes the friction jump when two panels trade places).
+    pub stagnation_blend: f64,
     /// Steps averaged for the mean outputs (the last ones).
     pub average_steps: usize,
     /// Reference point of the moments.
@@ -386,6 +390,56 @@ pub fn thwaites<T: Real>(x: &[T], ue: &[T], nu: f64) -> Vec<(T, T)> {
     out
 }
 
+/// Friction forces of the panels of strip `j` (indexed by the around index) with the
+/// stagnation point at panel `s`: Thwaites marches from it toward both ends; the
+/// stagnation panel itself gets none.
+#[allow(clippy::too_many_arguments)]
+fn friction_strip<T: Real>(
+    ni: usize,
+    j: usize,
+    s: usize,
+    geo: &[Geo<T>],
+    q: &[V3<T>],
+    ue: &[T],
+    cfg: &Config,
+    rho: f64,
+    idx: impl Fn(usize, usize) -> usize,
+) -> Vec<V3<T>> {
+    let mut out = vec![[zero::<T>(); 3]; ni];
+    let up: Vec<usize> = (s + 1..ni).collect();
+    let down: Vec<usize> = (0..s).rev().collect();
+    for branch in [up, down] {
+        if branch.is_empty() {
+            continue;
+        }
+        let mut xs = vec![zero::<T>()];
+        let mut us = vec![zero::<T>()];
+        let mut prev = geo[idx(s, j)].c;
+        for &i in &branch {
+            let c = geo[idx(i, j)].c;
+            let last = xs[xs.len() - 1];
+            xs.push(last + norm(sub(c, prev)));
+            us.push(ue[i]);
+            prev = c;
+        }
+        let res = thwaites(&xs, &us, cfg.nu);
+        for (k, &i) in branch.iter().enumerate() {
+            let p = idx(i, j);
+            let (_, cf) = res[k];
+            let u = us[k + 1];
+            // tau = ½ ρ U_e² C_f (or ½ ρ |V_kin|² C_f) along Q / U_e.
+            let q2 = if cfg.friction_kinematic {
+                dot(geo[p].vkin, geo[p].vkin) / u
+            } else {
+                u
+            };
+            let tau_a = cf * q2 * (0.5 * rho) * geo[p].area;
+            out[i] = scale(q[p], tau_a);
+        }
+    }
+    out
+}
+
 /// Per-step results of the post-processing.
 pub(crate) struct Post<T> {
     pub force: V3<T>,
@@ -494,41 +548,40 @@ pub(crate) fn post<T: Real>(
     if cfg.friction {
         for j in 0..npj {
             let ue: Vec<T> = (0..ni).map(|i| norm(q[idx(i, j)])).collect();
-            let mut s = 0;
+            // The slowest and second-slowest panels of the strip.
+            let (mut s1, mut s2) = (0, usize::MAX);
             for i in 1..ni {
-                if ue[i].val() < ue[s].val() {
-                    s = i;
+                if ue[i].val() < ue[s1].val() {
+                    s2 = s1;
+                    s1 = i;
+                } else if s2 == usize::MAX || ue[i].val() < ue[s2].val() {
+                    s2 = i;
                 }
             }
-            let up: Vec<usize> = (s + 1..ni).collect();
-            let down: Vec<usize> = (0..s).rev().collect();
-            for branch in [up, down] {
-                if branch.is_empty() {
-                    continue;
+            // Blend weight of s1: 1/2 where the two are equally slow (so the friction is
+            // continuous when they trade places), 1 beyond `stagnation_blend` of the
+            // fastest edge velocity (smoothstep in between, C1).
+            let umax = ue.iter().map(|u| u.val()).fold(0.0, f64::max);
+            let eps = cfg.stagnation_blend * umax;
+            let w = if s2 == usize::MAX || eps <= 0.0 || (ue[s2] - ue[s1]).val() >= eps {
+                None
+            } else {
+                let t = (ue[s2] - ue[s1]) / eps;
+                Some(t * t * (T::cst(3.0) - t * 2.0) * 0.5 + 0.5)
+            };
+            let first = friction_strip(ni, j, s1, geo, &q, &ue, cfg, rho, idx);
+            match w {
+                None => {
+                    for (i, f) in first.into_iter().enumerate() {
+                        dff[idx(i, j)] = f;
+                    }
                 }
-                let mut xs = vec![zero::<T>()];
-                let mut us = vec![zero::<T>()];
-                let mut prev = geo[idx(s, j)].c;
-                for &i in &branch {
-                    let c = geo[idx(i, j)].c;
-                    let last = xs[xs.len() - 1];
-                    xs.push(last + norm(sub(c, prev)));
-                    us.push(ue[i]);
-                    prev = c;
-                }
-                let res = thwaites(&xs, &us, cfg.nu);
-                for (k, &i) in branch.iter().enumerate() {
-                    let p = idx(i, j);
-                    let (_, cf) = res[k];
-                    let u = us[k + 1];
-                    // tau = ½ ρ U_e² C_f (or ½ ρ |V_kin|² C_f) along Q / U_e.
-                    let q2 = if cfg.friction_kinematic {
-                        dot(geo[p].vkin, geo[p].vkin) / u
-                    } else {
-                        u
-                    };
-                    let tau_a = cf * q2 * (0.5 * rho) * geo[p].area;
-                    dff[p] = scale(q[p], tau_a);
+                Some(w) => {
+                    let second = friction_strip(ni, j, s2, geo, &q, &ue, cfg, rho, idx);
+                    let wc = T::cst(1.0) - w;
+                    for (i, (a, b)) in first.into_iter().zip(second).enumerate() {
+                        dff[idx(i, j)] = add(scale(a, w), scale(b, wc));
+                    }
                 }
             }
         }

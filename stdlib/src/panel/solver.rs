@@ -45,9 +45,10 @@ pub struct Config {
     /// Dynamic pressure of the friction force from `|V_kin|` (PHYSICS.md §4 as written)
     /// instead of the edge velocity `U_e = |Q|` (the default).
     pub friction_kinematic: bool,
-    /// Width of the blend between the two slowest panels of a strip as its stagnation
-    /// point, as a fraction of the strip's fastest edge velocity (`0`: the slowest
-    /// panel alone, which makes the friction jump when two panels trade places).
+    /// Width of the blend of the panels of a strip taken as its stagnation point, as a
+    /// fraction of the strip's fastest edge velocity: panels within it of the slowest
+    /// share the role with smoothly vanishing weights (`0`: the slowest panel alone,
+    /// which makes the friction jump when two panels trade places).
     pub stagnation_blend: f64,
     /// Steps averaged for the mean outputs (the last ones).
     pub average_steps: usize,
@@ -548,40 +549,39 @@ pub(crate) fn post<T: Real>(
     if cfg.friction {
         for j in 0..npj {
             let ue: Vec<T> = (0..ni).map(|i| norm(q[idx(i, j)])).collect();
-            // The slowest and second-slowest panels of the strip.
-            let (mut s1, mut s2) = (0, usize::MAX);
+            // Stagnation point: the slowest panel s, blended with every panel whose edge
+            // velocity is within `stagnation_blend` of the strip's fastest one above the
+            // slowest: weights φ_i = 1 - smoothstep((U_i - U_s)/ε), normalized. The
+            // weights are continuous in the velocities, so the friction does not jump
+            // when panels trade places (with ε = 0: the slowest panel alone).
+            let mut s1 = 0;
             for i in 1..ni {
                 if ue[i].val() < ue[s1].val() {
-                    s2 = s1;
                     s1 = i;
-                } else if s2 == usize::MAX || ue[i].val() < ue[s2].val() {
-                    s2 = i;
                 }
             }
-            // Blend weight of s1: 1/2 where the two are equally slow (so the friction is
-            // continuous when they trade places), 1 beyond `stagnation_blend` of the
-            // fastest edge velocity (smoothstep in between, C1).
             let umax = ue.iter().map(|u| u.val()).fold(0.0, f64::max);
             let eps = cfg.stagnation_blend * umax;
-            let w = if s2 == usize::MAX || eps <= 0.0 || (ue[s2] - ue[s1]).val() >= eps {
-                None
-            } else {
-                let t = (ue[s2] - ue[s1]) / eps;
-                Some(t * t * (T::cst(3.0) - t * 2.0) * 0.5 + 0.5)
-            };
-            let first = friction_strip(ni, j, s1, geo, &q, &ue, cfg, rho, idx);
-            match w {
-                None => {
-                    for (i, f) in first.into_iter().enumerate() {
-                        dff[idx(i, j)] = f;
+            let mut cands: Vec<(usize, T)> = vec![(s1, T::cst(1.0))];
+            if eps > 0.0 {
+                for (i, u) in ue.iter().enumerate() {
+                    if i != s1 && (*u - ue[s1]).val() < eps {
+                        let t = (*u - ue[s1]) / eps;
+                        cands.push((i, T::cst(1.0) - t * t * (T::cst(3.0) - t * 2.0)));
                     }
                 }
-                Some(w) => {
-                    let second = friction_strip(ni, j, s2, geo, &q, &ue, cfg, rho, idx);
-                    let wc = T::cst(1.0) - w;
-                    for (i, (a, b)) in first.into_iter().zip(second).enumerate() {
-                        dff[idx(i, j)] = add(scale(a, w), scale(b, wc));
-                    }
+            }
+            let total = cands.iter().fold(zero::<T>(), |a, (_, w)| a + *w);
+            for (k, (s, w)) in cands.iter().enumerate() {
+                let f = friction_strip(ni, j, *s, geo, &q, &ue, cfg, rho, idx);
+                let wn = *w / total;
+                for (i, fi) in f.into_iter().enumerate() {
+                    let p = idx(i, j);
+                    dff[p] = if k == 0 && cands.len() == 1 {
+                        fi
+                    } else {
+                        add(dff[p], scale(fi, wn))
+                    };
                 }
             }
         }

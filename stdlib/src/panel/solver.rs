@@ -560,12 +560,19 @@ pub(crate) fn post<T: Real>(
                     s1 = i;
                 }
             }
-            let umax = ue.iter().map(|u| u.val()).fold(0.0, f64::max);
-            let eps = cfg.stagnation_blend * umax;
+            // ε follows the fastest panel's velocity (a value on the tape, so that the
+            // weights' derivatives include its change).
+            let mut fast = 0;
+            for i in 1..ni {
+                if ue[i].val() > ue[fast].val() {
+                    fast = i;
+                }
+            }
+            let eps = ue[fast] * cfg.stagnation_blend;
             let mut cands: Vec<(usize, T)> = vec![(s1, T::cst(1.0))];
-            if eps > 0.0 {
+            if eps.val() > 0.0 {
                 for (i, u) in ue.iter().enumerate() {
-                    if i != s1 && (*u - ue[s1]).val() < eps {
+                    if i != s1 && (*u - ue[s1]).val() < eps.val() {
                         let t = (*u - ue[s1]) / eps;
                         cands.push((i, T::cst(1.0) - t * t * (T::cst(3.0) - t * 2.0)));
                     }

@@ -74,7 +74,10 @@ const NJ: usize = 9;
 fn snapshot(model: &mut eel::Model, d: &Design) -> Result<Snapshot, Box<dyn std::error::Error>> {
     model.set_param("frequency", Tensor::scalar(d.f))?;
     model.set_param("pressure", Tensor::scalar(d.p))?;
-    model.set_param("width", Tensor::new(eel::runtime::Shape::new(&[4]), d.w.to_vec())?)?;
+    model.set_param(
+        "width",
+        Tensor::new(eel::runtime::Shape::new(&[4]), d.w.to_vec())?,
+    )?;
     model.set_param("height", Tensor::scalar(d.h / 100.0))?;
     model.set_param("speed", Tensor::scalar(d.u))?;
     let mut ev = model.program.evaluator();
@@ -157,7 +160,10 @@ fn svg_motion(title: &str, s: &Snapshot, sol: &Solution, speed: f64) -> String {
     let stride = (NI + 1) * NJ * 3;
     let jm = NJ / 2;
     let n0 = s.steps; // first step of the second period
-    for (k, q) in [0usize, s.steps / 4, s.steps / 2, 3 * s.steps / 4].iter().enumerate() {
+    for (k, q) in [0usize, s.steps / 4, s.steps / 2, 3 * s.steps / 4]
+        .iter()
+        .enumerate()
+    {
         let n = n0 + q;
         let base = 130.0 + 125.0 * k as f64;
         let pz = |z: f64| base - 2.0 * z * sx;
@@ -231,7 +237,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = PathBuf::from(args.first().map_or("target/eel_robot", String::as_str));
     std::fs::create_dir_all(&out)?;
     let ours = if args.len() >= 9 {
-        let v: Vec<f64> = args[1..9].iter().map(|a| a.parse()).collect::<Result<_, _>>()?;
+        let v: Vec<f64> = args[1..9]
+            .iter()
+            .map(|a| a.parse())
+            .collect::<Result<_, _>>()?;
         Design {
             f: v[0],
             p: v[1],
@@ -299,6 +308,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         out.join("cross_sections.svg"),
         svg_sections("Cross-sections at x = 0 (module 3)", &outlines),
     )?;
-    println!("wrote cross_sections.svg, *_motion.svg and VTK files to {}", out.display());
+    println!(
+        "wrote cross_sections.svg, *_motion.svg and VTK files to {}",
+        out.display()
+    );
     Ok(())
 }

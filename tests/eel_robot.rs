@@ -11,7 +11,9 @@ use eel::runtime::Tensor;
 use std::path::{Path, PathBuf};
 
 fn model_path(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("models/eel").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models/eel")
+        .join(name)
 }
 
 fn compile(name: &str) -> eel::Model {
@@ -47,9 +49,17 @@ fn the_calibration_trims_the_baseline_and_the_models_use_it() {
     let fp = report(&cal, &out, "robot.pressure_force").data()[0];
     let ff = report(&cal, &out, "robot.friction_force").data()[0];
     eprintln!("calibrated friction_scale = {k:.6}, F_p = {fp:.4e} N, F_f = {ff:.4e} N");
-    assert!(fp > 0.0, "the baseline's undulation must give thrust, got {fp}");
+    assert!(
+        fp > 0.0,
+        "the baseline's undulation must give thrust, got {fp}"
+    );
     assert!(k > 0.0 && k.is_finite());
-    for m in ["dynamic.eel", "control.eel", "phase_study.eel", "snapshot.eel"] {
+    for m in [
+        "dynamic.eel",
+        "control.eel",
+        "phase_study.eel",
+        "snapshot.eel",
+    ] {
         let used = param(&compile(m), "friction_scale");
         assert!(
             (used - k).abs() <= 1e-3 * k,
@@ -62,7 +72,10 @@ fn the_calibration_trims_the_baseline_and_the_models_use_it() {
     let mut ev = ctl.program.evaluator();
     let out = ctl.evaluate(&mut ev, &ctl.initial_design()).unwrap();
     let thrust = out.constraints[0].data()[0];
-    assert!(thrust.abs() <= 2e-3 * ff.abs(), "net force {thrust} N at the calibration point");
+    assert!(
+        thrust.abs() <= 2e-3 * ff.abs(),
+        "net force {thrust} N at the calibration point"
+    );
 }
 
 #[test]
@@ -73,7 +86,10 @@ fn the_dynamic_model_evaluates_and_its_gradient_matches_finite_differences() {
     let out = model.evaluate(&mut ev, &design).unwrap();
     let dims = report(&model, &out, "robot.dimensions");
     let d = dims.data();
-    assert!((d[0] - 0.45058).abs() < 1e-9 && (d[1] - 0.06672).abs() < 1e-9, "{d:?}");
+    assert!(
+        (d[0] - 0.45058).abs() < 1e-9 && (d[1] - 0.06672).abs() < 1e-9,
+        "{d:?}"
+    );
     let power = report(&model, &out, "robot.power").data()[0];
     assert!(power > 0.0 && power.is_finite(), "mean input power {power}");
     let cot = out.objective.unwrap();

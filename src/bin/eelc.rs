@@ -960,7 +960,10 @@ fn bench(file: &Path, sets: &[String], repeat: usize, json_out: bool) -> ExitCod
         });
         out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
-        out!("{}: {threads} threads, {repeat} repetitions (medians)", file.display());
+        out!(
+            "{}: {threads} threads, {repeat} repetitions (medians)",
+            file.display()
+        );
         out!("  compile      {compile:.3} s");
         out!("  evaluation   {e:.3} s");
         out!("  gradient     {g:.3} s  (values and all derivatives of objective and constraints)");

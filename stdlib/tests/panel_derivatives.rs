@@ -79,10 +79,12 @@ fn unsteady_lifting_derivatives_match_finite_differences() {
             Tensor::scalar(1.3),
             Tensor::scalar(2.0),
         ];
-        // With |V_kin|² / U_e the friction near the stagnation panel is strongly curved:
-        // the truncation error at the entry [1, 69] falls from 5.7e-5 (2e-6) to 1.4e-5
-        // (1e-6), so that case uses a step of 5e-7.
-        let step = if fv == "kinematic" { 5e-7 } else { 1e-6 };
+        // With friction the force is strongly curved near the stagnation point (the
+        // panels within `stagnation_blend` of the slowest share its role through a
+        // smoothstep): the truncation error at the entry [1, 42] falls as h² from 2.5e-4
+        // (step 4e-6) through 6.2e-5 and 1.6e-5 to 3.9e-6 (5e-7), so these cases use a
+        // step of 5e-7 (with |V_kin|² / U_e likewise: 5.7e-5 at 2e-6, 1.4e-5 at 1e-6).
+        let step = if friction { 5e-7 } else { 1e-6 };
         let r = check_operator(op, &inputs, &CheckOptions { step, ..opts() }).unwrap();
         println!("unsteady wing, friction {friction} ({fv}): {r}");
         r.verify(FD_TOL, 1e-12).unwrap();

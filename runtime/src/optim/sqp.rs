@@ -14,9 +14,12 @@
 //! that it always has a solution and drives the violation down. The step length comes
 //! from a backtracking (halving) Armijo line search on the exact-penalty merit function
 //! φ(x) = f(x) + ν·‖violation(x)‖₁ with ν ≥ 1.1·‖multipliers‖∞ (increased when needed,
-//! never decreased); a failed evaluation at a trial point counts as a rejected step. B is
+//! never decreased); a failed evaluation at a trial point counts as a rejected step. A
+//! rejected full step first gets one second-order correction (the QP again with the
+//! constraint values c(x + d) − J d, against the Maratos effect). B is
 //! updated by BFGS on the Lagrangian gradient with Powell's damping (θ so that
-//! sᵀy ≥ 0.2 sᵀBs), which keeps it positive definite.
+//! sᵀy ≥ 0.2 sᵀBs), which keeps it positive definite; B starts as the identity and is
+//! rescaled to (yᵀy / sᵀy) I before its first update.
 //!
 //! Convergence: the KKT residual ‖∇f + Aᵀz‖∞ / max(1, ‖∇f‖∞) at the QP multipliers z (equal
 //! to ‖B d‖∞ / max(1, ‖∇f‖∞)) and the constraint violation are below their tolerances, or,
@@ -358,9 +361,12 @@ pub fn minimize_from(
     let mut optimality = f64::INFINITY;
     let mut status = Status::IterationLimit;
     let mut iteration = 0;
+    // Whether B has been scaled to the problem (before the first BFGS update).
+    let mut scaled = false;
     if let Some(w) = warm
         && w.hessian.len() == n * n
     {
+        scaled = true;
         bmat.clone_from(&w.hessian);
         nu = w.penalty;
         iteration = w.iteration;
@@ -456,6 +462,48 @@ pub fn minimize_from(
                         accepted = Some((xt, pt, mt));
                         break;
                     }
+                    // Second-order correction (Nocedal & Wright, sec. 18.3): a rejected
+                    // full step is often rejected only for the curvature of the
+                    // constraints (the Maratos effect). Re-solve the QP with the
+                    // constraint values c(x + d) - J d and try x + d_soc once.
+                    if alpha == 1.0 && !step.elastic && !p.c.is_empty() {
+                        let m = p.c.len();
+                        let mut corrected = p.clone();
+                        for i in 0..m {
+                            let jd: f64 = (0..n).map(|j| p.jac[i * n + j] * step.d[j]).sum();
+                            corrected.c[i] = pt.c[i] - jd;
+                        }
+                        let rows2 = qp_rows(&x, &lb, &ub, &corrected, &cl, &cu);
+                        if let Some(soc) = qp_step(&bmat, &corrected, &rows2, n, rho)
+                            && !soc.elastic
+                        {
+                            let xs: Vec<f64> = x
+                                .iter()
+                                .zip(&soc.d)
+                                .zip(lb.iter().zip(&ub))
+                                .map(|((&xi, &di), (&l, &u))| (xi + di).max(l).min(u))
+                                .collect();
+                            evaluations += 1;
+                            match nlp.evaluate(&xs) {
+                                Ok(ps)
+                                    if ps.f.is_finite()
+                                        && ps
+                                            .c
+                                            .iter()
+                                            .chain(&ps.grad)
+                                            .chain(&ps.jac)
+                                            .all(|v| v.is_finite()) =>
+                                {
+                                    let ms = ps.f + nu * l1_violation(&ps.c, &cl, &cu);
+                                    if ms <= merit + 1e-4 * dir_deriv.min(0.0) {
+                                        accepted = Some((xs, ps, ms));
+                                        break;
+                                    }
+                                }
+                                _ => failed += 1,
+                            }
+                        }
+                    }
                 }
                 _ => failed += 1,
             }
@@ -478,6 +526,22 @@ pub fn minimize_from(
         let y: Vec<f64> = (0..n)
             .map(|j| (pn.grad[j] + term_new[j]) - (p.grad[j] + step.constraint_term[j]))
             .collect();
+        if !scaled {
+            // Before the first update, B0 = (yᵀy / sᵀy) I (Nocedal & Wright, eq. 6.20):
+            // the identity knows nothing of the problem's curvature, and its first QP
+            // steps are as long as the gradient is large.
+            let sy: f64 = s.iter().zip(&y).map(|(a, b)| a * b).sum();
+            let yy: f64 = y.iter().map(|a| a * a).sum();
+            if sy > 0.0 && yy.is_finite() {
+                let g = yy / sy;
+                for i in 0..n {
+                    for j in 0..n {
+                        bmat[i * n + j] = if i == j { g } else { 0.0 };
+                    }
+                }
+            }
+            scaled = true;
+        }
         damped_bfgs(&mut bmat, &s, &y, n);
         x = xn;
         p = pn;

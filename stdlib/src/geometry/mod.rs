@@ -285,7 +285,9 @@ mod tests {
         let op = r.build("geometry.fit", &a).unwrap();
         let n = t.len() / 3;
         let item = |k: usize| -> Vec<f64> {
-            (0..n * 3).map(|i| ((i * 7 + k * 13) % 11) as f64 * 1e-3).collect()
+            (0..n * 3)
+                .map(|i| ((i * 7 + k * 13) % 11) as f64 * 1e-3)
+                .collect()
         };
         let batch: Vec<f64> = item(0).into_iter().chain(item(1)).collect();
         let shape = op.output_shapes(&[&Shape::new(&[2, n, 3])]).unwrap();
@@ -299,7 +301,10 @@ mod tests {
             let y = g.apply(op.clone(), &[v]).unwrap()[0];
             g.output("y", y).unwrap();
             let p = g.compile().unwrap();
-            let out = p.evaluator().eval(&[Tensor::new(Shape::new(s), x).unwrap()]).unwrap();
+            let out = p
+                .evaluator()
+                .eval(&[Tensor::new(Shape::new(s), x).unwrap()])
+                .unwrap();
             out[0].data().to_vec()
         };
         let both = run(batch.clone(), &[2, n, 3]);
@@ -307,7 +312,9 @@ mod tests {
         assert_eq!(both[..m], run(item(0), &[n, 3])[..]);
         assert_eq!(both[m..], run(item(1), &[n, 3])[..]);
         // A wrong trailing shape names the expected one.
-        let err = op.output_shapes(&[&Shape::new(&[2, n + 1, 3])]).unwrap_err();
+        let err = op
+            .output_shapes(&[&Shape::new(&[2, n + 1, 3])])
+            .unwrap_err();
         assert!(err.to_string().contains("for a batch"), "{err}");
         // Derivatives (evaluation: [2, 3 points, 3] -> [2, 3, 3]).
         let a = attrs_with_volume().with("points", Attr::Floats(t[..9].to_vec()));

@@ -97,57 +97,18 @@ fn the_dynamic_model_evaluates_and_its_gradient_matches_finite_differences() {
     let thrust = out.constraints[0].data()[0];
     assert!(thrust.is_finite());
 
-    // Adjoint gradient vs central differences, entry by entry. Step: 1e-4 (relative to
-    // max(|x|, 1)); the panel method's rounding noise is about 1e-12 N in the net force
-    // (measured by perturbations of 1e-8), so the differences of the net force are good
-    // to about 1e-8 N per unit here, and its entries are judged against 1e-3 of their
-    // row's largest one. Tolerances: cost of transport 1e-6, net force 5e-4.
-    let g = model
-        .gradients(&mut ev, &design, eel::runtime::Mode::Auto)
-        .unwrap();
-    let exact: Vec<Vec<f64>> = {
-        let obj: Vec<f64> = g
-            .objective
-            .as_ref()
-            .unwrap()
-            .iter()
-            .flat_map(|t| t.data().to_vec())
-            .collect();
-        let con: Vec<f64> = g.constraints[0]
-            .iter()
-            .flat_map(|t| t.data().to_vec())
-            .collect();
-        vec![obj, con]
-    };
-    let mut fd = vec![Vec::new(), Vec::new()];
-    for (i, x) in design.iter().enumerate() {
-        for e in 0..x.numel() {
-            let h = 1e-4 * x.data()[e].abs().max(1.0);
-            let mut at = |dx: f64| {
-                let mut d2 = design.clone();
-                d2[i].data_mut()[e] += dx;
-                let o = model.evaluate(&mut ev, &d2).unwrap();
-                (o.objective.unwrap(), o.constraints[0].data()[0])
-            };
-            let (fp, cp) = at(h);
-            let (fm, cm) = at(-h);
-            fd[0].push((fp - fm) / (2.0 * h));
-            fd[1].push((cp - cm) / (2.0 * h));
-        }
-    }
-    for (row, tol) in [(0usize, 1e-6), (1, 5e-4)] {
-        let scale = exact[row].iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let mut worst = 0.0f64;
-        for (a, b) in exact[row].iter().zip(&fd[row]) {
-            let e = (a - b).abs() / a.abs().max(b.abs()).max(1e-3 * scale);
-            worst = worst.max(e);
-        }
-        eprintln!(
-            "row {row}: adjoint {:?}\n       differences {:?}\n       worst relative error {worst:.2e} (tolerance {tol:e})",
-            exact[row], fd[row]
-        );
-        assert!(worst <= tol, "row {row}: {worst:e} > {tol:e}");
-    }
+    // Adjoint gradient vs central differences (eel_runtime::check_program: entrywise
+    // relative error, floored at 1e-3 of the row's largest entry), the check of
+    // `eelc grad models/eel/dynamic.eel --check`: default step 6e-6 * max(|x|, 1),
+    // tolerance 1e-5. The panel method's rounding noise is about 1e-12 N in the net
+    // force (measured by perturbations of 1e-8); with this step the differences of its
+    // smallest entries are good to a few 1e-6.
+    let rep = model
+        .check_derivatives(&design, &eel::runtime::CheckOptions::default())
+        .unwrap()
+        .expect("an objective and a constraint");
+    eprintln!("dynamic.eel: {rep}");
+    assert!(rep.fd_error <= 1e-5, "{rep}");
 }
 
 #[test]
@@ -156,16 +117,13 @@ fn the_thrust_collapses_when_the_back_actuator_leaves_the_wave() {
     let mut ev = model.program.evaluator();
     let out = model.evaluate(&mut ev, &[]).unwrap();
     let p = |name: &str| report(&model, &out, &format!("{name}.pressure_force")).data()[0];
-    let wave = p("wave");
-    eprintln!(
-        "pressure thrust: wave {wave:.3e}, late {:.3e}, front {:.3e}, opposite {:.3e}, middle {:.3e} N",
-        p("late"),
-        p("front"),
-        p("opposite"),
-        p("middle")
-    );
-    assert!(wave > 0.0);
-    for other in ["front", "opposite", "middle"] {
-        assert!(p(other) < 0.5 * wave, "{other}: {} vs {wave}", p(other));
-    }
+    let names = ["d0", "d1", "d2", "d3", "d4", "d5", "reversed"];
+    let thrust: Vec<f64> = names.iter().map(|n| p(n)).collect();
+    eprintln!("undulation thrust (N), back lag 4pi/3 + k pi/3, k = 0..5, and reversed: {thrust:?}");
+    let wave = thrust[0];
+    assert!(wave > 0.0, "the travelling wave makes thrust: {wave}");
+    // The back actuator lagging pi/3 behind the wave: the thrust collapses (to drag).
+    assert!(thrust[1] < 0.0, "back actuator pi/3 late: {}", thrust[1]);
+    // The wave reversed (toward the head) makes less thrust than the wave to the tail.
+    assert!(thrust[6] < wave, "reversed wave {} vs {wave}", thrust[6]);
 }

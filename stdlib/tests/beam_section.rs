@@ -177,6 +177,50 @@ fn actuator_loads_are_equal_and_opposite_travelling_moments() {
 }
 
 #[test]
+fn actuator_phases_set_each_modules_lag() {
+    let attrs = |phases: Vec<f64>| {
+        Attrs::new()
+            .with("nodes", Attr::Int(6))
+            .with("modules", Attr::Ints(vec![0, 2, 3, 5]))
+            .with("steps", Attr::Int(8))
+            .with("phases", Attr::Floats(phases))
+    };
+    // The default wave is phases [0, 2π/3].
+    let amp = [Tensor::vector(&[2.0, 3.0])];
+    let wave = run(&build("beam.actuator_loads", &attrs(vec![])), &amp).unwrap();
+    let same = run(
+        &build("beam.actuator_loads", &attrs(vec![0.0, 2.0 * PI / 3.0])),
+        &amp,
+    )
+    .unwrap();
+    assert_eq!(wave[0].data(), same[0].data());
+    // The second module in phase with the first, then leading it by a quarter period.
+    for (lag, label) in [(0.0, "in phase"), (-PI / 2.0, "leading")] {
+        let op = build("beam.actuator_loads", &attrs(vec![0.0, lag]));
+        let f = run(&op, &amp).unwrap().remove(0);
+        for n in 0..8 {
+            let t = 2.0 * PI * n as f64 / 8.0;
+            let m = f.data()[n * 36 + 6 * 5 + 4];
+            assert!(
+                (m - 3.0 * (t - lag).cos()).abs() < 1e-15,
+                "{label}: step {n}"
+            );
+        }
+        let r = check_operator(op, &amp, &CheckOptions::default()).unwrap();
+        r.verify_both_modes(FD_TOL, AD_TOL).unwrap();
+    }
+    // One lag per module, finite.
+    let e = eel_stdlib::registry()
+        .build("beam.actuator_loads", &attrs(vec![0.0]))
+        .unwrap_err();
+    assert!(e.to_string().contains("one lag per module (2)"), "{e}");
+    let e = eel_stdlib::registry()
+        .build("beam.actuator_loads", &attrs(vec![0.0, f64::NAN]))
+        .unwrap_err();
+    assert!(e.to_string().contains("finite"), "{e}");
+}
+
+#[test]
 fn power_is_load_times_velocity_and_has_exact_derivatives() {
     let f = Tensor::from_fn([5, 3, 6], |i| ((i * 13) % 7) as f64 - 3.0);
     let v = Tensor::from_fn([5, 3, 6], |i| ((i * 5) % 11) as f64 / 11.0 - 0.5);

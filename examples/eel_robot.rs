@@ -52,9 +52,9 @@ const PAPER: Design = Design {
 /// Our optimum of `models/eel/dynamic.eel` (docs/eel-robot.md, Table 2).
 const OURS: Design = Design {
     f: 2.0,
-    p: 17.37,
-    w: [-0.40, -0.36, -0.13, -0.40],
-    h: 4.0,
+    p: 16.207,
+    w: [-0.40, -0.40, 0.2299, -0.3338],
+    h: 5.330,
     u: 0.3,
 };
 

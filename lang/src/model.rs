@@ -250,15 +250,17 @@ impl Model {
         let wrt: Vec<usize> = (0..self.designs.len()).collect();
         let of = self.problem_outputs();
         let inputs = self.inputs(design);
-        let values = self.split(ev.eval(&inputs)?);
         if of.is_empty() || wrt.is_empty() {
+            let values = self.split(ev.eval(&inputs)?);
             return Ok(Gradients {
                 values,
                 objective: self.objective.as_ref().map(|_| vec![]),
                 constraints: vec![vec![]; self.constraints.len()],
             });
         }
-        let jac = ev.jacobian(&inputs, &wrt, &of, mode)?;
+        // The values come from the linearizing forward pass (one forward pass in all).
+        let (out, jac) = ev.jacobian_values(&inputs, &wrt, &of, mode)?;
+        let values = self.split(out);
         let mut row = 0;
         let objective = self.objective.as_ref().map(|_| {
             row += 1;

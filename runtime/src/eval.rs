@@ -503,6 +503,12 @@ impl Evaluator {
                     w.shape()
                 )));
             }
+            // A zero cotangent contributes nothing (every vjp is linear in it): leaving
+            // it out lets the sweep skip what only that output depends on (the Jacobian
+            // seeds one output at a time).
+            if w.data().iter().all(|&x| x == 0.0) {
+                continue;
+            }
             let mut c = pool.borrow_mut().take(w.numel());
             c.copy_from_slice(w.data());
             accumulate(
@@ -687,7 +693,19 @@ impl Evaluator {
         of: &[usize],
         mode: Mode,
     ) -> Result<Jacobian, EvalError> {
-        self.linearize(inputs, wrt, of)?;
+        self.jacobian_values(inputs, wrt, of, mode).map(|(_, j)| j)
+    }
+
+    /// [`Evaluator::jacobian`] with the values of every output at `inputs` (those of the
+    /// linearizing forward pass: one forward pass in all).
+    pub fn jacobian_values(
+        &mut self,
+        inputs: &[Tensor],
+        wrt: &[usize],
+        of: &[usize],
+        mode: Mode,
+    ) -> Result<(Vec<Tensor>, Jacobian), EvalError> {
+        let values = self.linearize(inputs, wrt, of)?;
         let prog = self.prog.clone();
         let plan = &self.plans[self.linearized.expect("just linearized")];
         let shape_of = |v: u32| prog.values[v as usize].shape.clone();
@@ -757,14 +775,17 @@ impl Evaluator {
                 }
             }
         }
-        Ok(Jacobian {
-            rows,
-            cols,
-            data,
-            mode,
-            row_blocks,
-            col_blocks,
-        })
+        Ok((
+            values,
+            Jacobian {
+                rows,
+                cols,
+                data,
+                mode,
+                row_blocks,
+                col_blocks,
+            },
+        ))
     }
 
     /// The gradient of the scalar output `of` with respect to inputs `wrt` (one reverse

@@ -273,10 +273,15 @@ mod tests {
         // geometry.fit on [2, n, 3] equals the fit of each batch entry, its outputs
         // stacked; derivatives of the batched operator against central differences.
         let r = registry();
-        let t: Vec<f64> = (0..40)
+        // 60 points scattered through the parametric cube (golden-ratio sequences).
+        let t: Vec<f64> = (0..60)
             .flat_map(|i| {
-                let f = i as f64 / 39.0;
-                [f, (0.3 + 0.4 * f) % 1.0, (0.9 - 0.7 * f).abs()]
+                let f = i as f64;
+                [
+                    (0.5 + f * 0.618034) % 1.0,
+                    (0.2 + f * 0.414214) % 1.0,
+                    (0.7 + f * 0.732051) % 1.0,
+                ]
             })
             .collect();
         let a = attrs_with_volume()

@@ -191,6 +191,35 @@ fn grad_check_passes_on_every_example_model() {
 }
 
 #[test]
+fn grad_step_and_bench() {
+    let tie = model("tie_rod.eel");
+    // --step reaches the check (reported in the JSON) and must be positive.
+    let (code, out, err) = eelc(&["grad", &tie, "--check", "--step", "1e-5", "--json"]);
+    assert_eq!(code, 0, "{out}{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["check"]["step"], 1e-5);
+    assert!(v["check"]["fd_error"].as_f64().unwrap() <= 1e-5, "{out}");
+    let (code, _, err) = eelc(&["grad", &tie, "--check", "--step", "0"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("`--step` must be a positive number"), "{err}");
+    // bench: timings of the evaluation and the gradient and their ratio.
+    let (code, out, err) = eelc(&["bench", &tie, "--repeat", "2", "--json"]);
+    assert_eq!(code, 0, "{out}{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["repeat"], 2);
+    assert_eq!(v["evaluations"].as_array().unwrap().len(), 2);
+    let (e, g) = (
+        v["evaluation_seconds"].as_f64().unwrap(),
+        v["gradient_seconds"].as_f64().unwrap(),
+    );
+    assert!(e > 0.0 && g > 0.0);
+    assert!((v["ratio"].as_f64().unwrap() - g / e).abs() <= 1e-12 * (g / e));
+    let (code, out, _) = eelc(&["bench", &tie, "--repeat", "1"]);
+    assert_eq!(code, 0);
+    assert!(out.contains("gradient / evaluation = "), "{out}");
+}
+
+#[test]
 fn optimize_solves_a_model_and_refuses_unbounded_designs() {
     let hs071 = format!("{}/tests/optim/hs071.eel", env!("CARGO_MANIFEST_DIR"));
     for opt in ["sqp", "slsqp"] {

@@ -33,6 +33,19 @@ pub struct Point {
     pub jac: Vec<f64>,
 }
 
+impl Point {
+    /// Whether every value and derivative is finite (a usable evaluation).
+    pub fn is_finite(&self) -> bool {
+        self.f.is_finite()
+            && self
+                .c
+                .iter()
+                .chain(&self.grad)
+                .chain(&self.jac)
+                .all(|v| v.is_finite())
+    }
+}
+
 /// A smooth nonlinear program.
 pub trait Nlp {
     /// Number of variables.

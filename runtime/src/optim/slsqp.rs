@@ -26,7 +26,7 @@ impl Cache<'_> {
             self.x = x.to_vec();
             self.evaluations += 1;
             let r = self.nlp.evaluate(x);
-            let ok = matches!(&r, Ok(p) if p.f.is_finite() && p.c.iter().chain(&p.grad).chain(&p.jac).all(|v| v.is_finite()));
+            let ok = matches!(&r, Ok(p) if p.is_finite());
             if !ok {
                 self.failed += 1;
             }

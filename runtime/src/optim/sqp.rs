@@ -289,6 +289,15 @@ fn qp_step(b_mat: &[f64], p: &Point, rows: &[Row], n: usize, rho: f64) -> Option
     })
 }
 
+/// The trial point `x + α d`, clipped into the bounds.
+fn trial(x: &[f64], d: &[f64], alpha: f64, lb: &[f64], ub: &[f64]) -> Vec<f64> {
+    x.iter()
+        .zip(d)
+        .zip(lb.iter().zip(ub))
+        .map(|((&xi, &di), (&l, &u))| (xi + alpha * di).max(l).min(u))
+        .collect()
+}
+
 /// ‖violation of the nonlinear constraints‖₁.
 fn l1_violation(c: &[f64], cl: &[f64], cu: &[f64]) -> f64 {
     c.iter()
@@ -329,16 +338,7 @@ pub fn minimize_from(
     let mut evaluations = 1;
     let mut failed = 0;
     let mut p = match nlp.evaluate(&x) {
-        Ok(p)
-            if p.f.is_finite()
-                && p.c
-                    .iter()
-                    .chain(&p.grad)
-                    .chain(&p.jac)
-                    .all(|v| v.is_finite()) =>
-        {
-            p
-        }
+        Ok(p) if p.is_finite() => p,
         _ => {
             return OptimResult {
                 status: Status::EvaluationFailed,
@@ -438,23 +438,10 @@ pub fn minimize_from(
         let mut alpha = 1.0;
         let mut accepted = None;
         while alpha >= 1e-10 {
-            let xt: Vec<f64> = x
-                .iter()
-                .zip(&step.d)
-                .zip(lb.iter().zip(&ub))
-                .map(|((&xi, &di), (&l, &u))| (xi + alpha * di).max(l).min(u))
-                .collect();
+            let xt = trial(&x, &step.d, alpha, &lb, &ub);
             evaluations += 1;
             match nlp.evaluate(&xt) {
-                Ok(pt)
-                    if pt.f.is_finite()
-                        && pt
-                            .c
-                            .iter()
-                            .chain(&pt.grad)
-                            .chain(&pt.jac)
-                            .all(|v| v.is_finite()) =>
-                {
+                Ok(pt) if pt.is_finite() => {
                     let mt = pt.f + nu * l1_violation(&pt.c, &cl, &cu);
                     if mt <= merit + 1e-4 * alpha * dir_deriv.min(0.0)
                         || (dir_deriv >= 0.0 && mt <= merit)
@@ -477,23 +464,10 @@ pub fn minimize_from(
                         if let Some(soc) = qp_step(&bmat, &corrected, &rows2, n, rho)
                             && !soc.elastic
                         {
-                            let xs: Vec<f64> = x
-                                .iter()
-                                .zip(&soc.d)
-                                .zip(lb.iter().zip(&ub))
-                                .map(|((&xi, &di), (&l, &u))| (xi + di).max(l).min(u))
-                                .collect();
+                            let xs = trial(&x, &soc.d, 1.0, &lb, &ub);
                             evaluations += 1;
                             match nlp.evaluate(&xs) {
-                                Ok(ps)
-                                    if ps.f.is_finite()
-                                        && ps
-                                            .c
-                                            .iter()
-                                            .chain(&ps.grad)
-                                            .chain(&ps.jac)
-                                            .all(|v| v.is_finite()) =>
-                                {
+                                Ok(ps) if ps.is_finite() => {
                                     let ms = ps.f + nu * l1_violation(&ps.c, &cl, &cu);
                                     if ms <= merit + 1e-4 * dir_deriv.min(0.0) {
                                         accepted = Some((xs, ps, ms));

@@ -579,16 +579,12 @@ pub(crate) fn post<T: Real>(
                 }
             }
             let total = cands.iter().fold(zero::<T>(), |a, (_, w)| a + *w);
-            for (k, (s, w)) in cands.iter().enumerate() {
+            for (s, w) in &cands {
                 let f = friction_strip(ni, j, *s, geo, &q, &ue, cfg, rho, idx);
                 let wn = *w / total;
                 for (i, fi) in f.into_iter().enumerate() {
                     let p = idx(i, j);
-                    dff[p] = if k == 0 && cands.len() == 1 {
-                        fi
-                    } else {
-                        add(dff[p], scale(fi, wn))
-                    };
+                    dff[p] = add(dff[p], scale(fi, wn));
                 }
             }
         }

@@ -107,6 +107,7 @@ fn panels(s: &Snapshot, d: &Design, friction_scale: f64) -> Result<Solution, Str
         friction: true,
         friction_kinematic: false,
         stagnation_blend: 0.02,
+        stagnation_nose: false,
         average_steps: s.steps,
         moment_ref: [0.0; 3],
         lu_budget: 0,

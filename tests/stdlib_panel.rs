@@ -38,6 +38,7 @@ fn wing_model_lift_and_its_speed_derivative() {
         friction: false,
         friction_kinematic: false,
         stagnation_blend: 0.02,
+        stagnation_nose: false,
         average_steps: 0,
         moment_ref: [0.0; 3],
         lu_budget: 0,

@@ -47,6 +47,7 @@ fn run(ni: usize, nj: usize, per: usize, threads: usize, store: bool) -> (f64, f
         friction: true,
         friction_kinematic: false,
         stagnation_blend: 0.02,
+        stagnation_nose: false,
         average_steps: per,
         moment_ref: [0.0; 3],
         lu_budget: if store { 4 << 30 } else { 0 },

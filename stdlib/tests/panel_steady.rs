@@ -16,6 +16,7 @@ fn config(lifting: bool) -> Config {
         friction: false,
         friction_kinematic: false,
         stagnation_blend: 0.02,
+        stagnation_nose: false,
         average_steps: 0,
         moment_ref: [0.0; 3],
         lu_budget: 0,

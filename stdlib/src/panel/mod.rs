@@ -60,6 +60,7 @@ fn common_attrs() -> Vec<AttrSpec> {
         AttrSpec::optional("lu_memory_mb", AttrKind::Int, Attr::Int(512)),
         AttrSpec::optional("friction_velocity", AttrKind::Str, Attr::Str("edge".into())),
         AttrSpec::optional("stagnation_blend", AttrKind::Float, Attr::Float(0.02)),
+        AttrSpec::optional("stagnation", AttrKind::Str, Attr::Str("slowest".into())),
     ]
 }
 
@@ -91,6 +92,16 @@ fn base_config(op: &str, a: &Attrs) -> Result<(Config, String), OpError> {
             }
         },
         stagnation_blend: a.float(op, "stagnation_blend")?,
+        stagnation_nose: match a.str(op, "stagnation")? {
+            "slowest" => false,
+            "nose" => true,
+            other => {
+                return Err(OpError::invalid(
+                    op,
+                    format!("stagnation must be \"slowest\" or \"nose\", got \"{other}\""),
+                ));
+            }
+        },
         average_steps: 0,
         moment_ref: [mr[0], mr[1], mr[2]],
         lu_budget: 0,

@@ -50,6 +50,12 @@ pub struct Config {
     /// share the role with smoothly vanishing weights (`0`: the slowest panel alone,
     /// which makes the friction jump when two panels trade places).
     pub stagnation_blend: f64,
+    /// The stagnation point of every strip is fixed at the nose, the middle of the around
+    /// index (between panels `n/2 - 1` and `n/2` for even `n`, panel `n/2` for odd `n`),
+    /// and Thwaites' method marches from it both ways, as the paper authors' code does
+    /// (PHYSICS.md §8). No switching, so the friction is smooth in the geometry; but
+    /// the marches no longer start where the flow divides once the body undulates.
+    pub stagnation_nose: bool,
     /// Steps averaged for the mean outputs (the last ones).
     pub average_steps: usize,
     /// Reference point of the moments.
@@ -406,16 +412,58 @@ fn friction_strip<T: Real>(
     rho: f64,
     idx: impl Fn(usize, usize) -> usize,
 ) -> Vec<V3<T>> {
-    let mut out = vec![[zero::<T>(); 3]; ni];
     let up: Vec<usize> = (s + 1..ni).collect();
     let down: Vec<usize> = (0..s).rev().collect();
-    for branch in [up, down] {
+    let start = geo[idx(s, j)].c;
+    friction_marches(ni, j, start, [up, down], geo, q, ue, cfg, rho, idx)
+}
+
+/// The friction of strip `j` when its stagnation point is fixed at the nose (the middle
+/// of the around index): between the centroids of panels `ni/2 - 1` and `ni/2` for even
+/// `ni` (both get friction), at panel `ni/2` for odd `ni` (it gets none).
+fn friction_strip_nose<T: Real>(
+    ni: usize,
+    j: usize,
+    geo: &[Geo<T>],
+    q: &[V3<T>],
+    ue: &[T],
+    cfg: &Config,
+    rho: f64,
+    idx: impl Fn(usize, usize) -> usize,
+) -> Vec<V3<T>> {
+    if ni % 2 == 1 || ni < 2 {
+        return friction_strip(ni, j, ni / 2, geo, q, ue, cfg, rho, idx);
+    }
+    let h = ni / 2;
+    let start = scale(add(geo[idx(h - 1, j)].c, geo[idx(h, j)].c), T::cst(0.5));
+    let up: Vec<usize> = (h..ni).collect();
+    let down: Vec<usize> = (0..h).rev().collect();
+    friction_marches(ni, j, start, [up, down], geo, q, ue, cfg, rho, idx)
+}
+
+/// Thwaites marches of strip `j` from the stagnation point `start` along each branch of
+/// panel indices (edge velocity 0 at `start`); the friction force of every panel.
+#[allow(clippy::too_many_arguments)]
+fn friction_marches<T: Real>(
+    ni: usize,
+    j: usize,
+    start: V3<T>,
+    branches: [Vec<usize>; 2],
+    geo: &[Geo<T>],
+    q: &[V3<T>],
+    ue: &[T],
+    cfg: &Config,
+    rho: f64,
+    idx: impl Fn(usize, usize) -> usize,
+) -> Vec<V3<T>> {
+    let mut out = vec![[zero::<T>(); 3]; ni];
+    for branch in branches {
         if branch.is_empty() {
             continue;
         }
         let mut xs = vec![zero::<T>()];
         let mut us = vec![zero::<T>()];
-        let mut prev = geo[idx(s, j)].c;
+        let mut prev = start;
         for &i in &branch {
             let c = geo[idx(i, j)].c;
             let last = xs[xs.len() - 1];
@@ -549,6 +597,13 @@ pub(crate) fn post<T: Real>(
     if cfg.friction {
         for j in 0..npj {
             let ue: Vec<T> = (0..ni).map(|i| norm(q[idx(i, j)])).collect();
+            if cfg.stagnation_nose {
+                let f = friction_strip_nose(ni, j, geo, &q, &ue, cfg, rho, idx);
+                for (i, fi) in f.into_iter().enumerate() {
+                    dff[idx(i, j)] = fi;
+                }
+                continue;
+            }
             // Stagnation point: the slowest panel s, blended with every panel whose edge
             // velocity is within `stagnation_blend` of the strip's fastest one above the
             // slowest: weights φ_i = 1 - smoothstep((U_i - U_s)/ε), normalized. The

@@ -89,7 +89,7 @@ fn mesh_source(op: &str, a: &Attrs) -> Result<MeshSource, OpError> {
 
 fn mesh_attrs() -> Vec<AttrSpec> {
     vec![
-        AttrSpec::optional("mesh", AttrKind::Str, Attr::Str(String::new())),
+        AttrSpec::optional("mesh", AttrKind::Path, Attr::Str(String::new())),
         AttrSpec::optional("box", AttrKind::Floats, Attr::Floats(vec![])),
         AttrSpec::optional("cells", AttrKind::Ints, Attr::Ints(vec![])),
         AttrSpec::optional("length_scale", AttrKind::Float, Attr::Float(1.0)),
@@ -800,7 +800,7 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         "fem.csv",
         "a CSV file of numbers as a [rows, cols] tensor (header line skipped)",
         Arity::Fixed(vec![]),
-        vec![AttrSpec::required("file", AttrKind::Str)],
+        vec![AttrSpec::required("file", AttrKind::Path)],
         |a| Ok(Arc::new(FemCsv::read(a.str("fem.csv", "file")?)?) as Arc<dyn Operator>),
     ))?;
     Ok(())

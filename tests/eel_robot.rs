@@ -1,5 +1,6 @@
-//! The eel robot models end to end (`models/eel/`, docs/eel-robot.md): the calibrated
-//! friction factor trims the baseline at 0.13 m/s and is the one the models use; the
+//! The eel robot models end to end (`models/eel/`, docs/eel-robot.md): in physical mode
+//! the calibrated thrust factor trims the baseline at 0.13 m/s with the friction unscaled
+//! and is the one the models use; the
 //! dynamic model evaluates on the baseline (dimensions, finite power and force) and its
 //! adjoint gradient matches central differences; the phase study shows the thrust
 //! collapsing when the back actuator leaves the travelling wave.
@@ -45,25 +46,25 @@ fn the_calibration_trims_the_baseline_and_the_models_use_it() {
     let cal = compile("calibration.eel");
     let mut ev = cal.program.evaluator();
     let out = cal.evaluate(&mut ev, &[]).unwrap();
-    let k = report(&cal, &out, "friction_scale").data()[0];
+    let k = report(&cal, &out, "inviscid_scale").data()[0];
     let fp = report(&cal, &out, "robot.pressure_force").data()[0];
     let ff = report(&cal, &out, "robot.friction_force").data()[0];
-    eprintln!("calibrated friction_scale = {k:.6}, F_p = {fp:.4e} N, F_f = {ff:.4e} N");
+    eprintln!("calibrated inviscid_scale = {k:.6}, F_p = {fp:.4e} N, F_f = {ff:.4e} N");
     assert!(
         fp > 0.0,
         "the baseline's undulation must give thrust, got {fp}"
     );
-    assert!(k > 0.0 && k.is_finite());
+    assert!(k >= 1.0 && k.is_finite());
     for m in [
         "dynamic.eel",
         "control.eel",
         "phase_study.eel",
         "snapshot.eel",
     ] {
-        let used = param(&compile(m), "friction_scale");
+        let used = param(&compile(m), "inviscid_scale");
         assert!(
             (used - k).abs() <= 1e-3 * k,
-            "{m} uses friction_scale = {used}, the calibration gives {k:.5}: rerun `eelc run models/eel/calibration.eel`"
+            "{m} uses inviscid_scale = {used}, the calibration gives {k:.5}: rerun `eelc run models/eel/calibration.eel`"
         );
     }
     // The baseline control model at its initial point (the paper's control) is trimmed

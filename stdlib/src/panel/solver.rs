@@ -522,22 +522,35 @@ pub(crate) fn post<T: Real>(
         for j in 0..npj {
             let p = idx(i, j);
             let g = &geo[p];
-            let mut nb: [Option<usize>; 4] = [None; 4];
-            if i > 0 {
-                nb[0] = Some(idx(i - 1, j));
-            } else if !cfg.lifting {
-                nb[0] = Some(idx(ni - 1, j));
-            }
-            if i + 1 < ni {
-                nb[1] = Some(idx(i + 1, j));
-            } else if !cfg.lifting {
-                nb[1] = Some(idx(0, j));
-            }
-            if j > 0 {
-                nb[2] = Some(idx(i, j - 1));
-            }
-            if j + 1 < npj {
-                nb[3] = Some(idx(i, j + 1));
+            // Neighbours across the four edges. A panel at the boundary of the sheet (the
+            // trailing-edge columns of a lifting body, the first and last strips) has
+            // fewer; there the diagonal neighbours join the least-squares fit, so that a
+            // corner panel (two edge neighbours only: an exactly determined fit, singular
+            // when the two lie in line, as at a collapsed tail tip) stays well posed.
+            let around = |k: isize| -> Option<usize> {
+                if (0..ni as isize).contains(&k) {
+                    Some(k as usize)
+                } else if !cfg.lifting {
+                    Some(k.rem_euclid(ni as isize) as usize)
+                } else {
+                    None
+                }
+            };
+            let along = |k: isize| (0..npj as isize).contains(&k).then_some(k as usize);
+            let (ii, jj) = (i as isize, j as isize);
+            let mut nb: [Option<usize>; 8] = [None; 8];
+            nb[0] = around(ii - 1).map(|a| idx(a, j));
+            nb[1] = around(ii + 1).map(|a| idx(a, j));
+            nb[2] = along(jj - 1).map(|b| idx(i, b));
+            nb[3] = along(jj + 1).map(|b| idx(i, b));
+            if nb[..4].iter().any(Option::is_none) {
+                let mut k = 4;
+                for (da, db) in [(-1, -1), (-1, 1), (1, -1), (1, 1)] {
+                    if let (Some(a), Some(b)) = (around(ii + da), along(jj + db)) {
+                        nb[k] = Some(idx(a, b));
+                    }
+                    k += 1;
+                }
             }
             let (mut sxx, mut sxy, mut syy, mut sxd, mut syd) = (
                 zero::<T>(),

@@ -62,9 +62,14 @@ report u[3, 2], u[3, 0], rod
     let ux = report(&model, &out, "u[3, 0]").data()[0];
     let w_exact = 0.5 * l.powi(3) / (3.0 * e * i);
     let ux_exact = 3.0 * l / (e * a);
-    eprintln!("rod cantilever: w = {w:.6e} (exact {w_exact:.6e}), u = {ux:.6e} (exact {ux_exact:.6e})");
+    eprintln!(
+        "rod cantilever: w = {w:.6e} (exact {w_exact:.6e}), u = {ux:.6e} (exact {ux_exact:.6e})"
+    );
     assert!((w - w_exact).abs() <= 1e-10 * w_exact, "{w} vs {w_exact}");
-    assert!((ux - ux_exact).abs() <= 1e-10 * ux_exact, "{ux} vs {ux_exact}");
+    assert!(
+        (ux - ux_exact).abs() <= 1e-10 * ux_exact,
+        "{ux} vs {ux_exact}"
+    );
     let rep = model
         .check_derivatives(&design, &CheckOptions::default())
         .unwrap()
@@ -134,9 +139,16 @@ fn the_beam_is_calibrated_against_the_fem_module() {
     let k = report(&model, &out, "k_p").data()[0];
     let mismatch = report(&model, &out, "angle_mismatch").data()[0];
     let fem = report(&model, &out, "fem_angle");
-    eprintln!("k_p = {k:.5}, angle_mismatch = {mismatch:.4}, FEM angles {:?} rad", fem.data());
+    eprintln!(
+        "k_p = {k:.5}, angle_mismatch = {mismatch:.4}, FEM angles {:?} rad",
+        fem.data()
+    );
     assert!(mismatch <= 0.05, "angle mismatch {mismatch}");
-    assert!(fem.data().windows(2).all(|w| w[1] > w[0]), "{:?}", fem.data());
+    assert!(
+        fem.data().windows(2).all(|w| w[1] > w[0]),
+        "{:?}",
+        fem.data()
+    );
     let robot = std::fs::read_to_string(model_path("robot.eel")).unwrap();
     let used: f64 = robot
         .split("pressure_factor = ")

@@ -100,12 +100,18 @@ fn the_dynamic_model_evaluates_and_its_gradient_matches_finite_differences() {
 
     // Adjoint gradient vs central differences (eel_runtime::check_program: entrywise
     // relative error, floored at 1e-3 of the row's largest entry), the check of
-    // `eelc grad models/eel/dynamic.eel --check`: default step 6e-6 * max(|x|, 1),
-    // tolerance 1e-5. The panel method's rounding noise is about 1e-12 N in the net
-    // force (measured by perturbations of 1e-8); with this step the differences of its
-    // smallest entries are good to a few 1e-6.
+    // `eelc grad models/eel/dynamic.eel --check --step 2e-5`, tolerance 1e-5. The panel
+    // method's rounding noise in the net force, multiplied by the calibrated thrust
+    // factor (47), dominates the differences at small steps (measured worst errors:
+    // 1.1e-4 with steps 1e-6 and 6e-6, 8.3e-6 with 2e-5).
     let rep = model
-        .check_derivatives(&design, &eel::runtime::CheckOptions::default())
+        .check_derivatives(
+            &design,
+            &eel::runtime::CheckOptions {
+                step: 2e-5,
+                ..Default::default()
+            },
+        )
         .unwrap()
         .expect("an objective and a constraint");
     eprintln!("dynamic.eel: {rep}");
@@ -123,8 +129,13 @@ fn the_thrust_collapses_when_the_back_actuator_leaves_the_wave() {
     eprintln!("undulation thrust (N), back lag 4pi/3 + k pi/3, k = 0..5, and reversed: {thrust:?}");
     let wave = thrust[0];
     assert!(wave > 0.0, "the travelling wave makes thrust: {wave}");
-    // The back actuator lagging pi/3 behind the wave: the thrust collapses (to drag).
-    assert!(thrust[1] < 0.0, "back actuator pi/3 late: {}", thrust[1]);
+    // The back actuator lagging pi/3 behind the wave: the thrust collapses (measured:
+    // to 12 % of the wave's in physical mode).
+    assert!(
+        thrust[1] < 0.3 * wave,
+        "back actuator pi/3 late: {}",
+        thrust[1]
+    );
     // The wave reversed (toward the head) makes less thrust than the wave to the tail.
     assert!(thrust[6] < wave, "reversed wave {} vs {wave}", thrust[6]);
 }

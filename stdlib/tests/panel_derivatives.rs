@@ -542,7 +542,9 @@ fn directional_derivative_on_a_robot_sized_mesh() {
         + g.vel.iter().zip(&dv).map(|(a, b)| a * b).sum::<f64>()
         + g.speed * du
         + g.dt * ddt;
-    let h = 1e-4;
+    // Central differences with h = 1e-4 are off by 4.9e-5 (truncation: the boundary panels'
+    // diagonal neighbours add curvature); 2e-5 gives 2e-6.
+    let h = 2e-5;
     let shift = |s: f64| {
         let xs: Vec<f64> = x.iter().zip(&dx).map(|(a, b)| a + s * b).collect();
         let vs: Vec<f64> = v.iter().zip(&dv).map(|(a, b)| a + s * b).collect();

@@ -39,9 +39,9 @@ fn the_rod_section_gives_the_closed_form_cantilever_and_exact_derivatives() {
     let src = format!(
         r#"
 use "{}"
-design r = 0.002 in [0.001, 0.01]
+design r = 2 in [1, 10]                    # mm
 design E = 24 in [1, 100] scale 0.1        # GPa
-let rod = Rod(r, E * 1e9, 0.12, 1850).props
+let rod = Rod(r * 1e-3, E * 1e9, 0.12, 1850).props
 let nodes = [[0, 0, 0], [0.05, 0, 0], [0.1, 0, 0], [0.15, 0, 0]]
 let loads = [[0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0], [3, 0, 0.5, 0, 0, 0]]
 let u = beam.static(nodes, rod, loads, fixed = [0])
@@ -114,13 +114,20 @@ fn table_2_in_paper_mode() {
 
 /// The paper-mode optimization model (head and coupler rods, module and tail sections,
 /// moment factors, the nose-marched kinematic friction): its adjoint gradient at the
-/// start matches central differences (the check of `eelc grad --check`, tolerance 1e-5).
+/// start matches central differences (the check of `eelc grad --check --step 1e-4`,
+/// tolerance 1e-5). The differences are noise-limited at small steps (the start's 226 kPa
+/// swings the tail 4 cm): measured worst errors 1.6e-4 with step 6e-6, 6.1e-5 with 2e-5,
+/// 7.0e-6 with 1e-4.
 #[test]
 fn the_paper_mode_gradient_matches_finite_differences() {
     let model = compile("paper/dynamic.eel");
     let design = model.initial_design();
+    let opts = CheckOptions {
+        step: 1e-4,
+        ..Default::default()
+    };
     let rep = model
-        .check_derivatives(&design, &CheckOptions::default())
+        .check_derivatives(&design, &opts)
         .unwrap()
         .expect("an objective and a constraint");
     eprintln!("paper/dynamic.eel: {rep}");

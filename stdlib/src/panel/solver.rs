@@ -544,12 +544,10 @@ pub(crate) fn post<T: Real>(
             nb[2] = along(jj - 1).map(|b| idx(i, b));
             nb[3] = along(jj + 1).map(|b| idx(i, b));
             if nb[..4].iter().any(Option::is_none) {
-                let mut k = 4;
-                for (da, db) in [(-1, -1), (-1, 1), (1, -1), (1, 1)] {
+                for (k, (da, db)) in [(-1, -1), (-1, 1), (1, -1), (1, 1)].into_iter().enumerate() {
                     if let (Some(a), Some(b)) = (around(ii + da), along(jj + db)) {
-                        nb[k] = Some(idx(a, b));
+                        nb[4 + k] = Some(idx(a, b));
                     }
-                    k += 1;
                 }
             }
             let (mut sxx, mut sxy, mut syy, mut sxd, mut syd) = (

@@ -15,7 +15,7 @@ fn the_registry_has_the_fem_operators() {
     assert_eq!(info.outputs, vec!["displacement", "angle", "work"]);
     assert!(r.get("fem.nodes").is_ok() && r.get("fem.csv").is_ok());
     let e = r.build("fem.csv", &Attrs::new()).unwrap_err().to_string();
-    assert_eq!(e, "fem.csv: missing required attribute `file` (string)");
+    assert_eq!(e, "fem.csv: missing required attribute `file` (path)");
 }
 
 #[test]

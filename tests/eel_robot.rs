@@ -8,38 +8,9 @@
 //! The setting is the models' own (20 steps per period, a 42 x 8 panel mesh): one
 //! evaluation takes about 1.3 s in release mode.
 
-use eel::runtime::Tensor;
-use std::path::{Path, PathBuf};
+mod robot_common;
 
-fn model_path(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("models/eel")
-        .join(name)
-}
-
-fn compile(name: &str) -> eel::Model {
-    let p = model_path(name);
-    eel::compile_file(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
-}
-
-fn report(model: &eel::Model, out: &eel::lang::model::Evaluation, label: &str) -> Tensor {
-    let i = model
-        .reports
-        .iter()
-        .position(|r| r.label == label)
-        .unwrap_or_else(|| panic!("no report `{label}`"));
-    out.reports[i].clone()
-}
-
-fn param(model: &eel::Model, name: &str) -> f64 {
-    model
-        .params
-        .iter()
-        .find(|p| p.name == name)
-        .unwrap_or_else(|| panic!("no parameter `{name}`"))
-        .value
-        .data()[0]
-}
+use robot_common::{compile, param, report};
 
 #[test]
 fn the_calibration_trims_the_baseline_and_the_models_use_it() {
@@ -72,7 +43,7 @@ fn the_calibration_trims_the_baseline_and_the_models_use_it() {
     let ctl = compile("control.eel");
     let mut ev = ctl.program.evaluator();
     let out = ctl.evaluate(&mut ev, &ctl.initial_design()).unwrap();
-    let thrust = out.constraints[0].data()[0];
+    let thrust = report(&ctl, &out, "robot.thrust").data()[0];
     assert!(
         thrust.abs() <= 2e-3 * ff.abs(),
         "net force {thrust} N at the calibration point"

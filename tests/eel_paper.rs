@@ -6,28 +6,10 @@
 //! the paper's 37.2 J/m); and the beam module calibrated against the FEM module, with its
 //! factor being the one the physical robot uses.
 
-use eel::runtime::{CheckOptions, Tensor};
-use std::path::{Path, PathBuf};
+mod robot_common;
 
-fn model_path(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("models/eel")
-        .join(name)
-}
-
-fn compile(name: &str) -> eel::Model {
-    let p = model_path(name);
-    eel::compile_file(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
-}
-
-fn report(model: &eel::Model, out: &eel::lang::model::Evaluation, label: &str) -> Tensor {
-    let i = model
-        .reports
-        .iter()
-        .position(|r| r.label == label)
-        .unwrap_or_else(|| panic!("no report `{label}`"));
-    out.reports[i].clone()
-}
+use eel::runtime::CheckOptions;
+use robot_common::{compile, model_path, report};
 
 /// A cantilever of the `Rod` section (robot.eel) under a tip load: the tip deflection is
 /// `P L^3 / (3 E I)`, `I = pi r^4 / 4`, exact for any number of Euler-Bernoulli
@@ -167,4 +149,23 @@ fn the_beam_is_calibrated_against_the_fem_module() {
         (used - k).abs() <= 1e-4 * k,
         "robot.eel uses pressure_factor = {used}, beam_calibration.eel gives {k:.5}"
     );
+}
+
+/// The frequency-landscape model (both modes trimmed by a bracketed pressure) compiles
+/// with its two solves and the reports the docs' table reads. (Running it takes about a
+/// minute per frequency; docs/eel-robot.md has the figures.)
+#[test]
+fn the_landscape_model_compiles_with_its_reports() {
+    let model = compile("landscape.eel");
+    for label in [
+        "physical_trim_pressure",
+        "physical_cost_of_transport",
+        "paper_trim_pressure",
+        "paper_cost_of_transport",
+    ] {
+        assert!(
+            model.reports.iter().any(|r| r.label == label),
+            "landscape.eel reports no `{label}`"
+        );
+    }
 }

@@ -518,6 +518,17 @@ pub(crate) fn post<T: Real>(
     let mut pres = Vec::with_capacity(np);
     let mut cp = Vec::with_capacity(np);
     let rho = cfg.rho;
+    // Panel indices around (wrapping on a closed body) and along the span, if they exist.
+    let around = |k: isize| -> Option<usize> {
+        if (0..ni as isize).contains(&k) {
+            Some(k as usize)
+        } else if !cfg.lifting {
+            Some(k.rem_euclid(ni as isize) as usize)
+        } else {
+            None
+        }
+    };
+    let along = |k: isize| (0..npj as isize).contains(&k).then_some(k as usize);
     for i in 0..ni {
         for j in 0..npj {
             let p = idx(i, j);
@@ -527,16 +538,6 @@ pub(crate) fn post<T: Real>(
             // fewer; there the diagonal neighbours join the least-squares fit, so that a
             // corner panel (two edge neighbours only: an exactly determined fit, singular
             // when the two lie in line, as at a collapsed tail tip) stays well posed.
-            let around = |k: isize| -> Option<usize> {
-                if (0..ni as isize).contains(&k) {
-                    Some(k as usize)
-                } else if !cfg.lifting {
-                    Some(k.rem_euclid(ni as isize) as usize)
-                } else {
-                    None
-                }
-            };
-            let along = |k: isize| (0..npj as isize).contains(&k).then_some(k as usize);
             let (ii, jj) = (i as isize, j as isize);
             let mut nb: [Option<usize>; 8] = [None; 8];
             nb[0] = around(ii - 1).map(|a| idx(a, j));

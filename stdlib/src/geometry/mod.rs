@@ -16,6 +16,7 @@
 //! | [`ffd`] | free-form deformation blocks (`geometry.ffd_block`, `geometry.ffd`) |
 //! | [`sectional`] | the sectional parameterization with its height/length solve (`geometry.sectional_ffd`) |
 //! | [`mesh`] | panel mesh, beam nodes and cross-section wire-frames (`geometry.panel_mesh`, ...) |
+//! | [`motion`] | the static method's dynamic geometry from one module's displacement field (`geometry.module_motion`) |
 //! | [`export`] | VTK (legacy ASCII) and SVG writers |
 //!
 //! Operators take the volume as the attribute `volume`, the path of a JSON file (relative
@@ -29,6 +30,7 @@ pub mod ffd;
 pub mod fit;
 pub mod linear;
 pub mod mesh;
+pub mod motion;
 pub mod project;
 pub mod sectional;
 pub mod sparse;
@@ -234,6 +236,7 @@ pub fn register(r: &mut Registry) {
     ffd::register(r);
     sectional::register(r);
     mesh::register(r);
+    motion::register(r);
 }
 
 /// The baseline volume of the eel robot shipped with the repository (for tests).

@@ -22,7 +22,7 @@ use eel_runtime::{
     Shape, Tensor, Uses,
 };
 use std::path::Path;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// Where the mesh comes from.
 #[derive(Clone, Debug, PartialEq)]
@@ -424,6 +424,16 @@ pub fn end_faces(mesh: &Mesh) -> (Vec<usize>, Vec<usize>) {
 #[derive(Debug)]
 pub struct FemSolve {
     setup: Arc<Setup>,
+    /// Warm start across evaluations: the pressures and converged displacements of the
+    /// last successful forward evaluation (`None` when warm starts are off).
+    last: Option<Mutex<Option<LastSolve>>>,
+}
+
+/// The last converged state, the start of the next evaluation's Newton iterations.
+#[derive(Debug, Clone)]
+struct LastSolve {
+    p: Vec<f64>,
+    u: Vec<Vec<f64>>,
 }
 
 /// State saved for the derivatives: per pressure level, the converged displacements and
@@ -435,7 +445,41 @@ struct SolveSaved {
 impl FemSolve {
     /// An operator on a prepared setup.
     pub fn new(setup: Arc<Setup>) -> Self {
-        FemSolve { setup }
+        FemSolve { setup, last: None }
+    }
+
+    /// With `on`, every evaluation starts Newton from the previous evaluation's converged
+    /// displacements (load stepping from its pressure to the new one), falling back to
+    /// the cold start from zero when that fails. Successive designs of an optimization
+    /// are close, so a warm start needs a few Newton iterations instead of a full solve.
+    /// The result is the converged solution either way (to the solver's tolerance), but
+    /// its last digits depend on the previous evaluation: a given sequence of evaluations
+    /// is reproducible, a single evaluation out of sequence agrees to about `rtol`.
+    pub fn with_warm_start(mut self, on: bool) -> Self {
+        self.last = on.then(|| Mutex::new(None));
+        self
+    }
+
+    /// Solves every level from the previous evaluation's state, if there is a usable one.
+    fn solve_warm(
+        &self,
+        x: &[f64],
+        mu: &[f64],
+        lam: &[f64],
+        p: &[f64],
+        stats: &mut Stats,
+    ) -> Option<Vec<Vec<f64>>> {
+        let last = self.last.as_ref()?.lock().ok()?.clone()?;
+        if last.p.len() != p.len() {
+            return None;
+        }
+        let pr = &self.setup.problem;
+        let mut out = Vec::with_capacity(p.len());
+        for (k, &pk) in p.iter().enumerate() {
+            let start = Some((last.u[k].as_slice(), last.p[k], 1.0));
+            out.push(pr.solve(x, mu, lam, pk, start, stats).ok()?.u);
+        }
+        Some(out)
     }
 
     /// The setup.
@@ -556,7 +600,18 @@ impl Operator for FemSolve {
         self.check_inputs(x, mu, lam, p)?;
         let pr = &self.setup.problem;
         let mut stats = Stats::default();
-        let us = self.solve_levels(x.data(), mu.data(), lam.data(), p.data(), &mut stats)?;
+        let us = match self.solve_warm(x.data(), mu.data(), lam.data(), p.data(), &mut stats) {
+            Some(us) => us,
+            None => self.solve_levels(x.data(), mu.data(), lam.data(), p.data(), &mut stats)?,
+        };
+        if let Some(last) = &self.last
+            && let Ok(mut g) = last.lock()
+        {
+            *g = Some(LastSolve {
+                p: p.data().to_vec(),
+                u: us.clone(),
+            });
+        }
         let nd = 3 * pr.n_nodes;
         let mut levels = Vec::new();
         for (k, u) in us.iter().enumerate() {
@@ -782,6 +837,7 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         AttrSpec::optional("max_cuts", AttrKind::Int, Attr::Int(10)),
         AttrSpec::optional("max_total", AttrKind::Int, Attr::Int(400)),
         AttrSpec::optional("vtk", AttrKind::Str, Attr::Str(String::new())),
+        AttrSpec::optional("warm_start", AttrKind::Int, Attr::Int(0)),
     ]);
     r.register(
         OpInfo::new(
@@ -791,7 +847,18 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
             attrs,
             |a| {
                 let c = solve_config(a)?;
-                Ok(Arc::new(FemSolve::new(Arc::new(Setup::new(&c)?))) as Arc<dyn Operator>)
+                let warm = match a.int("fem.solve", "warm_start")? {
+                    0 => false,
+                    1 => true,
+                    v => {
+                        return Err(OpError::invalid(
+                            "fem.solve",
+                            format!("`warm_start` must be 0 or 1, got {v}"),
+                        ));
+                    }
+                };
+                let op = FemSolve::new(Arc::new(Setup::new(&c)?)).with_warm_start(warm);
+                Ok(Arc::new(op) as Arc<dyn Operator>)
             },
         )
         .with_outputs(&["displacement", "angle", "work"]),

@@ -16,6 +16,7 @@
 //! | [`ffd`] | free-form deformation blocks (`geometry.ffd_block`, `geometry.ffd`) |
 //! | [`sectional`] | the sectional parameterization with its height/length solve (`geometry.sectional_ffd`) |
 //! | [`mesh`] | panel mesh, beam nodes and cross-section wire-frames (`geometry.panel_mesh`, ...) |
+//! | [`embed`] | point clouds (FEM meshes) embedded once in the volume and moved with it (`geometry.embed`) |
 //! | [`motion`] | the static method's dynamic geometry from one module's displacement field (`geometry.module_motion`) |
 //! | [`export`] | VTK (legacy ASCII) and SVG writers |
 //!
@@ -24,6 +25,7 @@
 //! output are in `docs/stdlib-geometry.md`.
 
 pub mod bspline;
+pub mod embed;
 pub mod error;
 pub mod export;
 pub mod ffd;
@@ -237,6 +239,7 @@ pub fn register(r: &mut Registry) {
     sectional::register(r);
     mesh::register(r);
     motion::register(r);
+    embed::register(r);
 }
 
 /// The baseline volume of the eel robot shipped with the repository (for tests).

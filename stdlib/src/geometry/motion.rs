@@ -33,8 +33,8 @@
 use super::bspline::Basis;
 use eel_runtime::operator::{InputCotangents, OutputTangents, expect_arity};
 use eel_runtime::{
-    Arity, Attr, AttrKind, AttrSpec, Attrs, DerivArgs, OpError, OpInfo, Operator, Registry,
-    Saved, Shape, Tensor, Uses,
+    Arity, Attr, AttrKind, AttrSpec, Attrs, DerivArgs, OpError, OpInfo, Operator, Registry, Saved,
+    Shape, Tensor, Uses,
 };
 use nalgebra::DMatrix;
 use std::f64::consts::PI;
@@ -106,7 +106,10 @@ impl ModuleMotion {
             return Err(invalid("`steps` must be positive"));
         }
         let all = s.source.iter().chain(&s.points).chain(&s.phases);
-        if all.chain(s.modules.iter().flatten()).any(|v| !v.is_finite()) {
+        if all
+            .chain(s.modules.iter().flatten())
+            .any(|v| !v.is_finite())
+        {
             return Err(invalid("the attributes hold a non-finite number"));
         }
         for (i, &[a, b]) in s.modules.iter().enumerate() {
@@ -414,7 +417,11 @@ impl Operator for ModuleMotion {
         Ok(vec![Some(t)].into())
     }
 
-    fn jvp(&self, args: &DerivArgs<'_>, tan: &[Option<&Tensor>]) -> Result<OutputTangents, OpError> {
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
         let mut a = args.uninit(args.output_shape(0));
         let mut b = args.uninit(args.output_shape(1));
         match tan[0] {
@@ -514,7 +521,11 @@ mod tests {
             };
             for k in 0..3 {
                 let got = disp[np * 3 + q * 3 + k];
-                assert!((got - want[k]).abs() < 1e-12, "point {q} comp {k}: {got} vs {}", want[k]);
+                assert!(
+                    (got - want[k]).abs() < 1e-12,
+                    "point {q} comp {k}: {got} vs {}",
+                    want[k]
+                );
                 assert!(rate[np * 3 + q * 3 + k].abs() < 1e-12);
             }
         }
@@ -547,7 +558,9 @@ mod tests {
         };
         let op = ModuleMotion::new(&s).unwrap();
         let mut rng = Rng::new(3);
-        let d: Vec<f64> = (0..s.source.len() * 3).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let d: Vec<f64> = (0..s.source.len() * 3)
+            .map(|_| rng.uniform(-1.0, 1.0))
+            .collect();
         let np = s.points.len();
         let mut disp = vec![0.0; s.steps * np * 3];
         let mut rate = disp.clone();
@@ -557,7 +570,10 @@ mod tests {
             for j in 0..np * 3 {
                 let fd = (disp[(k + 1) * np * 3 + j] - disp[(k - 1) * np * 3 + j]) / (2.0 * dpsi);
                 let r = rate[k * np * 3 + j];
-                assert!((fd - r).abs() < 1e-4 * (1.0 + r.abs()), "step {k} entry {j}: {fd} vs {r}");
+                assert!(
+                    (fd - r).abs() < 1e-4 * (1.0 + r.abs()),
+                    "step {k} entry {j}: {fd} vs {r}"
+                );
             }
         }
     }

@@ -55,7 +55,7 @@ pub struct Local {
 /// Calls `f(flat control point index, d)` for every control point whose basis function
 /// is nonzero at `t`, with `d` = the basis function and its derivatives
 /// `[N, N_u, N_v, N_w, N_uu, N_vv, N_ww, N_uv, N_uw, N_vw]`.
-fn for_each_term(v: &BSpline, t: &[f64; 3], mut f: impl FnMut(usize, &[f64; 10])) {
+pub(crate) fn for_each_term(v: &BSpline, t: &[f64; 3], mut f: impl FnMut(usize, &[f64; 10])) {
     let mut first = [0; 3];
     let mut vals = [[0.0; 3 * (MAX_DEGREE + 1)]; 3];
     let w: [usize; 3] = [0, 1, 2].map(|a| v.bases()[a].degree() + 1);

@@ -45,6 +45,7 @@
 use super::bspline::{BSpline, Basis};
 use super::error::{GeoResult, GeometryError};
 use super::ffd::FfdBlock;
+use super::linear::LinearMap;
 use super::mesh::u_at_x;
 use super::{count_attr, volume_attr, volume_spec};
 use eel_runtime::operator::{
@@ -702,7 +703,59 @@ pub(crate) fn register(r: &mut Registry) {
         .with_outputs(&["control_points", "ffd", "stretch", "dimensions"]),
     )
     .expect("geometry names are unique");
+    let mut attrs = vec![
+        volume_spec(),
+        AttrSpec::required("points", AttrKind::Floats),
+        int("rows", d.rows),
+        int("row_degree", d.row_degree),
+        int("stations", d.stations),
+        int("station_degree", d.station_degree),
+        AttrSpec::optional("centerline", AttrKind::Float, Attr::Float(d.centerline)),
+    ];
+    attrs.push(AttrSpec::optional(
+        "measure_at",
+        AttrKind::Float,
+        Attr::Float(d.measure_at),
+    ));
+    r.register(OpInfo::new(
+        POINTS,
+        "points [n, 3] moved by the sectional FFD block itself (its `ffd` output): the exact free-form deformation of the points, a constant sparse linear map",
+        Arity::Fixed(vec!["ffd"]),
+        attrs,
+        |a| {
+            let v = volume_attr(POINTS, a)?;
+            let model = SectionalFfd::new(&v, &options(a)?).map_err(|e| e.at(POINTS))?;
+            let pts = a.floats(POINTS, "points")?;
+            if pts.is_empty() || pts.len() % 3 != 0 || pts.iter().any(|x| !x.is_finite()) {
+                return Err(OpError::invalid(
+                    POINTS,
+                    format!(
+                        "`points` must be finite (x, y, z) triples, got {} numbers",
+                        pts.len()
+                    ),
+                ));
+            }
+            let block = model.ffd().block();
+            let b = block.bases();
+            let (lo, hi) = model.ffd().bounds();
+            let moved = FfdBlock::new([b[0].clone(), b[1].clone(), b[2].clone()], lo, hi, &pts)
+                .map_err(|e| e.at(POINTS))?;
+            let mut dims = block.counts();
+            dims.push(3);
+            Ok(Arc::new(LinearMap::new(
+                POINTS,
+                Arc::new(moved.embedding().clone()),
+                3,
+                Shape::new(&dims),
+                Shape::new(&[pts.len() / 3, 3]),
+            )?) as Arc<dyn Operator>)
+        },
+    ))
+    .expect("geometry names are unique");
 }
+
+/// The name of the FFD-of-points operator.
+const POINTS: &str = "geometry.ffd_points";
 
 #[cfg(test)]
 mod tests {

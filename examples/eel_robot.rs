@@ -58,6 +58,24 @@ const OURS: Design = Design {
     u: 0.3,
 };
 
+/// The paper's Table 2, static method.
+const PAPER_STATIC: Design = Design {
+    f: 0.360,
+    p: 22.4,
+    w: [0.65, 0.62, -0.30, 0.98],
+    h: 7.7,
+    u: 0.3,
+};
+
+/// Our optimum of `models/eel/static.eel` (docs/eel-static.md, Table 2).
+const OURS_STATIC: Design = Design {
+    f: 2.0,
+    p: 8.8,
+    w: [0.0, 0.0, 0.0, 0.0],
+    h: 6.672,
+    u: 0.3,
+};
+
 /// The meshes of one evaluation.
 struct Snapshot {
     steps: usize,
@@ -66,6 +84,8 @@ struct Snapshot {
     control: Vec<f64>,
     thrust: f64,
     power: f64,
+    /// Every report of the evaluation (the static snapshot's FEM solution follows).
+    reports: Vec<Tensor>,
 }
 
 const NI: usize = 42;
@@ -91,6 +111,7 @@ fn snapshot(model: &mut eel::Model, d: &Design) -> Result<Snapshot, Box<dyn std:
         control: r[2].data().to_vec(),
         thrust: r[4].data()[0],
         power: r[5].data()[0],
+        reports: r.clone(),
     })
 }
 
@@ -233,6 +254,53 @@ fn svg_motion(title: &str, s: &Snapshot, sol: &Solution, speed: f64) -> String {
     o
 }
 
+/// Top view (x-z) of the FEM module's nodes, undeformed (grey) and at peak pressure
+/// (blue), the displacement drawn to scale.
+fn svg_module(x: &[f64], u: &[f64], angle: f64, d: &Design) -> String {
+    let (w, h) = (900.0f64, 520.0f64);
+    let n = x.len() / 3;
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for i in 0..n {
+        for (k, c) in [0, 2].into_iter().enumerate() {
+            lo[k] = lo[k].min(x[3 * i + c] + u[3 * i + c].min(0.0));
+            hi[k] = hi[k].max(x[3 * i + c] + u[3 * i + c].max(0.0));
+        }
+    }
+    let sc = ((w - 80.0) / (hi[0] - lo[0])).min((h - 120.0) / (hi[1] - lo[1]));
+    let px = |xv: f64| 40.0 + (hi[0] - xv) * sc;
+    let pz = |zv: f64| 90.0 + (hi[1] - zv) * sc;
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="13">"#
+    );
+    let _ = writeln!(o, r#"<rect width="100%" height="100%" fill="white"/>"#);
+    let _ = writeln!(
+        o,
+        r#"<text x="20" y="24" font-size="15">FEM module at {} kPa (widths {:?}, height {} cm): bending angle {:.2} deg</text>"#,
+        d.p,
+        d.w,
+        d.h,
+        angle.to_degrees()
+    );
+    let _ = writeln!(
+        o,
+        r#"<text x="20" y="46">Top view (x to the left, z up), every node: grey undeformed, blue deformed (displacement to scale)</text>"#
+    );
+    for (off, color) in [(0.0, "#bbbbbb"), (1.0, "#1f5fbf")] {
+        for i in 0..n {
+            let _ = writeln!(
+                o,
+                r#"<circle cx="{:.1}" cy="{:.1}" r="0.8" fill="{color}"/>"#,
+                px(x[3 * i] + off * u[3 * i]),
+                pz(x[3 * i + 2] + off * u[3 * i + 2])
+            );
+        }
+    }
+    o.push_str("</svg>\n");
+    o
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let out = PathBuf::from(args.first().map_or("target/eel_robot", String::as_str));
@@ -304,6 +372,62 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let nodes: Vec<f64> = s.nodes.iter().chain(&s.nodes).copied().collect();
         let prefix = out.join(format!("{tag}_panels"));
         vtk::write(&prefix.to_string_lossy(), NI, NJ, &nodes, &sol)?;
+    }
+    // The static method (models/eel/static_snapshot.eel): the paper's optimum (its
+    // geometry only, from the same body parameterization) and ours, its dynamic geometry
+    // and the deformed FEM module.
+    let mut stat = eel::compile_file(root.join("models/eel/static_snapshot.eel"))?;
+    for (label, color, d, own) in [
+        ("paper, static method", "#2ca02c", PAPER_STATIC, false),
+        ("eel, static method", "#ff7f0e", OURS_STATIC, true),
+    ] {
+        let s = snapshot(if own { &mut stat } else { &mut model }, &d)?;
+        let v = BSpline::new(body.bases().to_vec(), 3, s.control.clone())?;
+        outlines.push(Outline {
+            label: format!(
+                "{label}: height {:.1} cm, widths {:+.0}/{:+.0}/{:+.0}/{:+.0} %",
+                d.h,
+                d.w[0] * 100.0,
+                d.w[1] * 100.0,
+                d.w[2] * 100.0,
+                d.w[3] * 100.0
+            ),
+            color: color.to_string(),
+            points: section_outline(&v.evaluate_many(&cut)?, 16, 8),
+        });
+        if !own {
+            continue;
+        }
+        let sol = panels(&s, &d, 1.0)?;
+        println!(
+            "{label}: f = {} Hz, p = {} kPa, U = {} m/s: model thrust {:+.3e} N, work surrogate power {:.4e} W",
+            d.f, d.p, d.u, s.thrust, s.power
+        );
+        std::fs::write(
+            out.join("eel_static_motion.svg"),
+            svg_motion(
+                &format!(
+                    "{label}: {} Hz, {} kPa, widths {:?}, height {} cm, {} m/s",
+                    d.f, d.p, d.w, d.h, d.u
+                ),
+                &s,
+                &sol,
+                d.u,
+            ),
+        )?;
+        let nodes: Vec<f64> = s.nodes.iter().chain(&s.nodes).copied().collect();
+        vtk::write(
+            &out.join("eel_static_panels").to_string_lossy(),
+            NI,
+            NJ,
+            &nodes,
+            &sol,
+        )?;
+        let r = &s.reports;
+        std::fs::write(
+            out.join("eel_static_module.svg"),
+            svg_module(r[6].data(), r[7].data(), r[8].data()[0], &d),
+        )?;
     }
     std::fs::write(
         out.join("cross_sections.svg"),

@@ -539,6 +539,15 @@ mod tests {
                 assert!((a - sign * b).abs() < 1e-12);
             }
         }
+        // Step 2 of 4 (t = T/2): psi = pi, no displacement; the rate is cos pi = -1 times
+        // the field (at the kink of |sin psi| in x and y the sin >= 0 branch is taken).
+        for q in 0..np {
+            for k in 0..3 {
+                assert!(disp[2 * np * 3 + q * 3 + k].abs() < 1e-12);
+                let want = -disp[np * 3 + q * 3 + k];
+                assert!((rate[2 * np * 3 + q * 3 + k] - want).abs() < 1e-12);
+            }
+        }
         // Step 0: psi = 0: no displacement; the rate is d/dpsi sin = 1 times the field.
         for q in 0..np {
             for k in 0..3 {

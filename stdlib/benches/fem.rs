@@ -6,7 +6,7 @@
 //!
 //! `cargo bench -p eel-stdlib --bench fem` (set `FEM_PRESSURE` to change the pressure).
 
-use eel_stdlib::fem::ops::{MeshSource, Setup, SolveConfig};
+use eel_stdlib::fem::ops::{Element, MeshSource, Setup, SolveConfig};
 use eel_stdlib::fem::solid::Stats;
 use eel_stdlib::fem::{FemSolve, NewtonSettings, vtk};
 use std::path::Path;
@@ -58,6 +58,7 @@ pub fn module_config() -> SolveConfig {
             ..NewtonSettings::default()
         },
         vtk: String::new(),
+        element: Element::P1,
     }
 }
 

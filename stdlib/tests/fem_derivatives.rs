@@ -5,7 +5,7 @@
 //! forward and the dot-product test).
 
 use eel_stdlib::fem::NewtonSettings;
-use eel_stdlib::fem::ops::{MeshSource, Setup, SolveConfig};
+use eel_stdlib::fem::ops::{Element, MeshSource, Setup, SolveConfig};
 use eel_stdlib::fem::solid::Stats;
 
 fn bar_config(cells: [usize; 3], rtol: f64) -> SolveConfig {
@@ -24,6 +24,7 @@ fn bar_config(cells: [usize; 3], rtol: f64) -> SolveConfig {
             ..NewtonSettings::default()
         },
         vtk: String::new(),
+        element: Element::P1,
     }
 }
 

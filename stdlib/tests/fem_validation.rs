@@ -3,7 +3,7 @@
 //! the linear-elasticity patch test on a distorted mesh, and a cantilever under a small
 //! follower load against Euler-Bernoulli.
 
-use eel_stdlib::fem::ops::{MeshSource, Setup, SolveConfig};
+use eel_stdlib::fem::ops::{Element, MeshSource, Setup, SolveConfig};
 use eel_stdlib::fem::solid::Stats;
 use eel_stdlib::fem::{Mesh, NewtonSettings, Problem, Support};
 
@@ -228,6 +228,7 @@ fn cantilever_tip(cells: [usize; 3]) -> (f64, f64) {
             ..NewtonSettings::default()
         },
         vtk: String::new(),
+        element: Element::P1,
     };
     let s = Setup::new(&c).unwrap();
     let pr = &s.problem;
@@ -282,6 +283,7 @@ fn bending_angle_converges_under_mesh_refinement() {
             stiff_box: vec![-1.0, 1.0, -1.0, 1.0, 0.008 - e, 0.012 + e],
             settings: NewtonSettings::default(),
             vtk: String::new(),
+            element: Element::P1,
         };
         let s = Setup::new(&c).unwrap();
         let x = flat(&s.mesh);

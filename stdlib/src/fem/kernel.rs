@@ -94,9 +94,9 @@ fn mv(a: &M3, v: &[f64; 3]) -> [f64; 3] {
     [dot(a[0], *v), dot(a[1], *v), dot(a[2], *v)]
 }
 
-fn outer_sum(a: &[[f64; 3]; 4], g: &[[f64; 3]; 4]) -> M3 {
+fn outer_sum<const N: usize>(a: &[[f64; 3]; N], g: &[[f64; 3]; N]) -> M3 {
     let mut m = [[0.0; 3]; 3];
-    for n in 0..4 {
+    for n in 0..N {
         for i in 0..3 {
             for j in 0..3 {
                 m[i][j] += a[n][i] * g[n][j];
@@ -106,14 +106,22 @@ fn outer_sum(a: &[[f64; 3]; 4], g: &[[f64; 3]; 4]) -> M3 {
     m
 }
 
-/// Reference geometry of a tetrahedron.
+/// Reference geometry at an integration point of an element with `N` nodes: the
+/// reference gradients `G_a` of the shape functions there and the integration weight
+/// `v0` (the volume of a linear tetrahedron, or the quadrature weight times the Jacobian
+/// determinant). The kernels below hold for any `N`: with a perturbation `dX_a` of the
+/// nodes, `W = sum_a dX_a ⊗ G_a` gives `dv0 = v0 tr W` and `dG_a = -W^T G_a` also for an
+/// isoparametric element (`dJ0 = W J0`).
 #[derive(Clone, Copy, Debug)]
-pub struct Geo {
+pub struct GeoN<const N: usize> {
     /// Shape-function gradients `G_a`.
-    pub g: [[f64; 3]; 4],
-    /// Reference volume.
+    pub g: [[f64; 3]; N],
+    /// Reference volume (integration weight).
     pub v0: f64,
 }
+
+/// Reference geometry of a linear tetrahedron.
+pub type Geo = GeoN<4>;
 
 /// Reference geometry; `None` for a tetrahedron of non-positive volume.
 pub fn geometry(x: &[[f64; 3]; 4]) -> Option<Geo> {
@@ -162,7 +170,12 @@ pub struct State {
 }
 
 /// Kinematics at displacements `u`; `None` where `J <= 0` (an inverted element).
-pub fn state(geo: &Geo, u: &[[f64; 3]; 4], mu: f64, lam: f64) -> Option<State> {
+pub fn state<const N: usize>(
+    geo: &GeoN<N>,
+    u: &[[f64; 3]; N],
+    mu: f64,
+    lam: f64,
+) -> Option<State> {
     let h = outer_sum(u, &geo.g);
     let mut f = h;
     for i in 0..3 {
@@ -236,9 +249,9 @@ impl State {
 }
 
 /// Element residual `r_a = V0 P G_a`.
-pub fn residual(geo: &Geo, s: &State) -> [[f64; 3]; 4] {
-    let mut r = [[0.0; 3]; 4];
-    for a in 0..4 {
+pub fn residual<const N: usize>(geo: &GeoN<N>, s: &State) -> [[f64; 3]; N] {
+    let mut r = [[0.0; 3]; N];
+    for a in 0..N {
         r[a] = mv(&s.p, &geo.g[a]).map(|v| v * geo.v0);
     }
     r
@@ -246,14 +259,21 @@ pub fn residual(geo: &Geo, s: &State) -> [[f64; 3]; 4] {
 
 /// Element tangent `K[3a+i][3b+k]` (row-major 12x12).
 pub fn tangent(geo: &Geo, s: &State, k: &mut [f64; 144]) {
+    k.fill(0.0);
+    tangent_add(geo, s, k);
+}
+
+/// Adds an integration point's tangent into `K[3a+i][3b+k]` (row-major `3N x 3N`).
+pub fn tangent_add<const N: usize>(geo: &GeoN<N>, s: &State, k: &mut [f64]) {
     let c = s.mu - s.lam * s.lnj;
-    let mut sg = [[0.0; 3]; 4];
-    for a in 0..4 {
+    let mut sg = [[0.0; 3]; N];
+    for a in 0..N {
         // g_a = F^{-T} G_a
         sg[a] = mv(&s.fit, &geo.g[a]);
     }
-    for a in 0..4 {
-        for b in 0..4 {
+    let n3 = 3 * N;
+    for a in 0..N {
+        for b in 0..N {
             let gg = dot(geo.g[a], geo.g[b]) * s.mu;
             for i in 0..3 {
                 for kk in 0..3 {
@@ -261,7 +281,7 @@ pub fn tangent(geo: &Geo, s: &State, k: &mut [f64; 144]) {
                     if i == kk {
                         v += gg;
                     }
-                    k[(3 * a + i) * 12 + 3 * b + kk] = geo.v0 * v;
+                    k[(3 * a + i) * n3 + 3 * b + kk] += geo.v0 * v;
                 }
             }
         }
@@ -270,7 +290,12 @@ pub fn tangent(geo: &Geo, s: &State, k: &mut [f64; 144]) {
 
 /// Reverse-mode partials of `λ · r` for element multipliers `lm`: with respect to the
 /// node coordinates (added into `gx`), and the returned (d/dmu, d/dlambda).
-pub fn vjp(geo: &Geo, s: &State, lm: &[[f64; 3]; 4], gx: &mut [[f64; 3]; 4]) -> (f64, f64) {
+pub fn vjp<const N: usize>(
+    geo: &GeoN<N>,
+    s: &State,
+    lm: &[[f64; 3]; N],
+    gx: &mut [[f64; 3]; N],
+) -> (f64, f64) {
     let l = outer_sum(lm, &geo.g);
     let pl = ddot(&s.p, &l);
     let al = s.a_colon(&l);
@@ -283,7 +308,7 @@ pub fn vjp(geo: &Geo, s: &State, lm: &[[f64; 3]; 4], gx: &mut [[f64; 3]; 4]) -> 
         }
         e[i][i] += pl;
     }
-    for a in 0..4 {
+    for a in 0..N {
         let v = mv(&e, &geo.g[a]);
         for i in 0..3 {
             gx[a][i] += geo.v0 * v[i];
@@ -302,7 +327,14 @@ pub fn vjp(geo: &Geo, s: &State, lm: &[[f64; 3]; 4], gx: &mut [[f64; 3]; 4]) -> 
 
 /// Forward-mode change of the residual for node perturbations `dx` and material changes
 /// `dmu`, `dlam` (added into `dr`).
-pub fn jvp(geo: &Geo, s: &State, dx: &[[f64; 3]; 4], dmu: f64, dlam: f64, dr: &mut [[f64; 3]; 4]) {
+pub fn jvp<const N: usize>(
+    geo: &GeoN<N>,
+    s: &State,
+    dx: &[[f64; 3]; N],
+    dmu: f64,
+    dlam: f64,
+    dr: &mut [[f64; 3]; N],
+) {
     let w = outer_sum(dx, &geo.g);
     let trw = w[0][0] + w[1][1] + w[2][2];
     let ahw = s.a_colon(&mul(&s.h, &w));
@@ -315,7 +347,7 @@ pub fn jvp(geo: &Geo, s: &State, dx: &[[f64; 3]; 4], dmu: f64, dlam: f64, dr: &m
                 + dlam * s.lnj * s.fit[i][j];
         }
     }
-    for a in 0..4 {
+    for a in 0..N {
         let v = mv(&m, &geo.g[a]);
         for i in 0..3 {
             dr[a][i] += geo.v0 * v[i];

@@ -1,7 +1,8 @@
 //! # fem: static nonlinear finite elements for the actuator module
 //!
 //! A nearly incompressible Neo-Hookean solid on linear tetrahedra (the paper's comparison
-//! method, sec. III.B.1, and PHYSICS.md §5):
+//! method, sec. III.B.1, and PHYSICS.md §5), or on quadratic tetrahedra built from the
+//! same mesh (`element = "p2"`, free of the linear element's locking):
 //! `psi = mu/2 (I_C - 3) - mu ln J + lambda/2 (ln J)^2`, material per cell (silicone and
 //! a stiff constraint-plate material chosen by boxes), follower pressure on tagged chamber
 //! surfaces (`+p` in one chamber, `-p` in the other, Nanson's formula with its load
@@ -13,6 +14,7 @@
 //!
 //! - [`mesh`]: Gmsh `.msh` 4.1 / 2.2 reader and a structured box mesher;
 //! - [`kernel`]: element and face kernels with their hand-derived derivatives;
+//! - [`p2`]: the quadratic topology, shape functions, quadrature and face kernels;
 //! - [`solid`]: the problem, assembly, Newton, adjoint pieces, bending angle, work;
 //! - [`ops`]: the registered operators `fem.nodes`, `fem.solve`, `fem.csv`;
 //! - [`vtk`]: legacy VTK export of the deformed mesh with stresses.
@@ -22,11 +24,12 @@
 pub mod kernel;
 pub mod mesh;
 pub mod ops;
+pub mod p2;
 pub mod solid;
 pub mod vtk;
 
 pub use mesh::{Mesh, MeshError};
-pub use ops::{FemSolve, Setup, SolveConfig};
+pub use ops::{Element, FemSolve, Setup, SolveConfig};
 pub use solid::{NewtonSettings, Problem, Support};
 
 use eel_runtime::Registry;

@@ -12,9 +12,16 @@
 //!   `p̄ = w̄ dW/dp - λ^T dR/dp`;
 //! - forward: `K u̇ = -(dR/dX Ẋ + dR/dmu mu̇ + dR/dlambda λ̇ + dR/dp ṗ)`, then
 //!   `α̇ = dα/du u̇ + dα/dX Ẋ`, `Ẇ = dW/du u̇ + dW/dX Ẋ + dW/dp ṗ`.
+//!
+//! With `element = "p2"` the problem runs on the quadratic tetrahedra of the mesh
+//! ([`super::p2`]): the mid-edge nodes' coordinates are the means of `X`'s edge ends
+//! (`X_full = T X`, [`super::p2::Topology::lift`]), so `X̄ = T^T X̄_full`, `Ẋ_full = T Ẋ`,
+//! and the `displacement` output is that of the corner nodes.
 
 use super::mesh::Mesh;
+use super::p2::Topology;
 use super::solid::{Factor, NewtonSettings, Problem, Stats, Support};
+use std::borrow::Cow;
 use super::vtk;
 use eel_runtime::operator::{InputCotangents, OutputTangents, expect_arity};
 use eel_runtime::{
@@ -257,6 +264,30 @@ impl Operator for FemCsv {
     }
 }
 
+/// The finite element of `fem.solve` (attribute `element`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Element {
+    /// Linear 4-node tetrahedra (`"p1"`, the default).
+    #[default]
+    P1,
+    /// Quadratic 10-node tetrahedra with mid-edge nodes (`"p2"`).
+    P2,
+}
+
+impl Element {
+    /// Parses the attribute value; an error names the operator and the allowed values.
+    pub fn parse(op: &str, s: &str) -> Result<Element, OpError> {
+        match s {
+            "p1" => Ok(Element::P1),
+            "p2" => Ok(Element::P2),
+            _ => Err(OpError::invalid(
+                op,
+                format!("`element` must be \"p1\" or \"p2\", got \"{s}\""),
+            )),
+        }
+    }
+}
+
 /// Configuration of `fem.solve` (everything but the tensor inputs).
 #[derive(Clone, Debug, PartialEq)]
 pub struct SolveConfig {
@@ -278,6 +309,8 @@ pub struct SolveConfig {
     pub settings: NewtonSettings,
     /// VTK output path (empty: none).
     pub vtk: String,
+    /// The finite element.
+    pub element: Element,
 }
 
 /// The mesh and the problem built from a [`SolveConfig`].
@@ -343,9 +376,22 @@ impl Setup {
                 faces.push((*tri, -1.0));
             }
         }
-        let mut fixed = vec![false; mesh.nodes.len()];
+        // The quadratic topology: supports also on the mid-edge nodes (at the means of
+        // their edges' ends) inside `fix_box` and on the edges of `fix_tags` triangles.
+        let topo = (c.element == Element::P2).then(|| Topology::new(mesh.nodes.len(), &mesh.tets));
+        let all_nodes: Vec<[f64; 3]> = match &topo {
+            None => mesh.nodes.clone(),
+            Some(t) => {
+                let flat: Vec<f64> = mesh.nodes.iter().flatten().copied().collect();
+                t.lift(&flat)
+                    .chunks(3)
+                    .map(|c| [c[0], c[1], c[2]])
+                    .collect()
+            }
+        };
+        let mut fixed = vec![false; all_nodes.len()];
         for b in c.fix_box.chunks(6) {
-            for (i, p) in mesh.nodes.iter().enumerate() {
+            for (i, p) in all_nodes.iter().enumerate() {
                 if in_box(b, p) {
                     fixed[i] = true;
                 }
@@ -355,6 +401,13 @@ impl Setup {
             if c.fix_tags.contains(tag) {
                 for &n in tri {
                     fixed[n] = true;
+                }
+                if let Some(t) = &topo {
+                    for (a, b) in [(0, 1), (1, 2), (2, 0)] {
+                        if let Some(m) = t.mid(tri[a], tri[b]) {
+                            fixed[m] = true;
+                        }
+                    }
                 }
             }
         }
@@ -389,8 +442,9 @@ impl Setup {
             })
             .collect();
         let ends = end_faces(&mesh);
-        let problem = Problem::new(
+        let problem = Problem::with_element(
             &mesh,
+            topo,
             material,
             n_materials,
             faces,
@@ -441,6 +495,28 @@ impl FemSolve {
     /// The setup.
     pub fn setup(&self) -> &Setup {
         &self.setup
+    }
+
+    /// Number of nodes of `X` (the mesh's, without mid-edge nodes).
+    fn n_corner(&self) -> usize {
+        self.setup.mesh.nodes.len()
+    }
+
+    /// The problem's node coordinates from `X`: `X` itself (P1) or with the mid-edge
+    /// nodes appended (P2).
+    pub fn lift<'a>(&self, x: &'a [f64]) -> Cow<'a, [f64]> {
+        match &self.setup.problem.quad {
+            None => Cow::Borrowed(x),
+            Some(q) => Cow::Owned(q.topo.lift(x)),
+        }
+    }
+
+    /// The transpose of [`FemSolve::lift`] on a gradient.
+    fn reduce(&self, g: Vec<f64>) -> Vec<f64> {
+        match &self.setup.problem.quad {
+            None => g,
+            Some(q) => q.topo.reduce(&g),
+        }
     }
 
     fn check_inputs(
@@ -513,7 +589,7 @@ impl Operator for FemSolve {
     fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
         let op = "fem.solve";
         expect_arity(op, inputs, 4)?;
-        let n = self.setup.problem.n_nodes;
+        let n = self.n_corner();
         let m = self.setup.problem.n_materials;
         if inputs[0].dims() != [n, 3] {
             return Err(OpError::shape(
@@ -556,13 +632,14 @@ impl Operator for FemSolve {
         self.check_inputs(x, mu, lam, p)?;
         let pr = &self.setup.problem;
         let mut stats = Stats::default();
-        let us = self.solve_levels(x.data(), mu.data(), lam.data(), p.data(), &mut stats)?;
-        let nd = 3 * pr.n_nodes;
+        let xf = self.lift(x.data());
+        let us = self.solve_levels(&xf, mu.data(), lam.data(), p.data(), &mut stats)?;
+        let nd = 3 * self.n_corner();
         let mut levels = Vec::new();
         for (k, u) in us.iter().enumerate() {
-            out[0].data_mut()[k * nd..(k + 1) * nd].copy_from_slice(u);
-            out[1].data_mut()[k] = pr.bending_angle(x.data(), u, None);
-            out[2].data_mut()[k] = pr.work(x.data(), u, p.data()[k], None).0;
+            out[0].data_mut()[k * nd..(k + 1) * nd].copy_from_slice(&u[..nd]);
+            out[1].data_mut()[k] = pr.bending_angle(&xf, u, None);
+            out[2].data_mut()[k] = pr.work(&xf, u, p.data()[k], None).0;
             if !self.setup.vtk.is_empty() {
                 let path = if us.len() == 1 {
                     self.setup.vtk.clone()
@@ -570,13 +647,13 @@ impl Operator for FemSolve {
                     vtk::numbered(&self.setup.vtk, k)
                 };
                 let st = pr
-                    .stresses(x.data(), u, mu.data(), lam.data())
+                    .stresses(&xf, u, mu.data(), lam.data())
                     .map_err(|m| OpError::numerical("fem.solve", m))?;
                 vtk::write(
                     Path::new(&path),
                     &self.setup.mesh.tets,
                     x.data(),
-                    u,
+                    &u[..nd],
                     &st,
                     &pr.material,
                 )
@@ -586,7 +663,7 @@ impl Operator for FemSolve {
             }
             if save {
                 let f = pr
-                    .factor_at(x.data(), u, mu.data(), lam.data(), p.data()[k])
+                    .factor_at(&xf, u, mu.data(), lam.data(), p.data()[k])
                     .map_err(|m| {
                         OpError::numerical("fem.solve", format!("converged tangent: {m}"))
                     })?;
@@ -614,13 +691,17 @@ impl Operator for FemSolve {
             args.input(2)?.data(),
             args.input(3)?.data(),
         );
-        let nd = 3 * pr.n_nodes;
-        let mut gx = vec![0.0; nd];
+        let xf = self.lift(x);
+        let x: &[f64] = &xf;
+        let nd = 3 * self.n_corner();
+        let nf = 3 * pr.n_nodes;
+        let mut gx = vec![0.0; nf];
         let mut gmu = vec![0.0; mu.len()];
         let mut glam = vec![0.0; lam.len()];
         let mut gp = vec![0.0; p.len()];
         for (k, (u, fac)) in saved.levels.iter().enumerate() {
             let mut gu = cot[0].data()[k * nd..(k + 1) * nd].to_vec();
+            gu.resize(nf, 0.0);
             let wa = cot[1].data()[k];
             let ww = cot[2].data()[k];
             if wa != 0.0 {
@@ -648,6 +729,7 @@ impl Operator for FemSolve {
                 None
             })
         };
+        let gx = self.reduce(gx);
         Ok([t(0, gx)?, t(1, gmu)?, t(2, glam)?, t(3, gp)?]
             .into_iter()
             .collect())
@@ -666,12 +748,15 @@ impl Operator for FemSolve {
             args.input(2)?.data(),
             args.input(3)?.data(),
         );
-        let nd = 3 * pr.n_nodes;
+        let xf = self.lift(x);
+        let x: &[f64] = &xf;
+        let nd = 3 * self.n_corner();
         let kk = saved.levels.len();
         let mut du_all = vec![0.0; kk * nd];
         let mut da = vec![0.0; kk];
         let mut dw = vec![0.0; kk];
-        let dx = tan[0].map(|t| t.data());
+        let dxf = tan[0].map(|t| self.lift(t.data()));
+        let dx = dxf.as_deref();
         for (k, (u, fac)) in saved.levels.iter().enumerate() {
             let dp = tan[3].map_or(0.0, |t| t.data()[k]);
             let r = pr
@@ -692,7 +777,7 @@ impl Operator for FemSolve {
             let du: Vec<f64> = pr.prolong(&rf).iter().map(|v| -v).collect();
             da[k] = pr.bending_angle_jvp(x, u, &du, dx);
             dw[k] = pr.work_jvp(x, u, p[k], &du, dx, dp);
-            du_all[k * nd..(k + 1) * nd].copy_from_slice(&du);
+            du_all[k * nd..(k + 1) * nd].copy_from_slice(&du[..nd]);
         }
         Ok([
             Tensor::new(args.output_shape(0).clone(), du_all)?,
@@ -753,6 +838,7 @@ pub fn solve_config(a: &Attrs) -> Result<SolveConfig, OpError> {
             max_total: int("max_total", 1)?,
         },
         vtk: a.str(op, "vtk")?.to_string(),
+        element: Element::parse(op, a.str(op, "element")?)?,
     })
 }
 
@@ -782,6 +868,7 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         AttrSpec::optional("max_cuts", AttrKind::Int, Attr::Int(10)),
         AttrSpec::optional("max_total", AttrKind::Int, Attr::Int(400)),
         AttrSpec::optional("vtk", AttrKind::Str, Attr::Str(String::new())),
+        AttrSpec::optional("element", AttrKind::Str, Attr::Str("p1".into())),
     ]);
     r.register(
         OpInfo::new(

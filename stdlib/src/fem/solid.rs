@@ -21,6 +21,7 @@
 
 use super::kernel::{self, Geo};
 use super::mesh::{FACES, Mesh};
+use super::p2::{self, Geo10, NQ, NQF, TetPoint, Topology, TriPoint};
 use faer::linalg::solvers::SolveCore;
 use faer::sparse::linalg::solvers::{Llt, Lu, SymbolicLlt, SymbolicLu};
 use faer::sparse::{SparseColMat, SymbolicSparseColMat};
@@ -109,20 +110,44 @@ pub struct Support {
     pub value: f64,
 }
 
+/// The quadratic (P2) discretization of a [`Problem`]: its topology, the 6-node pressure
+/// triangles (parallel to [`Problem::faces`]) and the quadrature rules.
+#[derive(Debug)]
+pub struct Quadratic {
+    /// Edges, mid nodes and 10-node tetrahedra.
+    pub topo: Topology,
+    /// The 6-node triangle of each pressure face.
+    pub faces: Vec<[usize; 6]>,
+    rule: [TetPoint; NQ],
+    frule: [TriPoint; NQF],
+}
+
+/// Integration-point geometries of all elements, from [`Problem::geometries`]; only the
+/// problem that made them can use them.
+#[derive(Clone, Debug)]
+pub enum Geos {
+    /// Linear tetrahedra: one geometry each.
+    Linear(Vec<Geo>),
+    /// Quadratic tetrahedra: one geometry per integration point.
+    Quadratic(Vec<Geo10>),
+}
+
 /// A solid problem on a fixed mesh topology. Node coordinates, material parameters and
 /// the pressure are arguments of its methods, so that the same problem serves the
 /// solve, its derivatives and finite-difference checks.
 #[derive(Debug)]
 pub struct Problem {
-    /// Number of nodes.
+    /// Number of nodes (with the mid-edge nodes of a quadratic problem).
     pub n_nodes: usize,
-    /// Tetrahedra.
+    /// Tetrahedra (their corner nodes).
     pub tets: Vec<[usize; 4]>,
+    /// The quadratic discretization, or `None` for linear tetrahedra.
+    pub quad: Option<Quadratic>,
     /// Material index of each tetrahedron.
     pub material: Vec<usize>,
     /// Number of materials.
     pub n_materials: usize,
-    /// Pressure faces: nodes (right-hand normal out of the solid) and chamber sign.
+    /// Pressure faces: corner nodes (right-hand normal out of the solid) and chamber sign.
     pub faces: Vec<([usize; 3], f64)>,
     /// Prescribed displacement components.
     pub supports: Vec<Support>,
@@ -214,9 +239,10 @@ fn node_of(x: &[f64], n: usize) -> [f64; 3] {
 }
 
 impl Problem {
-    /// A problem: `material[e] < n_materials` for every tetrahedron; pressure faces must
-    /// be faces of tetrahedra (they are oriented here, out of the solid); supports on
-    /// valid nodes. Errors are messages for the caller to wrap.
+    /// A problem on linear tetrahedra: `material[e] < n_materials` for every
+    /// tetrahedron; pressure faces must be faces of tetrahedra (they are oriented here,
+    /// out of the solid); supports on valid nodes. Errors are messages for the caller to
+    /// wrap.
     pub fn new(
         mesh: &Mesh,
         material: Vec<usize>,
@@ -226,7 +252,39 @@ impl Problem {
         end_faces: (Vec<usize>, Vec<usize>),
         settings: NewtonSettings,
     ) -> Result<Problem, String> {
-        let n_nodes = mesh.nodes.len();
+        Problem::with_element(
+            mesh,
+            None,
+            material,
+            n_materials,
+            faces,
+            supports,
+            end_faces,
+            settings,
+        )
+    }
+
+    /// A problem on linear tetrahedra (`quad = None`) or on the quadratic tetrahedra of
+    /// `quad` (built from `mesh.tets`); then node indices (supports, and the vectors of
+    /// all methods) run over the corners and mid-edge nodes, while `faces` and
+    /// `end_faces` name corner nodes. As [`Problem::new`] otherwise.
+    #[allow(clippy::too_many_arguments)]
+    pub fn with_element(
+        mesh: &Mesh,
+        quad: Option<Topology>,
+        material: Vec<usize>,
+        n_materials: usize,
+        faces: Vec<([usize; 3], f64)>,
+        supports: Vec<Support>,
+        end_faces: (Vec<usize>, Vec<usize>),
+        settings: NewtonSettings,
+    ) -> Result<Problem, String> {
+        if let Some(t) = &quad
+            && (t.n_corner != mesh.nodes.len() || t.tets.len() != mesh.tets.len())
+        {
+            return Err("the quadratic topology is not that of the mesh".into());
+        }
+        let n_nodes = quad.as_ref().map_or(mesh.nodes.len(), Topology::n_nodes);
         if material.len() != mesh.tets.len() || material.iter().any(|&m| m >= n_materials) {
             return Err("every tetrahedron needs a material index below the material count".into());
         }
@@ -254,6 +312,24 @@ impl Problem {
                 }
             }
         }
+        let quad = match quad {
+            None => None,
+            Some(topo) => {
+                let faces = oriented
+                    .iter()
+                    .map(|(t, _)| {
+                        topo.triangle(t)
+                            .ok_or_else(|| format!("pressure triangle {t:?} has no mid-edge nodes"))
+                    })
+                    .collect::<Result<Vec<_>, String>>()?;
+                Some(Quadratic {
+                    topo,
+                    faces,
+                    rule: p2::tet_rule(),
+                    frule: p2::tri_rule(),
+                })
+            }
+        };
         let mut free_of = vec![0usize; 3 * n_nodes];
         for s in &supports {
             if s.node >= n_nodes || s.dir > 2 || !s.value.is_finite() {
@@ -274,6 +350,7 @@ impl Problem {
         let mut p = Problem {
             n_nodes,
             tets: mesh.tets.clone(),
+            quad,
             material,
             n_materials,
             faces: oriented,
@@ -305,10 +382,25 @@ impl Problem {
 
     fn build_pattern(&mut self) -> Result<(), String> {
         let n = self.n_nodes;
+        // Connectivity of the cells and pressure faces, with their matrix sizes.
+        let (cells, faces): (Vec<&[usize]>, Vec<&[usize]>) = match &self.quad {
+            None => (
+                self.tets.iter().map(|t| &t[..]).collect(),
+                self.faces.iter().map(|f| &f.0[..]).collect(),
+            ),
+            Some(q) => (
+                q.topo.tets.iter().map(|t| &t[..]).collect(),
+                q.faces.iter().map(|f| &f[..]).collect(),
+            ),
+        };
+        let (esize, fsize) = (
+            cells.first().map_or(0, |c| 9 * c.len() * c.len()),
+            faces.first().map_or(0, |c| 9 * c.len() * c.len()),
+        );
         let mut adj: Vec<Vec<usize>> = vec![Vec::new(); n];
-        for t in &self.tets {
-            for &a in t {
-                for &b in t {
+        for t in &cells {
+            for &a in *t {
+                for &b in *t {
                     adj[a].push(b);
                 }
             }
@@ -340,8 +432,8 @@ impl Problem {
             return Err("the mesh is too large".into());
         }
         // Value slot of each (element or face, local row, local col).
-        let n_e = self.tets.len();
-        let total = 144 * n_e + 81 * self.faces.len();
+        let n_e = cells.len();
+        let total = esize * n_e + fsize * faces.len();
         if total >= u32::MAX as usize {
             return Err("the mesh is too large".into());
         }
@@ -372,11 +464,11 @@ impl Problem {
                 }
             }
         };
-        for (e, t) in self.tets.iter().enumerate() {
-            push(t, 144 * e, 12);
+        for (e, t) in cells.iter().enumerate() {
+            push(t, esize * e, 3 * t.len());
         }
-        for (f, (tri, _)) in self.faces.iter().enumerate() {
-            push(tri, 144 * n_e + 81 * f, 9);
+        for (f, tri) in faces.iter().enumerate() {
+            push(tri, esize * n_e + fsize * f, 3 * tri.len());
         }
         slots.par_sort_unstable();
         let nnz = row_idx.len();
@@ -419,7 +511,27 @@ impl Problem {
     }
 
     /// Element reference geometries; an error names the first bad tetrahedron.
-    pub fn geometries(&self, x: &[f64]) -> Result<Vec<Geo>, String> {
+    pub fn geometries(&self, x: &[f64]) -> Result<Geos, String> {
+        match &self.quad {
+            None => self.linear_geometries(x).map(Geos::Linear),
+            Some(q) => q
+                .topo
+                .tets
+                .par_iter()
+                .enumerate()
+                .map(|(e, t)| {
+                    p2::geometry(&t.map(|n| node_of(x, n)), &q.rule).ok_or_else(|| {
+                        format!(
+                            "quadratic tetrahedron {e} has a non-positive Jacobian determinant at an integration point in the given node coordinates"
+                        )
+                    })
+                })
+                .collect::<Result<Vec<_>, _>>()
+                .map(Geos::Quadratic),
+        }
+    }
+
+    fn linear_geometries(&self, x: &[f64]) -> Result<Vec<Geo>, String> {
         self.tets
             .par_iter()
             .enumerate()
@@ -429,6 +541,45 @@ impl Problem {
                 })
             })
             .collect()
+    }
+
+    /// Displacements (or any nodal field) of the ten nodes of quadratic element `e`.
+    fn elem_u10(q: &Quadratic, u: &[f64], e: usize) -> [[f64; 3]; 10] {
+        q.topo.tets[e].map(|n| node_of(u, n))
+    }
+
+    /// Integration-point states of the quadratic elements; `None` if one is inverted
+    /// (`J <= 0` at any integration point).
+    fn states10(
+        &self,
+        q: &Quadratic,
+        geo: &[Geo10],
+        u: &[f64],
+        mu: &[f64],
+        lam: &[f64],
+    ) -> Option<Vec<[kernel::State; NQ]>> {
+        (0..self.tets.len())
+            .into_par_iter()
+            .map(|e| {
+                let m = self.material[e];
+                let ue = Self::elem_u10(q, u, e);
+                let first = kernel::state(&geo[e][0], &ue, mu[m], lam[m])?;
+                let mut out = [first; NQ];
+                for k in 1..NQ {
+                    out[k] = kernel::state(&geo[e][k], &ue, mu[m], lam[m])?;
+                }
+                Some(out)
+            })
+            .collect()
+    }
+
+    /// Positions `X + u` of the six nodes of quadratic pressure face `f`.
+    fn face_x6(q: &Quadratic, x: &[f64], u: &[f64], f: usize) -> [[f64; 3]; 6] {
+        q.faces[f].map(|n| {
+            let a = node_of(x, n);
+            let b = node_of(u, n);
+            [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+        })
     }
 
     fn elem_u(&self, u: &[f64], e: usize) -> [[f64; 3]; 4] {
@@ -465,35 +616,76 @@ impl Problem {
     pub fn residual(
         &self,
         x: &[f64],
-        geo: &[Geo],
+        geo: &Geos,
         u: &[f64],
         mu: &[f64],
         lam: &[f64],
         p: f64,
     ) -> Option<(Vec<f64>, f64, f64)> {
-        let st = self.states(geo, u, mu, lam)?;
-        let re: Vec<[[f64; 3]; 4]> = (0..self.tets.len())
-            .into_par_iter()
-            .map(|e| kernel::residual(&geo[e], &st[e]))
-            .collect();
         let mut r = vec![0.0; 3 * self.n_nodes];
-        for (e, t) in self.tets.iter().enumerate() {
-            for a in 0..4 {
-                for i in 0..3 {
-                    r[3 * t[a] + i] += re[e][a][i];
-                }
-            }
-        }
-        let fi = norm(&r);
         let mut fp = vec![0.0; 3 * self.n_nodes];
-        for f in 0..self.faces.len() {
-            let (tri, s) = self.faces[f];
-            let a = kernel::area_vector(&self.face_x(x, u, f));
-            for &n in &tri {
-                for i in 0..3 {
-                    fp[3 * n + i] += s * p * a[i] / 3.0;
+        let fi;
+        match (geo, &self.quad) {
+            (Geos::Linear(geo), None) => {
+                let st = self.states(geo, u, mu, lam)?;
+                let re: Vec<[[f64; 3]; 4]> = (0..self.tets.len())
+                    .into_par_iter()
+                    .map(|e| kernel::residual(&geo[e], &st[e]))
+                    .collect();
+                for (e, t) in self.tets.iter().enumerate() {
+                    for a in 0..4 {
+                        for i in 0..3 {
+                            r[3 * t[a] + i] += re[e][a][i];
+                        }
+                    }
+                }
+                fi = norm(&r);
+                for f in 0..self.faces.len() {
+                    let (tri, s) = self.faces[f];
+                    let a = kernel::area_vector(&self.face_x(x, u, f));
+                    for &n in &tri {
+                        for i in 0..3 {
+                            fp[3 * n + i] += s * p * a[i] / 3.0;
+                        }
+                    }
                 }
             }
+            (Geos::Quadratic(geo), Some(q)) => {
+                let st = self.states10(q, geo, u, mu, lam)?;
+                let re: Vec<[[f64; 3]; 10]> = (0..self.tets.len())
+                    .into_par_iter()
+                    .map(|e| {
+                        let mut acc = [[0.0; 3]; 10];
+                        for k in 0..NQ {
+                            let rk = kernel::residual(&geo[e][k], &st[e][k]);
+                            for a in 0..10 {
+                                for i in 0..3 {
+                                    acc[a][i] += rk[a][i];
+                                }
+                            }
+                        }
+                        acc
+                    })
+                    .collect();
+                for (e, t) in q.topo.tets.iter().enumerate() {
+                    for a in 0..10 {
+                        for i in 0..3 {
+                            r[3 * t[a] + i] += re[e][a][i];
+                        }
+                    }
+                }
+                fi = norm(&r);
+                for f in 0..q.faces.len() {
+                    let s = self.faces[f].1;
+                    let load = p2::face_load(&Self::face_x6(q, x, u, f), &q.frule);
+                    for (a, &n) in q.faces[f].iter().enumerate() {
+                        for i in 0..3 {
+                            fp[3 * n + i] += s * p * load[a][i];
+                        }
+                    }
+                }
+            }
+            _ => return None,
         }
         for (ri, fi) in r.iter_mut().zip(&fp) {
             *ri += fi;
@@ -506,24 +698,45 @@ impl Problem {
     pub fn tangent(
         &self,
         x: &[f64],
-        geo: &[Geo],
+        geo: &Geos,
         u: &[f64],
         mu: &[f64],
         lam: &[f64],
         p: f64,
     ) -> Option<Vec<f64>> {
         let n_e = self.tets.len();
-        let st = self.states(geo, u, mu, lam)?;
-        let mut mats = vec![0.0; 144 * n_e + 81 * self.faces.len()];
-        let (em, fm) = mats.split_at_mut(144 * n_e);
-        em.par_chunks_mut(144).enumerate().for_each(|(e, k)| {
-            let k: &mut [f64; 144] = k.try_into().expect("144");
-            kernel::tangent(&geo[e], &st[e], k);
-        });
-        fm.par_chunks_mut(81).enumerate().for_each(|(f, k)| {
-            let k: &mut [f64; 81] = k.try_into().expect("81");
-            kernel::face_tangent(&self.face_x(x, u, f), self.faces[f].1 * p / 3.0, k);
-        });
+        let mats = match (geo, &self.quad) {
+            (Geos::Linear(geo), None) => {
+                let st = self.states(geo, u, mu, lam)?;
+                let mut mats = vec![0.0; 144 * n_e + 81 * self.faces.len()];
+                let (em, fm) = mats.split_at_mut(144 * n_e);
+                em.par_chunks_mut(144).enumerate().for_each(|(e, k)| {
+                    let k: &mut [f64; 144] = k.try_into().expect("144");
+                    kernel::tangent(&geo[e], &st[e], k);
+                });
+                fm.par_chunks_mut(81).enumerate().for_each(|(f, k)| {
+                    let k: &mut [f64; 81] = k.try_into().expect("81");
+                    kernel::face_tangent(&self.face_x(x, u, f), self.faces[f].1 * p / 3.0, k);
+                });
+                mats
+            }
+            (Geos::Quadratic(geo), Some(q)) => {
+                let st = self.states10(q, geo, u, mu, lam)?;
+                let mut mats = vec![0.0; 900 * n_e + 324 * q.faces.len()];
+                let (em, fm) = mats.split_at_mut(900 * n_e);
+                em.par_chunks_mut(900).enumerate().for_each(|(e, k)| {
+                    for j in 0..NQ {
+                        kernel::tangent_add(&geo[e][j], &st[e][j], k);
+                    }
+                });
+                fm.par_chunks_mut(324).enumerate().for_each(|(f, k)| {
+                    let xf = Self::face_x6(q, x, u, f);
+                    p2::face_tangent(&xf, self.faces[f].1 * p, &q.frule, k);
+                });
+                mats
+            }
+            _ => return None,
+        };
         let mut vals = vec![0.0; self.row_idx.len()];
         vals.par_iter_mut().enumerate().for_each(|(k, v)| {
             let mut s = 0.0;
@@ -661,7 +874,7 @@ impl Problem {
     fn newton(
         &self,
         x: &[f64],
-        geo: &[Geo],
+        geo: &Geos,
         mu: &[f64],
         lam: &[f64],
         p: f64,
@@ -817,7 +1030,10 @@ impl Problem {
         gmu: &mut [f64],
         glam: &mut [f64],
     ) -> Result<f64, String> {
-        let geo = self.geometries(x)?;
+        if let Some(q) = &self.quad {
+            return self.residual_vjp_p2(q, x, u, mu, lam, p, lm, gx, gmu, glam);
+        }
+        let geo = self.linear_geometries(x)?;
         let st = self
             .states(&geo, u, mu, lam)
             .ok_or("an element is inverted")?;
@@ -876,7 +1092,10 @@ impl Problem {
         dlam: Option<&[f64]>,
         dp: f64,
     ) -> Result<Vec<f64>, String> {
-        let geo = self.geometries(x)?;
+        if let Some(q) = &self.quad {
+            return self.residual_jvp_p2(q, x, u, mu, lam, p, dx, dmu, dlam, dp);
+        }
+        let geo = self.linear_geometries(x)?;
         let st = self
             .states(&geo, u, mu, lam)
             .ok_or("an element is inverted")?;
@@ -996,6 +1215,9 @@ impl Problem {
         p: f64,
         mut grad: Option<(&mut [f64], &mut [f64], f64)>,
     ) -> (f64, f64) {
+        if let Some(q) = &self.quad {
+            return self.work_p2(q, x, u, p, grad);
+        }
         let mut wsum = 0.0;
         let mut dwdp = 0.0;
         for f in 0..self.faces.len() {
@@ -1050,23 +1272,47 @@ impl Problem {
         mu: &[f64],
         lam: &[f64],
     ) -> Result<Vec<([f64; 9], f64)>, String> {
-        let geo = self.geometries(x)?;
+        let cell = |s: &kernel::State| {
+            let c = s.cauchy();
+            let mut o = [0.0; 9];
+            for i in 0..3 {
+                for j in 0..3 {
+                    o[3 * i + j] = c[i][j];
+                }
+            }
+            (o, s.energy())
+        };
+        if let Some(q) = &self.quad {
+            // Quadratic elements: the volume-weighted means over the integration points.
+            let Geos::Quadratic(geo) = self.geometries(x)? else {
+                unreachable!("a quadratic problem has quadratic geometries")
+            };
+            let st = self
+                .states10(q, &geo, u, mu, lam)
+                .ok_or("an element is inverted")?;
+            return Ok(st
+                .iter()
+                .zip(&geo)
+                .map(|(s, g)| {
+                    let v: f64 = g.iter().map(|g| g.v0).sum();
+                    let mut o = ([0.0; 9], 0.0);
+                    for k in 0..NQ {
+                        let (c, w) = cell(&s[k]);
+                        let f = g[k].v0 / v;
+                        for i in 0..9 {
+                            o.0[i] += f * c[i];
+                        }
+                        o.1 += f * w;
+                    }
+                    o
+                })
+                .collect());
+        }
+        let geo = self.linear_geometries(x)?;
         let st = self
             .states(&geo, u, mu, lam)
             .ok_or("an element is inverted")?;
-        Ok(st
-            .iter()
-            .map(|s| {
-                let c = s.cauchy();
-                let mut o = [0.0; 9];
-                for i in 0..3 {
-                    for j in 0..3 {
-                        o[3 * i + j] = c[i][j];
-                    }
-                }
-                (o, s.energy())
-            })
-            .collect())
+        Ok(st.iter().map(cell).collect())
     }
 
     /// First Piola-Kirchhoff stress of element `e` (for validation tests).
@@ -1078,10 +1324,190 @@ impl Problem {
         lam: &[f64],
         e: usize,
     ) -> Option<kernel::M3> {
+        if let Some(q) = &self.quad {
+            // Quadratic elements: the volume-weighted mean over the integration points.
+            let g = p2::geometry(&Self::elem_u10(q, x, e), &q.rule)?;
+            let ue = Self::elem_u10(q, u, e);
+            let m = self.material[e];
+            let v: f64 = g.iter().map(|g| g.v0).sum();
+            let mut out = [[0.0; 3]; 3];
+            for gk in &g {
+                let pk = kernel::state(gk, &ue, mu[m], lam[m])?.p;
+                for i in 0..3 {
+                    for j in 0..3 {
+                        out[i][j] += gk.v0 / v * pk[i][j];
+                    }
+                }
+            }
+            return Some(out);
+        }
         let t = self.tets[e].map(|n| node_of(x, n));
         let geo = kernel::geometry(&t)?;
         let m = self.material[e];
         kernel::state(&geo, &self.elem_u(u, e), mu[m], lam[m]).map(|s| s.p)
+    }
+}
+
+/// The quadratic-element parts of the adjoint pieces and the work (see `p2.rs` for the
+/// face equations; the integration-point kernels are those of the linear element).
+impl Problem {
+    #[allow(clippy::too_many_arguments)]
+    fn residual_vjp_p2(
+        &self,
+        q: &Quadratic,
+        x: &[f64],
+        u: &[f64],
+        mu: &[f64],
+        lam: &[f64],
+        p: f64,
+        lm: &[f64],
+        gx: &mut [f64],
+        gmu: &mut [f64],
+        glam: &mut [f64],
+    ) -> Result<f64, String> {
+        let Geos::Quadratic(geo) = self.geometries(x)? else {
+            unreachable!("a quadratic problem has quadratic geometries")
+        };
+        let st = self
+            .states10(q, &geo, u, mu, lam)
+            .ok_or("an element is inverted")?;
+        let parts: Vec<([[f64; 3]; 10], f64, f64)> = (0..self.tets.len())
+            .into_par_iter()
+            .map(|e| {
+                let mut g = [[0.0; 3]; 10];
+                let le = Self::elem_u10(q, lm, e);
+                let (mut a, mut b) = (0.0, 0.0);
+                for k in 0..NQ {
+                    let (da, db) = kernel::vjp(&geo[e][k], &st[e][k], &le, &mut g);
+                    a += da;
+                    b += db;
+                }
+                (g, a, b)
+            })
+            .collect();
+        for (e, (g, a, b)) in parts.iter().enumerate() {
+            for k in 0..10 {
+                for i in 0..3 {
+                    gx[3 * q.topo.tets[e][k] + i] += g[k][i];
+                }
+            }
+            gmu[self.material[e]] += a;
+            glam[self.material[e]] += b;
+        }
+        let mut gp = 0.0;
+        for f in 0..q.faces.len() {
+            let s = self.faces[f].1;
+            let nodes = q.faces[f];
+            let (val, g) = p2::face_vjp(
+                &Self::face_x6(q, x, u, f),
+                &nodes.map(|n| node_of(lm, n)),
+                &q.frule,
+            );
+            gp += s * val;
+            for (b, &n) in nodes.iter().enumerate() {
+                for i in 0..3 {
+                    gx[3 * n + i] += s * p * g[b][i];
+                }
+            }
+        }
+        Ok(gp)
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn residual_jvp_p2(
+        &self,
+        q: &Quadratic,
+        x: &[f64],
+        u: &[f64],
+        mu: &[f64],
+        lam: &[f64],
+        p: f64,
+        dx: Option<&[f64]>,
+        dmu: Option<&[f64]>,
+        dlam: Option<&[f64]>,
+        dp: f64,
+    ) -> Result<Vec<f64>, String> {
+        let Geos::Quadratic(geo) = self.geometries(x)? else {
+            unreachable!("a quadratic problem has quadratic geometries")
+        };
+        let st = self
+            .states10(q, &geo, u, mu, lam)
+            .ok_or("an element is inverted")?;
+        let zero = vec![0.0; 3 * self.n_nodes];
+        let dxv = dx.unwrap_or(&zero);
+        let parts: Vec<[[f64; 3]; 10]> = (0..self.tets.len())
+            .into_par_iter()
+            .map(|e| {
+                let m = self.material[e];
+                let de = Self::elem_u10(q, dxv, e);
+                let mut dr = [[0.0; 3]; 10];
+                for k in 0..NQ {
+                    kernel::jvp(
+                        &geo[e][k],
+                        &st[e][k],
+                        &de,
+                        dmu.map_or(0.0, |d| d[m]),
+                        dlam.map_or(0.0, |d| d[m]),
+                        &mut dr,
+                    );
+                }
+                dr
+            })
+            .collect();
+        let mut r = vec![0.0; 3 * self.n_nodes];
+        for (e, dr) in parts.iter().enumerate() {
+            for k in 0..10 {
+                for i in 0..3 {
+                    r[3 * q.topo.tets[e][k] + i] += dr[k][i];
+                }
+            }
+        }
+        for f in 0..q.faces.len() {
+            let s = self.faces[f].1;
+            let nodes = q.faces[f];
+            let xf = Self::face_x6(q, x, u, f);
+            let load = p2::face_load(&xf, &q.frule);
+            let dl = p2::face_jvp(&xf, &nodes.map(|n| node_of(dxv, n)), &q.frule);
+            for (a, &n) in nodes.iter().enumerate() {
+                for i in 0..3 {
+                    r[3 * n + i] += s * (dp * load[a][i] + p * dl[a][i]);
+                }
+            }
+        }
+        Ok(r)
+    }
+
+    /// `W = -sum_faces s p ∫ u · n dξ dη` on the quadratic faces, as [`Problem::work`].
+    fn work_p2(
+        &self,
+        q: &Quadratic,
+        x: &[f64],
+        u: &[f64],
+        p: f64,
+        mut grad: Option<(&mut [f64], &mut [f64], f64)>,
+    ) -> (f64, f64) {
+        let mut wsum = 0.0;
+        let mut dwdp = 0.0;
+        for f in 0..q.faces.len() {
+            let s = self.faces[f].1;
+            let nodes = q.faces[f];
+            let xf = Self::face_x6(q, x, u, f);
+            // ∫ u · n and its gradient with respect to the positions, ∫ u × v_b.
+            let (un, g) = p2::face_vjp(&xf, &nodes.map(|n| node_of(u, n)), &q.frule);
+            wsum += -s * p * un;
+            dwdp += -s * un;
+            if let Some((gu, gx, w)) = grad.as_mut() {
+                let load = p2::face_load(&xf, &q.frule);
+                for (b, &n) in nodes.iter().enumerate() {
+                    for i in 0..3 {
+                        let shape = -s * p * g[b][i];
+                        gu[3 * n + i] += *w * (shape - s * p * load[b][i]);
+                        gx[3 * n + i] += *w * shape;
+                    }
+                }
+            }
+        }
+        (wsum, dwdp)
     }
 }
 

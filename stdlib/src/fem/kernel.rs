@@ -170,12 +170,7 @@ pub struct State {
 }
 
 /// Kinematics at displacements `u`; `None` where `J <= 0` (an inverted element).
-pub fn state<const N: usize>(
-    geo: &GeoN<N>,
-    u: &[[f64; 3]; N],
-    mu: f64,
-    lam: f64,
-) -> Option<State> {
+pub fn state<const N: usize>(geo: &GeoN<N>, u: &[[f64; 3]; N], mu: f64, lam: f64) -> Option<State> {
     let h = outer_sum(u, &geo.g);
     let mut f = h;
     for i in 0..3 {

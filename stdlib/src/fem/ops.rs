@@ -21,13 +21,13 @@
 use super::mesh::Mesh;
 use super::p2::Topology;
 use super::solid::{Factor, NewtonSettings, Problem, Stats, Support};
-use std::borrow::Cow;
 use super::vtk;
 use eel_runtime::operator::{InputCotangents, OutputTangents, expect_arity};
 use eel_runtime::{
     Arity, Attr, AttrKind, AttrSpec, Attrs, DerivArgs, OpError, OpInfo, Operator, Registry, Saved,
     Shape, Tensor, Uses,
 };
+use std::borrow::Cow;
 use std::path::Path;
 use std::sync::Arc;
 

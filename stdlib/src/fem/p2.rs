@@ -389,7 +389,13 @@ mod tests {
                         .sum::<f64>()
             })
         };
-        for e in [[0u32, 0, 0, 0], [1, 0, 0, 0], [2, 0, 0, 0], [1, 1, 0, 0], [0, 1, 0, 1]] {
+        for e in [
+            [0u32, 0, 0, 0],
+            [1, 0, 0, 0],
+            [2, 0, 0, 0],
+            [1, 1, 0, 0],
+            [0, 1, 0, 1],
+        ] {
             let q: f64 = r
                 .iter()
                 .map(|p| {
@@ -397,9 +403,8 @@ mod tests {
                     p.w * (0..4).map(|i| l[i].powi(e[i] as i32)).product::<f64>()
                 })
                 .sum();
-            let exact = e.iter().map(|&k| f(k)).product::<f64>() * 6.0
-                / f(e.iter().sum::<u32>() + 3)
-                / 6.0;
+            let exact =
+                e.iter().map(|&k| f(k)).product::<f64>() * 6.0 / f(e.iter().sum::<u32>() + 3) / 6.0;
             assert!((q - exact).abs() <= 1e-15, "{e:?}: {q} vs {exact}");
         }
         // Shape functions: partition of unity, derivatives sum to zero, at every point.
@@ -427,9 +432,8 @@ mod tests {
                     p.w * (0..3).map(|i| l[i].powi(e[i] as i32)).product::<f64>()
                 })
                 .sum();
-            let exact = e.iter().map(|&k| f(k)).product::<f64>() * 2.0
-                / f(e.iter().sum::<u32>() + 2)
-                / 2.0;
+            let exact =
+                e.iter().map(|&k| f(k)).product::<f64>() * 2.0 / f(e.iter().sum::<u32>() + 2) / 2.0;
             assert!((q - exact).abs() <= 1e-15, "{e:?}: {q} vs {exact}");
         }
     }
@@ -453,7 +457,8 @@ mod tests {
         for (e, (i, j)) in [(0usize, 1usize), (1, 2), (2, 0)].into_iter().enumerate() {
             for d in 0..3 {
                 // Curved: mid nodes off the chord.
-                x[3 + e][d] = 0.5 * (c[i][d] + c[j][d]) + 0.03 * (d as f64 + 1.0) * (e as f64 - 1.0);
+                x[3 + e][d] =
+                    0.5 * (c[i][d] + c[j][d]) + 0.03 * (d as f64 + 1.0) * (e as f64 - 1.0);
             }
         }
         // Flat straight triangle: ∫ N_a n is a/3 on the mid nodes and 0 on the corners.
@@ -471,12 +476,10 @@ mod tests {
                 assert!((fl[k][d] - want).abs() < 1e-15, "{k} {d}");
             }
         }
-        let dx: [[f64; 3]; 6] = std::array::from_fn(|a| {
-            std::array::from_fn(|d| ((a * 3 + d) as f64 * 0.37).sin())
-        });
-        let lm: [[f64; 3]; 6] = std::array::from_fn(|a| {
-            std::array::from_fn(|d| ((a * 5 + d) as f64 * 0.71).cos())
-        });
+        let dx: [[f64; 3]; 6] =
+            std::array::from_fn(|a| std::array::from_fn(|d| ((a * 3 + d) as f64 * 0.37).sin()));
+        let lm: [[f64; 3]; 6] =
+            std::array::from_fn(|a| std::array::from_fn(|d| ((a * 5 + d) as f64 * 0.71).cos()));
         let h = 1e-6;
         let shift = |s: f64| -> [[f64; 3]; 6] {
             std::array::from_fn(|a| std::array::from_fn(|d| x[a][d] + s * dx[a][d]))
@@ -488,8 +491,14 @@ mod tests {
         for a in 0..6 {
             for i in 0..3 {
                 let fd = (fp[a][i] - fm[a][i]) / (2.0 * h);
-                let kv: f64 = (0..18).map(|c| k[(3 * a + i) * 18 + c] * dx[c / 3][c % 3]).sum();
-                assert!((fd - jv[a][i]).abs() < 1e-8, "jvp {a} {i}: {fd} {}", jv[a][i]);
+                let kv: f64 = (0..18)
+                    .map(|c| k[(3 * a + i) * 18 + c] * dx[c / 3][c % 3])
+                    .sum();
+                assert!(
+                    (fd - jv[a][i]).abs() < 1e-8,
+                    "jvp {a} {i}: {fd} {}",
+                    jv[a][i]
+                );
                 assert!((fd - kv).abs() < 1e-8, "tangent {a} {i}: {fd} {kv}");
             }
         }

@@ -81,29 +81,52 @@ fn run(element: Element, pressures: &[f64]) {
     let (mus, lams) = lame(0.25e6, 0.42);
     let (muc, lamc) = lame(0.8e9, 0.12);
     let (mu, lam) = ([mus, muc], [lams, lamc]);
-    let mut stats = Stats::default();
-    let t = Instant::now();
-    let us = op
-        .solve_levels(&x, &mu, &lam, pressures, &mut stats)
-        .unwrap_or_else(|e| panic!("{e}"));
-    let wall = t.elapsed().as_secs_f64();
-    for (k, u) in us.iter().enumerate() {
-        let a = pr.bending_angle(&x, u, None);
-        let w = pr.work(&x, u, pressures[k], None).0;
+    // As `FemSolve::solve_levels`: in order of |p|, each level continuing from the
+    // previous one of the same sign; printed per level (a P2 level takes minutes).
+    let mut order: Vec<usize> = (0..pressures.len()).collect();
+    order.sort_by(|&a, &b| pressures[a].abs().total_cmp(&pressures[b].abs()));
+    let mut prev: Option<(Vec<f64>, f64)> = None;
+    let mut total = Stats::default();
+    let t_all = Instant::now();
+    for k in order {
+        let p = pressures[k];
+        let start = match &prev {
+            Some((u, pp)) if pp.signum() == p.signum() => Some((u.as_slice(), *pp, 1.0)),
+            _ => None,
+        };
+        let mut stats = Stats::default();
+        let t = Instant::now();
+        let sol = pr
+            .solve(&x, &mu, &lam, p, start, &mut stats)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let wall = t.elapsed().as_secs_f64();
+        let a = pr.bending_angle(&x, &sol.u, None);
+        let w = pr.work(&x, &sol.u, p, None).0;
         println!(
-            "{element:?} p = {:.0} Pa: angle {a:.5} rad ({:.3} deg), work {w:.5e} J",
-            pressures[k],
-            a.to_degrees()
+            "{element:?} p = {p:.0} Pa: angle {a:.5} rad ({:.3} deg), work {w:.5e} J; {} load steps, \
+             {} Newton iterations, {wall:.1} s (assembly {:.1} s, factorizations and solves {:.1} s, \
+             {:.1} s per factorization); peak memory {:.0} MB",
+            a.to_degrees(),
+            sol.steps,
+            stats.factorizations,
+            stats.assembly_time,
+            stats.factor_time,
+            stats.factor_time / stats.factorizations.max(1) as f64,
+            peak_mb()
         );
+        total.factorizations += stats.factorizations;
+        total.assembly_time += stats.assembly_time;
+        total.factor_time += stats.factor_time;
+        prev = Some((sol.u, p));
     }
     println!(
-        "{element:?}: {} Newton iterations (factorizations) over the {} pressures, wall {wall:.1} s \
-         (assembly {:.1} s, factorizations and solves {:.1} s, {:.1} s per factorization); peak memory {:.0} MB",
-        stats.factorizations,
+        "{element:?}: {} Newton iterations over the {} pressures, wall {:.1} s (assembly {:.1} s, \
+         factorizations and solves {:.1} s); peak memory {:.0} MB",
+        total.factorizations,
         pressures.len(),
-        stats.assembly_time,
-        stats.factor_time,
-        stats.factor_time / stats.factorizations.max(1) as f64,
+        t_all.elapsed().as_secs_f64(),
+        total.assembly_time,
+        total.factor_time,
         peak_mb()
     );
 }

@@ -7,7 +7,10 @@
 //! time and the peak resident memory of the process.
 //!
 //! `cargo bench -p eel-stdlib --bench fem_p2` runs both elements; `FEM_ELEMENT=p1` or
-//! `p2` runs one, `FEM_PRESSURES=5e3,15e3` changes the pressures.
+//! `p2` runs one, `FEM_PRESSURES=5e3,15e3` changes the pressures. `FEM_BLOCK=1,2,3`
+//! instead runs a box-mesh refinement sequence of the block actuator of
+//! `stdlib/tests/fem_validation.rs` (80 x 20 x 20 mm, 8k x 2k x 5k cells, a stiff layer
+//! at mid-height, +p below and -p above, 0.5 kPa) for the selected element(s).
 
 use eel_stdlib::fem::ops::{Element, MeshSource, Setup, SolveConfig};
 use eel_stdlib::fem::solid::Stats;
@@ -131,7 +134,57 @@ fn run(element: Element, pressures: &[f64]) {
     );
 }
 
+/// The block actuator's bending angle on the refinement `k`.
+fn block(element: Element, k: usize) {
+    let e = 1e-9;
+    let c = SolveConfig {
+        source: MeshSource::Box([0.08, 0.02, 0.02], [8 * k, 2 * k, 5 * k]),
+        scale: 1.0,
+        plus: vec![5],
+        minus: vec![6],
+        fix_box: vec![],
+        fix_tags: vec![1],
+        stiff_box: vec![-1.0, 1.0, -1.0, 1.0, 0.008 - e, 0.012 + e],
+        settings: NewtonSettings::default(),
+        vtk: String::new(),
+        element,
+    };
+    let t = Instant::now();
+    let s = Setup::new(&c).expect("block setup");
+    let pr = &s.problem;
+    let x0: Vec<f64> = s.mesh.nodes.iter().flatten().copied().collect();
+    let x = match &pr.quad {
+        Some(q) => q.topo.lift(&x0),
+        None => x0,
+    };
+    let (ms, ls) = lame(0.25e6, 0.45);
+    let (mc, lc) = lame(2e6, 0.3);
+    let mut stats = Stats::default();
+    let sol = pr
+        .solve(&x, &[ms, mc], &[ls, lc], 5e2, None, &mut stats)
+        .unwrap_or_else(|e| panic!("{e}"));
+    println!(
+        "block {element:?} k = {k} ({} tets, {} free dofs): angle {:.5} rad; {} Newton iterations, {:.1} s",
+        s.mesh.tets.len(),
+        pr.n_free(),
+        pr.bending_angle(&x, &sol.u, None),
+        stats.factorizations,
+        t.elapsed().as_secs_f64()
+    );
+}
+
 fn main() {
+    let which = std::env::var("FEM_ELEMENT").unwrap_or_default();
+    if let Ok(ks) = std::env::var("FEM_BLOCK") {
+        for (name, el) in [("p1", Element::P1), ("p2", Element::P2)] {
+            if which.is_empty() || which == name {
+                for k in ks.split(',') {
+                    block(el, k.trim().parse().expect("a refinement level"));
+                }
+            }
+        }
+        return;
+    }
     let pressures: Vec<f64> = std::env::var("FEM_PRESSURES")
         .ok()
         .map(|v| {
@@ -140,7 +193,6 @@ fn main() {
                 .collect()
         })
         .unwrap_or(vec![5e3, 15e3, 30e3]);
-    let which = std::env::var("FEM_ELEMENT").unwrap_or_default();
     for (name, el) in [("p1", Element::P1), ("p2", Element::P2)] {
         if which.is_empty() || which == name {
             run(el, &pressures);

@@ -447,3 +447,49 @@ fn p2_bad_input_and_failures_are_errors() {
     );
     assert!(!e.contains("NaN"), "{e}");
 }
+
+#[test]
+fn p2_through_the_registry_with_a_vtk_file() {
+    // fem.nodes -> fem.solve(element = "p2") in a graph: X and the displacement keep the
+    // corner nodes' shape, the VTK file holds the corner mesh, and P2 bends the bar more
+    // than P1 (P1 is stiffer).
+    let r = eel_stdlib::registry();
+    let path = std::env::temp_dir().join(format!("eel_fem_p2_{}.vtk", std::process::id()));
+    let mesh = || {
+        Attrs::new()
+            .with("box", Attr::Floats(vec![4.0, 1.0, 1.0]))
+            .with("cells", Attr::Ints(vec![2, 1, 1]))
+    };
+    let solve = |element: &str, vtk: &str| {
+        let attrs = mesh()
+            .with("plus", Attr::Ints(vec![5]))
+            .with("fix_tags", Attr::Ints(vec![1]))
+            .with("element", Attr::Str(element.into()))
+            .with("vtk", Attr::Str(vtk.into()));
+        let mut g = Graph::new();
+        let x = g.call(&r, "fem.nodes", &mesh(), &[]).unwrap()[0];
+        let mu = g.input("mu", [1]).unwrap();
+        let lam = g.input("lam", [1]).unwrap();
+        let p = g.input("p", []).unwrap();
+        let out = g.call(&r, "fem.solve", &attrs, &[x, mu, lam, p]).unwrap();
+        g.output("u", out[0]).unwrap();
+        g.output("angle", out[1]).unwrap();
+        let prog = g.compile().unwrap();
+        prog.evaluator()
+            .eval(&[
+                Tensor::vector(&[1e5]),
+                Tensor::vector(&[3e5]),
+                Tensor::scalar(2e3),
+            ])
+            .unwrap()
+    };
+    let p2 = solve("p2", &path.display().to_string());
+    let p1 = solve("p1", "");
+    assert_eq!(p2[0].shape().dims(), [12, 3]);
+    let text = std::fs::read_to_string(&path).unwrap();
+    std::fs::remove_file(&path).ok();
+    assert!(text.contains("POINTS 12 double\n") && text.contains("CELLS 12 60\n"));
+    let (a1, a2) = (p1[1].item().unwrap(), p2[1].item().unwrap());
+    println!("bar angle: P1 {a1:.5}, P2 {a2:.5} rad");
+    assert!(a2.abs() > 1.2 * a1.abs(), "{a1} {a2}");
+}

@@ -49,7 +49,7 @@ fn panel(o: &mut String, left: f64, top: f64, w: f64, h: f64, title: &str, pts: 
         let y = ymax * k as f64 / 4.0;
         let _ = writeln!(
             o,
-            r#"<text x="{:.1}" y="{:.1}" text-anchor="end">{:.3}</text><line x1="{left}" x2="{}" y1="{:.1}" y2="{:.1}" stroke="#dddddd"/>"#,
+            r##"<text x="{:.1}" y="{:.1}" text-anchor="end">{:.3}</text><line x1="{left}" x2="{}" y1="{:.1}" y2="{:.1}" stroke="#dddddd"/>"##,
             left - 6.0,
             py(y) + 4.0,
             y,
@@ -61,9 +61,19 @@ fn panel(o: &mut String, left: f64, top: f64, w: f64, h: f64, title: &str, pts: 
     let path: String = pts
         .iter()
         .enumerate()
-        .map(|(i, p)| format!("{}{:.1},{:.1}", if i == 0 { "M" } else { " L" }, px(p.0), py(p.1)))
+        .map(|(i, p)| {
+            format!(
+                "{}{:.1},{:.1}",
+                if i == 0 { "M" } else { " L" },
+                px(p.0),
+                py(p.1)
+            )
+        })
         .collect();
-    let _ = writeln!(o, r##"<path d="{path}" fill="none" stroke="#1f5fbf" stroke-width="2"/>"##);
+    let _ = writeln!(
+        o,
+        r##"<path d="{path}" fill="none" stroke="#1f5fbf" stroke-width="2"/>"##
+    );
     for p in pts {
         let _ = writeln!(
             o,
@@ -99,7 +109,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let mut model = eel::compile_file(root.join("models/eel/landscape.eel"))?;
     let mut points = Vec::new();
-    println!("| f (Hz) | physical: trim pressure (kPa) | cost of transport (J/m) | paper mode: trim pressure (kPa) | paper cost of transport (J/m) |");
+    println!(
+        "| f (Hz) | physical: trim pressure (kPa) | cost of transport (J/m) | paper mode: trim pressure (kPa) | paper cost of transport (J/m) |"
+    );
     println!("|---|---|---|---|---|");
     for k in 0..7 {
         let f = 0.5 + 0.25 * k as f64;
@@ -132,8 +144,24 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     let phys: Vec<(f64, f64)> = points.iter().map(|p| (p.f, p.physical_cot)).collect();
     let pap: Vec<(f64, f64)> = points.iter().map(|p| (p.f, p.paper_cot)).collect();
-    panel(&mut o, 80.0, 70.0, 380.0, 290.0, "physical mode: mean power / U (J/m)", &phys);
-    panel(&mut o, 560.0, 70.0, 380.0, 290.0, "paper mode: paper_power / U (J/m)", &pap);
+    panel(
+        &mut o,
+        80.0,
+        70.0,
+        380.0,
+        290.0,
+        "physical mode: mean power / U (J/m)",
+        &phys,
+    );
+    panel(
+        &mut o,
+        560.0,
+        70.0,
+        380.0,
+        290.0,
+        "paper mode: paper_power / U (J/m)",
+        &pap,
+    );
     o.push_str("</svg>\n");
     std::fs::write(out.join("eel_landscape.svg"), o)?;
     println!("wrote {}", out.join("eel_landscape.svg").display());

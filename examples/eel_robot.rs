@@ -70,9 +70,9 @@ const PAPER_STATIC: Design = Design {
 /// Our optimum of `models/eel/static.eel` (docs/eel-static.md, Table 2).
 const OURS_STATIC: Design = Design {
     f: 2.0,
-    p: 8.8,
-    w: [0.0, 0.0, 0.0, 0.0],
-    h: 6.672,
+    p: 6.4933,
+    w: [1.0, -0.2432, 0.1321, 0.3500],
+    h: 13.35,
     u: 0.3,
 };
 

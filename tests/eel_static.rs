@@ -22,14 +22,14 @@ fn the_static_calibration_trims_the_baseline_on_the_unmoved_mesh() {
     eprintln!("static inviscid_scale = {k:.6}, F_p = {fp:.4e} N, F_f = {ff:.4e} N");
     assert!(fp > 0.0 && ff < 0.0, "thrust {fp}, friction {ff}");
     assert!(k >= 1.0 && k.is_finite());
-    // The baseline's FEM nodes are the mesh file's (round trip through the volume and the
-    // FFD: < 1e-9 m), and both mesh maps agree there.
-    assert!(
-        get("robot.mesh_motion") < 1e-9,
-        "{}",
-        get("robot.mesh_motion")
-    );
-    assert!(get("robot.mesh_map_difference") < 1e-9);
+    // The real mesh's round trip through the volume (geometry.embed on the baseline's
+    // control points): < 1e-9 m for every node, inside or outside the rounded body.
+    let trip = get("embed_round_trip");
+    assert!(trip < 1e-9, "embed round trip {trip:e} m");
+    // The model's FEM nodes: its height 6.672 cm is the baseline's rounded to 4 digits
+    // (2.3e-5 relative), which stretches the 66.7 mm tall mesh by 7.7e-7 m.
+    let motion = get("robot.mesh_motion");
+    assert!(motion < 1e-6, "mesh motion at the baseline {motion:e} m");
     // The work surrogate is positive, the bending angle of the module plausible (4.3 deg
     // at 22.6 kPa with the updated materials).
     assert!(get("robot.work") > 0.0);
@@ -84,7 +84,7 @@ fn the_static_model_gradient_matches_central_differences_along_a_direction() {
     let exact_f = dot(g.objective.as_ref().unwrap());
     let exact_c = dot(&g.constraints[0]);
     let h = 1e-4;
-    let at = |s: f64| -> (f64, f64) {
+    let mut at = |s: f64| -> (f64, f64) {
         let x: Vec<Tensor> = design
             .iter()
             .zip(&dir)

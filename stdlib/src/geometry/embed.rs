@@ -18,6 +18,13 @@
 //! the surface's displacement and shear the thin layer of elements between them and the
 //! interior (inverting tetrahedra when the design moves the surface by millimetres).
 //!
+//! Where the extension is ill-conditioned (a projection onto a degenerate edge of the
+//! volume, such as the rounded section's corners, where two parametric directions map to
+//! nearly the same tangent and `J_0` is nearly singular: `|delta|_inf > 0.05` or `J_0
+//! delta` not reproducing the offset to round-off), the point keeps `r_a` as a constant
+//! offset instead, `x_a = P_C(t_a) + r_a`: it moves with its projection (the output is
+//! then affine in `C`, the derivatives are the same linear map).
+//!
 //! A point farther than `max_relative_distance` times the diagonal of the control points'
 //! bounding box is a build error naming the point and its distance, as is a singular
 //! volume Jacobian at an outside point's projection.
@@ -27,13 +34,19 @@ use super::linear::LinearMap;
 use super::project::{Projector, for_each_term, local};
 use super::sparse::BasisMatrix;
 use super::{cp_shape, volume_attr, volume_spec};
+use eel_runtime::operator::{InputCotangents, OutputTangents};
 use eel_runtime::{
-    Arity, Attr, AttrKind, AttrSpec, Attrs, OpError, OpInfo, Operator, Registry, Shape,
+    Arity, Attr, AttrKind, AttrSpec, Attrs, DerivArgs, OpError, OpInfo, Operator, Registry, Saved,
+    Shape, Tensor, Uses,
 };
 use rayon::prelude::*;
 use std::sync::Arc;
 
 const NAME: &str = "geometry.embed";
+
+/// The largest parametric extension offset used (beyond it the point keeps a constant
+/// offset instead).
+const MAX_DELTA: f64 = 0.05;
 
 /// The embedding of points in a volume: parametric coordinates, extension offsets and
 /// the distances of the points from the volume.
@@ -45,6 +58,10 @@ pub struct Embedding {
     pub delta: Vec<[f64; 3]>,
     /// `|X_a - P_0(t_a)|` per point.
     pub distance: Vec<f64>,
+    /// A constant offset per point: `r_a` where the extension is ill-conditioned (a
+    /// projection onto a degenerate edge of the volume, where `J_0` is nearly singular),
+    /// zero elsewhere.
+    pub offset: Vec<[f64; 3]>,
 }
 
 /// Embeds `points` (flat `x, y, z` triples) in `v`. Errors name the first point that is
@@ -59,14 +76,16 @@ pub fn embed(v: &BSpline, points: &[f64], max_relative_distance: f64) -> Result<
     if let Some(x) = points.iter().find(|x| !x.is_finite()) {
         return Err(format!("`points` holds a non-finite number ({x})"));
     }
-    if !(max_relative_distance > 0.0) {
+    if max_relative_distance.is_nan() || max_relative_distance <= 0.0 {
         return Err(format!(
             "`max_relative_distance` must be positive, got {max_relative_distance}"
         ));
     }
     let proj = Projector::new(v).map_err(|e| e.to_string())?;
     let limit = max_relative_distance * proj.size();
-    let rows: Vec<Result<([f64; 3], [f64; 3], f64), String>> = points
+    /// One point's parametric coordinates, extension offset, distance, constant offset.
+    type Row = ([f64; 3], [f64; 3], f64, [f64; 3]);
+    let rows: Vec<Result<Row, String>> = points
         .par_chunks(3)
         .enumerate()
         .map(|(a, x)| {
@@ -80,29 +99,36 @@ pub fn embed(v: &BSpline, points: &[f64], max_relative_distance: f64) -> Result<
             }
             let l = local(v, &p.t);
             let r = nalgebra::Vector3::new(x[0] - l.p[0], x[1] - l.p[1], x[2] - l.p[2]);
+            let zero = nalgebra::Vector3::zeros();
             let delta = if r.norm() == 0.0 {
-                nalgebra::Vector3::zeros()
+                zero
             } else {
-                l.j.lu().solve(&r).ok_or_else(|| {
-                    format!(
-                        "point {a}: the volume's Jacobian is singular at its projection t = ({:.6}, {:.6}, {:.6})",
-                        p.t[0], p.t[1], p.t[2]
-                    )
-                })?
+                l.j.lu().solve(&r).unwrap_or(zero)
             };
-            Ok((p.t, [delta[0], delta[1], delta[2]], p.distance))
+            // The extension is used where it is well conditioned: a small parametric
+            // offset that reproduces r to round-off. Elsewhere (degenerate edges of the
+            // volume) the point keeps its offset as a constant: it moves with its
+            // projection.
+            let exact = (l.j * delta - r).norm() <= 1e-12 * proj.size();
+            if exact && delta.amax() <= MAX_DELTA {
+                Ok((p.t, [delta[0], delta[1], delta[2]], p.distance, [0.0; 3]))
+            } else {
+                Ok((p.t, [0.0; 3], p.distance, [r[0], r[1], r[2]]))
+            }
         })
         .collect();
     let mut e = Embedding {
         t: Vec::with_capacity(rows.len()),
         delta: Vec::with_capacity(rows.len()),
         distance: Vec::with_capacity(rows.len()),
+        offset: Vec::with_capacity(rows.len()),
     };
     for r in rows {
-        let (t, d, dist) = r?;
+        let (t, d, dist, off) = r?;
         e.t.push(t);
         e.delta.push(d);
         e.distance.push(dist);
+        e.offset.push(off);
     }
     Ok(e)
 }
@@ -129,13 +155,73 @@ fn build(a: &Attrs) -> Result<Arc<dyn Operator>, OpError> {
     let e = embed(&v, &points, rel).map_err(|m| OpError::invalid(NAME, m))?;
     let map = embedding_matrix(&v, &e);
     let n = e.t.len();
-    Ok(Arc::new(LinearMap::new(
-        NAME,
-        Arc::new(map),
-        3,
-        cp_shape(&v),
-        Shape::new(&[n, 3]),
-    )?) as Arc<dyn Operator>)
+    let linear = LinearMap::new(NAME, Arc::new(map), 3, cp_shape(&v), Shape::new(&[n, 3]))?;
+    Ok(Arc::new(Embed {
+        linear,
+        offset: e.offset.iter().flatten().copied().collect(),
+    }) as Arc<dyn Operator>)
+}
+
+/// `geometry.embed`: the linear map plus the constant offsets (derivatives: the map's).
+#[derive(Debug)]
+struct Embed {
+    linear: LinearMap,
+    offset: Vec<f64>,
+}
+
+impl Operator for Embed {
+    fn name(&self) -> &str {
+        NAME
+    }
+
+    fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
+        if inputs.len() == 1 && inputs[0].dims().len() != 4 {
+            return Err(OpError::shape(
+                NAME,
+                inputs,
+                "the control points must be [n_u, n_v, n_w, 3] (no batch)",
+            ));
+        }
+        self.linear.output_shapes(inputs)
+    }
+
+    fn forward(
+        &self,
+        inputs: &[&Tensor],
+        out: &mut [Tensor],
+        save: bool,
+    ) -> Result<Saved, OpError> {
+        let s = self.linear.forward(inputs, out, save)?;
+        for (y, o) in out[0].data_mut().iter_mut().zip(&self.offset) {
+            *y += o;
+        }
+        Ok(s)
+    }
+
+    fn uses(&self, wanted: &[bool]) -> Uses {
+        self.linear.uses(wanted)
+    }
+
+    fn vjp(
+        &self,
+        args: &DerivArgs<'_>,
+        cot: &mut [Tensor],
+        wanted: &[bool],
+    ) -> Result<InputCotangents, OpError> {
+        self.linear.vjp(args, cot, wanted)
+    }
+
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
+        self.linear.jvp(args, tan)
+    }
+
+    fn has_jvp(&self) -> bool {
+        true
+    }
 }
 
 /// Registers `geometry.embed`.

@@ -862,10 +862,7 @@ mod tests {
         let (v, m) = model();
         let reg = crate::registry();
         let a = eel_runtime::Attrs::new()
-            .with(
-                "volume",
-                Attr::Str(baseline_path().display().to_string()),
-            )
+            .with("volume", Attr::Str(baseline_path().display().to_string()))
             .with("points", Attr::Floats(v.control_points().to_vec()));
         let op = reg.build(POINTS, &a).unwrap();
         let sol = m.solve(&[0.3, -0.2, 0.5, 0.1], 0.08, 0.47).unwrap();
@@ -875,7 +872,7 @@ mod tests {
         let mut body = vec![0.0; v.control_points().len()];
         m.body_control_points(&sol.q, &mut body);
         let shape = Shape::new(&[c[0], c[1], c[2], 3]);
-        let mut g = eel_runtime::Graph::new();
+        let mut g = Graph::new();
         let x = g.input("ffd", shape.clone()).unwrap();
         let y = g.apply(op.clone(), &[x]).unwrap()[0];
         g.output("y", y).unwrap();
@@ -891,7 +888,10 @@ mod tests {
             .zip(&body)
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
-        assert!(worst < 1e-12, "ffd_points vs the body's control points: {worst:e} m");
+        assert!(
+            worst < 1e-12,
+            "ffd_points vs the body's control points: {worst:e} m"
+        );
         // Linear map: derivatives against central differences and the dot-product test.
         let rep = eel_runtime::check_operator(
             op,
@@ -899,16 +899,19 @@ mod tests {
             &CheckOptions::default(),
         )
         .unwrap();
-        assert!(rep.fd_error < 1e-7 && rep.dot_error.unwrap() < 1e-12, "{rep}");
+        assert!(
+            rep.fd_error < 1e-7 && rep.dot_error.unwrap() < 1e-12,
+            "{rep}"
+        );
         // Points outside the block are an error naming the point.
         let far = eel_runtime::Attrs::new()
-            .with(
-                "volume",
-                Attr::Str(baseline_path().display().to_string()),
-            )
+            .with("volume", Attr::Str(baseline_path().display().to_string()))
             .with("points", Attr::Floats(vec![0.0, 0.0, 0.0, 0.0, 1.0, 0.0]));
         let e = reg.build(POINTS, &far).unwrap_err().to_string();
-        assert!(e.contains("point 1") && e.contains("outside the FFD box"), "{e}");
+        assert!(
+            e.contains("point 1") && e.contains("outside the FFD box"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -285,10 +285,11 @@ fn svg_module(x: &[f64], u: &[f64], angle: f64, d: &Design) -> String {
     );
     let _ = writeln!(
         o,
-        r#"<text x="20" y="46">Top view (x to the left, z up), every node: grey undeformed, blue deformed (displacement to scale)</text>"#
+        r#"<text x="20" y="46">Top view (x to the left, z up), every fourth node: grey undeformed, blue deformed (displacement to scale)</text>"#
     );
     for (off, color) in [(0.0, "#bbbbbb"), (1.0, "#1f5fbf")] {
-        for i in 0..n {
+        // Every fourth node (the picture stays small; the mesh has 10,907).
+        for i in (0..n).step_by(4) {
             let _ = writeln!(
                 o,
                 r#"<circle cx="{:.1}" cy="{:.1}" r="0.8" fill="{color}"/>"#,

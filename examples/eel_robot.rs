@@ -49,12 +49,12 @@ const PAPER: Design = Design {
     u: 0.3,
 };
 
-/// Our optimum of `models/eel/dynamic.eel` (docs/eel-robot.md, Table 2).
+/// Our optimum of `models/eel/dynamic.eel` (docs/eel-robot.md, Table 2; rounded as there).
 const OURS: Design = Design {
     f: 2.0,
-    p: 16.207,
-    w: [-0.40, -0.40, 0.2299, -0.3338],
-    h: 5.330,
+    p: 14.2,
+    w: [1.0, -0.40, -0.32, -0.40],
+    h: 13.35,
     u: 0.3,
 };
 

@@ -318,6 +318,23 @@ fn multistart(
                 if Some(k) == best { "  <- best" } else { "" }
             );
         }
+        // Starts that failed: the error and the design it failed at.
+        for (k, r) in results.iter().enumerate() {
+            if r.status != Status::EvaluationFailed {
+                continue;
+            }
+            let design = probe.unflatten(&r.x);
+            let at: Vec<String> = model
+                .designs
+                .iter()
+                .zip(&design)
+                .map(|(d, x)| format!("{} = {}{}", d.name, fmt_tensor(x), unit(d.dim)))
+                .collect();
+            let mut ev = model.program.evaluator();
+            if let Err(e) = model.evaluate(&mut ev, &design) {
+                eprintln!("start {k} fails at {}: {e}", at.join(", "));
+            }
+        }
         if let Some(b) = best {
             let design = probe.unflatten(&results[b].x);
             for (d, x) in model.designs.iter().zip(&design) {
@@ -544,7 +561,14 @@ fn optimize(
     }
     let design = nlp.unflatten(&r.x);
     let mut ev = model.program.evaluator();
-    let values = model.evaluate(&mut ev, &design).ok();
+    let values = match model.evaluate(&mut ev, &design) {
+        Ok(v) => Some(v),
+        Err(e) => {
+            // The design is printed with the status below.
+            eprintln!("error: the model fails at the design below: {e}");
+            None
+        }
+    };
     let fval = values
         .as_ref()
         .and_then(|v| v.objective)

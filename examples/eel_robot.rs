@@ -254,6 +254,30 @@ fn svg_motion(title: &str, s: &Snapshot, sol: &Solution, speed: f64) -> String {
     o
 }
 
+/// The cross-section at x = 0 of a snapshot's body, labelled with its design.
+fn outline(
+    body: &BSpline,
+    cut: &[f64],
+    label: &str,
+    color: &str,
+    d: &Design,
+    s: &Snapshot,
+) -> Result<Outline, Box<dyn std::error::Error>> {
+    let v = BSpline::new(body.bases().to_vec(), 3, s.control.clone())?;
+    Ok(Outline {
+        label: format!(
+            "{label}: height {:.1} cm, widths {:+.0}/{:+.0}/{:+.0}/{:+.0} %",
+            d.h,
+            d.w[0] * 100.0,
+            d.w[1] * 100.0,
+            d.w[2] * 100.0,
+            d.w[3] * 100.0
+        ),
+        color: color.to_string(),
+        points: section_outline(&v.evaluate_many(cut)?, 16, 8),
+    })
+}
+
 /// Top view (x-z) of the FEM module's nodes, undeformed (grey) and at peak pressure
 /// (blue), the displacement drawn to scale.
 fn svg_module(x: &[f64], u: &[f64], angle: f64, d: &Design) -> String {
@@ -337,19 +361,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ("eel, dynamic method", "#1f5fbf", ours),
     ] {
         let s = snapshot(&mut model, &d)?;
-        let v = BSpline::new(body.bases().to_vec(), 3, s.control.clone())?;
-        outlines.push(Outline {
-            label: format!(
-                "{label}: height {:.1} cm, widths {:+.0}/{:+.0}/{:+.0}/{:+.0} %",
-                d.h,
-                d.w[0] * 100.0,
-                d.w[1] * 100.0,
-                d.w[2] * 100.0,
-                d.w[3] * 100.0
-            ),
-            color: color.to_string(),
-            points: section_outline(&v.evaluate_many(&cut)?, 16, 8),
-        });
+        outlines.push(outline(&body, &cut, label, color, &d, &s)?);
         let sol = panels(&s, &d, friction_scale)?;
         let half = sol.force.len() / 2;
         let thrust = sol.force[half..].iter().map(|f| f[0]).sum::<f64>() / half as f64;
@@ -383,19 +395,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         ("eel, static method", "#ff7f0e", OURS_STATIC, true),
     ] {
         let s = snapshot(if own { &mut stat } else { &mut model }, &d)?;
-        let v = BSpline::new(body.bases().to_vec(), 3, s.control.clone())?;
-        outlines.push(Outline {
-            label: format!(
-                "{label}: height {:.1} cm, widths {:+.0}/{:+.0}/{:+.0}/{:+.0} %",
-                d.h,
-                d.w[0] * 100.0,
-                d.w[1] * 100.0,
-                d.w[2] * 100.0,
-                d.w[3] * 100.0
-            ),
-            color: color.to_string(),
-            points: section_outline(&v.evaluate_many(&cut)?, 16, 8),
-        });
+        outlines.push(outline(&body, &cut, label, color, &d, &s)?);
         if !own {
             continue;
         }

@@ -64,6 +64,20 @@ pub struct CheckOptions {
     pub step: f64,
     /// Seed of the dot-product test vectors.
     pub seed: u64,
+    /// A step study for [`check_program`]: multipliers of `step` at which the columns
+    /// (inputs) with an entry whose error exceeds `retry_above` are differenced again;
+    /// each entry keeps the finite difference that agrees best with the derivative, and
+    /// the report says at which step. Empty (the default): one step only.
+    ///
+    /// One step cannot tell a wrong derivative from a function's computational noise: a
+    /// function whose values carry relative noise `ε` (an ill-conditioned solve inside,
+    /// say) has central differences in error by about `ε |f| / h`, so the best step is
+    /// near `ε^(1/3)` rather than the machine's. A wrong derivative disagrees with the
+    /// differences at every step (noise falls as `1/h`, truncation rises as `h²`; a bug
+    /// does neither), so the best agreement over a few steps is still a sound check.
+    pub retry: Vec<f64>,
+    /// The error above which [`CheckOptions::retry`] applies.
+    pub retry_above: f64,
 }
 
 impl Default for CheckOptions {
@@ -71,6 +85,8 @@ impl Default for CheckOptions {
         CheckOptions {
             step: 6e-6,
             seed: 7,
+            retry: Vec::new(),
+            retry_above: f64::INFINITY,
         }
     }
 }
@@ -99,6 +115,10 @@ pub struct CheckReport {
     pub fd_error: f64,
     /// Where it occurred.
     pub fd_worst: Option<Worst>,
+    /// The step (absolute) of the finite difference at the worst entry.
+    pub fd_step: Option<f64>,
+    /// The error at the base step, when a step study ([`CheckOptions::retry`]) changed it.
+    pub fd_error_base: Option<f64>,
     /// Largest error of reverse against forward mode (if forward mode is available).
     pub fwd_rev_error: Option<f64>,
     /// Relative mismatch of the dot-product test (if forward mode is available).
@@ -117,9 +137,16 @@ impl fmt::Display for CheckReport {
         if let Some(w) = &self.fd_worst {
             write!(
                 f,
-                " (at [{}, {}]: exact {:e}, fd {:e})",
+                " (at [{}, {}]: exact {:e}, fd {:e}",
                 w.row, w.col, w.exact, w.reference
             )?;
+            if let Some(h) = self.fd_step {
+                write!(f, ", step {h:.1e}")?;
+            }
+            write!(f, ")")?;
+        }
+        if let Some(e) = self.fd_error_base {
+            write!(f, " [{e:.2e} at the base step]")?;
         }
         match self.fwd_rev_error {
             Some(e) => write!(f, ", fwd/rev {e:.2e}")?,
@@ -178,16 +205,7 @@ fn compare_fd(a: &Jacobian, b: &[f64], floor: Option<&[f64]>) -> (f64, Option<Wo
     }
     let mut worst = (0.0, None);
     for (i, (&x, &y)) in a.data.iter().zip(b).enumerate() {
-        let d = (x - y).abs();
-        let e = if d == 0.0 {
-            0.0
-        } else {
-            d / x
-                .abs()
-                .max(y.abs())
-                .max(1e-3 * rmax[i / a.cols])
-                .max(1e-300)
-        };
+        let e = entry_error(x, y, rmax[i / a.cols]);
         if e > worst.0 || e.is_nan() {
             worst = (
                 e,
@@ -201,6 +219,16 @@ fn compare_fd(a: &Jacobian, b: &[f64], floor: Option<&[f64]>) -> (f64, Option<Wo
         }
     }
     worst
+}
+
+/// The error of one entry `x` against its finite difference `y` on a row of scale `rmax`.
+fn entry_error(x: f64, y: f64, rmax: f64) -> f64 {
+    let d = (x - y).abs();
+    if d == 0.0 {
+        0.0
+    } else {
+        d / x.abs().max(y.abs()).max(1e-3 * rmax).max(1e-300)
+    }
 }
 
 /// Row-normwise error (reverse against forward).
@@ -252,29 +280,67 @@ fn check_program_scaled(
 
     // Central differences, column by column.
     let mut fd = vec![0.0; jac.rows * jac.cols];
-    let mut col = 0;
+    let mut steps = vec![0.0; jac.rows * jac.cols];
     let mut x: Vec<Tensor> = inputs.to_vec();
-    for &i in wrt {
-        for e in 0..inputs[i].numel() {
-            let x0 = inputs[i].data()[e];
-            let h = opts.step * x0.abs().max(1.0);
-            x[i].data_mut()[e] = x0 + h;
-            let fp = ev.eval(&x)?;
-            x[i].data_mut()[e] = x0 - h;
-            let fm = ev.eval(&x)?;
-            x[i].data_mut()[e] = x0;
-            let mut row = 0;
-            for &o in of {
-                for (p, m) in fp[o].data().iter().zip(fm[o].data()) {
-                    fd[row * jac.cols + col] = (p - m) / (2.0 * h);
-                    row += 1;
-                }
+    let columns: Vec<(usize, usize)> = wrt
+        .iter()
+        .flat_map(|&i| (0..inputs[i].numel()).map(move |e| (i, e)))
+        .collect();
+    // One column of central differences at relative step `step`: (values, h).
+    let mut difference = |x: &mut Vec<Tensor>, (i, e): (usize, usize), step: f64| {
+        let x0 = x[i].data()[e];
+        let h = step * x0.abs().max(1.0);
+        x[i].data_mut()[e] = x0 + h;
+        let fp = ev.eval(x);
+        x[i].data_mut()[e] = x0 - h;
+        let fm = ev.eval(x);
+        x[i].data_mut()[e] = x0;
+        let (fp, fm) = (fp?, fm?);
+        let mut out = Vec::with_capacity(jac.rows);
+        for &o in of {
+            for (p, m) in fp[o].data().iter().zip(fm[o].data()) {
+                out.push((p - m) / (2.0 * h));
             }
-            col += 1;
+        }
+        Ok::<_, EvalError>((out, h))
+    };
+    for (col, &c) in columns.iter().enumerate() {
+        let (d, h) = difference(&mut x, c, opts.step)?;
+        for (row, v) in d.into_iter().enumerate() {
+            fd[row * jac.cols + col] = v;
+            steps[row * jac.cols + col] = h;
         }
     }
-    let (fd_error, fd_worst) = compare_fd(&jac, &fd, floor);
+    let (base_error, _) = compare_fd(&jac, &fd, floor);
     let rmax = row_max(&jac, &fd);
+    let mut fd_error_base = None;
+    if base_error > opts.retry_above && !opts.retry.is_empty() {
+        let mut scale = rmax.clone();
+        if let Some(f) = floor {
+            scale.iter_mut().zip(f).for_each(|(r, f)| *r = r.max(*f));
+        }
+        let err = |k: usize, v: f64| entry_error(jac.data[k], v, scale[k / jac.cols]);
+        for (col, &c) in columns.iter().enumerate() {
+            let failing =
+                (0..jac.rows).any(|r| err(r * jac.cols + col, fd[r * jac.cols + col]) > opts.retry_above);
+            if !failing {
+                continue;
+            }
+            for &m in &opts.retry {
+                let (d, h) = difference(&mut x, c, opts.step * m)?;
+                for (row, v) in d.into_iter().enumerate() {
+                    let k = row * jac.cols + col;
+                    if err(k, v) < err(k, fd[k]) {
+                        fd[k] = v;
+                        steps[k] = h;
+                    }
+                }
+            }
+        }
+        fd_error_base = Some(base_error);
+    }
+    let (fd_error, fd_worst) = compare_fd(&jac, &fd, floor);
+    let fd_step = fd_worst.as_ref().map(|w| steps[w.row * jac.cols + w.col]);
 
     let (fwd_rev_error, dot_error) = match &fwd {
         Some(fj) => {
@@ -309,6 +375,8 @@ fn check_program_scaled(
             size: (jac.rows, jac.cols),
             fd_error,
             fd_worst,
+            fd_step,
+            fd_error_base,
             fwd_rev_error,
             dot_error,
             jacobian: jac,

@@ -343,3 +343,87 @@ fn compilation_and_evaluation_are_deterministic() {
     assert_eq!(g1.0.to_bits(), g2.0.to_bits());
     assert_eq!(g1.1, g2.1);
 }
+
+/// The identity whose reverse derivative is `1 + 1e-3`: a wrong derivative for the check.
+#[derive(Debug)]
+struct Slipped;
+
+impl eel_runtime::Operator for Slipped {
+    fn name(&self) -> &str {
+        "slipped"
+    }
+    fn output_shapes(
+        &self,
+        inputs: &[&eel_runtime::Shape],
+    ) -> Result<Vec<eel_runtime::Shape>, eel_runtime::OpError> {
+        Ok(vec![inputs[0].clone()])
+    }
+    fn forward(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        _save: bool,
+    ) -> Result<eel_runtime::Saved, eel_runtime::OpError> {
+        outputs[0].data_mut().copy_from_slice(inputs[0].data());
+        Ok(None)
+    }
+    fn uses(&self, _wanted: &[bool]) -> eel_runtime::Uses {
+        eel_runtime::Uses::NONE
+    }
+    fn vjp(
+        &self,
+        _args: &eel_runtime::DerivArgs<'_>,
+        cotangents: &mut [Tensor],
+        _wanted: &[bool],
+    ) -> Result<eel_runtime::operator::InputCotangents, eel_runtime::OpError> {
+        let mut t = std::mem::take(&mut cotangents[0]);
+        t.data_mut().iter_mut().for_each(|v| *v *= 1.0 + 1e-3);
+        Ok(eel_runtime::operator::InputCotangents::from_vec(vec![Some(t)]))
+    }
+}
+
+/// `f(x) = (sin x + c cos x - sin x) / c` with `c = 1e-7`: `cos x` computed through a
+/// cancellation, so its values carry round-off noise of about `eps / c ~ 1e-9` (as a
+/// program with an ill-conditioned solve inside does), while its derivative is exact.
+/// With `wrong`, the result passes through [`Slipped`]: a derivative off by 1e-3.
+fn noisy(wrong: bool) -> Graph {
+    let c = 1e-7;
+    let mut g = Graph::new();
+    let x = g.input("x", [2]).unwrap();
+    let s = g.sin(x).unwrap();
+    let co = g.cos(x).unwrap();
+    let cc = g.scale(co, c).unwrap();
+    let a = g.add(s, cc).unwrap();
+    let d = g.sub(a, s).unwrap();
+    let mut f = g.scale(d, 1.0 / c).unwrap();
+    if wrong {
+        f = g.apply(std::sync::Arc::new(Slipped), &[f]).unwrap()[0];
+    }
+    g.output("f", f).unwrap();
+    g
+}
+
+#[test]
+fn a_step_study_separates_noise_from_a_wrong_derivative() {
+    let x = Tensor::vector(&[0.3, 1.1]);
+    let prog = noisy(false).compile().unwrap();
+    // One step (6e-6): the noise (about 1e-9 / 6e-6) dominates the differences.
+    let one = check_program(&prog, &[x.clone()], &[0], &[0], &CheckOptions::default()).unwrap();
+    assert!(one.fd_error > 1e-5, "{one}");
+    assert!(one.fd_error_base.is_none());
+    // The study (10x, 100x the step for failing inputs) finds a step where the noise has
+    // fallen below the truncation error: the exact derivative passes at 1e-5.
+    let study = CheckOptions {
+        retry: vec![10.0, 100.0],
+        retry_above: 1e-5,
+        ..CheckOptions::default()
+    };
+    let r = check_program(&prog, &[x.clone()], &[0], &[0], &study).unwrap();
+    assert!(r.fd_error <= 1e-5, "{r}");
+    assert_eq!(r.fd_error_base, Some(one.fd_error));
+    assert!(r.fd_error < one.fd_error / 10.0, "{r}");
+    // A derivative wrong by 1e-3 fails at every step.
+    let bad = noisy(true).compile().unwrap();
+    let r = check_program(&bad, &[x], &[0], &[0], &study).unwrap();
+    assert!(r.fd_error > 5e-4, "{r}");
+}

@@ -66,9 +66,12 @@ enum Command {
         #[arg(long, default_value_t = 1e-5)]
         tol: f64,
         /// Relative step of the central differences of `--check`:
-        /// `h = step * max(|x|, 1)` for each design number.
-        #[arg(long, default_value_t = 6e-6)]
-        step: f64,
+        /// `h = step * max(|x|, 1)` for each design number. Without it, the check starts
+        /// at 6e-6 and differences a design number whose entries fail again at 10 and
+        /// 100 times that step (a step study: a noisy function's best step is larger);
+        /// each entry is judged at its best step, which the check names.
+        #[arg(long)]
+        step: Option<f64>,
         /// Machine-readable output.
         #[arg(long)]
         json: bool,
@@ -842,10 +845,12 @@ fn grad(
     sets: &[String],
     check: bool,
     tol: f64,
-    step: f64,
+    step: Option<f64>,
     json_out: bool,
 ) -> ExitCode {
-    if !(step > 0.0 && step.is_finite()) {
+    if let Some(step) = step
+        && !(step > 0.0 && step.is_finite())
+    {
         eprintln!("error: `--step` must be a positive number, got {step}");
         return ExitCode::from(2);
     }
@@ -863,9 +868,16 @@ fn grad(
     };
     let mut report = None;
     if check {
-        let opts = CheckOptions {
-            step,
-            ..CheckOptions::default()
+        let opts = match step {
+            Some(step) => CheckOptions {
+                step,
+                ..CheckOptions::default()
+            },
+            None => CheckOptions {
+                retry: vec![10.0, 100.0],
+                retry_above: tol,
+                ..CheckOptions::default()
+            },
         };
         match model.check_derivatives(&design, &opts) {
             Ok(r) => report = r,
@@ -887,7 +899,7 @@ fn grad(
                 "label": c.label,
                 "value": tensor_json(val, c.dim),
                 "jacobian": rows.iter().enumerate().map(|(i, t)| json!({"design": dname(i), "value": tensor_json(t, c.dim.div(model.designs[i].dim))})).collect::<Vec<_>>()})).collect::<Vec<_>>(),
-            "check": report.as_ref().map(|r| json!({"fd_error": r.fd_error, "fwd_rev_error": r.fwd_rev_error, "dot_error": r.dot_error, "tolerance": tol, "step": step})),
+            "check": report.as_ref().map(|r| json!({"fd_error": r.fd_error, "fd_step": r.fd_step, "fd_error_base_step": r.fd_error_base, "fwd_rev_error": r.fwd_rev_error, "dot_error": r.dot_error, "tolerance": tol, "step": step.unwrap_or(CheckOptions::default().step), "step_study": step.is_none()})),
         });
         out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
@@ -910,8 +922,12 @@ fn grad(
         }
         if let Some(r) = &report {
             out!(
-                "check: worst relative error vs central differences {:.3e}, reverse vs forward {}, dot-product test {} (tolerance {tol:e})",
+                "check: worst relative error vs central differences {:.3e}{}, reverse vs forward {}, dot-product test {} (tolerance {tol:e})",
                 r.fd_error,
+                match (r.fd_error_base, r.fd_step) {
+                    (Some(b), Some(h)) => format!(" (at step {h:.1e}; {b:.3e} at the base step: a step study)"),
+                    _ => String::new(),
+                },
                 r.fwd_rev_error.map_or("n/a".into(), |e| format!("{e:.3e}")),
                 r.dot_error.map_or("n/a".into(), |e| format!("{e:.3e}")),
             );

@@ -925,7 +925,8 @@ fn grad(
                 "check: worst relative error vs central differences {:.3e}{}, reverse vs forward {}, dot-product test {} (tolerance {tol:e})",
                 r.fd_error,
                 match (r.fd_error_base, r.fd_step) {
-                    (Some(b), Some(h)) => format!(" (at step {h:.1e}; {b:.3e} at the base step: a step study)"),
+                    (Some(b), Some(h)) =>
+                        format!(" (at step {h:.1e}; {b:.3e} at the base step: a step study)"),
                     _ => String::new(),
                 },
                 r.fwd_rev_error.map_or("n/a".into(), |e| format!("{e:.3e}")),

@@ -107,7 +107,7 @@ fn refine(body: &BSpline, v: f64, w: f64, x: f64, a: (f64, f64), b: (f64, f64)) 
 }
 
 /// Counts of the panel mesh.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PanelMeshOptions {
     /// Panels around the wrap (even).
     pub around: usize,
@@ -119,6 +119,10 @@ pub struct PanelMeshOptions {
     pub nose: usize,
     /// Panels on each of the bottom and top faces.
     pub cap: usize,
+    /// Clustering of the side panels toward the tail and the nose, `c ∈ [0, 1]`: the side
+    /// node `s = i / side` sits at `u = (1 - c) s + c (1 - cos π s) / 2` (0: uniform in
+    /// `u`; 1: cosine spacing, the panel method's classic choice for edges).
+    pub clustering: f64,
 }
 
 impl Default for PanelMeshOptions {
@@ -129,6 +133,7 @@ impl Default for PanelMeshOptions {
             tail: 1,
             nose: 2,
             cap: 1,
+            clustering: 0.0,
         }
     }
 }
@@ -156,6 +161,12 @@ impl PanelMeshOptions {
                 "`tail`, `nose` and `cap` must be at least 1",
             ));
         }
+        if !(0.0..=1.0).contains(&self.clustering) {
+            return Err(GeometryError::invalid(format!(
+                "`clustering` must be in [0, 1], got {}",
+                self.clustering
+            )));
+        }
         if self.side() == 0 || self.flank() == 0 {
             return Err(GeometryError::invalid(format!(
                 "{} around and {} along the span leave no panel on the side or the flank (around/2 must exceed tail + nose, span must exceed 2 cap)",
@@ -179,7 +190,9 @@ pub fn panel_params(o: &PanelMeshOptions) -> GeoResult<Vec<f64>> {
             let f = a as f64 / nt as f64;
             ([0.0, 0.5 * (1.0 - f)], delta * f)
         } else if a <= nt + ns {
-            let u = (a - nt) as f64 / ns as f64;
+            let t = (a - nt) as f64 / ns as f64;
+            let c = o.clustering;
+            let u = (1.0 - c) * t + c * 0.5 * (1.0 - (std::f64::consts::PI * t).cos());
             ([u, 0.0], delta + (1.0 - 2.0 * delta) * u)
         } else {
             let f = (a - nt - ns) as f64 / nn as f64;
@@ -282,6 +295,7 @@ pub(crate) fn register(r: &mut Registry) {
             int("tail", d.tail),
             int("nose", d.nose),
             int("cap", d.cap),
+            AttrSpec::optional("clustering", AttrKind::Float, Attr::Float(d.clustering)),
             parametric(),
         ],
         |a| {
@@ -293,6 +307,7 @@ pub(crate) fn register(r: &mut Registry) {
                 tail: count_attr(op, a, "tail", 1)?,
                 nose: count_attr(op, a, "nose", 1)?,
                 cap: count_attr(op, a, "cap", 1)?,
+                clustering: a.float(op, "clustering")?,
             };
             mesh_size(op, &[o.around + 1, o.span + 1])?;
             let t = panel_params(&o).map_err(|e| e.at(op))?;
@@ -585,5 +600,52 @@ mod tests {
             .build("geometry.panel_mesh", &base.with("span", Attr::Int(2)))
             .unwrap_err();
         assert!(e.to_string().contains("leave no panel"), "{e}");
+    }
+    #[test]
+    fn clustering_moves_the_side_nodes_to_cosine_spacing() {
+        let base = PanelMeshOptions::default();
+        let o = PanelMeshOptions {
+            clustering: 1.0,
+            ..base
+        };
+        let (uni, cos) = (panel_params(&base).unwrap(), panel_params(&o).unwrap());
+        let ns = o.side();
+        let stride = (o.span + 1) * 3;
+        // Wrap node a = tail + i on the z < 0 side, at the flank's first node (j = cap + 1).
+        let u_at = |t: &[f64], i: usize| t[(o.tail + i) * stride + (o.cap + 1) * 3];
+        let mut moved = 0.0f64;
+        for i in 0..=ns {
+            let s = i as f64 / ns as f64;
+            assert!((u_at(&uni, i) - s).abs() < 1e-15);
+            let c = 0.5 * (1.0 - (std::f64::consts::PI * s).cos());
+            assert!(
+                (u_at(&cos, i) - c).abs() < 1e-15,
+                "node {i}: {} vs {c}",
+                u_at(&cos, i)
+            );
+            moved = moved.max((c - s).abs());
+        }
+        assert!(moved > 0.05);
+        // Half clustering is the average of the two.
+        let h = panel_params(&PanelMeshOptions {
+            clustering: 0.5,
+            ..base
+        })
+        .unwrap();
+        for i in 0..=ns {
+            let want = 0.5 * (u_at(&uni, i) + u_at(&cos, i));
+            assert!((u_at(&h, i) - want).abs() < 1e-15);
+        }
+        for bad in [-0.1, 1.5, f64::NAN] {
+            let e = panel_params(&PanelMeshOptions {
+                clustering: bad,
+                ..base
+            })
+            .unwrap_err();
+            assert!(
+                e.to_string().contains("`clustering` must be in [0, 1]"),
+                "{e}"
+            );
+        }
     }
 }

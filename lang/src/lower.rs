@@ -83,56 +83,6 @@ struct Scope {
     prefix: String,
 }
 
-/// Builtins whose unit rule the checker knows.
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum UnitRule {
-    /// Inputs dimensionless, output dimensionless.
-    Dimensionless,
-    /// All tensor inputs the same dimension; output that dimension.
-    Same,
-    /// Output has the first input's dimension.
-    Keep,
-    /// Inputs the same dimension; output dimensionless (atan2).
-    SameToNone,
-    /// Output is the product of the input dimensions.
-    Product,
-    /// Output is input 1 over input 0 (solve: x = A^-1 b).
-    SolveDiv,
-    /// Output is input 0 over input 1.
-    Quotient,
-    /// Square root of the dimension.
-    Sqrt,
-    /// Square of the dimension.
-    Square,
-    /// No inputs.
-    Nullary,
-    /// Product over elements: only for dimensionless inputs.
-    ProdRule,
-}
-
-fn unit_rule(name: &str) -> Option<UnitRule> {
-    use UnitRule::*;
-    Some(match name {
-        "sin" | "cos" | "tan" | "asin" | "acos" | "atan" | "sinh" | "cosh" | "tanh" | "exp"
-        | "log" => Dimensionless,
-        "add" | "sub" | "min" | "max" | "smooth_min" | "smooth_max" | "concat" | "stack"
-        | "select" => Same,
-        "neg" | "abs" | "smooth_abs" | "sum" | "mean" | "norm" | "max_reduce" | "min_reduce"
-        | "smooth_max_reduce" | "smooth_min_reduce" | "cumsum" | "transpose" | "reshape"
-        | "broadcast_to" | "slice" | "index" | "gather" | "scatter" => Keep,
-        "atan2" => SameToNone,
-        "mul" | "matmul" | "dot" | "outer" | "cross" => Product,
-        "div" => Quotient,
-        "pow" => Dimensionless,
-        "solve" => SolveDiv,
-        "sqrt" => Sqrt,
-        "square" => Square,
-        "zeros" | "ones" | "full" | "eye" | "linspace" => Nullary,
-        "prod" => ProdRule,
-        _ => return None,
-    })
-}
-
 /// Builtin names visible in expressions (besides registry operators), for "did you mean".
 const EXTRA_BUILTINS: &[&str] = &["pi"];
 
@@ -1326,6 +1276,7 @@ impl<'r> Lowerer<'r> {
         &mut self,
         name: &str,
         names: &[&'static str],
+        dims: &[Dim],
         attrs: &Attrs,
         ins: &[&TVal],
         span: Span,
@@ -1358,13 +1309,13 @@ impl<'r> Lowerer<'r> {
             return Err(());
         }
         let mut fields = BTreeMap::new();
-        for (v, n) in out.into_iter().zip(names) {
+        for (i, (v, n)) in out.into_iter().zip(names).enumerate() {
             let shape = self.g.shape(v).map_err(|_| ())?.clone();
             fields.insert(
                 n.to_string(),
                 TVal {
                     v,
-                    dim: Dim::NONE,
+                    dim: dims.get(i).copied().unwrap_or(Dim::NONE),
                     shape,
                     konst: None,
                     design_dep: ins.iter().any(|t| t.design_dep),
@@ -1719,96 +1670,91 @@ impl<'r> Lowerer<'r> {
             return Err(());
         }
         let refs: Vec<&TVal> = inputs.iter().map(|(t, _)| t).collect();
+        let dims = self.call_units(&info, &inputs, &attrs, span)?;
         if !info.outputs.is_empty() {
-            return self.record_node(&name, &info.outputs, &attrs, &refs, span);
+            return self.record_node(&name, &info.outputs, &dims, &attrs, &refs, span);
         }
-        let dim = self.call_unit(&name, &inputs, &attrs, span)?;
-        self.node(&name, &attrs, &refs, dim, span).map(Val::T)
+        self.node(&name, &attrs, &refs, dims[0], span).map(Val::T)
     }
 
-    fn call_unit(
+    /// The dimensions of a call's outputs by the operator's declared units
+    /// ([`eel_runtime::Units`]); a call that breaks them is an error at the input.
+    fn call_units(
         &mut self,
-        name: &str,
+        info: &eel_runtime::OpInfo,
         inputs: &[(TVal, Span)],
-        _attrs: &Attrs,
+        attrs: &Attrs,
         span: Span,
-    ) -> R<Dim> {
-        use UnitRule::*;
+    ) -> R<Vec<Dim>> {
+        use crate::units::display_unit;
+        use eel_runtime::FaultKind;
+        let name = info.name.as_str();
         let dims: Vec<Dim> = inputs.iter().map(|(t, _)| t.dim).collect();
-        let Some(rule) = unit_rule(name) else {
-            // Operators without a declared unit rule take SI values and return plain numbers.
-            return Ok(Dim::NONE);
+        let n_out = info.outputs.len().max(1);
+        let fault = match info.units.resolve(&dims, attrs, n_out) {
+            Ok(d) => return Ok(d),
+            Err(f) => f,
         };
-        let same = |l: &mut Self| -> R<()> {
-            for (t, s) in inputs.iter().skip(1) {
-                if t.dim != inputs[0].0.dim {
-                    l.unit_mismatch(
-                        *s,
-                        t.dim,
-                        inputs[0].1,
-                        inputs[0].0.dim,
-                        &format!("the inputs of `{name}` need the same unit"),
-                    );
-                    return Err(());
-                }
-            }
-            Ok(())
+        let input_name = match &info.inputs {
+            Arity::Fixed(names) => names.get(fault.input).map(|n| format!("`{n}`")),
+            Arity::Variadic(_) => None,
+        }
+        .unwrap_or_else(|| format!("{}", fault.input + 1));
+        let Some((t, s)) = inputs.get(fault.input) else {
+            self.err(Diagnostic::error(
+                span,
+                format!("the units of `{name}` do not fit"),
+            ));
+            return Err(());
         };
-        Ok(match rule {
-            Dimensionless => {
-                for (t, s) in inputs {
-                    if !t.dim.is_dimensionless() {
-                        self.err(
-                            Diagnostic::error(
-                                *s,
-                                format!("`{name}` needs a dimensionless argument"),
-                            )
-                            .with_label(format!("this is [{}]", crate::units::display_unit(t.dim))),
-                        );
-                        return Err(());
-                    }
-                }
-                Dim::NONE
+        let this = format!("this is [{}]", display_unit(t.dim));
+        match fault.kind {
+            FaultKind::Unlike(k) if k < inputs.len() => {
+                let what = if matches!(info.units, eel_runtime::Units::Rule(_)) {
+                    format!("the inputs of `{name}` need the same unit")
+                } else {
+                    format!(
+                        "input {input_name} of `{name}` needs the unit of input {}",
+                        match &info.inputs {
+                            Arity::Fixed(names) =>
+                                names.get(k).map_or(format!("{}", k + 1), |n| format!("`{n}`")),
+                            Arity::Variadic(_) => format!("{}", k + 1),
+                        }
+                    )
+                };
+                self.unit_mismatch(*s, t.dim, inputs[k].1, inputs[k].0.dim, &what);
             }
-            Same => {
-                same(self)?;
-                dims.first().copied().unwrap_or(Dim::NONE)
-            }
-            Keep => dims.first().copied().unwrap_or(Dim::NONE),
-            SameToNone => {
-                same(self)?;
-                Dim::NONE
-            }
-            Product => dims.iter().fold(Dim::NONE, |a, &b| a.mul(b)),
-            SolveDiv => match dims.as_slice() {
-                [a, b] => b.div(*a),
-                _ => Dim::NONE,
-            },
-            Quotient => match dims.as_slice() {
-                [a, b] => a.div(*b),
-                _ => Dim::NONE,
-            },
-            Sqrt => match dims.first().map(|d| d.sqrt()) {
-                Some(Some(d)) => d,
-                Some(None) => {
-                    self.err(Diagnostic::error(
-                        span,
-                        "cannot take the square root of this unit",
-                    ));
-                    return Err(());
-                }
-                None => Dim::NONE,
-            },
-            Square => dims.first().map_or(Dim::NONE, |d| d.powi(2)),
-            Nullary => Dim::NONE,
-            ProdRule => {
-                if dims.iter().any(|d| !d.is_dimensionless()) {
-                    self.err(Diagnostic::error(span, "`prod` of a quantity with a unit is not supported (its unit would depend on the element count)"));
-                    return Err(());
-                }
-                Dim::NONE
-            }
-        })
+            FaultKind::Expected(want) => self.err(
+                Diagnostic::error(
+                    *s,
+                    format!(
+                        "unit mismatch: input {input_name} of `{name}` must be [{}]",
+                        display_unit(want)
+                    ),
+                )
+                .with_label(this)
+                .with_secondary(span, format!("`{name}` expects [{}] here", display_unit(want)))
+                .with_hint(format!(
+                    "write the value with a unit of [{}] (`{}` takes SI numbers)",
+                    display_unit(want),
+                    name
+                )),
+            ),
+            FaultKind::Dimensionless => self.err(
+                Diagnostic::error(*s, format!("`{name}` needs a dimensionless argument"))
+                    .with_label(this),
+            ),
+            FaultKind::NoSqrt => self.err(Diagnostic::error(
+                span,
+                "cannot take the square root of this unit",
+            )),
+            FaultKind::Prod => self.err(Diagnostic::error(span, "`prod` of a quantity with a unit is not supported (its unit would depend on the element count)")),
+            _ => self.err(
+                Diagnostic::error(*s, format!("the units of `{name}` do not fit"))
+                    .with_label(this),
+            ),
+        }
+        Err(())
     }
 
     fn instantiate(

@@ -34,257 +34,12 @@
 
 use std::fmt;
 
-/// Exponents of the seven SI base dimensions, stored doubled so that square roots stay
-/// exact (e.g. m^(1/2) is stored as 1).
-///
-/// Order: length m, mass kg, time s, current A, temperature K, amount mol, luminous
-/// intensity cd (see [`Dim::LENGTH`] and friends for the indices).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
-pub struct Dim {
-    twice: [i16; 7],
-}
-
-/// Base-unit symbols in storage order.
-const BASE_SYMBOLS: [&str; 7] = ["m", "kg", "s", "A", "K", "mol", "cd"];
-/// Order in which base dimensions are printed (mass first, as in `kg*m/s^2`).
-const DISPLAY_ORDER: [usize; 7] = [1, 0, 2, 3, 4, 5, 6];
+use eel_runtime::units::reduce;
+pub use eel_runtime::units::{Dim, PowError, display_unit};
 
 /// Builds a dimension from whole exponents (m, kg, s, A, K, mol, cd).
 const fn dim(m: i16, kg: i16, s: i16, a: i16, k: i16, mol: i16, cd: i16) -> Dim {
-    Dim {
-        twice: [2 * m, 2 * kg, 2 * s, 2 * a, 2 * k, 2 * mol, 2 * cd],
-    }
-}
-
-/// Why a rational power of a dimension could not be formed.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum PowError {
-    /// The reduced denominator is not 1 or 2 (or is zero).
-    BadDenominator,
-    /// Some exponent would not be a multiple of 1/2.
-    NotHalfInteger,
-    /// Some doubled exponent would not fit in an `i16`.
-    Overflow,
-}
-
-fn gcd(mut a: i64, mut b: i64) -> i64 {
-    a = a.abs();
-    b = b.abs();
-    while b != 0 {
-        let t = a % b;
-        a = b;
-        b = t;
-    }
-    a
-}
-
-/// Reduces `num/den` to lowest terms with a positive denominator; `None` if `den == 0`.
-fn reduce(num: i32, den: i32) -> Option<(i64, i64)> {
-    if den == 0 {
-        return None;
-    }
-    let (mut n, mut d) = (i64::from(num), i64::from(den));
-    let g = gcd(n, d).max(1);
-    n /= g;
-    d /= g;
-    if d < 0 {
-        n = -n;
-        d = -d;
-    }
-    Some((n, d))
-}
-
-impl Dim {
-    /// The dimensionless dimension (all exponents zero).
-    pub const NONE: Dim = Dim { twice: [0; 7] };
-    /// Index of length (metre) for [`Dim::base`].
-    pub const LENGTH: usize = 0;
-    /// Index of mass (kilogram) for [`Dim::base`].
-    pub const MASS: usize = 1;
-    /// Index of time (second) for [`Dim::base`].
-    pub const TIME: usize = 2;
-    /// Index of electric current (ampere) for [`Dim::base`].
-    pub const CURRENT: usize = 3;
-    /// Index of thermodynamic temperature (kelvin) for [`Dim::base`].
-    pub const TEMPERATURE: usize = 4;
-    /// Index of amount of substance (mole) for [`Dim::base`].
-    pub const AMOUNT: usize = 5;
-    /// Index of luminous intensity (candela) for [`Dim::base`].
-    pub const LUMINOUS_INTENSITY: usize = 6;
-
-    /// The base dimension with index `i` (0 = length … 6 = luminous intensity) to the
-    /// first power. An index of 7 or more yields [`Dim::NONE`].
-    pub fn base(i: usize) -> Dim {
-        let mut d = Dim::NONE;
-        if let Some(e) = d.twice.get_mut(i) {
-            *e = 2;
-        }
-        d
-    }
-
-    /// The doubled exponents, in the order length, mass, time, current, temperature,
-    /// amount, luminous intensity (m^(1/2) is 1, m^2 is 4).
-    pub fn twice_exponents(&self) -> [i16; 7] {
-        self.twice
-    }
-
-    /// True if every exponent is zero.
-    pub fn is_dimensionless(&self) -> bool {
-        self.twice == [0; 7]
-    }
-
-    /// The dimension of a product. Exponents saturate at the `i16` range.
-    #[allow(clippy::should_implement_trait)] // the name is the checker's API; `*` also works
-    pub fn mul(self, o: Dim) -> Dim {
-        let mut r = self;
-        for (a, b) in r.twice.iter_mut().zip(o.twice) {
-            *a = a.saturating_add(b);
-        }
-        r
-    }
-
-    /// The dimension of a quotient. Exponents saturate at the `i16` range.
-    #[allow(clippy::should_implement_trait)] // the name is the checker's API; `/` also works
-    pub fn div(self, o: Dim) -> Dim {
-        let mut r = self;
-        for (a, b) in r.twice.iter_mut().zip(o.twice) {
-            *a = a.saturating_sub(b);
-        }
-        r
-    }
-
-    /// The dimension raised to an integer power. Exponents saturate at the `i16` range.
-    pub fn powi(self, n: i32) -> Dim {
-        let mut r = self;
-        for a in r.twice.iter_mut() {
-            let v = i64::from(*a) * i64::from(n);
-            *a = v.clamp(i64::from(i16::MIN), i64::from(i16::MAX)) as i16;
-        }
-        r
-    }
-
-    /// The square root, or `None` if some exponent would become a quarter (for example
-    /// the square root of m^(1/2)).
-    pub fn sqrt(self) -> Option<Dim> {
-        self.pow_rational(1, 2)
-    }
-
-    /// The dimension raised to `num/den`. The fraction is reduced first and its
-    /// denominator must then be 1 or 2; returns `None` for any other denominator
-    /// (including 0), if some exponent would not be a multiple of 1/2, or on overflow.
-    pub fn pow_rational(self, num: i32, den: i32) -> Option<Dim> {
-        self.checked_pow(num, den).ok()
-    }
-
-    fn checked_pow(self, num: i32, den: i32) -> Result<Dim, PowError> {
-        let (n, d) = reduce(num, den).ok_or(PowError::BadDenominator)?;
-        if d != 1 && d != 2 {
-            return Err(PowError::BadDenominator);
-        }
-        let mut r = Dim::NONE;
-        for (out, &a) in r.twice.iter_mut().zip(self.twice.iter()) {
-            let p = i64::from(a) * n;
-            if p % d != 0 {
-                return Err(PowError::NotHalfInteger);
-            }
-            *out = i16::try_from(p / d).map_err(|_| PowError::Overflow)?;
-        }
-        Ok(r)
-    }
-
-    fn checked_mul(self, o: Dim) -> Option<Dim> {
-        let mut r = self;
-        for (a, b) in r.twice.iter_mut().zip(o.twice) {
-            *a = a.checked_add(b)?;
-        }
-        Some(r)
-    }
-
-    fn checked_div(self, o: Dim) -> Option<Dim> {
-        let mut r = self;
-        for (a, b) in r.twice.iter_mut().zip(o.twice) {
-            *a = a.checked_sub(b)?;
-        }
-        Some(r)
-    }
-}
-
-impl std::ops::Mul for Dim {
-    type Output = Dim;
-    fn mul(self, o: Dim) -> Dim {
-        Dim::mul(self, o)
-    }
-}
-
-impl std::ops::Div for Dim {
-    type Output = Dim;
-    fn div(self, o: Dim) -> Dim {
-        Dim::div(self, o)
-    }
-}
-
-/// Formats `sym` raised to `twice / 2` (with `twice > 0`).
-fn fmt_factor(sym: &str, twice: i32) -> String {
-    if twice == 2 {
-        sym.to_string()
-    } else if twice % 2 == 0 {
-        format!("{sym}^{}", twice / 2)
-    } else {
-        format!("{sym}^({twice}/2)")
-    }
-}
-
-impl fmt::Display for Dim {
-    /// Base SI units, numerator before denominator: `kg*m/s^2`, `kg/(m*s^2)`, `1/s`,
-    /// `m^(1/2)`; `1` when dimensionless. The output parses back with [`Unit::parse`].
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let mut num = Vec::new();
-        let mut den = Vec::new();
-        for &i in &DISPLAY_ORDER {
-            let t = i32::from(self.twice[i]);
-            if t > 0 {
-                num.push(fmt_factor(BASE_SYMBOLS[i], t));
-            } else if t < 0 {
-                den.push(fmt_factor(BASE_SYMBOLS[i], -t));
-            }
-        }
-        let numerator = if num.is_empty() {
-            "1".to_string()
-        } else {
-            num.join("*")
-        };
-        match den.len() {
-            0 => f.write_str(&numerator),
-            1 => write!(f, "{numerator}/{}", den[0]),
-            _ => write!(f, "{numerator}/({})", den.join("*")),
-        }
-    }
-}
-
-/// Named dimensions preferred by [`display_unit`].
-const NAMED_DIMS: [(Dim, &str); 11] = [
-    (dim(1, 1, -2, 0, 0, 0, 0), "N"),
-    (dim(-1, 1, -2, 0, 0, 0, 0), "Pa"),
-    (dim(2, 1, -2, 0, 0, 0, 0), "J"),
-    (dim(2, 1, -3, 0, 0, 0, 0), "W"),
-    (dim(0, 0, -1, 0, 0, 0, 0), "Hz"),
-    (dim(0, 0, 1, 1, 0, 0, 0), "C"),
-    (dim(2, 1, -3, -1, 0, 0, 0), "V"),
-    (dim(2, 1, -3, -2, 0, 0, 0), "ohm"),
-    (dim(1, 0, -1, 0, 0, 0, 0), "m/s"),
-    (dim(1, 0, -2, 0, 0, 0, 0), "m/s^2"),
-    (dim(-3, 1, 0, 0, 0, 0, 0), "kg/m^3"),
-];
-
-/// The preferred name for a dimension when reporting values: `N`, `Pa`, `J`, `W`, `Hz`
-/// (only for exactly s^-1), `C`, `V`, `ohm`, `m/s`, `m/s^2`, `kg/m^3`; otherwise the
-/// [`Display`](fmt::Display) of the [`Dim`] in base units. Every result parses with
-/// [`Unit::parse`] to a unit of scale 1 and the same dimension.
-pub fn display_unit(dim: Dim) -> String {
-    NAMED_DIMS
-        .iter()
-        .find(|(d, _)| *d == dim)
-        .map_or_else(|| dim.to_string(), |(_, name)| (*name).to_string())
+    Dim::from_exponents([m, kg, s, a, k, mol, cd])
 }
 
 /// A parsed unit: its dimension and the map that converts a value in this unit to SI,
@@ -1188,7 +943,7 @@ mod tests {
         assert_eq!(k.dim.twice_exponents(), [-1, 2, -4, 0, 0, 0, 0]);
         assert_eq!(k.dim.to_string(), "kg/(m^(1/2)*s^2)");
         let r = u("m^(1/2)");
-        assert_eq!(r.dim.twice, [1, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(r.dim.twice_exponents(), [1, 0, 0, 0, 0, 0, 0]);
         assert_eq!(r.dim.to_string(), "m^(1/2)");
         assert!(close(u("cm^(1/2)").scale, 0.1));
         assert!(close(u("km^(-3/2)").scale, 10f64.powf(-4.5)));
@@ -1205,10 +960,10 @@ mod tests {
         assert_eq!(v.powi(-1), time().div(length()));
         assert_eq!(length().powi(2).sqrt(), Some(length()));
         let half = length().sqrt().unwrap();
-        assert_eq!(half.twice, [1, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(half.twice_exponents(), [1, 0, 0, 0, 0, 0, 0]);
         assert_eq!(half.mul(half), length());
         assert_eq!(half.sqrt(), None);
-        assert_eq!(length().pow_rational(3, 2).unwrap().twice[L], 3);
+        assert_eq!(length().pow_rational(3, 2).unwrap().twice_exponents()[L], 3);
         assert_eq!(length().pow_rational(-4, 2), Some(length().powi(-2)));
         assert_eq!(length().pow_rational(1, 3), None);
         assert_eq!(length().pow_rational(1, 0), None);
@@ -1217,7 +972,7 @@ mod tests {
             length().sqrt().map(|d| d.powi(-1))
         );
         assert_eq!(length().pow_rational(i32::MAX, 1), None);
-        assert_eq!(length().powi(i32::MAX).twice[L], i16::MAX);
+        assert_eq!(length().powi(i32::MAX).twice_exponents()[L], i16::MAX);
         assert_eq!(Dim::base(7), Dim::NONE);
         assert_eq!(Dim::default(), Dim::NONE);
         assert!(Dim::NONE.is_dimensionless());
@@ -1271,7 +1026,7 @@ mod tests {
         assert_eq!(display_unit(u("W/(m*K)").dim), "kg*m/(s^3*K)");
         assert_eq!(display_unit(u("MPa*m^(1/2)").dim), "kg/(m^(1/2)*s^2)");
         // Every name parses back to a unit of scale 1 and the same dimension.
-        for (d, name) in NAMED_DIMS {
+        for (d, name) in eel_runtime::units::NAMED_DIMS {
             let p = u(name);
             assert_eq!(p.dim, d, "{name}");
             assert!(close(p.scale, 1.0), "{name}");

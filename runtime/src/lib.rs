@@ -33,6 +33,7 @@ pub mod program;
 pub mod registry;
 pub mod shape;
 pub mod tensor;
+pub mod units;
 
 pub use check::{CheckOptions, CheckReport, check_operator, check_program};
 pub use error::{EvalError, GraphError, Location, OpError};
@@ -43,3 +44,4 @@ pub use program::{CompileOptions, CompileStats, Program};
 pub use registry::{Arity, Attr, AttrKind, AttrSpec, Attrs, OpInfo, Registry};
 pub use shape::Shape;
 pub use tensor::Tensor;
+pub use units::{Dim, FaultKind, InUnit, OutUnit, UnitFault, UnitRule, UnitSig, Units};

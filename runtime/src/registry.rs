@@ -260,6 +260,8 @@ pub struct OpInfo {
     /// Names of the outputs of a multi-output operator (`sol.displacement`); empty for
     /// operators with one output.
     pub outputs: Vec<&'static str>,
+    /// How the inputs' and outputs' units relate (checked by the compiler).
+    pub units: crate::units::Units,
     constructor: Constructor,
 }
 
@@ -288,6 +290,7 @@ impl OpInfo {
             inputs,
             attrs,
             outputs: Vec::new(),
+            units: crate::units::Units::Undeclared,
             constructor: Arc::new(constructor),
         }
     }
@@ -296,6 +299,23 @@ impl OpInfo {
     pub fn with_outputs(mut self, names: &[&'static str]) -> Self {
         self.outputs = names.to_vec();
         self
+    }
+
+    /// Declares the operator's units, builder style.
+    pub fn with_units(mut self, units: crate::units::Units) -> Self {
+        self.units = units;
+        self
+    }
+
+    /// Declares a unit signature (per input, per output), builder style.
+    pub fn with_unit_sig(
+        self,
+        inputs: &[crate::units::InUnit],
+        outputs: &[crate::units::OutUnit],
+    ) -> Self {
+        self.with_units(crate::units::Units::Sig(crate::units::UnitSig::new(
+            inputs, outputs,
+        )))
     }
 
     /// Checks attribute names and kinds, fills defaults, and constructs the operator.
@@ -370,6 +390,11 @@ impl Registry {
         }
         self.ops.insert(info.name.clone(), info);
         Ok(())
+    }
+
+    /// The entries, mutably (to amend a registration, e.g. its units).
+    pub fn iter_mut(&mut self) -> impl Iterator<Item = &mut OpInfo> {
+        self.ops.values_mut()
     }
 
     /// The entry for `name`, or an error with a close name as a hint.

@@ -21,6 +21,7 @@ pub mod transpose;
 pub mod unary;
 
 use crate::registry::Registry;
+use crate::units::{UnitRule, Units};
 
 /// Registers every primitive operator.
 pub fn register_primitives(r: &mut Registry) {
@@ -38,6 +39,35 @@ pub fn register_primitives(r: &mut Registry) {
     solve::register(r);
     transpose::register(r);
     unary::register(r);
+    for info in r.iter_mut() {
+        if let Some(rule) = unit_rule(&info.name) {
+            info.units = Units::Rule(rule);
+        }
+    }
+}
+
+/// The unit rule of each primitive (docs/language.md, "Units": the table of rules).
+fn unit_rule(name: &str) -> Option<UnitRule> {
+    use UnitRule::*;
+    Some(match name {
+        "sin" | "cos" | "tan" | "asin" | "acos" | "atan" | "sinh" | "cosh" | "tanh" | "exp"
+        | "log" => Dimensionless,
+        "add" | "sub" | "min" | "max" | "smooth_min" | "smooth_max" | "concat" | "stack"
+        | "select" => Same,
+        "neg" | "abs" | "smooth_abs" | "sum" | "mean" | "norm" | "max_reduce" | "min_reduce"
+        | "smooth_max_reduce" | "smooth_min_reduce" | "cumsum" | "transpose" | "reshape"
+        | "broadcast_to" | "slice" | "index" | "gather" | "scatter" | "scale" => Keep,
+        "atan2" => SameToNone,
+        "mul" | "matmul" | "dot" | "outer" | "cross" => Product,
+        "div" => Quotient,
+        "pow" => Dimensionless,
+        "solve" => SolveDiv,
+        "sqrt" => Sqrt,
+        "square" => Square,
+        "zeros" | "ones" | "full" | "eye" | "linspace" => Nullary,
+        "prod" => ProdRule,
+        _ => return None,
+    })
 }
 
 #[cfg(test)]

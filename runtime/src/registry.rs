@@ -392,6 +392,17 @@ impl Registry {
         Ok(())
     }
 
+    /// Declares the units of a registered operator (for a family that states its units
+    /// in one place after registering).
+    pub fn declare_units(&mut self, name: &str, units: crate::units::Units) -> Result<(), OpError> {
+        let info = self
+            .ops
+            .get_mut(name)
+            .ok_or_else(|| OpError::invalid(name, "units declared for an unregistered operator"))?;
+        info.units = units;
+        Ok(())
+    }
+
     /// The entries, mutably (to amend a registration, e.g. its units).
     pub fn iter_mut(&mut self) -> impl Iterator<Item = &mut OpInfo> {
         self.ops.values_mut()

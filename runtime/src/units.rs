@@ -338,7 +338,7 @@ pub enum InUnit {
     /// Not checked (an array of mixed quantities, such as a beam's six generalized
     /// displacements, or material constants of several kinds).
     Any,
-    /// Exactly this dimension.
+    /// This dimension, or a plain (dimensionless) number, which is read as SI.
     Is(Dim),
     /// The same dimension as input `k` (whatever that is).
     Like(usize),
@@ -487,7 +487,8 @@ impl Units {
                 for (i, &d) in dims.iter().enumerate() {
                     match sig.inputs.get(i).copied().unwrap_or(InUnit::Any) {
                         InUnit::Any => {}
-                        InUnit::Is(want) if d != want => {
+                        // A plain (dimensionless) number is read as SI.
+                        InUnit::Is(want) if d != want && !d.is_dimensionless() => {
                             return fault(i, FaultKind::Expected(want));
                         }
                         InUnit::Like(k) if dims.get(k).is_some_and(|&o| o != d) => {

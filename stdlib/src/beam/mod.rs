@@ -44,6 +44,53 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
     actuation::register(r)?;
     body::register(r)?;
     transient::register(r)?;
+    declare_units(r)
+}
+
+/// The beam operators' units. Section properties, material lists, loads and generalized
+/// displacements mix quantities (N and N m, m and rad) and are not checked; a
+/// displacement history is labelled by its translations (m, m/s, m/s^2: rotations are
+/// dimensionless), node coordinates are metres, a frequency Hz, a time step s, power W.
+/// A plain number is read as SI.
+fn declare_units(r: &mut Registry) -> Result<(), OpError> {
+    use eel_runtime::{Dim, InUnit as I, OutUnit as O, UnitSig, Units};
+    let m = Dim::METRE;
+    let accel = Dim::SPEED.mul(Dim::HERTZ);
+    let sig = |i: &[I], o: &[O]| Units::Sig(UnitSig::new(i, o));
+    let history = [O::Is(m), O::Is(Dim::SPEED), O::Is(accel)];
+    for (name, units) in [
+        (
+            "beam.section",
+            sig(&[I::Is(m), I::Any], &[O::Is(Dim::NONE), O::Is(Dim::NONE)]),
+        ),
+        ("beam.static", sig(&[I::Is(m), I::Any, I::Any], &[O::Is(m)])),
+        ("beam.modes", sig(&[I::Is(m), I::Any], &[O::Is(Dim::HERTZ)])),
+        (
+            "beam.periodic",
+            sig(
+                &[I::Is(m), I::Any, I::Any, I::Is(Dim::HERTZ), I::Any],
+                &history,
+            ),
+        ),
+        (
+            "beam.transient",
+            sig(
+                &[I::Is(m), I::Any, I::Any, I::Is(Dim::SECOND), I::Any],
+                &history,
+            ),
+        ),
+        ("beam.actuator_loads", sig(&[I::Any], &[O::Like(0)])),
+        (
+            "beam.power",
+            sig(&[I::Any, I::Any], &[O::Is(Dim::WATT), O::Is(Dim::WATT)]),
+        ),
+        (
+            "beam.body_displacements",
+            sig(&[I::Is(m), I::Like(0), I::Any], &[O::Like(2)]),
+        ),
+    ] {
+        r.declare_units(name, units)?;
+    }
     Ok(())
 }
 

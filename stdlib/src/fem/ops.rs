@@ -957,5 +957,21 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         vec![AttrSpec::required("file", AttrKind::Path)],
         |a| Ok(Arc::new(FemCsv::read(a.str("fem.csv", "file")?)?) as Arc<dyn Operator>),
     ))?;
+    // Units: coordinates and displacements in m, moduli and pressure in Pa, the bending
+    // angle in rad (dimensionless), the pressure's work in J; a CSV's numbers carry none.
+    // A plain number is read as SI.
+    use eel_runtime::{Dim, InUnit as I, OutUnit as O, UnitSig, Units};
+    let pa = I::Is(Dim::PASCAL);
+    r.declare_units(
+        "fem.nodes",
+        Units::Sig(UnitSig::new(&[], &[O::Is(Dim::METRE)])),
+    )?;
+    r.declare_units(
+        "fem.solve",
+        Units::Sig(UnitSig::new(
+            &[I::Is(Dim::METRE), pa, pa, pa],
+            &[O::Is(Dim::METRE), O::Is(Dim::NONE), O::Is(Dim::JOULE)],
+        )),
+    )?;
     Ok(())
 }

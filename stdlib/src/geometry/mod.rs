@@ -240,9 +240,61 @@ pub fn register(r: &mut Registry) {
     mesh::register(r);
     motion::register(r);
     embed::register(r);
+    declare_units(r);
 }
 
 /// The baseline volume of the eel robot shipped with the repository (for tests).
+/// The geometry operators' units: control points, meshes and fitted fields keep the unit
+/// of what they map (metres for geometry, m/s for a fitted velocity field), parametric
+/// coordinates and stretches are dimensionless. A plain number is read as SI.
+fn declare_units(r: &mut Registry) {
+    use eel_runtime::{Dim, InUnit as I, OutUnit as O, UnitSig, Units};
+    let m = Dim::METRE;
+    let sig = |i: &[I], o: &[O]| Units::Sig(UnitSig::new(i, o));
+    let like0 = || sig(&[I::Any], &[O::Like(0)]);
+    // A mesh in metres, or parametric (dimensionless) with `parametric = true`.
+    let mesh = || {
+        Units::Custom(Arc::new(|d: &[Dim], a: &Attrs| {
+            let parametric = matches!(a.get("parametric"), Some(Attr::Bool(true)));
+            Ok(vec![if parametric {
+                Dim::NONE
+            } else {
+                d.first().copied().unwrap_or(Dim::METRE)
+            }])
+        }))
+    };
+    for (name, units) in [
+        ("geometry.volume", sig(&[], &[O::Is(m)])),
+        ("geometry.evaluate", like0()),
+        ("geometry.ffd_block", sig(&[], &[O::Is(m)])),
+        ("geometry.ffd", like0()),
+        ("geometry.fit", like0()),
+        ("geometry.embed", like0()),
+        ("geometry.ffd_points", like0()),
+        (
+            "geometry.project",
+            sig(&[I::Is(m), I::Is(m)], &[O::Is(Dim::NONE)]),
+        ),
+        ("geometry.beam_nodes", like0()),
+        ("geometry.sections", like0()),
+        ("geometry.panel_mesh", mesh()),
+        (
+            "geometry.sectional_ffd",
+            sig(
+                &[I::Is(Dim::NONE), I::Is(m), I::Is(m)],
+                &[O::Is(m), O::Is(m), O::Is(Dim::NONE), O::Is(m)],
+            ),
+        ),
+        (
+            "geometry.module_motion",
+            sig(&[I::Any], &[O::Like(0), O::Times(0, Dim::HERTZ)]),
+        ),
+    ] {
+        r.declare_units(name, units)
+            .expect("geometry operators are registered");
+    }
+}
+
 #[cfg(test)]
 pub(crate) fn baseline_path() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/eel/data/baseline_volume.json")

@@ -573,5 +573,35 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
             "mean_friction",
         ]),
     )?;
-    Ok(())
+    declare_units(r)
+}
+
+/// The panel operators' units: nodes in m, node velocities and the free stream in m/s,
+/// the time step in s, the scale factors dimensionless; forces in N and moments in N m
+/// (J). A plain number is read as SI.
+fn declare_units(r: &mut Registry) -> Result<(), OpError> {
+    use eel_runtime::{Dim, InUnit as I, OutUnit as O, UnitSig, Units};
+    let (m, n, nm) = (Dim::METRE, Dim::NEWTON, Dim::JOULE);
+    let one = Dim::NONE;
+    r.declare_units(
+        Steady::NAME,
+        Units::Sig(UnitSig::new(
+            &[I::Is(m), I::Is(Dim::SPEED)],
+            &[O::Is(n), O::Is(nm), O::Is(n), O::Is(n)],
+        )),
+    )?;
+    r.declare_units(
+        Unsteady::NAME,
+        Units::Sig(UnitSig::new(
+            &[
+                I::Is(m),
+                I::Is(Dim::SPEED),
+                I::Is(Dim::SPEED),
+                I::Is(Dim::SECOND),
+                I::Is(one),
+                I::Is(one),
+            ],
+            &[O::Is(n), O::Is(nm), O::Is(n), O::Is(nm), O::Is(n), O::Is(n)],
+        )),
+    )
 }

@@ -1850,7 +1850,7 @@ impl<'r> Lowerer<'r> {
             }
         }
         for p in &m.params {
-            let (tv, aspan) = match bound.remove(&p.name.name) {
+            let (mut tv, aspan) = match bound.remove(&p.name.name) {
                 Some(x) => x,
                 None => match &p.default {
                     Some(e) => {
@@ -1879,6 +1879,10 @@ impl<'r> Lowerer<'r> {
             };
             if let Some(u) = &p.unit {
                 let unit = self.parse_unit(u)?;
+                // A plain number is read as SI: it takes the declared unit's dimension.
+                if tv.dim.is_dimensionless() {
+                    tv.dim = unit.dim;
+                }
                 if unit.dim != tv.dim {
                     self.unit_mismatch(
                         aspan,

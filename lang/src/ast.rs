@@ -291,6 +291,8 @@ pub enum Item {
         maximize: bool,
         /// The objective.
         expr: Expr,
+        /// `in [unit]`: the unit its value is printed in.
+        display: Option<UnitLit>,
         /// `scale s`.
         scale: Option<Expr>,
         /// Span.
@@ -307,8 +309,8 @@ pub enum Item {
         /// Span.
         span: Span,
     },
-    /// `report a, b`.
-    Report(Vec<Expr>),
+    /// `report a, b in [unit]`: each value with the unit it is printed in, if given.
+    Report(Vec<(Expr, Option<UnitLit>)>),
 }
 
 /// A parsed file.

@@ -83,6 +83,19 @@ struct Scope {
     prefix: String,
 }
 
+/// The first unit written on a literal in `e` (`kPa` in `13.5 [kPa]` or `2 * 3 [kPa]`).
+fn written_unit(e: &Expr) -> Option<String> {
+    match &e.kind {
+        ExprKind::Number(_, Some(u)) | ExprKind::Array(_, Some(u)) => {
+            Some(u.text.trim().to_string())
+        }
+        ExprKind::Array(items, None) => items.iter().find_map(written_unit),
+        ExprKind::Neg(x) => written_unit(x),
+        ExprKind::Binary(_, a, b) => written_unit(a).or_else(|| written_unit(b)),
+        _ => None,
+    }
+}
+
 /// Builtin names visible in expressions (besides registry operators), for "did you mean".
 const EXTRA_BUILTINS: &[&str] = &["pi"];
 
@@ -374,9 +387,17 @@ impl<'r> Lowerer<'r> {
                 Item::Objective {
                     maximize,
                     expr,
+                    display,
                     scale,
                     span,
-                } => self.objective_item(&mut scope, *maximize, expr, scale.as_ref(), *span),
+                } => self.objective_item(
+                    &mut scope,
+                    *maximize,
+                    expr,
+                    display.as_ref(),
+                    scale.as_ref(),
+                    *span,
+                ),
                 Item::Constraint {
                     exprs,
                     cmps,
@@ -384,8 +405,11 @@ impl<'r> Lowerer<'r> {
                     span,
                 } => self.constraint_item(&mut scope, exprs, cmps, scale.as_ref(), *span),
                 Item::Report(es) => {
-                    for e in es {
+                    for (e, shown) in es {
                         if let Ok(tv) = self.tensor(&mut scope, e) {
+                            let Ok(display) = self.display_unit(shown.as_ref(), tv.dim) else {
+                                continue;
+                            };
                             let label = self.text(e.span);
                             if self.output(
                                 &format!("report {}: {label}", self.reports.len()),
@@ -396,6 +420,7 @@ impl<'r> Lowerer<'r> {
                                     output: self.outputs - 1,
                                     label,
                                     dim: tv.dim,
+                                    display,
                                 });
                             }
                         }
@@ -426,6 +451,7 @@ impl<'r> Lowerer<'r> {
                                 output: self.outputs - 1,
                                 label,
                                 dim: tv.dim,
+                                display: None,
                             });
                         }
                     }
@@ -666,6 +692,10 @@ impl<'r> Lowerer<'r> {
             upper,
             scale,
             dim: init.dim,
+            written: written_unit(&b.value).and_then(|u| {
+                let unit = Unit::parse(&u).ok()?;
+                (unit.dim == init.dim && unit.offset == 0.0).then_some((u, unit.scale))
+            }),
             span: b.span,
         });
         Ok(tv)
@@ -698,6 +728,7 @@ impl<'r> Lowerer<'r> {
         scope: &mut Scope,
         maximize: bool,
         e: &Expr,
+        shown: Option<&UnitLit>,
         scale: Option<&Expr>,
         span: Span,
     ) {
@@ -739,11 +770,15 @@ impl<'r> Lowerer<'r> {
             None => 1.0,
         };
         if self.output("objective", &tv, e.span) {
+            let Ok(display) = self.display_unit(shown, tv.dim) else {
+                return;
+            };
             self.objective = Some(Objective {
                 output: self.outputs - 1,
                 maximize,
                 scale,
                 dim: tv.dim,
+                display,
                 label: self.text(e.span),
                 span,
             });
@@ -879,6 +914,31 @@ impl<'r> Lowerer<'r> {
                 Err(())
             }
         }
+    }
+
+    /// The unit of an `in [unit]` display: its text and scale to SI, checked against the
+    /// value's dimension.
+    fn display_unit(&mut self, shown: Option<&UnitLit>, dim: Dim) -> R<Option<(String, f64)>> {
+        let Some(u) = shown else {
+            return Ok(None);
+        };
+        let unit = self.parse_unit(u)?;
+        if unit.dim != dim || unit.offset != 0.0 {
+            use crate::units::display_unit;
+            self.err(
+                Diagnostic::error(
+                    u.span,
+                    format!(
+                        "unit mismatch: the value is [{}], it cannot be shown in [{}]",
+                        display_unit(dim),
+                        u.text.trim()
+                    ),
+                )
+                .with_label(format!("this is [{}]", display_unit(unit.dim))),
+            );
+            return Err(());
+        }
+        Ok(Some((u.text.trim().to_string(), unit.scale)))
     }
 
     fn unit_mismatch(&mut self, a: Span, da: Dim, b: Span, db: Dim, msg: &str) {

@@ -26,8 +26,27 @@ pub struct DesignVar {
     pub scale: f64,
     /// Physical dimension.
     pub dim: Dim,
+    /// The unit the initial value was written in (`kPa` for `13.5 [kPa]`) and its scale
+    /// to SI, when it has one of the design's dimension: results print in it.
+    pub written: Option<(String, f64)>,
     /// Declaration.
     pub span: Span,
+}
+
+impl DesignVar {
+    /// A value of this design (SI) in its written unit, with the unit's text (`[kPa]`);
+    /// the SI unit when none was written.
+    pub fn display(&self, value: &Tensor) -> (Tensor, String) {
+        match &self.written {
+            Some((text, scale)) if *scale != 1.0 || !self.dim.is_dimensionless() => {
+                let mut v = value.clone();
+                v.data_mut().iter_mut().for_each(|x| *x /= scale);
+                (v, format!(" [{text}]"))
+            }
+            _ if self.dim.is_dimensionless() => (value.clone(), String::new()),
+            _ => (value.clone(), format!(" [{}]", display_unit(self.dim))),
+        }
+    }
 }
 
 /// A parameter (a program input with a fixed value, overridable from the command line).
@@ -59,6 +78,8 @@ pub struct Objective {
     pub scale: f64,
     /// Dimension.
     pub dim: Dim,
+    /// `in [unit]`: the unit (text, scale to SI) its value is printed in.
+    pub display: Option<(String, f64)>,
     /// Source text.
     pub label: String,
     /// Where.
@@ -95,6 +116,21 @@ pub struct Report {
     pub label: String,
     /// Dimension.
     pub dim: Dim,
+    /// `in [unit]`: the unit (text, scale to SI) its value is printed in.
+    pub display: Option<(String, f64)>,
+}
+
+/// A value (SI) as printed: in its `in [unit]` display unit if it has one (the value
+/// divided by the unit's scale, the unit's text), else in the SI unit of its dimension.
+pub fn shown(value: &Tensor, dim: Dim, display: Option<&(String, f64)>) -> (Tensor, String) {
+    match display {
+        Some((text, scale)) => {
+            let mut v = value.clone();
+            v.data_mut().iter_mut().for_each(|x| *x /= scale);
+            (v, text.clone())
+        }
+        None => (value.clone(), display_unit(dim)),
+    }
 }
 
 /// A compiled model.

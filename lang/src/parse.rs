@@ -68,6 +68,8 @@ fn rule_name(r: &Rule) -> String {
         Rule::kw_in => "`in`".into(),
         Rule::kw_scale => "`scale`".into(),
         Rule::unit => "a unit like `[m/s]`".into(),
+        Rule::display => "`in [unit]`".into(),
+        Rule::report_item => "a value to report".into(),
         Rule::model_param => "a component input".into(),
         Rule::arg => "an argument".into(),
         Rule::kw_such | Rule::kw_that => "`such that`".into(),
@@ -348,10 +350,17 @@ impl Builder<'_> {
                 let kw = inner.next().expect("keyword");
                 let maximize = kw.as_rule() == Rule::kw_maximize;
                 let expr = self.expr(inner.next().expect("objective"));
-                let scale = inner.next().map(|s| self.scale(s));
+                let (mut display, mut scale) = (None, None);
+                for q in inner {
+                    match q.as_rule() {
+                        Rule::display => display = Some(self.display(q)),
+                        _ => scale = Some(self.scale(q)),
+                    }
+                }
                 vec![Item::Objective {
                     maximize,
                     expr,
+                    display,
                     scale,
                     span,
                 }]
@@ -381,12 +390,25 @@ impl Builder<'_> {
             }
             Rule::report_decl => vec![Item::Report(
                 inner
-                    .filter(|q| q.as_rule() == Rule::expr)
-                    .map(|q| self.expr(q))
+                    .filter(|q| q.as_rule() == Rule::report_item)
+                    .map(|q| {
+                        let mut parts = q.into_inner();
+                        let e = self.expr(parts.next().expect("report expression"));
+                        (e, parts.next().map(|d| self.display(d)))
+                    })
                     .collect(),
             )],
             _ => vec![],
         }
+    }
+
+    /// `in [unit]`.
+    fn display(&self, p: Pair<Rule>) -> UnitLit {
+        let u = p
+            .into_inner()
+            .find(|q| q.as_rule() == Rule::unit)
+            .expect("display unit");
+        self.unit(u)
     }
 
     fn scale(&self, p: Pair<Rule>) -> Expr {

@@ -357,7 +357,10 @@ pub enum OutUnit {
 }
 
 /// Per-input and per-output units of an operator (outputs in the order of its record
-/// fields, or the one output).
+/// fields, or the one output). Units are opt-in per call: a plain (dimensionless) number
+/// passes where a unit is declared and is read as SI, and a call none of whose inputs
+/// carries a unit returns plain numbers (so a model written without units compiles and
+/// behaves as before); a value with a different unit is a [`UnitFault`].
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct UnitSig {
     /// One per input (missing trailing entries are [`InUnit::Any`]).
@@ -497,11 +500,17 @@ impl Units {
                         _ => {}
                     }
                 }
+                // Plain in, plain out: a call with inputs none of which carries a unit
+                // (a model written without units) returns plain numbers. (An operator
+                // without inputs, a mesh or volume read from a file, returns its units.)
+                let plain = !dims.is_empty() && dims.iter().all(Dim::is_dimensionless);
                 let of = |k: usize| dims.get(k).copied().unwrap_or(Dim::NONE);
                 Ok((0..n_out.max(1))
                     .map(|o| match sig.outputs.get(o) {
+                        Some(OutUnit::Is(_)) if plain => Dim::NONE,
                         Some(OutUnit::Is(d)) => *d,
                         Some(OutUnit::Like(k)) => of(*k),
+                        Some(OutUnit::Times(..)) if plain => Dim::NONE,
                         Some(OutUnit::Times(k, d)) => of(*k).mul(*d),
                         None => Dim::NONE,
                     })

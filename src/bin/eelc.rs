@@ -331,7 +331,10 @@ fn multistart(
                 .designs
                 .iter()
                 .zip(&design)
-                .map(|(d, x)| format!("{} = {}{}", d.name, fmt_tensor(x), unit(d.dim)))
+                .map(|(d, x)| {
+                    let (v, u) = d.display(x);
+                    format!("{} = {}{u}", d.name, fmt_tensor(&v))
+                })
                 .collect();
             let mut ev = model.program.evaluator();
             if let Err(e) = model.evaluate(&mut ev, &design) {
@@ -341,7 +344,8 @@ fn multistart(
         if let Some(b) = best {
             let design = probe.unflatten(&results[b].x);
             for (d, x) in model.designs.iter().zip(&design) {
-                out!("{} = {}{}", d.name, fmt_tensor(x), unit(d.dim));
+                let (v, u) = d.display(x);
+                out!("{} = {}{u}", d.name, fmt_tensor(&v));
             }
         }
     }
@@ -584,7 +588,7 @@ fn optimize(
             "iterations": r.iterations,
             "evaluations": r.evaluations,
             "failed_evaluations": r.failed_evaluations,
-            "objective": model.objective.as_ref().map(|o| json!({"label": o.label, "value": tensor_json(&Tensor::scalar(fval), o.dim)})),
+            "objective": model.objective.as_ref().map(|o| json!({"label": o.label, "value": shown_json(&Tensor::scalar(fval), o.dim, o.display.as_ref())})),
             "design": model.designs.iter().zip(&design).map(|(d, x)| json!({"name": d.name, "value": tensor_json(x, d.dim)})).collect::<Vec<_>>(),
             "constraints": values.as_ref().map(|v| model.constraints.iter().zip(&v.constraints).map(|(c, g)| json!({"label": c.label, "value": tensor_json(g, c.dim), "lower": c.lower, "upper": c.upper})).collect::<Vec<_>>()),
             "feasibility": r.feasibility,
@@ -601,14 +605,15 @@ fn optimize(
         );
         if let Some(o) = &model.objective {
             out!(
-                "{} {} = {fval:.10e}{}",
+                "{} {} = {}",
                 if o.maximize { "maximize" } else { "minimize" },
                 o.label,
-                unit(o.dim)
+                shown_text(&Tensor::scalar(fval), o.dim, o.display.as_ref())
             );
         }
         for (d, x) in model.designs.iter().zip(&design) {
-            out!("{} = {}{}", d.name, fmt_tensor(x), unit(d.dim));
+            let (v, u) = d.display(x);
+            out!("{} = {}{u}", d.name, fmt_tensor(&v));
         }
         if let Some(v) = &values {
             for (c, g) in model.constraints.iter().zip(&v.constraints) {
@@ -783,6 +788,22 @@ fn fmt_tensor(t: &Tensor) -> String {
     }
 }
 
+/// A value in its display unit (`in [unit]`) or SI, as JSON.
+fn shown_json(t: &Tensor, d: Dim, display: Option<&(String, f64)>) -> Json {
+    let (v, u) = eel::lang::model::shown(t, d, display);
+    json!({ "shape": v.dims(), "value": v.data(), "unit": if u == "1" { "1".to_string() } else { u } })
+}
+
+/// A value in its display unit (`in [unit]`) or SI, as text: `1.2e0 [J/m]`.
+fn shown_text(t: &Tensor, d: Dim, display: Option<&(String, f64)>) -> String {
+    let (v, u) = eel::lang::model::shown(t, d, display);
+    if u == "1" {
+        fmt_tensor(&v)
+    } else {
+        format!("{} [{u}]", fmt_tensor(&v))
+    }
+}
+
 fn tensor_json(t: &Tensor, d: Dim) -> Json {
     json!({ "shape": t.dims(), "value": t.data(), "unit": if d.is_dimensionless() { "1".to_string() } else { display_unit(d) } })
 }
@@ -809,24 +830,24 @@ fn run(file: &Path, sets: &[String], json_out: bool, trace: bool) -> ExitCode {
             "design": model.designs.iter().zip(&design).map(|(d, x)| json!({"name": d.name, "value": tensor_json(x, d.dim)})).collect::<Vec<_>>(),
             "objective": model.objective.as_ref().map(|o| json!({
                 "label": o.label, "sense": if o.maximize { "maximize" } else { "minimize" },
-                "value": tensor_json(&Tensor::scalar(e.objective.unwrap_or(f64::NAN)), o.dim)})),
+                "value": shown_json(&Tensor::scalar(e.objective.unwrap_or(f64::NAN)), o.dim, o.display.as_ref())})),
             "constraints": model.constraints.iter().zip(&e.constraints).map(|(c, g)| json!({
                 "label": c.label, "value": tensor_json(g, c.dim), "lower": c.lower, "upper": c.upper,
                 "satisfied": g.data().iter().all(|&x| c.lower.is_none_or(|l| x >= l - 1e-9 * l.abs().max(1.0)) && c.upper.is_none_or(|u| x <= u + 1e-9 * u.abs().max(1.0)))})).collect::<Vec<_>>(),
-            "reports": model.reports.iter().zip(&e.reports).map(|(r, t)| json!({"label": r.label, "value": tensor_json(t, r.dim)})).collect::<Vec<_>>(),
+            "reports": model.reports.iter().zip(&e.reports).map(|(r, t)| json!({"label": r.label, "value": shown_json(t, r.dim, r.display.as_ref())})).collect::<Vec<_>>(),
         });
         out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
         return ExitCode::SUCCESS;
     }
     for (r, t) in model.reports.iter().zip(&e.reports) {
-        out!("{} = {}{}", r.label, fmt_tensor(t), unit(r.dim));
+        out!("{} = {}", r.label, shown_text(t, r.dim, r.display.as_ref()));
     }
     if let (Some(o), Some(v)) = (&model.objective, e.objective) {
         out!(
-            "{} {} = {v:.10e}{}",
+            "{} {} = {}",
             if o.maximize { "maximize" } else { "minimize" },
             o.label,
-            unit(o.dim)
+            shown_text(&Tensor::scalar(v), o.dim, o.display.as_ref())
         );
     }
     for (c, g) in model.constraints.iter().zip(&e.constraints) {
@@ -893,7 +914,7 @@ fn grad(
             "model": file.display().to_string(),
             "objective": model.objective.as_ref().zip(g.objective.as_ref()).map(|(o, gr)| json!({
                 "label": o.label,
-                "value": tensor_json(&Tensor::scalar(g.values.objective.unwrap_or(f64::NAN)), o.dim),
+                "value": shown_json(&Tensor::scalar(g.values.objective.unwrap_or(f64::NAN)), o.dim, o.display.as_ref()),
                 "gradient": gr.iter().enumerate().map(|(i, t)| json!({"design": dname(i), "value": tensor_json(t, o.dim.div(model.designs[i].dim))})).collect::<Vec<_>>()})),
             "constraints": model.constraints.iter().zip(&g.constraints).zip(&g.values.constraints).map(|((c, rows), val)| json!({
                 "label": c.label,
@@ -905,10 +926,13 @@ fn grad(
     } else {
         if let (Some(o), Some(gr)) = (&model.objective, &g.objective) {
             out!(
-                "objective {} = {:.10e}{}",
+                "objective {} = {}",
                 o.label,
-                g.values.objective.unwrap_or(f64::NAN),
-                unit(o.dim)
+                shown_text(
+                    &Tensor::scalar(g.values.objective.unwrap_or(f64::NAN)),
+                    o.dim,
+                    o.display.as_ref()
+                )
             );
             for (i, t) in gr.iter().enumerate() {
                 out!("  d/d{} = {}", dname(i), fmt_tensor(t));

@@ -287,7 +287,9 @@ fn declare_units(r: &mut Registry) {
         ),
         (
             "geometry.module_motion",
-            sig(&[I::Any], &[O::Like(0), O::Times(0, Dim::HERTZ)]),
+            // `rate` is d/dψ of the displacement (m per radian of phase; velocities are
+            // 2π f rate).
+            sig(&[I::Any], &[O::Like(0), O::Like(0)]),
         ),
     ] {
         r.declare_units(name, units)

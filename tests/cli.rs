@@ -295,3 +295,29 @@ fn infeasible_problems_and_partial_domains_give_statuses() {
     let g = 2.0 * (x - 3.0) + 0.5 * (2.0 - x).powf(-1.5);
     assert!(g.abs() < 1e-6, "x = {x}, gradient {g}");
 }
+
+#[test]
+fn a_failed_solve_is_a_diagnostic_at_its_call() {
+    let dir = std::env::temp_dir().join(format!("eelc-fail-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("unsupported.eel");
+    std::fs::write(
+        &file,
+        "use beam\n\
+         design a = 1 in [0, 2]\n\
+         let nodes = [[0, 0, 0], [1, 0, 0], [2, 0, 0]]\n\
+         let loads = a * [[0, 0, 0, 0, 0, 0], [0, 0, 0, 0, 0, 0], [0, 1, 0, 0, 0, 0]]\n\
+         let u = beam.static(nodes, [1, 1, 1, 1, 1, 1], loads)\n\
+         minimize sum(u)\n",
+    )
+    .unwrap();
+    for cmd in ["run", "grad"] {
+        let (code, _, err) = eelc(&[cmd, file.to_str().unwrap()]);
+        assert_eq!(code, 1, "{cmd}: {err}");
+        assert!(err.contains("not positive definite"), "{cmd}: {err}");
+        // The failing call, underlined at its line and column.
+        assert!(err.contains("unsupported.eel:5:9"), "{cmd}: {err}");
+        assert!(err.contains("this call failed"), "{cmd}: {err}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

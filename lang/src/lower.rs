@@ -119,6 +119,8 @@ pub(crate) struct Lowerer<'r> {
     next_let: usize,
     /// The directory of each source file (by file index), for relative paths.
     dirs: Vec<Option<PathBuf>>,
+    /// The span of each node label (`file:line:col`) set on the graph.
+    located: HashMap<String, Span>,
 }
 
 /// The files to compile (with `use "file.eel"` resolved relative to each file).
@@ -207,6 +209,7 @@ impl<'r> Lowerer<'r> {
             frames: Vec::new(),
             next_let: 1 << 40,
             dirs: Vec::new(),
+            located: HashMap::new(),
         }
     }
 
@@ -243,6 +246,7 @@ impl<'r> Lowerer<'r> {
 
     fn locate(&mut self, span: Span) {
         let loc = self.sources.location(span);
+        self.located.entry(loc.clone()).or_insert(span);
         self.g.set_location(Some(loc));
     }
 
@@ -481,6 +485,7 @@ impl<'r> Lowerer<'r> {
             reports: self.reports,
             warnings: self.diags,
             graph_nodes,
+            located: self.located,
         })
     }
 

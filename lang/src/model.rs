@@ -155,6 +155,8 @@ pub struct Model {
     pub warnings: Vec<Diagnostic>,
     /// Graph nodes before optimization (for statistics).
     pub graph_nodes: usize,
+    /// The source span of each node label, for runtime errors ([`Model::diagnose`]).
+    pub located: std::collections::HashMap<String, Span>,
 }
 
 /// One evaluation: every output of the program.
@@ -359,6 +361,31 @@ impl Model {
                 ))
             })
             .collect()
+    }
+
+    /// A runtime error (a failed solve, a bad mesh, a NaN with tracing) as a diagnostic
+    /// at the call that raised it, when the error names a node of this model; `None`
+    /// otherwise (render the error's text then).
+    pub fn diagnose(&self, err: &EvalError) -> Option<Diagnostic> {
+        let (loc, msg) = match err {
+            EvalError::Op { source, location } => (location, source.to_string()),
+            EvalError::NonFinite {
+                op,
+                location,
+                output,
+                index,
+                value,
+            } => (
+                location,
+                format!("`{op}` produced {value} in output {output} at element {index}"),
+            ),
+            _ => return None,
+        };
+        let span = *self.located.get(loc.0.as_ref()?)?;
+        Some(
+            Diagnostic::error(span, format!("evaluation failed: {msg}"))
+                .with_label("this call failed"),
+        )
     }
 
     /// The unit to print for a dimension.

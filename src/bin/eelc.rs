@@ -820,7 +820,7 @@ fn run(file: &Path, sets: &[String], json_out: bool, trace: bool) -> ExitCode {
     let e = match model.evaluate(&mut ev, &design) {
         Ok(e) => e,
         Err(err) => {
-            eprintln!("error: evaluation failed: {err}");
+            eval_failed(&model, &err);
             return ExitCode::from(1);
         }
     };
@@ -883,7 +883,7 @@ fn grad(
     let g = match model.gradients(&mut ev, &design, Mode::Auto) {
         Ok(g) => g,
         Err(err) => {
-            eprintln!("error: evaluation failed: {err}");
+            eval_failed(&model, &err);
             return ExitCode::from(1);
         }
     };
@@ -967,6 +967,22 @@ fn grad(
     ExitCode::SUCCESS
 }
 
+/// Prints a failed evaluation: as a source diagnostic at the failing call when the error
+/// names one, else as text.
+fn eval_failed(model: &Model, err: &(dyn std::error::Error + 'static)) {
+    let eval = err
+        .downcast_ref::<eel::lang::ModelError>()
+        .and_then(|m| match m {
+            eel::lang::ModelError::Eval(e) => Some(e),
+            _ => None,
+        })
+        .or_else(|| err.downcast_ref::<eel::runtime::EvalError>());
+    match eval.and_then(|e| model.diagnose(e)) {
+        Some(d) => eprint!("{}", render::render(&model.sources, &[d])),
+        None => eprintln!("error: evaluation failed: {err}"),
+    }
+}
+
 /// Median of timings (seconds).
 fn median(mut t: Vec<f64>) -> f64 {
     t.sort_by(f64::total_cmp);
@@ -994,13 +1010,13 @@ fn bench(file: &Path, sets: &[String], repeat: usize, json_out: bool) -> ExitCod
     for k in 0..=repeat {
         let t = std::time::Instant::now();
         if let Err(err) = model.evaluate(&mut ev, &design) {
-            eprintln!("error: evaluation failed: {err}");
+            eval_failed(&model, &err);
             return ExitCode::from(1);
         }
         let e = t.elapsed().as_secs_f64();
         let t = std::time::Instant::now();
         if let Err(err) = model.gradients(&mut ev, &design, Mode::Auto) {
-            eprintln!("error: evaluation failed: {err}");
+            eval_failed(&model, &err);
             return ExitCode::from(1);
         }
         let g = t.elapsed().as_secs_f64();

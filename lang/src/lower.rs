@@ -826,9 +826,24 @@ impl<'r> Lowerer<'r> {
             _ => String::new(),
         };
         let vals: Vec<R<TVal>> = exprs.iter().map(|e| self.tensor(scope, e)).collect();
-        let Ok(vals) = vals.into_iter().collect::<R<Vec<TVal>>>() else {
+        let Ok(mut vals) = vals.into_iter().collect::<R<Vec<TVal>>>() else {
             return;
         };
+        // A bare constant zero compares with a quantity of any unit (zero is zero in every
+        // unit without an offset): `subject to force >= 0`.
+        if let [a, b] = vals.as_mut_slice() {
+            let zero = |t: &TVal| {
+                t.dim.is_dimensionless()
+                    && t.konst
+                        .as_ref()
+                        .is_some_and(|k| k.data().iter().all(|&v| v == 0.0))
+            };
+            if zero(b) {
+                b.dim = a.dim;
+            } else if zero(a) {
+                a.dim = b.dim;
+            }
+        }
         let (g, lower, upper, equality) = match (vals.as_slice(), cmps) {
             ([a, b], [c]) => {
                 if a.dim != b.dim {

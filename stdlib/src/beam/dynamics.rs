@@ -64,9 +64,6 @@ use std::sync::Arc;
 
 const NAME: &str = "beam.periodic";
 
-/// Iterative-refinement steps of each harmonic solve.
-const REFINE: usize = 1;
-
 /// Generalized-alpha parameters.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct GenAlpha {
@@ -452,36 +449,6 @@ impl PeriodicSolver {
         (0..b.len()).map(|i| m[(i, 0)] * d[i]).collect()
     }
 
-    /// `Z_h⁻¹ b` (or `conj(Z_h)⁻¹ b`) with `REFINE` steps of iterative refinement on the
-    /// residual `b - Z_h x` formed from `K` and `M` (`Z_h x = α_h K x + μ_h M x`).
-    fn solve_h(
-        &self,
-        h: usize,
-        lu: &(PartialPivLu<c64>, Vec<f64>),
-        b: &[c64],
-        conj: bool,
-    ) -> Vec<c64> {
-        let mut x = Self::solve_c(lu, b, conj);
-        let c = self.coefs(h);
-        let (al, mu) = if conj {
-            (c.alpha.conj(), c.mu.conj())
-        } else {
-            (c.alpha, c.mu)
-        };
-        for _ in 0..REFINE {
-            let kx = Self::mat_c(&self.k, &x);
-            let mx = Self::mat_c(&self.m, &x);
-            let r: Vec<c64> = (0..b.len())
-                .map(|i| b[i] - (al * kx[i] + mu * mx[i]))
-                .collect();
-            let dx = Self::solve_c(lu, &r, conj);
-            for (xi, d) in x.iter_mut().zip(dx) {
-                *xi += d;
-            }
-        }
-        x
-    }
-
     fn mat_c(a: &Mat<f64>, x: &[c64]) -> Vec<c64> {
         (0..a.nrows())
             .map(|i| (0..a.ncols()).fold(c64::new(0.0, 0.0), |s, j| s + x[j] * a[(i, j)]))
@@ -528,7 +495,7 @@ impl PeriodicSolver {
                 Some(lu) => {
                     let c = self.coefs(h);
                     let b: Vec<c64> = fh[h].iter().map(|&x| x * c.cf).collect();
-                    let a = self.solve_h(h, lu, &b, false);
+                    let a = Self::solve_c(lu, &b, false);
                     dh.push(a.iter().map(|&x| x * c.psi_d).collect());
                     vh.push(a.iter().map(|&x| x * c.psi_v).collect());
                     a
@@ -592,7 +559,7 @@ impl PeriodicSolver {
                 .map(|i| c.psi_d.conj() * dbh[h][i] + c.psi_v.conj() * vbh[h][i] + abh[h][i])
                 .collect();
             // Z is complex symmetric: Z⁻ᴴ r = conj-solve of r.
-            let lam = self.solve_h(h, lu, &r, true);
+            let lam = Self::solve_c(lu, &r, true);
             fbh.push(lam.iter().map(|&l| l * c.cf.conj()).collect());
             let a = &sol.ahat[h];
             let ka = Self::mat_c(&self.k, a);
@@ -676,7 +643,7 @@ impl PeriodicSolver {
                         - c.mu * mda[i]
                 })
                 .collect();
-            let ad = self.solve_h(h, lu, &r, false);
+            let ad = Self::solve_c(lu, &r, false);
             dh.push(
                 (0..nf)
                     .map(|i| c.psi_d * ad[i] + c.psi_d * (2.0 * dtd / dt) * a[i])

@@ -110,3 +110,43 @@ fn the_thrust_collapses_when_the_back_actuator_leaves_the_wave() {
     // The wave reversed (toward the head) makes less thrust than the wave to the tail.
     assert!(thrust[6] < wave, "reversed wave {} vs {wave}", thrust[6]);
 }
+
+/// The robot's evaluation and gradient are bit-identical with 1 and 2 threads (the
+/// panel method's parallel loops, faer's factorizations and the model's rayon pool all
+/// run inside the pool the caller installs).
+#[test]
+fn the_robot_is_bit_identical_on_one_and_two_threads() {
+    let model = compile("dynamic.eel");
+    let design = model.initial_design();
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut ev = model.program.evaluator();
+            let g = model
+                .gradients(&mut ev, &design, eel::runtime::Mode::Auto)
+                .unwrap();
+            let mut bits: Vec<u64> = g.values.objective.iter().map(|v| v.to_bits()).collect();
+            for c in &g.values.constraints {
+                bits.extend(c.data().iter().map(|v| v.to_bits()));
+            }
+            for t in g.objective.iter().flatten() {
+                bits.extend(t.data().iter().map(|v| v.to_bits()));
+            }
+            for row in &g.constraints {
+                for t in row {
+                    bits.extend(t.data().iter().map(|v| v.to_bits()));
+                }
+            }
+            bits
+        })
+    };
+    let (one, two) = (run(1), run(2));
+    assert!(one.len() > 10);
+    assert_eq!(
+        one, two,
+        "the robot's values or gradient depend on the thread count"
+    );
+}

@@ -9,8 +9,8 @@
 //! on. [`Evaluator::jacobian`] assembles full Jacobians in the cheaper mode.
 
 use crate::error::{EvalError, Location, OpError};
-use crate::operator::{DerivArgs, Pool, Saved, Source};
-use crate::program::{BufferPlan, Def, Program};
+use crate::operator::{DerivArgs, Pool, Saved, Source, ValueLookup};
+use crate::program::{BufferPlan, Def, NO_BUFFER, Program};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use smallvec::SmallVec;
@@ -517,6 +517,7 @@ impl Evaluator {
                 pool,
             );
         }
+        let values = ProgramValues { prog, bufs, plan };
         for &k in plan.active_list.iter().rev() {
             let k = k as usize;
             let ins = &prog.instrs[k];
@@ -530,7 +531,7 @@ impl Evaluator {
             }));
             let wanted: SmallVec<[bool; 4]> =
                 small(ins.inputs.iter().map(|&v| plan.varies[v as usize]));
-            let args = deriv_args(prog, bufs, plan, saved, pool, k);
+            let args = deriv_args(&values, saved, pool, k);
             let grads = ins
                 .op
                 .vjp(&args, &mut out_cot, &wanted)
@@ -617,6 +618,11 @@ impl Evaluator {
             accumulate(&mut tan[*v as usize], t.clone(), &self.pool);
         }
         let trace = self.options.trace_nonfinite || tracing();
+        let values = ProgramValues {
+            prog,
+            bufs: &self.bufs,
+            plan,
+        };
         for &k in &plan.active_list {
             let k = k as usize;
             let ins = &prog.instrs[k];
@@ -626,7 +632,7 @@ impl Evaluator {
             let outs = {
                 let in_tan: SmallVec<[Option<&Tensor>; 4]> =
                     small(ins.inputs.iter().map(|&v| tan[v as usize].as_ref()));
-                let args = deriv_args(prog, &self.bufs, plan, &self.saved, &self.pool, k);
+                let args = deriv_args(&values, &self.saved, &self.pool, k);
                 ins.op
                     .jvp(&args, &in_tan)
                     .map_err(|e| op_err(e, &ins.location))?
@@ -809,24 +815,44 @@ impl Evaluator {
     }
 }
 
-/// The derivative arguments of instruction `k`: values are looked up in the program's
-/// buffers only when the operator asks for them.
-fn deriv_args<'a>(
+/// The program's values during a derivative sweep: constants, and the buffers the plan
+/// retained ([`ValueLookup`] for the operators' [`DerivArgs`]).
+struct ProgramValues<'a> {
     prog: &'a Program,
     bufs: &'a [Tensor],
     plan: &'a DerivPlan,
+}
+
+impl ValueLookup for ProgramValues<'_> {
+    fn value(&self, v: u32) -> Option<&Tensor> {
+        let v = v as usize;
+        match self.prog.values[v].def {
+            Def::Const(c) => Some(&*self.prog.consts[c]),
+            _ if self.plan.retained[v] && self.plan.buffers.buf_of[v] != NO_BUFFER => {
+                Some(&self.bufs[self.plan.buffers.buf_of[v] as usize])
+            }
+            _ => None,
+        }
+    }
+
+    fn shape(&self, v: u32) -> &Shape {
+        &self.prog.values[v as usize].shape
+    }
+}
+
+/// The derivative arguments of instruction `k`: values are looked up in the program's
+/// buffers only when the operator asks for them.
+fn deriv_args<'a>(
+    values: &'a ProgramValues<'a>,
     saved: &'a [Saved],
     pool: &'a RefCell<Pool>,
     k: usize,
 ) -> DerivArgs<'a> {
-    let ins = &prog.instrs[k];
+    let ins = &values.prog.instrs[k];
     DerivArgs {
         op: ins.op.name(),
-        source: Source::Program {
-            prog,
-            bufs,
-            buf_of: &plan.buffers.buf_of,
-            retained: &plan.retained,
+        source: Source::Lookup {
+            values,
             inputs: &ins.inputs,
             outputs: &ins.outputs,
         },

@@ -22,7 +22,9 @@
 //! The runtime does no I/O and knows no physics and no language; see
 //! `docs/ARCHITECTURE.md` for the code map and invariants.
 
+pub mod attrs;
 pub mod check;
+pub mod contract;
 pub mod error;
 pub mod eval;
 pub mod graph;

@@ -9,7 +9,6 @@
 //! the program frees or reuses every other buffer.
 
 use crate::error::OpError;
-use crate::program::{Def, NO_BUFFER, Program};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use smallvec::SmallVec;
@@ -103,8 +102,9 @@ pub struct DerivArgs<'a> {
     pub(crate) pool: Option<&'a RefCell<Pool>>,
 }
 
-/// Where a [`DerivArgs`] finds values: explicit slices, or (inside an evaluator) the
-/// program's buffers, looked up only when the operator asks.
+/// Where a [`DerivArgs`] finds values: explicit slices, or (inside an evaluator) a
+/// [`ValueLookup`] over the evaluator's buffers, asked only when the operator wants a
+/// value. The operator contract knows nothing of how an evaluator stores them.
 pub(crate) enum Source<'a> {
     Slices {
         inputs: &'a [Option<&'a Tensor>],
@@ -112,14 +112,20 @@ pub(crate) enum Source<'a> {
         outputs: &'a [Option<&'a Tensor>],
         output_shapes: &'a [&'a Shape],
     },
-    Program {
-        prog: &'a Program,
-        bufs: &'a [Tensor],
-        buf_of: &'a [u32],
-        retained: &'a [bool],
+    Lookup {
+        values: &'a dyn ValueLookup,
         inputs: &'a [u32],
         outputs: &'a [u32],
     },
+}
+
+/// Values by id, as an evaluator keeps them (implemented by the evaluator: the operator
+/// contract depends on this trait, not on the program's layout).
+pub(crate) trait ValueLookup {
+    /// The value `v` if it is kept (a constant, or a retained buffer).
+    fn value(&self, v: u32) -> Option<&Tensor>;
+    /// The shape of value `v`.
+    fn shape(&self, v: u32) -> &Shape;
 }
 
 impl<'a> Source<'a> {
@@ -128,21 +134,11 @@ impl<'a> Source<'a> {
             Source::Slices {
                 inputs, outputs: o, ..
             } => (if outputs { o } else { inputs }).get(i).copied().flatten(),
-            Source::Program {
-                prog,
-                bufs,
-                buf_of,
-                retained,
+            Source::Lookup {
+                values,
                 inputs,
                 outputs: o,
-            } => {
-                let v = *(if outputs { o } else { inputs }).get(i)? as usize;
-                match prog.values[v].def {
-                    Def::Const(c) => Some(&*prog.consts[c]),
-                    _ if retained[v] && buf_of[v] != NO_BUFFER => Some(&bufs[buf_of[v] as usize]),
-                    _ => None,
-                }
-            }
+            } => values.value(*(if outputs { o } else { inputs }).get(i)?),
         }
     }
 
@@ -153,19 +149,18 @@ impl<'a> Source<'a> {
                 output_shapes,
                 ..
             } => (if outputs { output_shapes } else { input_shapes })[i],
-            Source::Program {
-                prog,
+            Source::Lookup {
+                values,
                 inputs,
                 outputs: o,
-                ..
-            } => &prog.values[(if outputs { o } else { inputs })[i] as usize].shape,
+            } => values.shape((if outputs { o } else { inputs })[i]),
         }
     }
 
     fn n_inputs(&self) -> usize {
         match *self {
             Source::Slices { input_shapes, .. } => input_shapes.len(),
-            Source::Program { inputs, .. } => inputs.len(),
+            Source::Lookup { inputs, .. } => inputs.len(),
         }
     }
 }

@@ -8,7 +8,7 @@
 //! compiler checks every call against it before anything runs, and a mismatch is a
 //! compile error naming the operator's input ([`UnitFault`]).
 
-use crate::registry::Attrs;
+use crate::attrs::Attrs;
 use std::fmt;
 use std::sync::Arc;
 

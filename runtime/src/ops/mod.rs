@@ -23,6 +23,16 @@ pub mod unary;
 use crate::registry::Registry;
 use crate::units::{UnitRule, Units};
 
+impl Registry {
+    /// A registry holding the runtime's primitive operators (defined here, beside them,
+    /// so the registry itself depends on no operator).
+    pub fn with_primitives() -> Self {
+        let mut r = Registry::new();
+        register_primitives(&mut r);
+        r
+    }
+}
+
 /// Registers every primitive operator.
 pub fn register_primitives(r: &mut Registry) {
     binary::register(r);

@@ -377,7 +377,7 @@ impl Model {
                 value,
             } => (
                 location,
-                format!("`{op}` produced {value} in output {output} at element {index}"),
+                format!("{op} produced {value} in output {output} at element {index}"),
             ),
             _ => return None,
         };

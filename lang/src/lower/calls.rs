@@ -1,0 +1,495 @@
+//! Lowering of calls: operator calls (positional inputs, keyword attributes, the
+//! operator's declared units, record outputs) and component instantiation (inputs with
+//! declared units and shapes, outputs as a record).
+use super::*;
+
+impl Lowerer<'_> {
+    pub(super) fn attr_of(
+        &mut self,
+        scope: &mut Scope,
+        e: &Expr,
+        kind: AttrKind,
+        name: &str,
+    ) -> R<Attr> {
+        match self.value(scope, e)? {
+            Val::Str(s, file) if kind == AttrKind::Path => Ok(Attr::Str(self.resolve(&s, file))),
+            Val::Str(s, _) => Ok(Attr::Str(s)),
+            Val::Bool(b) => Ok(Attr::Bool(b)),
+            Val::T(tv) => {
+                let t = self.konst_of(&tv, e.span, &format!("the argument `{name}`"))?;
+                if !tv.dim.is_dimensionless() {
+                    self.err(Diagnostic::error(
+                        e.span,
+                        format!("the configuration argument `{name}` must be dimensionless"),
+                    ));
+                    return Err(());
+                }
+                let ints = || {
+                    t.data()
+                        .iter()
+                        .all(|x| x.fract() == 0.0 && x.abs() < 9.0e15)
+                };
+                Ok(match kind {
+                    AttrKind::Int | AttrKind::Ints if ints() => {
+                        let v: Vec<i64> = t.data().iter().map(|&x| x as i64).collect();
+                        if kind == AttrKind::Int && t.shape().is_scalar() {
+                            Attr::Int(v[0])
+                        } else {
+                            Attr::Ints(v)
+                        }
+                    }
+                    AttrKind::Float if t.numel() == 1 => Attr::Float(t.data()[0]),
+                    AttrKind::Floats => Attr::Floats(t.data().to_vec()),
+                    _ => {
+                        self.err(Diagnostic::error(
+                            e.span,
+                            format!("the argument `{name}` must be {}", kind.with_article()),
+                        ));
+                        return Err(());
+                    }
+                })
+            }
+            _ => {
+                self.err(Diagnostic::error(
+                    e.span,
+                    format!("the argument `{name}` must be a value"),
+                ));
+                Err(())
+            }
+        }
+    }
+
+    pub(super) fn call(&mut self, scope: &mut Scope, f: &Expr, args: &[Arg], span: Span) -> R<Val> {
+        // What is called: a component, a module operator, or a builtin operator.
+        let (name, fspan) = match &f.kind {
+            ExprKind::Name(id) => {
+                if let Some(Def::Model(m)) = scope.defs.get(&id.name).cloned() {
+                    return self.instantiate(scope, &m, args, span);
+                }
+                if scope.defs.contains_key(&id.name) {
+                    self.err(Diagnostic::error(
+                        id.span,
+                        format!("`{}` is a value, not a function", id.name),
+                    ));
+                    return Err(());
+                }
+                (id.name.clone(), id.span)
+            }
+            ExprKind::Field(base, op) => match &base.kind {
+                ExprKind::Name(m) if matches!(scope.defs.get(&m.name), Some(Def::Module(_))) => {
+                    (format!("{}.{}", m.name, op.name), f.span)
+                }
+                _ => {
+                    self.err(Diagnostic::error(
+                        f.span,
+                        "only operators and components can be called",
+                    ));
+                    return Err(());
+                }
+            },
+            _ => {
+                self.err(Diagnostic::error(
+                    f.span,
+                    "only operators and components can be called",
+                ));
+                return Err(());
+            }
+        };
+        let info = match self.registry.get(&name) {
+            Ok(i) => i.clone(),
+            Err(_) => {
+                let id = Ident {
+                    name: name.clone(),
+                    span: fspan,
+                };
+                self.unknown(scope, &id, "function");
+                return Err(());
+            }
+        };
+        // Positional arguments fill tensor inputs first, then attributes in declared order.
+        let n_inputs = match &info.inputs {
+            Arity::Fixed(names) => Some(names.len()),
+            Arity::Variadic(_) => None,
+        };
+        let mut inputs: Vec<(TVal, Span)> = Vec::new();
+        let mut attrs = Attrs::new();
+        let mut positional_attr = 0;
+        let mut failed = false;
+        for a in args {
+            match &a.name {
+                None => {
+                    if n_inputs.is_none_or(|n| inputs.len() < n) {
+                        match self.tensor(scope, &a.value) {
+                            Ok(t) => inputs.push((t, a.value.span)),
+                            Err(()) => failed = true,
+                        }
+                    } else {
+                        let Some(spec) = info.attrs.get(positional_attr) else {
+                            self.err(
+                                Diagnostic::error(
+                                    a.value.span,
+                                    format!("too many arguments for `{name}`"),
+                                )
+                                .with_hint(signature(&info)),
+                            );
+                            failed = true;
+                            continue;
+                        };
+                        positional_attr += 1;
+                        match self.attr_of(scope, &a.value, spec.kind, spec.name) {
+                            Ok(v) => attrs.set(spec.name, v),
+                            Err(()) => failed = true,
+                        }
+                    }
+                }
+                Some(id) => {
+                    let Some(spec) = info.attrs.iter().find(|s| s.name == id.name) else {
+                        let mut d = Diagnostic::error(
+                            id.span,
+                            format!("`{name}` has no argument `{}`", id.name),
+                        )
+                        .with_label("unknown argument");
+                        if let Some(s) = closest(&id.name, info.attrs.iter().map(|s| s.name)) {
+                            d = d.with_hint(format!("did you mean `{s}`?"));
+                        }
+                        self.err(d.with_hint(signature(&info)));
+                        failed = true;
+                        continue;
+                    };
+                    if attrs.get(spec.name).is_some() {
+                        self.err(Diagnostic::error(
+                            id.span,
+                            format!("argument `{}` is given twice", id.name),
+                        ));
+                        failed = true;
+                        continue;
+                    }
+                    match self.attr_of(scope, &a.value, spec.kind, spec.name) {
+                        Ok(v) => attrs.set(spec.name, v),
+                        Err(()) => failed = true,
+                    }
+                }
+            }
+        }
+        if failed {
+            return Err(());
+        }
+        if let Some(n) = n_inputs
+            && inputs.len() != n
+        {
+            self.err(
+                Diagnostic::error(
+                    span,
+                    format!("`{name}` takes {n} input(s), {} given", inputs.len()),
+                )
+                .with_hint(signature(&info)),
+            );
+            return Err(());
+        }
+        let refs: Vec<&TVal> = inputs.iter().map(|(t, _)| t).collect();
+        let dims = self.call_units(&info, &inputs, &attrs, span)?;
+        if !info.outputs.is_empty() {
+            return self.record_node(&name, &info.outputs, &dims, &attrs, &refs, span);
+        }
+        self.node(&name, &attrs, &refs, dims[0], span).map(Val::T)
+    }
+
+    /// The dimensions of a call's outputs by the operator's declared units
+    /// ([`eel_runtime::Units`]); a call that breaks them is an error at the input.
+    pub(super) fn call_units(
+        &mut self,
+        info: &eel_runtime::OpInfo,
+        inputs: &[(TVal, Span)],
+        attrs: &Attrs,
+        span: Span,
+    ) -> R<Vec<Dim>> {
+        use crate::units::display_unit;
+        use eel_runtime::FaultKind;
+        let name = info.name.as_str();
+        let dims: Vec<Dim> = inputs.iter().map(|(t, _)| t.dim).collect();
+        let n_out = info.outputs.len().max(1);
+        let fault = match info.units.resolve(&dims, attrs, n_out) {
+            Ok(d) => return Ok(d),
+            Err(f) => f,
+        };
+        let input_name = match &info.inputs {
+            Arity::Fixed(names) => names.get(fault.input).map(|n| format!("`{n}`")),
+            Arity::Variadic(_) => None,
+        }
+        .unwrap_or_else(|| format!("{}", fault.input + 1));
+        let Some((t, s)) = inputs.get(fault.input) else {
+            self.err(Diagnostic::error(
+                span,
+                format!("the units of `{name}` do not fit"),
+            ));
+            return Err(());
+        };
+        let this = format!("this is [{}]", display_unit(t.dim));
+        match fault.kind {
+            FaultKind::Unlike(k) if k < inputs.len() => {
+                let what = if matches!(info.units, eel_runtime::Units::Rule(_)) {
+                    format!("the inputs of `{name}` need the same unit")
+                } else {
+                    format!(
+                        "input {input_name} of `{name}` needs the unit of input {}",
+                        match &info.inputs {
+                            Arity::Fixed(names) =>
+                                names.get(k).map_or(format!("{}", k + 1), |n| format!("`{n}`")),
+                            Arity::Variadic(_) => format!("{}", k + 1),
+                        }
+                    )
+                };
+                self.unit_mismatch(*s, t.dim, inputs[k].1, inputs[k].0.dim, &what);
+            }
+            FaultKind::Expected(want) => self.err(
+                Diagnostic::error(
+                    *s,
+                    format!(
+                        "unit mismatch: input {input_name} of `{name}` must be [{}]",
+                        display_unit(want)
+                    ),
+                )
+                .with_label(this)
+                .with_secondary(span, format!("`{name}` expects [{}] here", display_unit(want)))
+                .with_hint(format!(
+                    "write the value with a unit of [{}] (`{}` takes SI numbers)",
+                    display_unit(want),
+                    name
+                )),
+            ),
+            FaultKind::Dimensionless => self.err(
+                Diagnostic::error(*s, format!("`{name}` needs a dimensionless argument"))
+                    .with_label(this),
+            ),
+            FaultKind::NoSqrt => self.err(Diagnostic::error(
+                span,
+                "cannot take the square root of this unit",
+            )),
+            FaultKind::Prod => self.err(Diagnostic::error(span, "`prod` of a quantity with a unit is not supported (its unit would depend on the element count)")),
+            _ => self.err(
+                Diagnostic::error(*s, format!("the units of `{name}` do not fit"))
+                    .with_label(this),
+            ),
+        }
+        Err(())
+    }
+
+    pub(super) fn instantiate(
+        &mut self,
+        outer: &mut Scope,
+        m: &Arc<ModelDecl>,
+        args: &[Arg],
+        span: Span,
+    ) -> R<Val> {
+        let name = m.name.name.clone();
+        if self.expanding.contains(&name) {
+            self.err(
+                Diagnostic::error(span, format!("component `{name}` instantiates itself"))
+                    .with_secondary(m.name.span, "defined here"),
+            );
+            return Err(());
+        }
+        let mut bound: HashMap<String, (TVal, Span)> = HashMap::new();
+        let mut failed = false;
+        let mut keyword_seen = false;
+        for (i, a) in args.iter().enumerate() {
+            if a.name.is_some() {
+                keyword_seen = true;
+            } else if keyword_seen {
+                self.err(
+                    Diagnostic::error(
+                        a.value.span,
+                        "a positional input cannot follow a keyword input",
+                    )
+                    .with_label("positional input"),
+                );
+                failed = true;
+                continue;
+            }
+            let pname = match &a.name {
+                Some(id) => {
+                    if !m.params.iter().any(|p| p.name.name == id.name) {
+                        let mut d = Diagnostic::error(
+                            id.span,
+                            format!("component `{name}` has no input `{}`", id.name),
+                        );
+                        if let Some(s) =
+                            closest(&id.name, m.params.iter().map(|p| p.name.name.as_str()))
+                        {
+                            d = d.with_hint(format!("did you mean `{s}`?"));
+                        }
+                        self.err(d);
+                        failed = true;
+                        continue;
+                    }
+                    id.name.clone()
+                }
+                None => match m.params.get(i) {
+                    Some(p) => p.name.name.clone(),
+                    None => {
+                        self.err(Diagnostic::error(
+                            a.value.span,
+                            format!("too many inputs for component `{name}`"),
+                        ));
+                        failed = true;
+                        continue;
+                    }
+                },
+            };
+            if bound.contains_key(&pname) {
+                self.err(Diagnostic::error(
+                    a.value.span,
+                    format!("input `{pname}` of `{name}` is given twice"),
+                ));
+                failed = true;
+                continue;
+            }
+            match self.tensor(outer, &a.value) {
+                Ok(t) => {
+                    bound.insert(pname, (t, a.value.span));
+                }
+                Err(()) => failed = true,
+            }
+        }
+        if failed {
+            return Err(());
+        }
+        let mut scope = Scope {
+            defs: HashMap::new(),
+            order: Vec::new(),
+            lets: HashMap::new(),
+            prefix: format!("{}{name}.", outer.prefix),
+        };
+        // Components see other components and modules of the top level, not its values.
+        for (k, d) in &outer.defs {
+            if matches!(d, Def::Model(_) | Def::Module(_)) {
+                scope.defs.insert(k.clone(), d.clone());
+            }
+        }
+        for p in &m.params {
+            let (mut tv, aspan) = match bound.remove(&p.name.name) {
+                Some(x) => x,
+                None => match &p.default {
+                    Some(e) => {
+                        let mut tmp = Scope {
+                            defs: scope.defs.clone(),
+                            order: vec![],
+                            lets: HashMap::new(),
+                            prefix: scope.prefix.clone(),
+                        };
+                        match self.tensor(&mut tmp, e) {
+                            Ok(t) => (t, e.span),
+                            Err(()) => return Err(()),
+                        }
+                    }
+                    None => {
+                        self.err(
+                            Diagnostic::error(
+                                span,
+                                format!("component `{name}` needs input `{}`", p.name.name),
+                            )
+                            .with_secondary(p.name.span, "declared here"),
+                        );
+                        return Err(());
+                    }
+                },
+            };
+            if let Some(u) = &p.unit {
+                let unit = self.parse_unit(u)?;
+                // A plain number is read as SI: it takes the declared unit's dimension.
+                if tv.dim.is_dimensionless() {
+                    tv.dim = unit.dim;
+                }
+                if unit.dim != tv.dim {
+                    self.unit_mismatch(
+                        aspan,
+                        tv.dim,
+                        u.span,
+                        unit.dim,
+                        &format!("input `{}` of `{name}` has the wrong unit", p.name.name),
+                    );
+                    return Err(());
+                }
+            }
+            if let Some(d) = &p.dims
+                && tv.shape != Shape::new(d)
+            {
+                self.err(
+                    Diagnostic::error(
+                        aspan,
+                        format!(
+                            "input `{}` of `{name}` must have shape {}, got {}",
+                            p.name.name,
+                            Shape::new(d),
+                            tv.shape
+                        ),
+                    )
+                    .with_secondary(p.name.span, "declared here"),
+                );
+                return Err(());
+            }
+            scope.order.push(p.name.name.clone());
+            scope.defs.insert(p.name.name.clone(), Def::Input(tv));
+        }
+        for (k, b) in m.lets.iter().chain(&m.outputs).enumerate() {
+            if scope.defs.contains_key(&b.name.name) {
+                self.err(Diagnostic::error(
+                    b.name.span,
+                    format!("`{}` is defined twice in component `{name}`", b.name.name),
+                ));
+                return Err(());
+            }
+            scope.order.push(b.name.name.clone());
+            scope
+                .defs
+                .insert(b.name.name.clone(), Def::Let(k, b.clone()));
+        }
+        self.expanding.push(name.clone());
+        let mut outs = BTreeMap::new();
+        let mut ok = true;
+        for b in &m.outputs {
+            match self.name_value(&mut scope, &b.name) {
+                Ok(Val::T(tv)) => {
+                    outs.insert(b.name.name.clone(), tv);
+                }
+                Ok(_) => {
+                    self.err(Diagnostic::error(
+                        b.value.span,
+                        "a component output must be a tensor",
+                    ));
+                    ok = false;
+                }
+                Err(()) => ok = false,
+            }
+        }
+        for b in &m.lets {
+            let _ = self.name_value(&mut scope, &b.name);
+        }
+        self.expanding.pop();
+        if ok {
+            Ok(Val::Instance(name, outs))
+        } else {
+            Err(())
+        }
+    }
+}
+
+pub(super) fn signature(info: &eel_runtime::OpInfo) -> String {
+    let ins = match &info.inputs {
+        Arity::Fixed(n) => n.join(", "),
+        Arity::Variadic(_) => "x...".into(),
+    };
+    let attrs: Vec<String> = info
+        .attrs
+        .iter()
+        .map(|a| match &a.default {
+            Some(d) => format!("{} = {d}", a.name),
+            None => a.name.to_string(),
+        })
+        .collect();
+    if attrs.is_empty() {
+        format!("signature: {}({ins})", info.name)
+    } else {
+        format!("signature: {}({ins}; {})", info.name, attrs.join(", "))
+    }
+}

@@ -345,22 +345,6 @@ fn resolve_symbol(s: &str) -> Option<(&'static SymbolDef, i32)> {
     })
 }
 
-/// Edit distance between two strings, by characters.
-fn levenshtein(a: &str, b: &str) -> usize {
-    let b: Vec<char> = b.chars().collect();
-    let mut prev: Vec<usize> = (0..=b.len()).collect();
-    let mut cur = vec![0; b.len() + 1];
-    for (i, ca) in a.chars().enumerate() {
-        cur[0] = i + 1;
-        for (j, &cb) in b.iter().enumerate() {
-            let sub = prev[j] + usize::from(ca != cb);
-            cur[j + 1] = sub.min(prev[j + 1] + 1).min(cur[j] + 1);
-        }
-        std::mem::swap(&mut prev, &mut cur);
-    }
-    prev[b.len()]
-}
-
 /// The closest known symbol to an unknown one, if any is close enough.
 fn suggest(unknown: &str) -> Option<String> {
     let n = unknown.chars().count();
@@ -398,7 +382,7 @@ fn suggest(unknown: &str) -> Option<String> {
             let key = if c.to_lowercase() == lower {
                 0
             } else {
-                2 * levenshtein(unknown, &c)
+                2 * eel_runtime::registry::edit_distance(unknown, &c)
             };
             (key <= 2 * limit).then_some((key, c))
         })

@@ -84,6 +84,11 @@ pub fn model_hash(text: &str) -> String {
 }
 
 impl History {
+    /// Opens a history file for recording, creating it and its tables if needed.
+    pub fn create(path: &Path) -> rusqlite::Result<History> {
+        Self::open(path)
+    }
+
     /// Opens (creating if needed) a history file.
     pub fn open(path: &Path) -> rusqlite::Result<History> {
         let conn = Connection::open(path)?;
@@ -208,8 +213,11 @@ impl History {
                 state: hessian.zip(penalty).map(|(h, p)| WarmStart {
                     hessian: parse_vec(&h),
                     penalty: p,
+                    extra: vec![],
+                    scaling: vec![],
                     iteration: iteration as usize,
                     evaluations: evaluations as usize,
+                    failed_evaluations: failed as usize,
                 }),
             })
         })?;

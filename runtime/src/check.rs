@@ -321,8 +321,8 @@ fn check_program_scaled(
         }
         let err = |k: usize, v: f64| entry_error(jac.data[k], v, scale[k / jac.cols]);
         for (col, &c) in columns.iter().enumerate() {
-            let failing =
-                (0..jac.rows).any(|r| err(r * jac.cols + col, fd[r * jac.cols + col]) > opts.retry_above);
+            let failing = (0..jac.rows)
+                .any(|r| err(r * jac.cols + col, fd[r * jac.cols + col]) > opts.retry_above);
             if !failing {
                 continue;
             }

@@ -378,7 +378,9 @@ impl eel_runtime::Operator for Slipped {
     ) -> Result<eel_runtime::operator::InputCotangents, eel_runtime::OpError> {
         let mut t = std::mem::take(&mut cotangents[0]);
         t.data_mut().iter_mut().for_each(|v| *v *= 1.0 + 1e-3);
-        Ok(eel_runtime::operator::InputCotangents::from_vec(vec![Some(t)]))
+        Ok(eel_runtime::operator::InputCotangents::from_vec(vec![
+            Some(t),
+        ]))
     }
 }
 

@@ -103,15 +103,20 @@ enum Command {
         /// The optimizer.
         #[arg(long, value_enum, default_value_t = OptimizerKind::Sqp)]
         optimizer: OptimizerKind,
-        /// Iteration limit.
-        #[arg(long, default_value_t = 200)]
-        max_iter: usize,
+        /// Iteration limit (major iterations, for both optimizers). Default:
+        /// max(200, 10 n) for n design numbers.
+        #[arg(long)]
+        max_iter: Option<usize>,
         /// Optimality tolerance (scaled KKT residual).
         #[arg(long, default_value_t = 1e-8)]
         opt_tol: f64,
         /// Feasibility tolerance (largest scaled constraint violation).
         #[arg(long, default_value_t = 1e-8)]
         feas_tol: f64,
+        /// Automatic scaling of variables, objective and constraints from the initial
+        /// design (`auto`: on unless the model writes a `scale`; `on`; `off`).
+        #[arg(long, value_enum, default_value_t = AutoScale::Auto)]
+        auto_scale: AutoScale,
         /// No progress on stderr.
         #[arg(long)]
         quiet: bool,
@@ -130,9 +135,9 @@ enum Command {
         #[arg(long, value_name = "FILE.db", conflicts_with = "record")]
         resume: Option<PathBuf>,
         /// Run from N starting points (the initial design and N-1 seeded Latin-hypercube
-        /// points within the bounds) in parallel, and report the best.
-        #[arg(long, default_value_t = 1, conflicts_with = "resume")]
-        starts: usize,
+        /// points within the bounds) in parallel, and report the best converged one.
+        #[arg(long, default_value_t = 1, conflicts_with = "resume", value_parser = clap::value_parser!(u64).range(1..))]
+        starts: u64,
     },
     /// Print a recorded optimization history; export it as CSV or an SVG plot.
     History {
@@ -165,6 +170,45 @@ enum OptimizerKind {
     Sqp,
     /// Kraft's SLSQP (the `slsqp` crate).
     Slsqp,
+}
+
+/// `--auto-scale`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum AutoScale {
+    /// On unless the model writes a `scale` (then the user's scaling is kept as it is).
+    Auto,
+    /// Always on (on top of written scales).
+    On,
+    /// Off.
+    Off,
+}
+
+/// Whether the model writes any `scale` (on a design, the objective or a constraint).
+fn writes_scale(model: &Model) -> bool {
+    model.designs.iter().any(|d| d.scale != 1.0)
+        || model.objective.as_ref().is_some_and(|o| o.scale != 1.0)
+        || model.constraints.iter().any(|c| c.scale != 1.0)
+}
+
+/// The optimizer options of `eelc optimize`.
+fn optim_options(
+    model: &Model,
+    max_iter: Option<usize>,
+    opt_tol: f64,
+    feas_tol: f64,
+    auto_scale: AutoScale,
+) -> eel::runtime::optim::Options {
+    eel::runtime::optim::Options {
+        max_iterations: max_iter,
+        optimality_tol: opt_tol,
+        feasibility_tol: feas_tol,
+        auto_scale: match auto_scale {
+            AutoScale::Auto => !writes_scale(model),
+            AutoScale::On => true,
+            AutoScale::Off => false,
+        },
+        ..Default::default()
+    }
 }
 
 /// Whether a model states an optimization problem (an objective, bounds on every design
@@ -212,14 +256,15 @@ fn multistart(
     file: &Path,
     sets: &[String],
     which: OptimizerKind,
-    max_iter: usize,
+    max_iter: Option<usize>,
     opt_tol: f64,
     feas_tol: f64,
+    auto_scale: AutoScale,
     starts: usize,
     json_out: bool,
     record: Option<&Path>,
 ) -> ExitCode {
-    use eel::runtime::optim::{Nlp, Options, Status};
+    use eel::runtime::optim::{Nlp, Status};
     use rayon::prelude::*;
     let Some(model) = load(file, sets) else {
         return ExitCode::from(2);
@@ -231,21 +276,28 @@ fn multistart(
     let (lb, ub) = probe.bounds();
     let mut points = vec![probe.start()];
     points.extend(latin_hypercube(&lb, &ub, starts - 1, 20_261_212));
-    let opts = Options {
-        max_iterations: max_iter,
-        optimality_tol: opt_tol,
-        feasibility_tol: feas_tol,
-    };
+    let opts = optim_options(&model, max_iter, opt_tol, feas_tol, auto_scale);
     let text = std::fs::read_to_string(file).unwrap_or_default();
     let hash = eel::history::model_hash(&text);
-    let db = match record.map(eel::history::History::open).transpose() {
+    let db = match record.map(eel::history::History::create).transpose() {
         Ok(h) => h.map(std::sync::Mutex::new),
         Err(e) => {
-            eprintln!("error: cannot record: {e}");
+            eprintln!(
+                "error: cannot record into {}: {e}",
+                record.map_or(String::new(), |p| p.display().to_string())
+            );
             return ExitCode::from(2);
         }
     };
     let name = format!("{which:?}").to_lowercase();
+    let flat = |x: &[f64]| -> Vec<f64> {
+        probe
+            .unflatten(x)
+            .iter()
+            .flat_map(|t| t.data().to_vec())
+            .collect()
+    };
+    let points_flat: Vec<Vec<f64>> = points.iter().map(|x| flat(x)).collect();
     // Every start is independent and deterministic, so results do not depend on the
     // number of threads.
     let results: Vec<_> = points
@@ -257,8 +309,8 @@ fn multistart(
                 d.start_run(
                     &file.display().to_string(),
                     &hash,
-                    &format!("{name} (start {k})"),
-                    &json!({"start": k}).to_string(),
+                    &name,
+                    &json!({"start": k, "start_point": points_flat[k], "set": sets}).to_string(),
                 )
                 .ok()
             });
@@ -287,37 +339,73 @@ fn multistart(
             r
         })
         .collect();
+    // Only a converged start (both tolerances met at its point) can be the best.
     let best = results
         .iter()
         .enumerate()
         .filter(|(_, r)| r.status == Status::Converged)
         .min_by(|a, b| a.1.f.total_cmp(&b.1.f))
         .map(|(k, _)| k);
+    // The objective of each start in the model's units.
+    let objective = |x: &[f64]| -> f64 {
+        let mut ev = model.program.evaluator();
+        model
+            .evaluate(&mut ev, &probe.unflatten(x))
+            .ok()
+            .and_then(|v| v.objective)
+            .unwrap_or(f64::NAN)
+    };
+    let fvals: Vec<f64> = results.iter().map(|r| objective(&r.x)).collect();
+    let converged = results
+        .iter()
+        .filter(|r| r.status == Status::Converged)
+        .count();
     if json_out {
         let v = json!({
             "model": file.display().to_string(),
             "optimizer": name,
-            "starts": results.iter().enumerate().map(|(k, r)| json!({"start": k, "status": r.status.to_string(), "f_scaled": r.f, "iterations": r.iterations, "evaluations": r.evaluations})).collect::<Vec<_>>(),
+            "starts": results.iter().zip(&points_flat).zip(&fvals).enumerate().map(|(k, ((r, x0), f))| json!({
+                "start": k,
+                "start_point": x0,
+                "status": r.status.to_string(),
+                "objective": f,
+                "f_scaled": r.f,
+                "iterations": r.iterations,
+                "evaluations": r.evaluations,
+                "optimality": r.optimality,
+                "feasibility": r.feasibility,
+                "design": flat(&r.x),
+            })).collect::<Vec<_>>(),
+            "converged": converged,
             "best": best,
+            "best_design": best.map(|b| {
+                let design = probe.unflatten(&results[b].x);
+                model.designs.iter().zip(&design).map(|(d, x)| json!({"name": d.name, "value": tensor_json(x, d.dim)})).collect::<Vec<_>>()
+            }),
+            "best_objective": best.map(|b| fvals[b]),
         });
         out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         out!(
-            "{:>5}  {:<20} {:>20} {:>6} {:>6}",
+            "{:>5}  {:<20} {:>20} {:>6} {:>6} {:>10} {:>10}",
             "start",
             "status",
-            "objective (scaled)",
+            "objective",
             "iters",
-            "evals"
+            "evals",
+            "optimality",
+            "violation"
         );
         for (k, r) in results.iter().enumerate() {
             out!(
-                "{:>5}  {:<20} {:>20.12e} {:>6} {:>6}{}",
+                "{:>5}  {:<20} {:>20.12e} {:>6} {:>6} {:>10.2e} {:>10.2e}{}",
                 k,
                 r.status.to_string(),
-                r.f,
+                fvals[k],
                 r.iterations,
                 r.evaluations,
+                r.optimality,
+                r.feasibility,
                 if Some(k) == best { "  <- best" } else { "" }
             );
         }
@@ -338,11 +426,14 @@ fn multistart(
                 eprintln!("start {k} fails at {}: {e}", at.join(", "));
             }
         }
+        out!("{converged} of {} start(s) converged", results.len());
         if let Some(b) = best {
             let design = probe.unflatten(&results[b].x);
             for (d, x) in model.designs.iter().zip(&design) {
                 out!("{} = {}{}", d.name, fmt_tensor(x), unit(d.dim));
             }
+        } else {
+            eprintln!("error: no start converged");
         }
     }
     if best.is_some() {
@@ -443,9 +534,10 @@ fn optimize(
     file: &Path,
     sets: &[String],
     which: OptimizerKind,
-    max_iter: usize,
+    max_iter: Option<usize>,
     opt_tol: f64,
     feas_tol: f64,
+    auto_scale: AutoScale,
     progress: Progress,
     json_out: bool,
     record: Option<&Path>,
@@ -459,18 +551,14 @@ fn optimize(
     }
     let mut nlp = eel::lang::problem::ModelNlp::new(&model);
     let mut x0 = nlp.start();
-    let opts = eel::runtime::optim::Options {
-        max_iterations: max_iter,
-        optimality_tol: opt_tol,
-        feasibility_tol: feas_tol,
-    };
+    let opts = optim_options(&model, max_iter, opt_tol, feas_tol, auto_scale);
     let text = std::fs::read_to_string(file).unwrap_or_default();
     let hash = eel::history::model_hash(&text);
     let optimizer_name = format!("{which:?}").to_lowercase();
     let mut warm = None;
     let mut wall_offset = 0.0;
     let recording = match (record, resume) {
-        (Some(db), _) => match eel::history::History::open(db).and_then(|h| {
+        (Some(db), _) => match eel::history::History::create(db).and_then(|h| {
             let opts_json = json!({"max_iter": max_iter, "opt_tol": opt_tol, "feas_tol": feas_tol, "set": sets}).to_string();
             h.start_run(&file.display().to_string(), &hash, &optimizer_name, &opts_json)
                 .map(|run| Recording { db: h, run })
@@ -925,7 +1013,8 @@ fn grad(
                 "check: worst relative error vs central differences {:.3e}{}, reverse vs forward {}, dot-product test {} (tolerance {tol:e})",
                 r.fd_error,
                 match (r.fd_error_base, r.fd_step) {
-                    (Some(b), Some(h)) => format!(" (at step {h:.1e}; {b:.3e} at the base step: a step study)"),
+                    (Some(b), Some(h)) =>
+                        format!(" (at step {h:.1e}; {b:.3e} at the base step: a step study)"),
                     _ => String::new(),
                 },
                 r.fwd_rev_error.map_or("n/a".into(), |e| format!("{e:.3e}")),
@@ -1075,6 +1164,7 @@ fn main() -> ExitCode {
             max_iter,
             opt_tol,
             feas_tol,
+            auto_scale,
             json,
             record,
             starts,
@@ -1086,7 +1176,8 @@ fn main() -> ExitCode {
             max_iter,
             opt_tol,
             feas_tol,
-            starts,
+            auto_scale,
+            starts as usize,
             json,
             record.as_deref(),
         ),
@@ -1097,6 +1188,7 @@ fn main() -> ExitCode {
             max_iter,
             opt_tol,
             feas_tol,
+            auto_scale,
             quiet,
             verbose,
             json,
@@ -1110,6 +1202,7 @@ fn main() -> ExitCode {
             max_iter,
             opt_tol,
             feas_tol,
+            auto_scale,
             if quiet {
                 Progress::Quiet
             } else if verbose {

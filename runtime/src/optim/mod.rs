@@ -15,6 +15,7 @@
 //! Problems provide values and derivatives in one call per point ([`Nlp::evaluate`]), so a
 //! model is run once per iterate.
 
+pub mod scaling;
 pub mod slsqp;
 pub mod sqp;
 
@@ -59,21 +60,33 @@ pub trait Nlp {
     fn evaluate(&mut self, x: &[f64]) -> Result<Point, String>;
 }
 
-/// How an optimization ended.
+/// How an optimization ended. Every status is a statement about the reported point
+/// ([`OptimResult::x`], with the reported [`OptimResult::optimality`] and
+/// [`OptimResult::feasibility`]).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[non_exhaustive]
 pub enum Status {
-    /// Optimality and feasibility tolerances met.
+    /// The reported point meets both tolerances: `optimality <= optimality_tol` and
+    /// `feasibility <= feasibility_tol`. No other exit is called converged.
     Converged,
-    /// The iteration limit was reached.
+    /// The iteration limit was reached first.
     IterationLimit,
-    /// The constraints could not be satisfied (elastic mode found no feasible point).
+    /// The constraints cannot be satisfied from here: the reported point violates them
+    /// and is a stationary point of the violation (the feasibility subproblem, which
+    /// minimizes the linearized ℓ1 violation, predicts a reduction below 1e-6 of it).
     Infeasible,
+    /// The objective decreases without bound on the feasible set: a feasible iterate with
+    /// scaled `f < Options::unbounded_below`, or a QP subproblem reported dual
+    /// infeasible (an unbounded descent direction) at a feasible point.
+    Unbounded,
     /// The model could not be evaluated at the starting point.
     EvaluationFailed,
-    /// The line search found no acceptable step.
+    /// The line search found no acceptable step along the QP direction (also after
+    /// resetting the quasi-Newton matrix, and, at an infeasible point, after a
+    /// feasibility-restoration step), and the point is neither converged nor a
+    /// stationary point of the violation.
     LineSearchFailed,
-    /// The QP subproblem could not be solved.
+    /// The QP subproblem could not be solved (neither it nor its elastic version).
     SubproblemFailed,
 }
 
@@ -83,6 +96,7 @@ impl fmt::Display for Status {
             Status::Converged => "converged",
             Status::IterationLimit => "iteration limit",
             Status::Infeasible => "infeasible",
+            Status::Unbounded => "unbounded",
             Status::EvaluationFailed => "evaluation failed",
             Status::LineSearchFailed => "line-search failure",
             Status::SubproblemFailed => "QP subproblem failed",
@@ -94,22 +108,72 @@ impl fmt::Display for Status {
 /// Settings shared by the optimizers (defaults in [`Options::default`]).
 #[derive(Clone, Debug)]
 pub struct Options {
-    /// Iteration limit (default 200).
-    pub max_iterations: usize,
+    /// Iteration limit: major iterations (QP subproblems solved and steps accepted) for
+    /// both optimizers. `None` (the default) is [`default_iteration_limit`]`(n)`,
+    /// `max(200, 10 n)`.
+    pub max_iterations: Option<usize>,
     /// Optimality tolerance on the scaled KKT residual (default 1e-8).
     pub optimality_tol: f64,
-    /// Feasibility tolerance on the largest constraint violation (default 1e-8).
+    /// Feasibility tolerance on the largest constraint violation (default 1e-8), judged
+    /// in the problem's own units (after undoing automatic scaling).
     pub feasibility_tol: f64,
+    /// Automatic scaling of variables, objective and constraints from the starting
+    /// point ([`scaling`]); default on.
+    pub auto_scale: bool,
+    /// A feasible iterate whose objective (in the problem's units) is below this is
+    /// reported [`Status::Unbounded`] (default -1e20).
+    pub unbounded_below: f64,
 }
 
 impl Default for Options {
     fn default() -> Self {
         Options {
-            max_iterations: 200,
+            max_iterations: None,
             optimality_tol: 1e-8,
             feasibility_tol: 1e-8,
+            auto_scale: true,
+            unbounded_below: -1e20,
         }
     }
+}
+
+/// The default iteration limit for `n` variables: `max(200, 10 n)`. A quasi-Newton
+/// method needs of the order of n iterations to build its Hessian approximation
+/// (a 100-variable Rosenbrock takes about 470), so a fixed limit stops large problems
+/// short.
+pub fn default_iteration_limit(n: usize) -> usize {
+    200.max(10 * n)
+}
+
+impl Options {
+    /// The iteration limit for `n` variables.
+    pub fn iteration_limit(&self, n: usize) -> usize {
+        self.max_iterations
+            .unwrap_or_else(|| default_iteration_limit(n))
+    }
+}
+
+/// Bounds whose magnitude is at least this are treated as absent (as IPOPT's
+/// `nlp_lower_bound_inf`): `-1e20 <= x` constrains nothing and only spoils the QP's
+/// numbers.
+pub const INFINITE_BOUND: f64 = 1e20;
+
+/// `b` with sides of magnitude at least [`INFINITE_BOUND`] replaced by infinities.
+pub fn effective_bounds(lb: &[f64], ub: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let clean = |v: &[f64]| -> Vec<f64> {
+        v.iter()
+            .map(|&b| {
+                if b >= INFINITE_BOUND {
+                    f64::INFINITY
+                } else if b <= -INFINITE_BOUND {
+                    f64::NEG_INFINITY
+                } else {
+                    b
+                }
+            })
+            .collect()
+    };
+    (clean(lb), clean(ub))
 }
 
 /// One accepted iterate, passed to the observer as it happens.
@@ -143,14 +207,24 @@ pub struct Iterate {
 /// What an optimizer needs to continue from a recorded iterate exactly as it would have.
 #[derive(Clone, Debug, PartialEq)]
 pub struct WarmStart {
-    /// Row-major n x n approximation of the Lagrangian Hessian.
+    /// Row-major n x n approximation of the Lagrangian Hessian (in the optimizer's
+    /// scaled variables).
     pub hessian: Vec<f64>,
-    /// Penalty parameter of the merit function.
+    /// Penalty parameter of the merit function (SQP), or the first of SLSQP's
+    /// per-constraint penalties.
     pub penalty: f64,
+    /// Further optimizer-specific numbers (SLSQP: its per-constraint penalties and the
+    /// previous objective); empty for SQP.
+    pub extra: Vec<f64>,
+    /// The automatic scaling the run used (`[]` when off): the run must continue with
+    /// the same scaling, not one recomputed at the resumed point.
+    pub scaling: Vec<f64>,
     /// Iteration number of the recorded iterate.
     pub iteration: usize,
     /// Model evaluations up to it.
     pub evaluations: usize,
+    /// Failed evaluations up to it.
+    pub failed_evaluations: usize,
 }
 
 /// The result of an optimization.

@@ -123,7 +123,7 @@ pub fn minimize(
         xtol_abs: vec![],
     };
     // The crate counts objective evaluations; allow a line search per iteration.
-    let maxeval = opts.max_iterations * 10;
+    let maxeval = opts.iteration_limit(n) * 10;
     // NLopt's SLSQP may stop with "roundoff limited" before the optimum; restarting from
     // where it stopped (which resets its quasi-Newton matrix) usually finishes the job.
     // A stop is accepted when the KKT residual at the point is below the tolerance.

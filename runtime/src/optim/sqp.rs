@@ -26,7 +26,9 @@
 //! at a feasible point, the step is negligible or its predicted decrease −∇fᵀd is below
 //! the round-off of f (1e-15·max(1, |f|)).
 
-use super::{Iterate, Nlp, OptimResult, Options, Point, Status, WarmStart, violation};
+use super::{
+    Iterate, Nlp, OptimResult, Options, Point, Status, WarmStart, effective_bounds, violation,
+};
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{DefaultSettings, DefaultSolver, IPSolver, SolverStatus, SupportedConeT};
 
@@ -157,12 +159,22 @@ fn settings(tol: f64) -> DefaultSettings<f64> {
 }
 
 /// Solves the QP (or, with `rho`, its elastic version with one slack per constraint row).
+/// Why a QP could not be solved.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum QpFail {
+    /// Clarabel's certificate of dual infeasibility: the QP objective is unbounded below
+    /// on its feasible set.
+    DualInfeasible,
+    /// Anything else (primal infeasibility, numerical failure).
+    Other,
+}
+
 fn solve_qp(
     b_mat: &[f64],
     grad: &[f64],
     rows: &[Row],
     rho: Option<f64>,
-) -> Option<(Vec<f64>, Vec<f64>)> {
+) -> Result<(Vec<f64>, Vec<f64>), QpFail> {
     let n = grad.len();
     let m_rows = rows.len();
     // Elastic slacks: one per constraint row (bounds stay hard).
@@ -230,12 +242,18 @@ fn solve_qp(
     // Tight tolerances first; if Clarabel cannot reach them, looser ones, where an
     // "insufficient progress" stop still leaves an accurate enough iterate.
     let mut solved = None;
+    let mut fail = QpFail::Other;
     for (k, tol) in [1e-12, 1e-10].into_iter().enumerate() {
-        let mut solver = DefaultSolver::new(&p, &q, &amat, &b, &cones, settings(tol)).ok()?;
+        let mut solver = DefaultSolver::new(&p, &q, &amat, &b, &cones, settings(tol))
+            .map_err(|_| QpFail::Other)?;
         solver.solve();
         let ok = match solver.solution.status {
             SolverStatus::Solved | SolverStatus::AlmostSolved => true,
             SolverStatus::InsufficientProgress => k == 1,
+            SolverStatus::DualInfeasible | SolverStatus::AlmostDualInfeasible => {
+                fail = QpFail::DualInfeasible;
+                false
+            }
             _ => false,
         };
         if ok {
@@ -249,23 +267,24 @@ fn solve_qp(
             );
         }
     }
-    let solver = solved?;
+    let solver = solved.ok_or(fail)?;
     let x = solver.solution.x[..n].to_vec();
     if x.iter().any(|v| !v.is_finite()) {
-        return None;
+        return Err(QpFail::Other);
     }
     // Multipliers of the original rows in `rows` order.
     let mut z = vec![0.0; m_rows];
     for (k, &r) in eq.iter().chain(&ineq).enumerate() {
         z[r] = solver.solution.z[k];
     }
-    Some((x, z))
+    Ok((x, z))
 }
 
-fn qp_step(b_mat: &[f64], p: &Point, rows: &[Row], n: usize, rho: f64) -> Option<QpStep> {
+fn qp_step(b_mat: &[f64], p: &Point, rows: &[Row], n: usize, rho: f64) -> Result<QpStep, QpFail> {
     let (d, z, elastic) = match solve_qp(b_mat, &p.grad, rows, None) {
-        Some((d, z)) => (d, z, false),
-        None => {
+        Ok((d, z)) => (d, z, false),
+        Err(QpFail::DualInfeasible) => return Err(QpFail::DualInfeasible),
+        Err(QpFail::Other) => {
             let (d, z) = solve_qp(b_mat, &p.grad, rows, Some(rho))?;
             (d, z, true)
         }
@@ -280,7 +299,7 @@ fn qp_step(b_mat: &[f64], p: &Point, rows: &[Row], n: usize, rho: f64) -> Option
             }
         }
     }
-    Some(QpStep {
+    Ok(QpStep {
         d,
         z,
         constraint_term: term,
@@ -288,6 +307,36 @@ fn qp_step(b_mat: &[f64], p: &Point, rows: &[Row], n: usize, rho: f64) -> Option
         elastic,
     })
 }
+
+/// The feasibility subproblem at `x`: minimize the linearized ℓ1 violation plus ½‖d‖²
+/// (elastic QP with a zero objective gradient and the identity Hessian). Returns the step
+/// and the reduction of the ℓ1 violation it predicts; a prediction below 1e-6 of the
+/// violation marks a stationary point of the violation.
+fn feasibility_step(
+    x: &[f64],
+    lb: &[f64],
+    ub: &[f64],
+    p: &Point,
+    cl: &[f64],
+    cu: &[f64],
+) -> Option<(Vec<f64>, f64)> {
+    let n = x.len();
+    let rows = qp_rows(x, lb, ub, p, cl, cu);
+    let mut eye = vec![0.0; n * n];
+    for i in 0..n {
+        eye[i * n + i] = 1.0;
+    }
+    let (d, _) = solve_qp(&eye, &vec![0.0; n], &rows, Some(1.0)).ok()?;
+    let lin: Vec<f64> = (0..p.c.len())
+        .map(|i| p.c[i] + (0..n).map(|j| p.jac[i * n + j] * d[j]).sum::<f64>())
+        .collect();
+    let predicted = l1_violation(&p.c, cl, cu) - l1_violation(&lin, cl, cu);
+    Some((d, predicted))
+}
+
+/// Relative predicted reduction of the violation below which a point is a stationary
+/// point of the violation.
+const STATIONARY_VIOLATION: f64 = 1e-6;
 
 /// The trial point `x + α d`, clipped into the bounds.
 fn trial(x: &[f64], d: &[f64], alpha: f64, lb: &[f64], ub: &[f64]) -> Vec<f64> {
@@ -319,8 +368,34 @@ pub fn minimize(
 
 /// Like [`minimize`], continuing from a recorded iterate `x0` with the optimizer state
 /// `warm` (from [`Iterate::state`]): the run proceeds as the interrupted one would have.
-/// The iteration limit counts from the recorded iteration.
+/// The iteration limit counts from iteration 0 of the original run; the recorded
+/// iterate's evaluation is not counted again.
 pub fn minimize_from(
+    nlp: &mut dyn Nlp,
+    x0: &[f64],
+    warm: Option<&WarmStart>,
+    opts: &Options,
+    observe: &mut dyn FnMut(&Iterate),
+) -> OptimResult {
+    super::scaling::run_scaled(nlp, x0, warm, opts, observe, solve)
+}
+
+fn failed_start(x: Vec<f64>, evaluations: usize, failed: usize) -> OptimResult {
+    OptimResult {
+        status: Status::EvaluationFailed,
+        x,
+        f: f64::NAN,
+        c: vec![],
+        iterations: 0,
+        evaluations,
+        failed_evaluations: failed,
+        optimality: f64::NAN,
+        feasibility: f64::NAN,
+    }
+}
+
+/// The SQP iteration on the (already scaled) problem.
+fn solve(
     nlp: &mut dyn Nlp,
     x0: &[f64],
     warm: Option<&WarmStart>,
@@ -329,94 +404,133 @@ pub fn minimize_from(
 ) -> OptimResult {
     let n = nlp.n();
     let (lb, ub) = nlp.bounds();
+    let (lb, ub) = effective_bounds(&lb, &ub);
     let (cl, cu) = nlp.constraint_bounds();
+    let (cl, cu) = effective_bounds(&cl, &cu);
+    let limit = opts.iteration_limit(n);
     let mut x: Vec<f64> = x0
         .iter()
         .zip(lb.iter().zip(&ub))
         .map(|(&v, (&l, &u))| v.max(l).min(u))
         .collect();
-    let mut evaluations = 1;
-    let mut failed = 0;
+    // A resumed run re-evaluates its recorded point, which the recorded run counted.
+    let (mut evaluations, mut failed) = match warm {
+        Some(w) => (w.evaluations, w.failed_evaluations),
+        None => (1, 0),
+    };
     let mut p = match nlp.evaluate(&x) {
         Ok(p) if p.is_finite() => p,
-        _ => {
-            return OptimResult {
-                status: Status::EvaluationFailed,
-                x,
-                f: f64::NAN,
-                c: vec![],
-                iterations: 0,
-                evaluations,
-                failed_evaluations: 1,
-                optimality: f64::NAN,
-                feasibility: f64::NAN,
-            };
-        }
+        _ => return failed_start(x, evaluations, failed + 1),
     };
     let mut bmat = vec![0.0; n * n];
     for i in 0..n {
         bmat[i * n + i] = 1.0;
     }
     let mut nu = 1.0f64;
-    let mut optimality = f64::INFINITY;
-    let mut status = Status::IterationLimit;
+    let mut optimality;
     let mut iteration = 0;
     // Whether B has been scaled to the problem (before the first BFGS update).
     let mut scaled = false;
+    // Step length of the line search that produced the current iterate.
+    let mut step_len = 0.0;
     if let Some(w) = warm
         && w.hessian.len() == n * n
     {
-        scaled = true;
         bmat.clone_from(&w.hessian);
         nu = w.penalty;
         iteration = w.iteration;
-        evaluations += w.evaluations;
+        scaled = w.extra.first().is_none_or(|&v| v != 0.0);
+        step_len = w.extra.get(1).copied().unwrap_or(f64::NAN);
     }
-    let state = |b: &[f64], nu: f64, iteration: usize, evaluations: usize| {
-        Some(WarmStart {
-            hessian: b.to_vec(),
-            penalty: nu,
-            iteration,
-            evaluations,
-        })
-    };
-    let mut merit = p.f + nu * l1_violation(&p.c, &cl, &cu);
-    if warm.is_none() {
-        observe(&Iterate {
-            iteration: 0,
-            x: x.clone(),
-            f: p.f,
-            c: p.c.clone(),
-            optimality,
-            feasibility: violation(&x, &lb, &ub, &p.c, &cl, &cu),
-            step: 0.0,
-            merit,
-            evaluations,
-            failed_evaluations: failed,
-            state: state(&bmat, nu, 0, evaluations),
-        });
-    }
-    while iteration < opts.max_iterations {
+    // Whether B was reset to the identity at the current iterate (after a failed line
+    // search); a second failure there is final.
+    let mut reset = false;
+    // Consecutive steps whose predicted decrease was below round-off.
+    let mut tiny_steps = 0;
+    let mut status = Status::SubproblemFailed;
+    loop {
+        let feas = violation(&x, &lb, &ub, &p.c, &cl, &cu);
         let rows = qp_rows(&x, &lb, &ub, &p, &cl, &cu);
         let rho = (10.0 * nu).max(100.0);
-        let Some(step) = qp_step(&bmat, &p, &rows, n, rho) else {
-            status = Status::SubproblemFailed;
-            break;
+        let step = match qp_step(&bmat, &p, &rows, n, rho) {
+            Ok(s) => Some(s),
+            // A descent ray of the QP at a feasible point (to the round-off of the
+            // constraint values at this magnitude of x).
+            Err(QpFail::DualInfeasible)
+                if feas
+                    <= opts.feasibility_tol
+                        + 1e-12 * x.iter().fold(1.0f64, |a, v| a.max(v.abs())) =>
+            {
+                status = Status::Unbounded;
+                None
+            }
+            Err(_) => {
+                let stationary = feas > opts.feasibility_tol
+                    && feasibility_step(&x, &lb, &ub, &p, &cl, &cu).is_some_and(|(_, pred)| {
+                        pred <= STATIONARY_VIOLATION * l1_violation(&p.c, &cl, &cu)
+                    });
+                status = if stationary {
+                    Status::Infeasible
+                } else {
+                    Status::SubproblemFailed
+                };
+                None
+            }
         };
         // KKT residual at the QP multipliers: ∇f + Σ z a  (bounds included) = −B d.
-        let bd: Vec<f64> = (0..n)
-            .map(|i| (0..n).map(|j| bmat[i * n + j] * step.d[j]).sum())
-            .collect();
-        let gnorm = p.grad.iter().fold(1.0f64, |m, v| m.max(v.abs()));
-        optimality = bd.iter().fold(0.0f64, |m, v| m.max(v.abs())) / gnorm;
-        let feas = violation(&x, &lb, &ub, &p.c, &cl, &cu);
-        let dnorm = step.d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        let xnorm = x.iter().fold(1.0f64, |m, v| m.max(v.abs()));
-        if feas <= opts.feasibility_tol
-            && (optimality <= opts.optimality_tol || dnorm <= 1e-14 * xnorm)
-            && !step.elastic
-        {
+        if let Some(step) = &step {
+            let bd: Vec<f64> = (0..n)
+                .map(|i| (0..n).map(|j| bmat[i * n + j] * step.d[j]).sum())
+                .collect();
+            let gnorm = p.grad.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+            optimality = bd.iter().fold(0.0f64, |m, v| m.max(v.abs())) / gnorm;
+            if optimality > opts.optimality_tol && !step.elastic {
+                // The QP's own accuracy limits ‖B d‖ near the solution; least-squares
+                // multipliers of its active rows may certify the point.
+                if let Some(r) = polished_kkt(&p.grad, &rows, &step.z) {
+                    optimality = optimality.min(r / gnorm);
+                }
+            }
+        } else {
+            optimality = f64::NAN;
+        }
+        let merit = p.f + nu * l1_violation(&p.c, &cl, &cu);
+        if !reset {
+            observe(&Iterate {
+                iteration,
+                x: x.clone(),
+                f: p.f,
+                c: p.c.clone(),
+                optimality,
+                feasibility: feas,
+                step: step_len,
+                merit,
+                evaluations,
+                failed_evaluations: failed,
+                state: Some(WarmStart {
+                    hessian: bmat.clone(),
+                    penalty: nu,
+                    extra: vec![f64::from(u8::from(scaled)), step_len],
+                    scaling: vec![],
+                    iteration,
+                    evaluations,
+                    failed_evaluations: failed,
+                }),
+            });
+        }
+        let Some(step) = step else {
+            break;
+        };
+        if feas <= opts.feasibility_tol && optimality <= opts.optimality_tol && !step.elastic {
             status = Status::Converged;
+            break;
+        }
+        if feas <= opts.feasibility_tol && p.f < opts.unbounded_below {
+            status = Status::Unbounded;
+            break;
+        }
+        if iteration >= limit {
+            status = Status::IterationLimit;
             break;
         }
         // Penalty parameter of the merit function.
@@ -424,20 +538,43 @@ pub fn minimize_from(
             nu = (1.5 * step.max_multiplier).max(2.0 * nu);
         }
         let viol = l1_violation(&p.c, &cl, &cu);
-        merit = p.f + nu * viol;
+        let merit = p.f + nu * viol;
         let gd: f64 = p.grad.iter().zip(&step.d).map(|(a, b)| a * b).sum();
         let dir_deriv = gd - nu * viol;
-        // At a feasible point whose predicted decrease is below the round-off of f, no
-        // step can improve it measurably: converged to working precision.
-        if feas <= opts.feasibility_tol && !step.elastic && -dir_deriv <= 1e-15 * p.f.abs().max(1.0)
-        {
-            status = Status::Converged;
-            break;
-        }
-        // Backtracking line search.
+        // A predicted decrease below the round-off of the merit function: the line search
+        // cannot measure it. The full step is taken if it does not raise the merit
+        // function beyond round-off (at most 5 such steps in a row), so that the point
+        // can still reach the optimality tolerance; otherwise the line search fails.
+        let roundoff = 1e-15 * merit.abs().max(1.0);
+        let negligible = -dir_deriv <= roundoff;
         let mut alpha = 1.0;
         let mut accepted = None;
-        while alpha >= 1e-10 {
+        if negligible {
+            tiny_steps += 1;
+            if tiny_steps <= 5 {
+                let xt = trial(&x, &step.d, 1.0, &lb, &ub);
+                evaluations += 1;
+                match nlp.evaluate(&xt) {
+                    Ok(pt) if pt.is_finite() => {
+                        let vt = l1_violation(&pt.c, &cl, &cu);
+                        let mt = pt.f + nu * vt;
+                        // The merit function does not rise beyond round-off, or the
+                        // objective does not and the point stays within the tolerance.
+                        if mt <= merit + 10.0 * roundoff
+                            || (pt.f <= p.f + 10.0 * roundoff
+                                && vt <= viol.max(opts.feasibility_tol))
+                        {
+                            accepted = Some((xt, pt));
+                        }
+                    }
+                    _ => failed += 1,
+                }
+            }
+        } else {
+            tiny_steps = 0;
+        }
+        // Backtracking line search.
+        while alpha >= 1e-10 && !negligible {
             let xt = trial(&x, &step.d, alpha, &lb, &ub);
             evaluations += 1;
             match nlp.evaluate(&xt) {
@@ -446,7 +583,7 @@ pub fn minimize_from(
                     if mt <= merit + 1e-4 * alpha * dir_deriv.min(0.0)
                         || (dir_deriv >= 0.0 && mt <= merit)
                     {
-                        accepted = Some((xt, pt, mt));
+                        accepted = Some((xt, pt));
                         break;
                     }
                     // Second-order correction (Nocedal & Wright, sec. 18.3): a rejected
@@ -461,7 +598,7 @@ pub fn minimize_from(
                             corrected.c[i] = pt.c[i] - jd;
                         }
                         let rows2 = qp_rows(&x, &lb, &ub, &corrected, &cl, &cu);
-                        if let Some(soc) = qp_step(&bmat, &corrected, &rows2, n, rho)
+                        if let Ok(soc) = qp_step(&bmat, &corrected, &rows2, n, rho)
                             && !soc.elastic
                         {
                             let xs = trial(&x, &soc.d, 1.0, &lb, &ub);
@@ -470,7 +607,7 @@ pub fn minimize_from(
                                 Ok(ps) if ps.is_finite() => {
                                     let ms = ps.f + nu * l1_violation(&ps.c, &cl, &cu);
                                     if ms <= merit + 1e-4 * dir_deriv.min(0.0) {
-                                        accepted = Some((xs, ps, ms));
+                                        accepted = Some((xs, ps));
                                         break;
                                     }
                                 }
@@ -483,14 +620,55 @@ pub fn minimize_from(
             }
             alpha *= 0.5;
         }
-        let Some((xn, pn, mn)) = accepted else {
-            // A step this small at a feasible point means we are at the optimum to
-            // working precision; otherwise the line search failed.
-            status = if feas <= opts.feasibility_tol && optimality <= 1e3 * opts.optimality_tol {
-                Status::Converged
-            } else {
-                Status::LineSearchFailed
-            };
+        let Some((xn, pn)) = accepted else {
+            if !reset {
+                // The quasi-Newton matrix may have lost the problem's curvature: start it
+                // again from the identity (rescaled at the next update) and retry.
+                bmat.iter_mut().enumerate().for_each(|(k, v)| {
+                    *v = if k % (n + 1) == 0 { 1.0 } else { 0.0 };
+                });
+                scaled = false;
+                reset = true;
+                continue;
+            }
+            if feas > opts.feasibility_tol {
+                // Feasibility restoration: a step that reduces the violation alone. At a
+                // stationary point of the violation the problem is (locally) infeasible.
+                match feasibility_step(&x, &lb, &ub, &p, &cl, &cu) {
+                    Some((_, pred)) if pred <= STATIONARY_VIOLATION * viol => {
+                        status = Status::Infeasible;
+                        break;
+                    }
+                    Some((d, pred)) => {
+                        let mut a = 1.0;
+                        let mut restored = None;
+                        while a >= 1e-10 {
+                            let xt = trial(&x, &d, a, &lb, &ub);
+                            evaluations += 1;
+                            match nlp.evaluate(&xt) {
+                                Ok(pt) if pt.is_finite() => {
+                                    if l1_violation(&pt.c, &cl, &cu) <= viol - 1e-4 * a * pred {
+                                        restored = Some((xt, pt));
+                                        break;
+                                    }
+                                }
+                                _ => failed += 1,
+                            }
+                            a *= 0.5;
+                        }
+                        if let Some((xt, pt)) = restored {
+                            x = xt;
+                            p = pt;
+                            iteration += 1;
+                            step_len = a;
+                            reset = false;
+                            continue;
+                        }
+                    }
+                    None => {}
+                }
+            }
+            status = Status::LineSearchFailed;
             break;
         };
         // BFGS update of the Lagrangian Hessian with Powell damping.
@@ -519,30 +697,11 @@ pub fn minimize_from(
         damped_bfgs(&mut bmat, &s, &y, n);
         x = xn;
         p = pn;
-        merit = mn;
         iteration += 1;
-        observe(&Iterate {
-            iteration,
-            x: x.clone(),
-            f: p.f,
-            c: p.c.clone(),
-            optimality,
-            feasibility: violation(&x, &lb, &ub, &p.c, &cl, &cu),
-            step: alpha,
-            merit,
-            evaluations,
-            failed_evaluations: failed,
-            state: state(&bmat, nu, iteration, evaluations),
-        });
+        step_len = alpha;
+        reset = false;
     }
     let feasibility = violation(&x, &lb, &ub, &p.c, &cl, &cu);
-    if status == Status::LineSearchFailed && feasibility > opts.feasibility_tol.sqrt() {
-        // The elastic iterations could not reduce the violation.
-        status = Status::Infeasible;
-    }
-    if status == Status::SubproblemFailed && feasibility > opts.feasibility_tol {
-        status = Status::Infeasible;
-    }
     OptimResult {
         status,
         x,
@@ -554,6 +713,87 @@ pub fn minimize_from(
         optimality,
         feasibility,
     }
+}
+
+/// The KKT residual ‖∇f + Σ λ_r a_r‖∞ with least-squares multipliers λ on the QP rows
+/// whose multipliers z are nonzero (relative 1e-8 of the largest), provided every
+/// inequality multiplier comes out nonnegative and each row's complementarity
+/// |λ_r b_r| is below the residual; `None` otherwise. A certificate independent of the
+/// accuracy of the QP step.
+fn polished_kkt(grad: &[f64], rows: &[Row], z: &[f64]) -> Option<f64> {
+    let n = grad.len();
+    let zmax = z.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    let act: Vec<usize> = (0..rows.len())
+        .filter(|&r| z[r].abs() > 1e-8 * zmax && z[r] != 0.0)
+        .collect();
+    let k = act.len();
+    if k == 0 || k > n {
+        return None;
+    }
+    // Normal equations (A Aᵀ) λ = −A g, solved by Cholesky.
+    let mut gm = vec![0.0; k * k];
+    let mut rhs = vec![0.0; k];
+    for (a, &ra) in act.iter().enumerate() {
+        for (b, &rb) in act.iter().enumerate() {
+            gm[a * k + b] = rows[ra].a.iter().zip(&rows[rb].a).map(|(u, v)| u * v).sum();
+        }
+        rhs[a] = -rows[ra].a.iter().zip(grad).map(|(u, v)| u * v).sum::<f64>();
+    }
+    let tr = (0..k).map(|i| gm[i * k + i]).fold(0.0f64, f64::max);
+    for i in 0..k {
+        gm[i * k + i] += 1e-14 * tr;
+    }
+    // In-place Cholesky (lower triangle).
+    for j in 0..k {
+        let mut d = gm[j * k + j];
+        for l in 0..j {
+            d -= gm[j * k + l] * gm[j * k + l];
+        }
+        if d <= 0.0 || !d.is_finite() {
+            return None;
+        }
+        let d = d.sqrt();
+        gm[j * k + j] = d;
+        for i in j + 1..k {
+            let mut v = gm[i * k + j];
+            for l in 0..j {
+                v -= gm[i * k + l] * gm[j * k + l];
+            }
+            gm[i * k + j] = v / d;
+        }
+    }
+    let mut lam = rhs;
+    for i in 0..k {
+        for l in 0..i {
+            lam[i] -= gm[i * k + l] * lam[l];
+        }
+        lam[i] /= gm[i * k + i];
+    }
+    for i in (0..k).rev() {
+        for l in i + 1..k {
+            lam[i] -= gm[l * k + i] * lam[l];
+        }
+        lam[i] /= gm[i * k + i];
+    }
+    let mut r = grad.to_vec();
+    for (a, &ra) in act.iter().enumerate() {
+        for j in 0..n {
+            r[j] += lam[a] * rows[ra].a[j];
+        }
+    }
+    let res = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    for (a, &ra) in act.iter().enumerate() {
+        if !rows[ra].equality && lam[a] < 0.0 {
+            return None;
+        }
+        if (lam[a] * rows[ra].b).abs() > res.max(1e-300) && !rows[ra].equality {
+            // Complementarity: the row must be (nearly) active at x.
+            if (lam[a] * rows[ra].b).abs() > 1e-10 * lam[a].abs().max(1.0) {
+                return None;
+            }
+        }
+    }
+    Some(res)
 }
 
 /// Σ z_r a_r(x+) for the constraint rows of the QP: each row's Jacobian recomputed at
@@ -611,7 +851,7 @@ pub fn kkt_residual(nlp: &mut dyn Nlp, x: &[f64]) -> Option<f64> {
     for i in 0..n {
         eye[i * n + i] = 1.0;
     }
-    let (d, _) = solve_qp(&eye, &p.grad, &rows, None)?;
+    let (d, _) = solve_qp(&eye, &p.grad, &rows, None).ok()?;
     let xnorm = x.iter().fold(1.0f64, |m, v| m.max(v.abs()));
     Some(d.iter().fold(0.0f64, |m, v| m.max(v.abs())) / xnorm)
 }

@@ -454,14 +454,26 @@ impl PeriodicSolver {
 
     /// `Z_h⁻¹ b` (or `conj(Z_h)⁻¹ b`) with `REFINE` steps of iterative refinement on the
     /// residual `b - Z_h x` formed from `K` and `M` (`Z_h x = α_h K x + μ_h M x`).
-    fn solve_h(&self, h: usize, lu: &(PartialPivLu<c64>, Vec<f64>), b: &[c64], conj: bool) -> Vec<c64> {
+    fn solve_h(
+        &self,
+        h: usize,
+        lu: &(PartialPivLu<c64>, Vec<f64>),
+        b: &[c64],
+        conj: bool,
+    ) -> Vec<c64> {
         let mut x = Self::solve_c(lu, b, conj);
         let c = self.coefs(h);
-        let (al, mu) = if conj { (c.alpha.conj(), c.mu.conj()) } else { (c.alpha, c.mu) };
+        let (al, mu) = if conj {
+            (c.alpha.conj(), c.mu.conj())
+        } else {
+            (c.alpha, c.mu)
+        };
         for _ in 0..REFINE {
             let kx = Self::mat_c(&self.k, &x);
             let mx = Self::mat_c(&self.m, &x);
-            let r: Vec<c64> = (0..b.len()).map(|i| b[i] - (al * kx[i] + mu * mx[i])).collect();
+            let r: Vec<c64> = (0..b.len())
+                .map(|i| b[i] - (al * kx[i] + mu * mx[i]))
+                .collect();
             let dx = Self::solve_c(lu, &r, conj);
             for (xi, d) in x.iter_mut().zip(dx) {
                 *xi += d;

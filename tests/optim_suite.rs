@@ -2,16 +2,17 @@
 //! `#! optimum x = ...` directives) solved by both optimizers from the standard starting
 //! points: relative 1e-6 in f and 1e-5 in x (absolute where the optimum is 0). The test
 //! prints a table (problem, evaluations of each optimizer) and requires every problem
-//! listed in `MUST_SOLVE` to be solved by both.
+//! listed in `MUST_SOLVE` (all 21) to be solved by both: status `converged` at the optimum.
 
 use eel::lang::problem::ModelNlp;
 use eel::runtime::optim::{Options, Status, slsqp, sqp};
 use std::path::Path;
 
-/// Problems both optimizers must solve.
+/// Problems both optimizers must solve: all 21.
 const MUST_SOLVE: &[&str] = &[
-    "hs007", "hs010", "hs011", "hs014", "hs015", "hs021", "hs028", "hs035", "hs039", "hs043",
-    "hs048", "hs051", "hs065", "hs071", "hs076", "hs079",
+    "hs006", "hs007", "hs010", "hs011", "hs014", "hs015", "hs021", "hs028", "hs035", "hs039",
+    "hs043", "hs048", "hs051", "hs065", "hs071", "hs076", "hs078", "hs079", "hs100", "hs106",
+    "hs113",
 ];
 
 struct Outcome {
@@ -107,5 +108,5 @@ fn hock_schittkowski_by_both_optimizers() {
         n = files.len()
     );
     assert!(failures.is_empty(), "{}", failures.join("\n"));
-    assert!(solved_sqp >= 10 && solved_slsqp >= 10);
+    assert_eq!((solved_sqp, solved_slsqp), (files.len(), files.len()));
 }

@@ -130,10 +130,14 @@ enum Command {
         /// Record every iterate in this SQLite file (each committed as it happens).
         #[arg(long, value_name = "FILE.db")]
         record: Option<PathBuf>,
-        /// Continue the last recorded run of this model in FILE.db from its last iterate
-        /// (with the optimizer's state), recording into the same run.
+        /// Continue a recorded run in FILE.db (the last run of this model, or `--run N`)
+        /// from its last checkpoint (with the optimizer's state), recording into the same
+        /// run. The optimizer and the `--set` values must be those of the run.
         #[arg(long, value_name = "FILE.db", conflicts_with = "record")]
         resume: Option<PathBuf>,
+        /// With `--resume`: the run to continue.
+        #[arg(long, requires = "resume")]
+        run: Option<i64>,
         /// Run from N starting points (the initial design and N-1 seeded Latin-hypercube
         /// points within the bounds) in parallel, and report the best converged one.
         #[arg(long, default_value_t = 1, conflicts_with = "resume", value_parser = clap::value_parser!(u64).range(1..))]
@@ -454,38 +458,56 @@ enum Progress {
     Lines,
 }
 
-/// Where `optimize` records: the database and the run id.
+/// Where `optimize` records: the database, the run id and the run's lock.
 struct Recording {
     db: eel::history::History,
     run: i64,
+    _lock: eel::history::RunLock,
 }
 
 fn history(db: &Path, run: Option<i64>, csv: Option<&Path>, svg: Option<&Path>) -> ExitCode {
-    if !db.exists() {
-        eprintln!("error: {} does not exist", db.display());
-        return ExitCode::from(2);
-    }
+    // Read-only: nothing is created or written, whatever the file is.
     let h = match eel::history::History::open(db) {
         Ok(h) => h,
         Err(e) => {
-            eprintln!("error: cannot open {}: {e}", db.display());
+            eprintln!("error: {e}");
             return ExitCode::from(2);
         }
     };
-    let runs = h.runs().unwrap_or_default();
+    let runs = match h.runs() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {} is corrupted: {e}", db.display());
+            return ExitCode::from(2);
+        }
+    };
     let Some(r) = (match run {
         Some(id) => runs.iter().find(|r| r.id == id),
         None => runs.last(),
     }) else {
-        eprintln!("error: no such run in {}", db.display());
+        eprintln!(
+            "error: no such run in {} (runs: {})",
+            db.display(),
+            runs.iter()
+                .map(|r| r.id.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
         return ExitCode::from(2);
     };
-    let rows = h.iterates(r.id).unwrap_or_default();
+    let rows = match h.iterates(r.id) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {} is corrupted: {e}", db.display());
+            return ExitCode::from(2);
+        }
+    };
     out!(
-        "run {} of {} ({}): {}, {} iterate(s)",
+        "run {} of {} ({}, started {}): {}, {} iterate(s)",
         r.id,
         r.model_path,
         r.optimizer,
+        r.started_at,
         r.status,
         rows.len()
     );
@@ -542,6 +564,7 @@ fn optimize(
     json_out: bool,
     record: Option<&Path>,
     resume: Option<&Path>,
+    run_id: Option<i64>,
 ) -> ExitCode {
     let Some(model) = load(file, sets) else {
         return ExitCode::from(2);
@@ -557,45 +580,134 @@ fn optimize(
     let optimizer_name = format!("{which:?}").to_lowercase();
     let mut warm = None;
     let mut wall_offset = 0.0;
+    let options_json = |auto: bool| json!({"max_iter": max_iter, "opt_tol": opt_tol, "feas_tol": feas_tol, "auto_scale": auto, "set": sets});
     let recording = match (record, resume) {
-        (Some(db), _) => match eel::history::History::create(db).and_then(|h| {
-            let opts_json = json!({"max_iter": max_iter, "opt_tol": opt_tol, "feas_tol": feas_tol, "set": sets}).to_string();
-            h.start_run(&file.display().to_string(), &hash, &optimizer_name, &opts_json)
-                .map(|run| Recording { db: h, run })
-        }) {
-            Ok(r) => Some(r),
-            Err(e) => {
-                eprintln!("error: cannot record into {}: {e}", db.display());
+        (Some(db), _) => {
+            let started = eel::history::History::create(db).and_then(|h| {
+                let run = h.start_run(
+                    &file.display().to_string(),
+                    &hash,
+                    &optimizer_name,
+                    &options_json(opts.auto_scale).to_string(),
+                )?;
+                let lock = h.lock_run(run)?;
+                Ok(Recording {
+                    db: h,
+                    run,
+                    _lock: lock,
+                })
+            });
+            match started {
+                Ok(r) => Some(r),
+                Err(e) => {
+                    eprintln!("error: cannot record into {}: {e}", db.display());
+                    return ExitCode::from(2);
+                }
+            }
+        }
+        (None, Some(db)) => {
+            // Everything is checked on a read-only connection first: a refused resume
+            // writes nothing.
+            let h = match eel::history::History::open(db) {
+                Ok(h) => h,
+                Err(e) => {
+                    eprintln!("error: cannot resume: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let runs = match h.runs() {
+                Ok(r) => r,
+                Err(e) => {
+                    eprintln!("error: cannot resume: {} is corrupted: {e}", db.display());
+                    return ExitCode::from(2);
+                }
+            };
+            let chosen = match run_id {
+                Some(id) => runs.iter().find(|r| r.id == id),
+                None => runs.iter().rev().find(|r| r.model_hash == hash),
+            };
+            let Some(run) = chosen else {
+                match run_id {
+                    Some(id) => eprintln!("error: cannot resume: {} has no run {id}", db.display()),
+                    None => eprintln!(
+                        "error: cannot resume: {} holds no run of this model (its text changed, or it was never recorded)",
+                        db.display()
+                    ),
+                }
+                return ExitCode::from(2);
+            };
+            if run.model_hash != hash {
+                eprintln!(
+                    "error: cannot resume: run {} was recorded for {} with another model text",
+                    run.id, run.model_path
+                );
                 return ExitCode::from(2);
             }
-        },
-        (None, Some(db)) => {
-            let opened = if db.exists() { eel::history::History::open(db).ok() } else { None };
-            let Some(h) = opened else {
-                eprintln!("error: cannot resume: {} is not a history file", db.display());
+            if run.optimizer != optimizer_name {
+                eprintln!(
+                    "error: cannot resume: run {} was recorded with --optimizer {}, not {optimizer_name}",
+                    run.id, run.optimizer
+                );
                 return ExitCode::from(2);
-            };
-            let runs = h.runs().unwrap_or_default();
-            let Some(run) = runs.iter().rev().find(|r| r.model_hash == hash) else {
-                eprintln!("error: {} holds no run of this model (its text changed, or it was never recorded)", db.display());
+            }
+            let recorded: Json = serde_json::from_str(&run.options).unwrap_or(Json::Null);
+            let recorded_sets: Vec<String> = recorded["set"]
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|v| v.as_str().map(String::from))
+                        .collect()
+                })
+                .unwrap_or_default();
+            if recorded_sets != sets {
+                eprintln!(
+                    "error: cannot resume: run {} was recorded with --set {:?}, this command has --set {:?}",
+                    run.id, recorded_sets, sets
+                );
                 return ExitCode::from(2);
-            };
-            let rows = h.iterates(run.id).unwrap_or_default();
-            let Some(last) = rows.last() else {
-                eprintln!("error: run {} in {} has no iterates", run.id, db.display());
+            }
+            let Some((last, state)) = h.checkpoint(run.id).ok().flatten() else {
+                eprintln!(
+                    "error: cannot resume: run {} in {} has no checkpoint",
+                    run.id,
+                    db.display()
+                );
                 return ExitCode::from(2);
             };
             if last.x.len() != x0.len() {
-                eprintln!("error: run {} has {} variables, the model {}", run.id, last.x.len(), x0.len());
+                eprintln!(
+                    "error: cannot resume: run {} has {} variables, the model {}",
+                    run.id,
+                    last.x.len(),
+                    x0.len()
+                );
                 return ExitCode::from(2);
             }
+            let run_id = run.id;
+            drop(h);
+            let opened = eel::history::History::open_read_write(db).and_then(|h| {
+                let lock = h.lock_run(run_id)?;
+                h.reopen_run(run_id, last.iteration)?;
+                Ok(Recording {
+                    db: h,
+                    run: run_id,
+                    _lock: lock,
+                })
+            });
+            let rec = match opened {
+                Ok(r) => r,
+                Err(e) => {
+                    eprintln!("error: cannot resume: {e}");
+                    return ExitCode::from(2);
+                }
+            };
             if progress != Progress::Quiet {
-                eprintln!("resuming run {} from iteration {}", run.id, last.iteration);
+                eprintln!("resuming run {run_id} from iteration {}", last.iteration);
             }
             x0.clone_from(&last.x);
-            warm = last.state.clone();
+            warm = Some(state);
             wall_offset = last.wall_time;
-            Some(Recording { db: h, run: run.id })
+            Some(rec)
         }
         (None, None) => None,
     };
@@ -638,9 +750,13 @@ fn optimize(
             &opts,
             &mut observe,
         ),
-        OptimizerKind::Slsqp => {
-            eel::runtime::optim::slsqp::minimize(&mut nlp, &x0, &opts, &mut observe)
-        }
+        OptimizerKind::Slsqp => eel::runtime::optim::slsqp::minimize_from(
+            &mut nlp,
+            &x0,
+            warm.as_ref(),
+            &opts,
+            &mut observe,
+        ),
     };
     if progress == Progress::Live {
         eprintln!();
@@ -1194,6 +1310,7 @@ fn main() -> ExitCode {
             json,
             record,
             resume,
+            run,
             ..
         } => optimize(
             &file,
@@ -1215,6 +1332,7 @@ fn main() -> ExitCode {
             json,
             record.as_deref(),
             resume.as_deref(),
+            run,
         ),
         Command::History { db, run, csv, svg } => history(&db, run, csv.as_deref(), svg.as_deref()),
         Command::Ops { name, json } => {

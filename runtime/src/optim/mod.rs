@@ -4,13 +4,17 @@
 //! minimize f(x)  subject to  cl <= c(x) <= cu,  lb <= x <= ub
 //! ```
 //!
-//! where `cl == cu` marks an equality and infinite bounds are absent sides. Two
-//! optimizers share this interface: [`sqp`] (written for eel: BFGS with Powell damping,
-//! QP subproblems solved by Clarabel, an exact-penalty merit function with a
-//! backtracking line search, elastic mode when the linearized constraints are
-//! inconsistent) and [`slsqp`] (Kraft's SLSQP, the algorithm of the paper, through the
-//! `slsqp` crate). Outcomes are [`Status`] values, never panics; a failed evaluation at a
-//! trial point makes the line search back off and is counted.
+//! where `cl == cu` marks an equality and infinite bounds (and bounds of magnitude at
+//! least [`INFINITE_BOUND`]) are absent sides. Two optimizers share this interface:
+//! [`sqp`] (written for eel: BFGS with Powell damping, QP subproblems solved by Clarabel,
+//! an exact-penalty merit function with a backtracking line search and second-order
+//! correction, elastic mode when the linearized constraints are inconsistent) and
+//! [`slsqp`] (Kraft's SLSQP major iteration, ported: per-constraint penalties and an
+//! interpolating line search, with the same QP solver). Both run on the automatically
+//! scaled problem ([`scaling`]) unless [`Options::auto_scale`] is off, count iterations
+//! the same way, report the same optimality measure, and end with a [`Status`] whose
+//! meaning is exact (see its variants), never a panic; a failed evaluation at a trial
+//! point makes the line search back off and is counted.
 //!
 //! Problems provide values and derivatives in one call per point ([`Nlp::evaluate`]), so a
 //! model is run once per iterate.

@@ -1,282 +1,323 @@
-//! Kraft's SLSQP (the paper's algorithm, as in PySLSQP and NLopt), through the `slsqp`
-//! crate, behind the same [`Nlp`] interface.
+//! Kraft's SLSQP major iteration, ported to safe Rust so that every iteration is
+//! observed, recorded and resumable.
 //!
-//! The crate takes inequality constraints `h(x) <= 0`; an equality `c = b` is passed as
-//! the pair `c - b <= 0` and `b - c <= 0`, and two-sided constraints as their finite sides.
-//! Each point is evaluated once: the objective and constraint callbacks at the same x share
-//! one model evaluation through a cache.
+//! D. Kraft, *A software package for sequential quadratic programming*, DFVLR-FB 88-28
+//! (1988), routine `SLSQPB`: at iterate x with quasi-Newton matrix B and per-constraint
+//! penalties r,
+//!
+//! 1. the QP `min ½ dᵀBd + ∇fᵀd` subject to the linearized constraints and the bounds
+//!    gives the step d and multipliers u (an inconsistent linearization is relaxed);
+//! 2. the penalties are updated as `r_i = max(|u_i|, ½ (r_i + |u_i|))`;
+//! 3. the line search on the ℓ1 merit function `φ(x) = f(x) + Σ r_i |viol_i(x)|` starts at
+//!    α = 1 and accepts when `φ(x + αd) − φ(x) ≤ 0.1 α Dφ` (Dφ = ∇fᵀd − Σ r_i |viol_i|),
+//!    else sets `α ← max(Dφ α / (2 (Dφ α − Δφ)), 0.1) α` (quadratic interpolation, at
+//!    least a factor 10 a trial), at most 10 trials;
+//! 4. B is updated by BFGS with Powell's damping on the Lagrangian gradient difference
+//!    (B starts as the identity, as in Kraft's code, and is reset to it once when a line
+//!    search fails).
+//!
+//! **Why a port, not the `slsqp` crate.** The crate (a c2rust translation of NLopt's
+//! SLSQP) exposes only a `minimize` call: its reverse-communication routine, its
+//! iteration counter, its multipliers and its BFGS factor are private, so the caller sees
+//! function evaluations, not iterations, and cannot save or restore the state. Wrapping
+//! the lower-level routine would mean vendoring about 4000 lines of `unsafe` c2rust code
+//! into a workspace that forbids `unsafe`. The major iteration above is short, so it is
+//! ported; Kraft's least-squares subproblem solver (LSQ: LSEI/LDP/NNLS on the LDLᵀ factor
+//! of B) is replaced by the Clarabel QP that [`super::sqp`] uses, which solves the same
+//! subproblem. What differs from [`super::sqp`] is Kraft's: the per-constraint penalties,
+//! the interpolating line search without second-order correction, B0 = I.
+//!
+//! Statuses follow [`Status`]: converged only when the KKT residual (from the QP
+//! multipliers) and the violation meet the tolerances at the reported point. Kraft's own
+//! test (`|f − f0| < acc` with a small violation) is not a convergence test here.
+//!
+//! The state after each iterate (B, the penalties r, the previous objective) is in
+//! [`Iterate::state`], so [`minimize_from`] continues a recorded run exactly as it would
+//! have gone on.
 
-use super::{Iterate, Nlp, OptimResult, Options, Point, Status, violation};
-use std::cell::RefCell;
+use super::sqp::{
+    QpFail, STATIONARY_VIOLATION, damped_bfgs, failed_start, feasibility_step, kkt_measure,
+    l1_violation, multiplier_term, qp_rows, qp_step, trial,
+};
+use super::{
+    Iterate, Nlp, OptimResult, Options, Point, Status, WarmStart, effective_bounds, violation,
+};
 
-/// One side of a constraint as the crate's callback: `sign * (c_i - bound)`.
-type SideFn<'a> = Box<dyn Fn(&[f64], Option<&mut [f64]>, &mut ()) -> f64 + 'a>;
-
-struct Cache<'a> {
-    nlp: &'a mut dyn Nlp,
-    x: Vec<f64>,
-    point: Option<Result<Point, String>>,
-    evaluations: usize,
-    failed: usize,
-}
-
-impl Cache<'_> {
-    fn at(&mut self, x: &[f64]) -> Option<&Point> {
-        if self.point.is_none() || self.x != x {
-            self.x = x.to_vec();
-            self.evaluations += 1;
-            let r = self.nlp.evaluate(x);
-            let ok = matches!(&r, Ok(p) if p.is_finite());
-            if !ok {
-                self.failed += 1;
-            }
-            self.point = Some(if ok {
-                r
-            } else {
-                Err("failed evaluation".into())
-            });
-        }
-        self.point.as_ref().and_then(|p| p.as_ref().ok())
-    }
-}
-
-/// Minimizes `nlp` from `x0` with SLSQP. Variables are clipped into their bounds first;
-/// infinite bounds are passed as ±1e20.
+/// Minimizes `nlp` from `x0` (clipped into the bounds) with SLSQP. `observe` sees every
+/// iterate (iteration 0 is the start).
 pub fn minimize(
     nlp: &mut dyn Nlp,
     x0: &[f64],
     opts: &Options,
     observe: &mut dyn FnMut(&Iterate),
 ) -> OptimResult {
+    minimize_from(nlp, x0, None, opts, observe)
+}
+
+/// Like [`minimize`], continuing from a recorded iterate `x0` with the state `warm` (from
+/// [`Iterate::state`] of an SLSQP run).
+pub fn minimize_from(
+    nlp: &mut dyn Nlp,
+    x0: &[f64],
+    warm: Option<&WarmStart>,
+    opts: &Options,
+    observe: &mut dyn FnMut(&Iterate),
+) -> OptimResult {
+    super::scaling::run_scaled(nlp, x0, warm, opts, observe, solve)
+}
+
+/// Per-constraint violations |viol_i|.
+fn violations(c: &[f64], cl: &[f64], cu: &[f64]) -> Vec<f64> {
+    c.iter()
+        .zip(cl.iter().zip(cu))
+        .map(|(&ci, (&l, &u))| (l - ci).max(0.0) + (ci - u).max(0.0))
+        .collect()
+}
+
+fn merit(p: &Point, r: &[f64], cl: &[f64], cu: &[f64]) -> f64 {
+    p.f + violations(&p.c, cl, cu)
+        .iter()
+        .zip(r)
+        .map(|(v, r)| v * r)
+        .sum::<f64>()
+}
+
+fn solve(
+    nlp: &mut dyn Nlp,
+    x0: &[f64],
+    warm: Option<&WarmStart>,
+    opts: &Options,
+    observe: &mut dyn FnMut(&Iterate),
+) -> OptimResult {
     let n = nlp.n();
     let (lb, ub) = nlp.bounds();
+    let (lb, ub) = effective_bounds(&lb, &ub);
     let (cl, cu) = nlp.constraint_bounds();
-    let bounds: Vec<(f64, f64)> = lb
+    let (cl, cu) = effective_bounds(&cl, &cu);
+    let m = cl.len();
+    let limit = opts.iteration_limit(n);
+    let mut x: Vec<f64> = x0
         .iter()
-        .zip(&ub)
-        .map(|(&l, &u)| (l.max(-1e20), u.min(1e20)))
+        .zip(lb.iter().zip(&ub))
+        .map(|(&v, (&l, &u))| v.max(l).min(u))
         .collect();
-    let x0: Vec<f64> = x0
-        .iter()
-        .zip(&bounds)
-        .map(|(&v, &(l, u))| v.max(l).min(u))
-        .collect();
-    // (constraint index, sign, bound): sign * (c_i - bound) <= 0
-    let mut sides: Vec<(usize, f64, f64)> = Vec::new();
-    for i in 0..cl.len() {
-        if cu[i].is_finite() {
-            sides.push((i, 1.0, cu[i]));
-        }
-        if cl[i].is_finite() {
-            sides.push((i, -1.0, cl[i]));
-        }
-    }
-    let cache = RefCell::new(Cache {
-        nlp,
-        x: vec![],
-        point: None,
-        evaluations: 0,
-        failed: 0,
-    });
-    let iterates = RefCell::new(0usize);
-    let objective = |x: &[f64], g: Option<&mut [f64]>, _: &mut ()| -> f64 {
-        let mut c = cache.borrow_mut();
-        match c.at(x) {
-            Some(p) => {
-                if let Some(g) = g {
-                    g.copy_from_slice(&p.grad);
-                }
-                p.f
-            }
-            None => {
-                if let Some(g) = g {
-                    g.iter_mut().for_each(|v| *v = 0.0);
-                }
-                f64::NAN
-            }
-        }
+    let (mut evaluations, mut failed) = match warm {
+        Some(w) => (w.evaluations, w.failed_evaluations),
+        None => (1, 0),
     };
-    let side_fns: Vec<SideFn<'_>> = sides
-        .iter()
-        .map(|&(i, sign, bound)| {
-            let cache = &cache;
-            Box::new(move |x: &[f64], g: Option<&mut [f64]>, _: &mut ()| -> f64 {
-                let mut c = cache.borrow_mut();
-                match c.at(x) {
-                    Some(p) => {
-                        if let Some(g) = g {
-                            for j in 0..n {
-                                g[j] = sign * p.jac[i * n + j];
-                            }
-                        }
-                        sign * (p.c[i] - bound)
-                    }
-                    None => f64::NAN,
-                }
-            }) as SideFn<'_>
-        })
-        .collect();
-    let tols = slsqp::StopTols {
-        ftol_rel: opts.optimality_tol * 1e-2,
-        ftol_abs: 0.0,
-        xtol_rel: opts.optimality_tol * 1e-2,
-        xtol_abs: vec![],
+    let mut p = match nlp.evaluate(&x) {
+        Ok(p) if p.is_finite() => p,
+        _ => return failed_start(x, evaluations, failed + 1),
     };
-    // The crate counts objective evaluations; allow a line search per iteration.
-    let maxeval = opts.iteration_limit(n) * 10;
-    // NLopt's SLSQP may stop with "roundoff limited" before the optimum; restarting from
-    // where it stopped (which resets its quasi-Newton matrix) usually finishes the job.
-    // A stop is accepted when the KKT residual at the point is below the tolerance.
-    let mut start = x0.clone();
-    let mut outcome = slsqp::minimize(
-        objective,
-        &start,
-        &bounds,
-        &side_fns,
-        (),
-        maxeval,
-        Some(tols.clone()),
-    );
-    for _ in 0..5 {
-        let Err((slsqp::FailStatus::RoundoffLimited, x, _)) = &outcome else {
-            break;
-        };
-        let optimal = {
-            let mut c = cache.borrow_mut();
-            c.evaluations += 1;
-            let nlp: &mut dyn Nlp = &mut *c.nlp;
-            super::sqp::kkt_residual(nlp, x).is_some_and(|r| r <= 1e2 * opts.optimality_tol)
-        };
-        if optimal || *x == start {
-            break;
-        }
-        start = x.clone();
-        cache.borrow_mut().point = None;
-        outcome = slsqp::minimize(
-            objective,
-            &start,
-            &bounds,
-            &side_fns,
-            (),
-            maxeval,
-            Some(tols.clone()),
-        );
+    let identity = |b: &mut Vec<f64>| {
+        b.clear();
+        b.extend((0..n * n).map(|k| if k % (n + 1) == 0 { 1.0 } else { 0.0 }));
+    };
+    let mut bmat = Vec::new();
+    identity(&mut bmat);
+    let mut r = vec![0.0; m];
+    let mut iteration = 0;
+    let mut step_len = 0.0;
+    if let Some(w) = warm
+        && w.hessian.len() == n * n
+        && w.extra.len() == m + 1
+    {
+        bmat.clone_from(&w.hessian);
+        r.copy_from_slice(&w.extra[..m]);
+        step_len = w.extra[m];
+        iteration = w.iteration;
     }
-    let (ok, status, x) = match outcome {
-        Ok((s, x, _)) => (true, s, x),
-        Err((e, x, _)) => {
-            let st = match e {
-                slsqp::FailStatus::RoundoffLimited => Status::LineSearchFailed,
-                _ => Status::SubproblemFailed,
-            };
-            // NLopt's SLSQP reports "roundoff limited" when its line search cannot improve
-            // on a point that already meets the tolerances to working precision; at a
-            // feasible point that is convergence.
-            if matches!(e, slsqp::FailStatus::RoundoffLimited) {
-                let kkt = {
-                    let mut c = cache.borrow_mut();
-                    c.evaluations += 1;
-                    let nlp: &mut dyn Nlp = &mut *c.nlp;
-                    super::sqp::kkt_residual(nlp, &x)
+    let mut reset = false;
+    let mut status = Status::SubproblemFailed;
+    let mut optimality;
+    loop {
+        let feas = violation(&x, &lb, &ub, &p.c, &cl, &cu);
+        let rows = qp_rows(&x, &lb, &ub, &p, &cl, &cu);
+        let rmax = r.iter().fold(1.0f64, |a, &v| a.max(v));
+        let step = match qp_step(&bmat, &p, &rows, n, (10.0 * rmax).max(100.0)) {
+            Ok(s) => Some(s),
+            Err(QpFail::DualInfeasible)
+                if feas
+                    <= opts.feasibility_tol
+                        + 1e-12 * x.iter().fold(1.0f64, |a, v| a.max(v.abs())) =>
+            {
+                status = Status::Unbounded;
+                None
+            }
+            Err(_) => {
+                let stationary = feas > opts.feasibility_tol
+                    && feasibility_step(&x, &lb, &ub, &p, &cl, &cu).is_some_and(|(_, pred)| {
+                        pred <= STATIONARY_VIOLATION * l1_violation(&p.c, &cl, &cu)
+                    });
+                status = if stationary {
+                    Status::Infeasible
+                } else {
+                    Status::SubproblemFailed
                 };
-                cache.borrow_mut().point = None;
-                let mut c = cache.borrow_mut();
-                if let (Some(p), Some(kkt)) = (c.at(&x), kkt) {
-                    let (f, cv) = (p.f, p.c.clone());
-                    let feasibility = violation(&x, &lb, &ub, &cv, &cl, &cu);
-                    if feasibility <= opts.feasibility_tol.sqrt()
-                        && kkt <= 1e2 * opts.optimality_tol
+                None
+            }
+        };
+        optimality = step.as_ref().map_or(f64::NAN, |st| {
+            kkt_measure(&bmat, &p.grad, st, &rows, opts.optimality_tol)
+        });
+        if !reset {
+            let mut extra = r.clone();
+            extra.push(step_len);
+            observe(&Iterate {
+                iteration,
+                x: x.clone(),
+                f: p.f,
+                c: p.c.clone(),
+                optimality,
+                feasibility: feas,
+                step: step_len,
+                merit: merit(&p, &r, &cl, &cu),
+                evaluations,
+                failed_evaluations: failed,
+                state: Some(WarmStart {
+                    hessian: bmat.clone(),
+                    penalty: r.first().copied().unwrap_or(0.0),
+                    extra,
+                    scaling: vec![],
+                    iteration,
+                    evaluations,
+                    failed_evaluations: failed,
+                }),
+            });
+        }
+        let Some(step) = step else {
+            break;
+        };
+        if feas <= opts.feasibility_tol && optimality <= opts.optimality_tol && !step.elastic {
+            status = Status::Converged;
+            break;
+        }
+        if feas <= opts.feasibility_tol && p.f < opts.unbounded_below {
+            status = Status::Unbounded;
+            break;
+        }
+        if iteration >= limit {
+            status = Status::IterationLimit;
+            break;
+        }
+        // Kraft's penalty update, per constraint, from the QP multipliers.
+        let mut u = vec![0.0f64; m];
+        for (row, z) in rows.iter().zip(&step.z) {
+            if let Some(i) = row.constraint {
+                u[i] += z.abs();
+            }
+        }
+        for (ri, ui) in r.iter_mut().zip(&u) {
+            *ri = ui.max(0.5 * (*ri + ui));
+        }
+        let viols = violations(&p.c, &cl, &cu);
+        let t0 = merit(&p, &r, &cl, &cu);
+        let gd: f64 = p.grad.iter().zip(&step.d).map(|(a, b)| a * b).sum();
+        let h3 = gd - viols.iter().zip(&r).map(|(v, r)| v * r).sum::<f64>();
+        // Round-off of the merit function: relative to its value and to the size of its
+        // terms (‖∇f‖∞ ‖x‖∞ estimates them).
+        let gmax = p.grad.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let xmax = x.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let roundoff = 1e-15 * t0.abs().max(1.0).max(gmax * xmax);
+        let mut alpha = 1.0f64;
+        let mut accepted = None;
+        for line in 0..10 {
+            let xt = trial(&x, &step.d, alpha, &lb, &ub);
+            evaluations += 1;
+            match nlp.evaluate(&xt) {
+                Ok(pt) if pt.is_finite() => {
+                    let t = merit(&pt, &r, &cl, &cu);
+                    let h1 = t - t0;
+                    let predicted = alpha * h3;
+                    // Kraft's acceptance; below round-off (a step whose predicted change
+                    // the merit function cannot resolve), the full step is taken if it
+                    // does not raise the merit function beyond round-off.
+                    if h1 <= 0.1 * predicted.min(0.0)
+                        || (-predicted <= roundoff && line == 0 && h1 <= 10.0 * roundoff)
                     {
-                        let evaluations = c.evaluations;
-                        let failed = c.failed;
-                        drop(c);
-                        observe(&Iterate {
-                            iteration: 1,
-                            x: x.clone(),
-                            f,
-                            c: cv.clone(),
-                            optimality: f64::NAN,
-                            feasibility,
-                            step: 1.0,
-                            merit: f,
-                            evaluations,
-                            failed_evaluations: failed,
-                            state: None,
-                        });
-                        return OptimResult {
-                            status: Status::Converged,
-                            x,
-                            f,
-                            c: cv,
-                            iterations: 1,
-                            evaluations,
-                            failed_evaluations: failed,
-                            optimality: f64::NAN,
-                            feasibility,
-                        };
+                        accepted = Some((xt, pt));
+                        break;
                     }
+                    let interp = if predicted < 0.0 {
+                        predicted / (2.0 * (predicted - h1))
+                    } else {
+                        0.5
+                    };
+                    alpha *= interp.clamp(0.1, 0.9);
+                }
+                _ => {
+                    failed += 1;
+                    alpha *= 0.1;
                 }
             }
-            let mut c = cache.borrow_mut();
-            let failed_start = c.at(&x0).is_none();
-            drop(c);
-            let status = if failed_start {
-                Status::EvaluationFailed
-            } else {
-                st
-            };
-            let mut c = cache.borrow_mut();
-            let (f, cv) = c.at(&x).map_or((f64::NAN, vec![]), |p| (p.f, p.c.clone()));
-            let feasibility = if cv.is_empty() {
-                f64::NAN
-            } else {
-                violation(&x, &lb, &ub, &cv, &cl, &cu)
-            };
-            return OptimResult {
-                status,
-                x,
-                f,
-                c: cv,
-                iterations: *iterates.borrow(),
-                evaluations: c.evaluations,
-                failed_evaluations: c.failed,
-                optimality: f64::NAN,
-                feasibility,
-            };
         }
-    };
-    let mut c = cache.borrow_mut();
-    let (f, cv) = c.at(&x).map_or((f64::NAN, vec![]), |p| (p.f, p.c.clone()));
-    let feasibility = violation(&x, &lb, &ub, &cv, &cl, &cu);
-    let status = match status {
-        slsqp::SuccessStatus::MaxEvalReached | slsqp::SuccessStatus::MaxTimeReached => {
-            Status::IterationLimit
-        }
-        _ if ok && feasibility <= opts.feasibility_tol.sqrt() => Status::Converged,
-        _ => Status::Infeasible,
-    };
-    observe(&Iterate {
-        iteration: 1,
-        x: x.clone(),
-        f,
-        c: cv.clone(),
-        optimality: f64::NAN,
-        feasibility,
-        step: 1.0,
-        merit: f,
-        evaluations: c.evaluations,
-        failed_evaluations: c.failed,
-        state: None,
-    });
+        let Some((xn, pn)) = accepted else {
+            if !reset {
+                identity(&mut bmat);
+                reset = true;
+                continue;
+            }
+            if feas > opts.feasibility_tol {
+                match feasibility_step(&x, &lb, &ub, &p, &cl, &cu) {
+                    Some((_, pred)) if pred <= STATIONARY_VIOLATION * viols.iter().sum::<f64>() => {
+                        status = Status::Infeasible;
+                        break;
+                    }
+                    Some((d, pred)) => {
+                        let v0 = viols.iter().sum::<f64>();
+                        let mut a = 1.0;
+                        let mut restored = None;
+                        while a >= 1e-10 {
+                            let xt = trial(&x, &d, a, &lb, &ub);
+                            evaluations += 1;
+                            match nlp.evaluate(&xt) {
+                                Ok(pt) if pt.is_finite() => {
+                                    if l1_violation(&pt.c, &cl, &cu) <= v0 - 1e-4 * a * pred {
+                                        restored = Some((xt, pt));
+                                        break;
+                                    }
+                                }
+                                _ => failed += 1,
+                            }
+                            a *= 0.5;
+                        }
+                        if let Some((xt, pt)) = restored {
+                            x = xt;
+                            p = pt;
+                            iteration += 1;
+                            step_len = a;
+                            reset = false;
+                            continue;
+                        }
+                    }
+                    None => {}
+                }
+            }
+            status = Status::LineSearchFailed;
+            break;
+        };
+        let s: Vec<f64> = xn.iter().zip(&x).map(|(a, b)| a - b).collect();
+        let term_new = multiplier_term(&rows, &step, &pn, n);
+        let y: Vec<f64> = (0..n)
+            .map(|j| (pn.grad[j] + term_new[j]) - (p.grad[j] + step.constraint_term[j]))
+            .collect();
+        damped_bfgs(&mut bmat, &s, &y, n);
+        x = xn;
+        p = pn;
+        iteration += 1;
+        step_len = alpha;
+        reset = false;
+    }
+    let feasibility = violation(&x, &lb, &ub, &p.c, &cl, &cu);
     OptimResult {
         status,
         x,
-        f,
-        c: cv,
-        iterations: 1,
-        evaluations: c.evaluations,
-        failed_evaluations: c.failed,
-        optimality: f64::NAN,
+        f: p.f,
+        c: p.c,
+        iterations: iteration,
+        evaluations,
+        failed_evaluations: failed,
+        optimality,
         feasibility,
     }
 }

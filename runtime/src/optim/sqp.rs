@@ -57,29 +57,36 @@ fn csc(m: usize, n: usize, dense: &[f64], upper_only: bool) -> CscMatrix<f64> {
 
 /// The QP's solution: step, multipliers of the constraint rows (in the order equality
 /// rows, inequality rows), and the multiplier-weighted constraint-row gradient.
-struct QpStep {
-    d: Vec<f64>,
+pub(super) struct QpStep {
+    pub(super) d: Vec<f64>,
     /// Multiplier of every QP row (in `rows` order).
-    z: Vec<f64>,
+    pub(super) z: Vec<f64>,
     /// A row's contribution to ∇L: Σ z_r a_r (constraint rows only, not bounds).
-    constraint_term: Vec<f64>,
+    pub(super) constraint_term: Vec<f64>,
     /// Largest |multiplier| of a constraint row.
-    max_multiplier: f64,
-    elastic: bool,
+    pub(super) max_multiplier: f64,
+    pub(super) elastic: bool,
 }
 
 /// A linear constraint row of the QP: `a·d (+ slack) {= | ≤} b` in Clarabel's form.
-struct Row {
-    a: Vec<f64>,
-    b: f64,
+pub(super) struct Row {
+    pub(super) a: Vec<f64>,
+    pub(super) b: f64,
     /// Which constraint (for the elastic slack and multipliers); `None` for bounds.
-    constraint: Option<usize>,
+    pub(super) constraint: Option<usize>,
     /// `a = sign · J_i` for constraint rows.
-    sign: f64,
-    equality: bool,
+    pub(super) sign: f64,
+    pub(super) equality: bool,
 }
 
-fn qp_rows(x: &[f64], lb: &[f64], ub: &[f64], p: &Point, cl: &[f64], cu: &[f64]) -> Vec<Row> {
+pub(super) fn qp_rows(
+    x: &[f64],
+    lb: &[f64],
+    ub: &[f64],
+    p: &Point,
+    cl: &[f64],
+    cu: &[f64],
+) -> Vec<Row> {
     let n = x.len();
     let mut rows = Vec::new();
     for i in 0..cl.len() {
@@ -161,7 +168,7 @@ fn settings(tol: f64) -> DefaultSettings<f64> {
 /// Solves the QP (or, with `rho`, its elastic version with one slack per constraint row).
 /// Why a QP could not be solved.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-enum QpFail {
+pub(super) enum QpFail {
     /// Clarabel's certificate of dual infeasibility: the QP objective is unbounded below
     /// on its feasible set.
     DualInfeasible,
@@ -280,7 +287,13 @@ fn solve_qp(
     Ok((x, z))
 }
 
-fn qp_step(b_mat: &[f64], p: &Point, rows: &[Row], n: usize, rho: f64) -> Result<QpStep, QpFail> {
+pub(super) fn qp_step(
+    b_mat: &[f64],
+    p: &Point,
+    rows: &[Row],
+    n: usize,
+    rho: f64,
+) -> Result<QpStep, QpFail> {
     let (d, z, elastic) = match solve_qp(b_mat, &p.grad, rows, None) {
         Ok((d, z)) => (d, z, false),
         Err(QpFail::DualInfeasible) => return Err(QpFail::DualInfeasible),
@@ -312,7 +325,7 @@ fn qp_step(b_mat: &[f64], p: &Point, rows: &[Row], n: usize, rho: f64) -> Result
 /// (elastic QP with a zero objective gradient and the identity Hessian). Returns the step
 /// and the reduction of the ℓ1 violation it predicts; a prediction below 1e-6 of the
 /// violation marks a stationary point of the violation.
-fn feasibility_step(
+pub(super) fn feasibility_step(
     x: &[f64],
     lb: &[f64],
     ub: &[f64],
@@ -336,10 +349,10 @@ fn feasibility_step(
 
 /// Relative predicted reduction of the violation below which a point is a stationary
 /// point of the violation.
-const STATIONARY_VIOLATION: f64 = 1e-6;
+pub(super) const STATIONARY_VIOLATION: f64 = 1e-6;
 
 /// The trial point `x + α d`, clipped into the bounds.
-fn trial(x: &[f64], d: &[f64], alpha: f64, lb: &[f64], ub: &[f64]) -> Vec<f64> {
+pub(super) fn trial(x: &[f64], d: &[f64], alpha: f64, lb: &[f64], ub: &[f64]) -> Vec<f64> {
     x.iter()
         .zip(d)
         .zip(lb.iter().zip(ub))
@@ -348,7 +361,7 @@ fn trial(x: &[f64], d: &[f64], alpha: f64, lb: &[f64], ub: &[f64]) -> Vec<f64> {
 }
 
 /// ‖violation of the nonlinear constraints‖₁.
-fn l1_violation(c: &[f64], cl: &[f64], cu: &[f64]) -> f64 {
+pub(super) fn l1_violation(c: &[f64], cl: &[f64], cu: &[f64]) -> f64 {
     c.iter()
         .zip(cl.iter().zip(cu))
         .map(|(&ci, (&l, &u))| (l - ci).max(0.0) + (ci - u).max(0.0))
@@ -380,7 +393,7 @@ pub fn minimize_from(
     super::scaling::run_scaled(nlp, x0, warm, opts, observe, solve)
 }
 
-fn failed_start(x: Vec<f64>, evaluations: usize, failed: usize) -> OptimResult {
+pub(super) fn failed_start(x: Vec<f64>, evaluations: usize, failed: usize) -> OptimResult {
     OptimResult {
         status: Status::EvaluationFailed,
         x,
@@ -478,22 +491,9 @@ fn solve(
             }
         };
         // KKT residual at the QP multipliers: ∇f + Σ z a  (bounds included) = −B d.
-        if let Some(step) = &step {
-            let bd: Vec<f64> = (0..n)
-                .map(|i| (0..n).map(|j| bmat[i * n + j] * step.d[j]).sum())
-                .collect();
-            let gnorm = p.grad.iter().fold(1.0f64, |m, v| m.max(v.abs()));
-            optimality = bd.iter().fold(0.0f64, |m, v| m.max(v.abs())) / gnorm;
-            if optimality > opts.optimality_tol && !step.elastic {
-                // The QP's own accuracy limits ‖B d‖ near the solution; least-squares
-                // multipliers of its active rows may certify the point.
-                if let Some(r) = polished_kkt(&p.grad, &rows, &step.z) {
-                    optimality = optimality.min(r / gnorm);
-                }
-            }
-        } else {
-            optimality = f64::NAN;
-        }
+        optimality = step.as_ref().map_or(f64::NAN, |st| {
+            kkt_measure(&bmat, &p.grad, st, &rows, opts.optimality_tol)
+        });
         let merit = p.f + nu * l1_violation(&p.c, &cl, &cu);
         if !reset {
             observe(&Iterate {
@@ -545,7 +545,11 @@ fn solve(
         // cannot measure it. The full step is taken if it does not raise the merit
         // function beyond round-off (at most 5 such steps in a row), so that the point
         // can still reach the optimality tolerance; otherwise the line search fails.
-        let roundoff = 1e-15 * merit.abs().max(1.0);
+        // Round-off of the merit function: relative to its value and to the size of its
+        // terms (‖∇f‖∞ ‖x‖∞ estimates them).
+        let gmax = p.grad.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let xmax = x.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+        let roundoff = 1e-15 * merit.abs().max(1.0).max(gmax * xmax);
         let negligible = -dir_deriv <= roundoff;
         let mut alpha = 1.0;
         let mut accepted = None;
@@ -715,12 +719,37 @@ fn solve(
     }
 }
 
+/// The optimality measure both optimizers report: the KKT residual
+/// ‖∇f + Σ z_r a_r‖∞ / max(1, ‖∇f‖∞) at the QP multipliers z (equal to ‖B d‖∞ / …), or, when
+/// that is above `tol`, the smaller residual at least-squares multipliers of the QP's
+/// active rows ([`polished_kkt`]).
+pub(super) fn kkt_measure(
+    bmat: &[f64],
+    grad: &[f64],
+    step: &QpStep,
+    rows: &[Row],
+    tol: f64,
+) -> f64 {
+    let n = grad.len();
+    let bd = (0..n).map(|i| (0..n).map(|j| bmat[i * n + j] * step.d[j]).sum::<f64>());
+    let gnorm = grad.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+    let mut optimality = bd.fold(0.0f64, |m, v| m.max(v.abs())) / gnorm;
+    if optimality > tol && !step.elastic {
+        // The QP's own accuracy limits ‖B d‖ near the solution; least-squares
+        // multipliers of its active rows may certify the point.
+        if let Some(r) = polished_kkt(grad, rows, &step.z) {
+            optimality = optimality.min(r / gnorm);
+        }
+    }
+    optimality
+}
+
 /// The KKT residual ‖∇f + Σ λ_r a_r‖∞ with least-squares multipliers λ on the QP rows
 /// whose multipliers z are nonzero (relative 1e-8 of the largest), provided every
 /// inequality multiplier comes out nonnegative and each row's complementarity
 /// |λ_r b_r| is below the residual; `None` otherwise. A certificate independent of the
 /// accuracy of the QP step.
-fn polished_kkt(grad: &[f64], rows: &[Row], z: &[f64]) -> Option<f64> {
+pub(super) fn polished_kkt(grad: &[f64], rows: &[Row], z: &[f64]) -> Option<f64> {
     let n = grad.len();
     let zmax = z.iter().fold(0.0f64, |a, v| a.max(v.abs()));
     let act: Vec<usize> = (0..rows.len())
@@ -798,7 +827,7 @@ fn polished_kkt(grad: &[f64], rows: &[Row], z: &[f64]) -> Option<f64> {
 
 /// Σ z_r a_r(x+) for the constraint rows of the QP: each row's Jacobian recomputed at
 /// the new point, with the multipliers of the QP at the old one.
-fn multiplier_term(rows: &[Row], step: &QpStep, pn: &Point, n: usize) -> Vec<f64> {
+pub(super) fn multiplier_term(rows: &[Row], step: &QpStep, pn: &Point, n: usize) -> Vec<f64> {
     let mut term = vec![0.0; n];
     for (row, &z) in rows.iter().zip(&step.z) {
         if let Some(i) = row.constraint {
@@ -810,7 +839,7 @@ fn multiplier_term(rows: &[Row], step: &QpStep, pn: &Point, n: usize) -> Vec<f64
     term
 }
 
-fn damped_bfgs(b: &mut [f64], s: &[f64], y: &[f64], n: usize) {
+pub(super) fn damped_bfgs(b: &mut [f64], s: &[f64], y: &[f64], n: usize) {
     let bs: Vec<f64> = (0..n)
         .map(|i| (0..n).map(|j| b[i * n + j] * s[j]).sum())
         .collect();

@@ -12,9 +12,11 @@
 //!    α = 1 and accepts when `φ(x + αd) − φ(x) ≤ 0.1 α Dφ` (Dφ = ∇fᵀd − Σ r_i |viol_i|),
 //!    else sets `α ← max(Dφ α / (2 (Dφ α − Δφ)), 0.1) α` (quadratic interpolation, at
 //!    least a factor 10 a trial), at most 10 trials;
-//! 4. B is updated by BFGS with Powell's damping on the Lagrangian gradient difference
-//!    (B starts as the identity, as in Kraft's code, and is reset to it once when a line
-//!    search fails).
+//! 4. B is updated by BFGS with Powell's damping on the Lagrangian gradient difference.
+//!    B starts as the identity, as in Kraft's code, but is rescaled to (yᵀy / sᵀy) I
+//!    before its first update (not in Kraft's code: without it the 100-variable
+//!    Rosenbrock of the hard-case suite does not converge in 1000 iterations); it is reset
+//!    to the identity once when a line search fails.
 //!
 //! **Why a port, not the `slsqp` crate.** The crate (a c2rust translation of NLopt's
 //! SLSQP) exposes only a `minimize` call: its reverse-communication routine, its
@@ -25,7 +27,7 @@
 //! ported; Kraft's least-squares subproblem solver (LSQ: LSEI/LDP/NNLS on the LDLᵀ factor
 //! of B) is replaced by the Clarabel QP that [`super::sqp`] uses, which solves the same
 //! subproblem. What differs from [`super::sqp`] is Kraft's: the per-constraint penalties,
-//! the interpolating line search without second-order correction, B0 = I.
+//! the interpolating line search without second-order correction.
 //!
 //! Statuses follow [`Status`]: converged only when the KKT residual (from the QP
 //! multipliers) and the violation meet the tolerances at the reported point. Kraft's own
@@ -301,6 +303,19 @@ fn solve(
         let y: Vec<f64> = (0..n)
             .map(|j| (pn.grad[j] + term_new[j]) - (p.grad[j] + step.constraint_term[j]))
             .collect();
+        if iteration == 0 || reset {
+            // B0 = (yᵀy / sᵀy) I before the first update (and after a reset), not in
+            // Kraft's code: without it the 100-variable Rosenbrock of the hard-case
+            // suite does not converge in 1000 iterations.
+            let sy: f64 = s.iter().zip(&y).map(|(a, b)| a * b).sum();
+            let yy: f64 = y.iter().map(|a| a * a).sum();
+            if sy > 0.0 && yy.is_finite() {
+                let g = yy / sy;
+                bmat.iter_mut().enumerate().for_each(|(k, v)| {
+                    *v = if k % (n + 1) == 0 { g } else { 0.0 };
+                });
+            }
+        }
         damped_bfgs(&mut bmat, &s, &y, n);
         x = xn;
         p = pn;

@@ -720,7 +720,9 @@ fn solve(
 }
 
 /// The optimality measure both optimizers report: the KKT residual
-/// ‖∇f + Σ z_r a_r‖∞ / max(1, ‖∇f‖∞) at the QP multipliers z (equal to ‖B d‖∞ / …), or, when
+/// max(‖∇f + Σ z_r a_r‖∞, max_r |z_r s_r|) / max(1, ‖∇f‖∞) at the QP multipliers z (the
+/// first term equals ‖B d‖∞; s_r ≥ 0 is the slack at x of inequality row r, so the second
+/// is the complementarity error), or, when
 /// that is above `tol`, the smaller residual at least-squares multipliers of the QP's
 /// active rows ([`polished_kkt`]).
 pub(super) fn kkt_measure(
@@ -733,12 +735,19 @@ pub(super) fn kkt_measure(
     let n = grad.len();
     let bd = (0..n).map(|i| (0..n).map(|j| bmat[i * n + j] * step.d[j]).sum::<f64>());
     let gnorm = grad.iter().fold(1.0f64, |m, v| m.max(v.abs()));
-    let mut optimality = bd.fold(0.0f64, |m, v| m.max(v.abs())) / gnorm;
+    // Complementarity at x: a multiplier on an inequality row that is not active at x
+    // (slack b_r > 0) is no KKT multiplier of the nonlinear problem.
+    let comp = rows
+        .iter()
+        .zip(&step.z)
+        .filter(|(r, _)| !r.equality)
+        .fold(0.0f64, |m, (r, z)| m.max((z * r.b.max(0.0)).abs()));
+    let mut optimality = bd.fold(0.0f64, |m, v| m.max(v.abs())).max(comp) / gnorm;
     if optimality > tol && !step.elastic {
         // The QP's own accuracy limits ‖B d‖ near the solution; least-squares
         // multipliers of its active rows may certify the point.
         if let Some(r) = polished_kkt(grad, rows, &step.z) {
-            optimality = optimality.min(r / gnorm);
+            optimality = optimality.min(r.max(comp) / gnorm);
         }
     }
     optimality

@@ -410,7 +410,14 @@ fn a_step_study_separates_noise_from_a_wrong_derivative() {
     let x = Tensor::vector(&[0.3, 1.1]);
     let prog = noisy(false).compile().unwrap();
     // One step (6e-6): the noise (about 1e-9 / 6e-6) dominates the differences.
-    let one = check_program(&prog, &[x.clone()], &[0], &[0], &CheckOptions::default()).unwrap();
+    let one = check_program(
+        &prog,
+        std::slice::from_ref(&x),
+        &[0],
+        &[0],
+        &CheckOptions::default(),
+    )
+    .unwrap();
     assert!(one.fd_error > 1e-5, "{one}");
     assert!(one.fd_error_base.is_none());
     // The study (10x, 100x the step for failing inputs) finds a step where the noise has
@@ -420,7 +427,7 @@ fn a_step_study_separates_noise_from_a_wrong_derivative() {
         retry_above: 1e-5,
         ..CheckOptions::default()
     };
-    let r = check_program(&prog, &[x.clone()], &[0], &[0], &study).unwrap();
+    let r = check_program(&prog, std::slice::from_ref(&x), &[0], &[0], &study).unwrap();
     assert!(r.fd_error <= 1e-5, "{r}");
     assert_eq!(r.fd_error_base, Some(one.fd_error));
     assert!(r.fd_error < one.fd_error / 10.0, "{r}");

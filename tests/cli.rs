@@ -295,3 +295,45 @@ fn infeasible_problems_and_partial_domains_give_statuses() {
     let g = 2.0 * (x - 3.0) + 0.5 * (2.0 - x).powf(-1.5);
     assert!(g.abs() < 1e-6, "x = {x}, gradient {g}");
 }
+
+#[test]
+fn statuses_scaling_and_multi_start_honesty() {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let scaled = format!("{root}/tests/optim_hard/badly_scaled.eel");
+    // --verbose names the automatic scaling before the first iteration line.
+    let (code, _, err) = eelc(&["optimize", &scaled, "--verbose"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.starts_with("automatic scaling: variables") && err.contains("2 of 2 scaled"),
+        "{err}"
+    );
+    let (_, _, err) = eelc(&["optimize", &scaled, "--verbose", "--auto-scale", "off"]);
+    assert!(err.starts_with("automatic scaling: off"), "{err}");
+    // The text result carries the figures the status is judged on.
+    let (_, out, _) = eelc(&["optimize", &scaled, "--quiet"]);
+    assert!(
+        out.contains("optimality") && out.contains("feasibility"),
+        "{out}"
+    );
+    // An unbounded problem: no start converges, so none is best and the exit code is 1.
+    let unbounded = format!("{root}/tests/optim_hard/unbounded.eel");
+    let (code, out, _) = eelc(&["optimize", &unbounded, "--starts", "3", "--json"]);
+    assert_eq!(code, 1, "{out}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert!(v["best"].is_null() && v["best_design"].is_null(), "{out}");
+    assert_eq!(v["converged"], 0);
+    for s in v["starts"].as_array().unwrap() {
+        assert_ne!(s["status"], "converged", "{s}");
+        assert!(
+            s["start_point"].is_array() && s["feasibility"].is_number(),
+            "{s}"
+        );
+    }
+    let (code, out, _) = eelc(&["optimize", &unbounded, "--quiet", "--json"]);
+    assert_eq!(code, 1);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["status"], "unbounded");
+    // --starts 0 is an error.
+    let (code, _, err) = eelc(&["optimize", &scaled, "--starts", "0"]);
+    assert_eq!(code, 2, "{err}");
+}

@@ -716,9 +716,26 @@ fn optimize(
     let delay = std::env::var("EEL_TEST_ITERATION_DELAY_MS")
         .ok()
         .and_then(|v| v.parse::<u64>().ok());
+    let mut told_scaling = false;
     let mut observe = |it: &eel::runtime::optim::Iterate| {
         if let Some(ms) = delay {
             std::thread::sleep(std::time::Duration::from_millis(ms));
+        }
+        if !told_scaling && progress == Progress::Lines {
+            // The scaling the run uses (recorded with its state), before the first line.
+            told_scaling = true;
+            let (n, m) = (it.x.len(), it.c.len());
+            match it
+                .state
+                .as_ref()
+                .and_then(|w| eel::runtime::optim::scaling::Scaling::from_vec(&w.scaling, n, m))
+            {
+                Some(s) => eprintln!("{}", s.describe()),
+                None if writes_scale(&model) && !opts.auto_scale => eprintln!(
+                    "automatic scaling: off (the model writes `scale`; --auto-scale on adds it)"
+                ),
+                None => eprintln!("automatic scaling: off"),
+            }
         }
         if let Some(r) = &recording
             && let Err(e) =
@@ -797,11 +814,13 @@ fn optimize(
         out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         out!(
-            "status: {} after {} iteration(s), {} model evaluation(s) ({} failed)",
+            "status: {} after {} iteration(s), {} model evaluation(s) ({} failed); optimality {:.2e}, feasibility {:.2e}",
             r.status,
             r.iterations,
             r.evaluations,
-            r.failed_evaluations
+            r.failed_evaluations,
+            r.optimality,
+            r.feasibility
         );
         if let Some(o) = &model.objective {
             out!(

@@ -191,7 +191,8 @@ pub struct Iterate {
     pub f: f64,
     /// Constraint values.
     pub c: Vec<f64>,
-    /// KKT residual (scaled).
+    /// KKT residual at this iterate (scaled; see the optimizers' optimality measure), NaN
+    /// where the QP subproblem could not be solved.
     pub optimality: f64,
     /// Largest constraint or bound violation.
     pub feasibility: f64,
@@ -203,8 +204,9 @@ pub struct Iterate {
     pub evaluations: usize,
     /// Failed evaluations (trial points where the model failed) so far.
     pub failed_evaluations: usize,
-    /// The optimizer's state after this iterate, for resuming (SQP: its Hessian
-    /// approximation and penalty parameter; `None` for optimizers that cannot resume).
+    /// The optimizer's state at this iterate, for resuming (both optimizers: the
+    /// Hessian approximation, the penalties, the automatic scaling); resuming from it
+    /// continues exactly as the run would have.
     pub state: Option<WarmStart>,
 }
 
@@ -248,7 +250,8 @@ pub struct OptimResult {
     pub evaluations: usize,
     /// Failed evaluations the line search backed off from.
     pub failed_evaluations: usize,
-    /// Final KKT residual (scaled), where the optimizer computes one.
+    /// KKT residual at the reported point (the figure the status is judged on; NaN where
+    /// the QP subproblem could not be solved there).
     pub optimality: f64,
     /// Final largest constraint or bound violation.
     pub feasibility: f64,

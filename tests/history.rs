@@ -431,3 +431,44 @@ fn a_100_variable_run_records_compactly() {
     assert!(size < 3_000_000, "{size} bytes for {n} iterates");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_json_and_the_database_report_the_same_final_figures() {
+    let model = format!("{}/tests/optim/hs100.eel", env!("CARGO_MANIFEST_DIR"));
+    let dir = tmp("agree");
+    for optimizer in ["sqp", "slsqp"] {
+        let db = dir.join(format!("{optimizer}.db"));
+        let out = eelc()
+            .args([
+                "optimize",
+                &model,
+                "--optimizer",
+                optimizer,
+                "--quiet",
+                "--json",
+                "--record",
+                db.to_str().unwrap(),
+            ])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let h = eel::history::History::open(&db).unwrap();
+        let run = h.runs().unwrap().pop().unwrap();
+        let last = h.iterates(run.id).unwrap().pop().unwrap();
+        assert_eq!(run.status, v["status"].as_str().unwrap());
+        assert_eq!(last.iteration as u64, v["iterations"].as_u64().unwrap());
+        assert_eq!(last.optimality, v["optimality"].as_f64().unwrap());
+        assert_eq!(last.feasibility, v["feasibility"].as_f64().unwrap());
+        // The converged point meets the tolerances it is judged on.
+        assert!(
+            last.optimality <= 1e-8 && last.feasibility <= 1e-8,
+            "{last:?}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

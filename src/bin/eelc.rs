@@ -103,15 +103,20 @@ enum Command {
         /// The optimizer.
         #[arg(long, value_enum, default_value_t = OptimizerKind::Sqp)]
         optimizer: OptimizerKind,
-        /// Iteration limit.
-        #[arg(long, default_value_t = 200)]
-        max_iter: usize,
+        /// Iteration limit (major iterations, for both optimizers). Default:
+        /// max(200, 10 n) for n design numbers.
+        #[arg(long)]
+        max_iter: Option<usize>,
         /// Optimality tolerance (scaled KKT residual).
         #[arg(long, default_value_t = 1e-8)]
         opt_tol: f64,
         /// Feasibility tolerance (largest scaled constraint violation).
         #[arg(long, default_value_t = 1e-8)]
         feas_tol: f64,
+        /// Automatic scaling of variables, objective and constraints from the initial
+        /// design (`auto`: on unless the model writes a `scale`; `on`; `off`).
+        #[arg(long, value_enum, default_value_t = AutoScale::Auto)]
+        auto_scale: AutoScale,
         /// No progress on stderr.
         #[arg(long)]
         quiet: bool,
@@ -125,14 +130,18 @@ enum Command {
         /// Record every iterate in this SQLite file (each committed as it happens).
         #[arg(long, value_name = "FILE.db")]
         record: Option<PathBuf>,
-        /// Continue the last recorded run of this model in FILE.db from its last iterate
-        /// (with the optimizer's state), recording into the same run.
+        /// Continue a recorded run in FILE.db (the last run of this model, or `--run N`)
+        /// from its last checkpoint (with the optimizer's state), recording into the same
+        /// run. The optimizer and the `--set` values must be those of the run.
         #[arg(long, value_name = "FILE.db", conflicts_with = "record")]
         resume: Option<PathBuf>,
+        /// With `--resume`: the run to continue.
+        #[arg(long, requires = "resume")]
+        run: Option<i64>,
         /// Run from N starting points (the initial design and N-1 seeded Latin-hypercube
-        /// points within the bounds) in parallel, and report the best.
-        #[arg(long, default_value_t = 1, conflicts_with = "resume")]
-        starts: usize,
+        /// points within the bounds) in parallel, and report the best converged one.
+        #[arg(long, default_value_t = 1, conflicts_with = "resume", value_parser = clap::value_parser!(u64).range(1..))]
+        starts: u64,
     },
     /// Print a recorded optimization history; export it as CSV or an SVG plot.
     History {
@@ -165,6 +174,45 @@ enum OptimizerKind {
     Sqp,
     /// Kraft's SLSQP (the `slsqp` crate).
     Slsqp,
+}
+
+/// `--auto-scale`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum AutoScale {
+    /// On unless the model writes a `scale` (then the user's scaling is kept as it is).
+    Auto,
+    /// Always on (on top of written scales).
+    On,
+    /// Off.
+    Off,
+}
+
+/// Whether the model writes any `scale` (on a design, the objective or a constraint).
+fn writes_scale(model: &Model) -> bool {
+    model.designs.iter().any(|d| d.scale != 1.0)
+        || model.objective.as_ref().is_some_and(|o| o.scale != 1.0)
+        || model.constraints.iter().any(|c| c.scale != 1.0)
+}
+
+/// The optimizer options of `eelc optimize`.
+fn optim_options(
+    model: &Model,
+    max_iter: Option<usize>,
+    opt_tol: f64,
+    feas_tol: f64,
+    auto_scale: AutoScale,
+) -> eel::runtime::optim::Options {
+    eel::runtime::optim::Options {
+        max_iterations: max_iter,
+        optimality_tol: opt_tol,
+        feasibility_tol: feas_tol,
+        auto_scale: match auto_scale {
+            AutoScale::Auto => !writes_scale(model),
+            AutoScale::On => true,
+            AutoScale::Off => false,
+        },
+        ..Default::default()
+    }
 }
 
 /// Whether a model states an optimization problem (an objective, bounds on every design
@@ -212,14 +260,15 @@ fn multistart(
     file: &Path,
     sets: &[String],
     which: OptimizerKind,
-    max_iter: usize,
+    max_iter: Option<usize>,
     opt_tol: f64,
     feas_tol: f64,
+    auto_scale: AutoScale,
     starts: usize,
     json_out: bool,
     record: Option<&Path>,
 ) -> ExitCode {
-    use eel::runtime::optim::{Nlp, Options, Status};
+    use eel::runtime::optim::{Nlp, Status};
     use rayon::prelude::*;
     let Some(model) = load(file, sets) else {
         return ExitCode::from(2);
@@ -231,21 +280,28 @@ fn multistart(
     let (lb, ub) = probe.bounds();
     let mut points = vec![probe.start()];
     points.extend(latin_hypercube(&lb, &ub, starts - 1, 20_261_212));
-    let opts = Options {
-        max_iterations: max_iter,
-        optimality_tol: opt_tol,
-        feasibility_tol: feas_tol,
-    };
+    let opts = optim_options(&model, max_iter, opt_tol, feas_tol, auto_scale);
     let text = std::fs::read_to_string(file).unwrap_or_default();
     let hash = eel::history::model_hash(&text);
-    let db = match record.map(eel::history::History::open).transpose() {
+    let db = match record.map(eel::history::History::create).transpose() {
         Ok(h) => h.map(std::sync::Mutex::new),
         Err(e) => {
-            eprintln!("error: cannot record: {e}");
+            eprintln!(
+                "error: cannot record into {}: {e}",
+                record.map_or(String::new(), |p| p.display().to_string())
+            );
             return ExitCode::from(2);
         }
     };
     let name = format!("{which:?}").to_lowercase();
+    let flat = |x: &[f64]| -> Vec<f64> {
+        probe
+            .unflatten(x)
+            .iter()
+            .flat_map(|t| t.data().to_vec())
+            .collect()
+    };
+    let points_flat: Vec<Vec<f64>> = points.iter().map(|x| flat(x)).collect();
     // Every start is independent and deterministic, so results do not depend on the
     // number of threads.
     let results: Vec<_> = points
@@ -257,8 +313,8 @@ fn multistart(
                 d.start_run(
                     &file.display().to_string(),
                     &hash,
-                    &format!("{name} (start {k})"),
-                    &json!({"start": k}).to_string(),
+                    &name,
+                    &json!({"start": k, "start_point": points_flat[k], "set": sets}).to_string(),
                 )
                 .ok()
             });
@@ -287,37 +343,73 @@ fn multistart(
             r
         })
         .collect();
+    // Only a converged start (both tolerances met at its point) can be the best.
     let best = results
         .iter()
         .enumerate()
         .filter(|(_, r)| r.status == Status::Converged)
         .min_by(|a, b| a.1.f.total_cmp(&b.1.f))
         .map(|(k, _)| k);
+    // The objective of each start in the model's units.
+    let objective = |x: &[f64]| -> f64 {
+        let mut ev = model.program.evaluator();
+        model
+            .evaluate(&mut ev, &probe.unflatten(x))
+            .ok()
+            .and_then(|v| v.objective)
+            .unwrap_or(f64::NAN)
+    };
+    let fvals: Vec<f64> = results.iter().map(|r| objective(&r.x)).collect();
+    let converged = results
+        .iter()
+        .filter(|r| r.status == Status::Converged)
+        .count();
     if json_out {
         let v = json!({
             "model": file.display().to_string(),
             "optimizer": name,
-            "starts": results.iter().enumerate().map(|(k, r)| json!({"start": k, "status": r.status.to_string(), "f_scaled": r.f, "iterations": r.iterations, "evaluations": r.evaluations})).collect::<Vec<_>>(),
+            "starts": results.iter().zip(&points_flat).zip(&fvals).enumerate().map(|(k, ((r, x0), f))| json!({
+                "start": k,
+                "start_point": x0,
+                "status": r.status.to_string(),
+                "objective": f,
+                "f_scaled": r.f,
+                "iterations": r.iterations,
+                "evaluations": r.evaluations,
+                "optimality": r.optimality,
+                "feasibility": r.feasibility,
+                "design": flat(&r.x),
+            })).collect::<Vec<_>>(),
+            "converged": converged,
             "best": best,
+            "best_design": best.map(|b| {
+                let design = probe.unflatten(&results[b].x);
+                model.designs.iter().zip(&design).map(|(d, x)| json!({"name": d.name, "value": tensor_json(x, d.dim)})).collect::<Vec<_>>()
+            }),
+            "best_objective": best.map(|b| fvals[b]),
         });
         out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         out!(
-            "{:>5}  {:<20} {:>20} {:>6} {:>6}",
+            "{:>5}  {:<20} {:>20} {:>6} {:>6} {:>10} {:>10}",
             "start",
             "status",
-            "objective (scaled)",
+            "objective",
             "iters",
-            "evals"
+            "evals",
+            "optimality",
+            "violation"
         );
         for (k, r) in results.iter().enumerate() {
             out!(
-                "{:>5}  {:<20} {:>20.12e} {:>6} {:>6}{}",
+                "{:>5}  {:<20} {:>20.12e} {:>6} {:>6} {:>10.2e} {:>10.2e}{}",
                 k,
                 r.status.to_string(),
-                r.f,
+                fvals[k],
                 r.iterations,
                 r.evaluations,
+                r.optimality,
+                r.feasibility,
                 if Some(k) == best { "  <- best" } else { "" }
             );
         }
@@ -341,12 +433,15 @@ fn multistart(
                 eprintln!("start {k} fails at {}: {e}", at.join(", "));
             }
         }
+        out!("{converged} of {} start(s) converged", results.len());
         if let Some(b) = best {
             let design = probe.unflatten(&results[b].x);
             for (d, x) in model.designs.iter().zip(&design) {
                 let (v, u) = d.display(x);
                 out!("{} = {}{u}", d.name, fmt_tensor(&v));
             }
+        } else {
+            eprintln!("error: no start converged");
         }
     }
     if best.is_some() {
@@ -367,38 +462,56 @@ enum Progress {
     Lines,
 }
 
-/// Where `optimize` records: the database and the run id.
+/// Where `optimize` records: the database, the run id and the run's lock.
 struct Recording {
     db: eel::history::History,
     run: i64,
+    _lock: eel::history::RunLock,
 }
 
 fn history(db: &Path, run: Option<i64>, csv: Option<&Path>, svg: Option<&Path>) -> ExitCode {
-    if !db.exists() {
-        eprintln!("error: {} does not exist", db.display());
-        return ExitCode::from(2);
-    }
+    // Read-only: nothing is created or written, whatever the file is.
     let h = match eel::history::History::open(db) {
         Ok(h) => h,
         Err(e) => {
-            eprintln!("error: cannot open {}: {e}", db.display());
+            eprintln!("error: {e}");
             return ExitCode::from(2);
         }
     };
-    let runs = h.runs().unwrap_or_default();
+    let runs = match h.runs() {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {} is corrupted: {e}", db.display());
+            return ExitCode::from(2);
+        }
+    };
     let Some(r) = (match run {
         Some(id) => runs.iter().find(|r| r.id == id),
         None => runs.last(),
     }) else {
-        eprintln!("error: no such run in {}", db.display());
+        eprintln!(
+            "error: no such run in {} (runs: {})",
+            db.display(),
+            runs.iter()
+                .map(|r| r.id.to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
         return ExitCode::from(2);
     };
-    let rows = h.iterates(r.id).unwrap_or_default();
+    let rows = match h.iterates(r.id) {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("error: {} is corrupted: {e}", db.display());
+            return ExitCode::from(2);
+        }
+    };
     out!(
-        "run {} of {} ({}): {}, {} iterate(s)",
+        "run {} of {} ({}, started {}): {}, {} iterate(s)",
         r.id,
         r.model_path,
         r.optimizer,
+        r.started_at,
         r.status,
         rows.len()
     );
@@ -447,13 +560,15 @@ fn optimize(
     file: &Path,
     sets: &[String],
     which: OptimizerKind,
-    max_iter: usize,
+    max_iter: Option<usize>,
     opt_tol: f64,
     feas_tol: f64,
+    auto_scale: AutoScale,
     progress: Progress,
     json_out: bool,
     record: Option<&Path>,
     resume: Option<&Path>,
+    run_id: Option<i64>,
 ) -> ExitCode {
     let Some(model) = load(file, sets) else {
         return ExitCode::from(2);
@@ -463,55 +578,140 @@ fn optimize(
     }
     let mut nlp = eel::lang::problem::ModelNlp::new(&model);
     let mut x0 = nlp.start();
-    let opts = eel::runtime::optim::Options {
-        max_iterations: max_iter,
-        optimality_tol: opt_tol,
-        feasibility_tol: feas_tol,
-    };
+    let opts = optim_options(&model, max_iter, opt_tol, feas_tol, auto_scale);
     let text = std::fs::read_to_string(file).unwrap_or_default();
     let hash = eel::history::model_hash(&text);
     let optimizer_name = format!("{which:?}").to_lowercase();
     let mut warm = None;
     let mut wall_offset = 0.0;
+    let options_json = |auto: bool| json!({"max_iter": max_iter, "opt_tol": opt_tol, "feas_tol": feas_tol, "auto_scale": auto, "set": sets});
     let recording = match (record, resume) {
-        (Some(db), _) => match eel::history::History::open(db).and_then(|h| {
-            let opts_json = json!({"max_iter": max_iter, "opt_tol": opt_tol, "feas_tol": feas_tol, "set": sets}).to_string();
-            h.start_run(&file.display().to_string(), &hash, &optimizer_name, &opts_json)
-                .map(|run| Recording { db: h, run })
-        }) {
-            Ok(r) => Some(r),
-            Err(e) => {
-                eprintln!("error: cannot record into {}: {e}", db.display());
+        (Some(db), _) => {
+            let started = eel::history::History::create(db).and_then(|h| {
+                let run = h.start_run(
+                    &file.display().to_string(),
+                    &hash,
+                    &optimizer_name,
+                    &options_json(opts.auto_scale).to_string(),
+                )?;
+                let lock = h.lock_run(run)?;
+                Ok(Recording {
+                    db: h,
+                    run,
+                    _lock: lock,
+                })
+            });
+            match started {
+                Ok(r) => Some(r),
+                Err(e) => {
+                    eprintln!("error: cannot record into {}: {e}", db.display());
+                    return ExitCode::from(2);
+                }
+            }
+        }
+        (None, Some(db)) => {
+            // Everything is checked on a read-only connection first: a refused resume
+            // writes nothing.
+            let h = match eel::history::History::open(db) {
+                Ok(h) => h,
+                Err(e) => {
+                    eprintln!("error: cannot resume: {e}");
+                    return ExitCode::from(2);
+                }
+            };
+            let runs = match h.runs() {
+                Ok(r) => r,
+                Err(e) => {
+                    eprintln!("error: cannot resume: {} is corrupted: {e}", db.display());
+                    return ExitCode::from(2);
+                }
+            };
+            let chosen = match run_id {
+                Some(id) => runs.iter().find(|r| r.id == id),
+                None => runs.iter().rev().find(|r| r.model_hash == hash),
+            };
+            let Some(run) = chosen else {
+                match run_id {
+                    Some(id) => eprintln!("error: cannot resume: {} has no run {id}", db.display()),
+                    None => eprintln!(
+                        "error: cannot resume: {} holds no run of this model (its text changed, or it was never recorded)",
+                        db.display()
+                    ),
+                }
+                return ExitCode::from(2);
+            };
+            if run.model_hash != hash {
+                eprintln!(
+                    "error: cannot resume: run {} was recorded for {} with another model text",
+                    run.id, run.model_path
+                );
                 return ExitCode::from(2);
             }
-        },
-        (None, Some(db)) => {
-            let opened = if db.exists() { eel::history::History::open(db).ok() } else { None };
-            let Some(h) = opened else {
-                eprintln!("error: cannot resume: {} is not a history file", db.display());
+            if run.optimizer != optimizer_name {
+                eprintln!(
+                    "error: cannot resume: run {} was recorded with --optimizer {}, not {optimizer_name}",
+                    run.id, run.optimizer
+                );
                 return ExitCode::from(2);
-            };
-            let runs = h.runs().unwrap_or_default();
-            let Some(run) = runs.iter().rev().find(|r| r.model_hash == hash) else {
-                eprintln!("error: {} holds no run of this model (its text changed, or it was never recorded)", db.display());
+            }
+            let recorded: Json = serde_json::from_str(&run.options).unwrap_or(Json::Null);
+            let recorded_sets: Vec<String> = recorded["set"]
+                .as_array()
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|v| v.as_str().map(String::from))
+                        .collect()
+                })
+                .unwrap_or_default();
+            if recorded_sets != sets {
+                eprintln!(
+                    "error: cannot resume: run {} was recorded with --set {:?}, this command has --set {:?}",
+                    run.id, recorded_sets, sets
+                );
                 return ExitCode::from(2);
-            };
-            let rows = h.iterates(run.id).unwrap_or_default();
-            let Some(last) = rows.last() else {
-                eprintln!("error: run {} in {} has no iterates", run.id, db.display());
+            }
+            let Some((last, state)) = h.checkpoint(run.id).ok().flatten() else {
+                eprintln!(
+                    "error: cannot resume: run {} in {} has no checkpoint",
+                    run.id,
+                    db.display()
+                );
                 return ExitCode::from(2);
             };
             if last.x.len() != x0.len() {
-                eprintln!("error: run {} has {} variables, the model {}", run.id, last.x.len(), x0.len());
+                eprintln!(
+                    "error: cannot resume: run {} has {} variables, the model {}",
+                    run.id,
+                    last.x.len(),
+                    x0.len()
+                );
                 return ExitCode::from(2);
             }
+            let run_id = run.id;
+            drop(h);
+            let opened = eel::history::History::open_read_write(db).and_then(|h| {
+                let lock = h.lock_run(run_id)?;
+                h.reopen_run(run_id, last.iteration)?;
+                Ok(Recording {
+                    db: h,
+                    run: run_id,
+                    _lock: lock,
+                })
+            });
+            let rec = match opened {
+                Ok(r) => r,
+                Err(e) => {
+                    eprintln!("error: cannot resume: {e}");
+                    return ExitCode::from(2);
+                }
+            };
             if progress != Progress::Quiet {
-                eprintln!("resuming run {} from iteration {}", run.id, last.iteration);
+                eprintln!("resuming run {run_id} from iteration {}", last.iteration);
             }
             x0.clone_from(&last.x);
-            warm = last.state.clone();
+            warm = Some(state);
             wall_offset = last.wall_time;
-            Some(Recording { db: h, run: run.id })
+            Some(rec)
         }
         (None, None) => None,
     };
@@ -520,9 +720,26 @@ fn optimize(
     let delay = std::env::var("EEL_TEST_ITERATION_DELAY_MS")
         .ok()
         .and_then(|v| v.parse::<u64>().ok());
+    let mut told_scaling = false;
     let mut observe = |it: &eel::runtime::optim::Iterate| {
         if let Some(ms) = delay {
             std::thread::sleep(std::time::Duration::from_millis(ms));
+        }
+        if !told_scaling && progress == Progress::Lines {
+            // The scaling the run uses (recorded with its state), before the first line.
+            told_scaling = true;
+            let (n, m) = (it.x.len(), it.c.len());
+            match it
+                .state
+                .as_ref()
+                .and_then(|w| eel::runtime::optim::scaling::Scaling::from_vec(&w.scaling, n, m))
+            {
+                Some(s) => eprintln!("{}", s.describe()),
+                None if writes_scale(&model) && !opts.auto_scale => eprintln!(
+                    "automatic scaling: off (the model writes `scale`; --auto-scale on adds it)"
+                ),
+                None => eprintln!("automatic scaling: off"),
+            }
         }
         if let Some(r) = &recording
             && let Err(e) =
@@ -554,9 +771,13 @@ fn optimize(
             &opts,
             &mut observe,
         ),
-        OptimizerKind::Slsqp => {
-            eel::runtime::optim::slsqp::minimize(&mut nlp, &x0, &opts, &mut observe)
-        }
+        OptimizerKind::Slsqp => eel::runtime::optim::slsqp::minimize_from(
+            &mut nlp,
+            &x0,
+            warm.as_ref(),
+            &opts,
+            &mut observe,
+        ),
     };
     if progress == Progress::Live {
         eprintln!();
@@ -597,11 +818,13 @@ fn optimize(
         out!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
     } else {
         out!(
-            "status: {} after {} iteration(s), {} model evaluation(s) ({} failed)",
+            "status: {} after {} iteration(s), {} model evaluation(s) ({} failed); optimality {:.2e}, feasibility {:.2e}",
             r.status,
             r.iterations,
             r.evaluations,
-            r.failed_evaluations
+            r.failed_evaluations,
+            r.optimality,
+            r.feasibility
         );
         if let Some(o) = &model.objective {
             out!(
@@ -1116,6 +1339,7 @@ fn main() -> ExitCode {
             max_iter,
             opt_tol,
             feas_tol,
+            auto_scale,
             json,
             record,
             starts,
@@ -1127,7 +1351,8 @@ fn main() -> ExitCode {
             max_iter,
             opt_tol,
             feas_tol,
-            starts,
+            auto_scale,
+            starts as usize,
             json,
             record.as_deref(),
         ),
@@ -1138,11 +1363,13 @@ fn main() -> ExitCode {
             max_iter,
             opt_tol,
             feas_tol,
+            auto_scale,
             quiet,
             verbose,
             json,
             record,
             resume,
+            run,
             ..
         } => optimize(
             &file,
@@ -1151,6 +1378,7 @@ fn main() -> ExitCode {
             max_iter,
             opt_tol,
             feas_tol,
+            auto_scale,
             if quiet {
                 Progress::Quiet
             } else if verbose {
@@ -1163,6 +1391,7 @@ fn main() -> ExitCode {
             json,
             record.as_deref(),
             resume.as_deref(),
+            run,
         ),
         Command::History { db, run, csv, svg } => history(&db, run, csv.as_deref(), svg.as_deref()),
         Command::Ops { name, json } => {

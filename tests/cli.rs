@@ -320,7 +320,9 @@ fn a_failed_solve_is_a_diagnostic_at_its_call() {
         assert!(err.contains("this call failed"), "{cmd}: {err}");
     }
     std::fs::remove_dir_all(&dir).ok();
+}
 
+#[test]
 fn statuses_scaling_and_multi_start_honesty() {
     let root = env!("CARGO_MANIFEST_DIR");
     let scaled = format!("{root}/tests/optim_hard/badly_scaled.eel");

@@ -109,3 +109,38 @@ fn the_actuator_module_model_runs() {
         "{angle} {work}"
     );
 }
+
+/// A failed FEM solve is a diagnostic at the `fem.solve` call: the module mirrored in z
+/// (every tetrahedron inverted) fails at its first assembly, and `Model::diagnose` puts
+/// the error on the call's line.
+#[test]
+fn a_failed_fem_solve_points_at_its_call() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("models/fem/actuator_module.eel"))
+        .unwrap()
+        .replace(
+            "let sol = fem.solve(X, mu, lam, p,",
+            "let sol = fem.solve(X * [1, 1, -1], mu, lam, p,",
+        )
+        .replace(
+            "let mesh = \"../eel/data/actuator_module.msh\"",
+            &format!(
+                "let mesh = \"{}\"",
+                root.join("models/eel/data/actuator_module.msh").display()
+            ),
+        );
+    let line = text
+        .lines()
+        .position(|l| l.contains("fem.solve(X * [1, 1, -1]"))
+        .unwrap()
+        + 1;
+    let m = eel::compile_str("mirrored.eel", &text).unwrap_or_else(|e| panic!("{e}"));
+    let mut ev = m.program.evaluator();
+    let err = match m.evaluate(&mut ev, &m.initial_design()) {
+        Err(eel::lang::ModelError::Eval(e)) => e,
+        other => panic!("the inverted mesh must fail: {other:?}"),
+    };
+    let d = m.diagnose(&err).expect("the error names the fem.solve node");
+    assert!(d.message.contains("non-positive volume"), "{}", d.message);
+    assert_eq!(m.sources.line_col(d.span.file, d.span.start), (line, 11));
+}

@@ -140,7 +140,9 @@ fn a_failed_fem_solve_points_at_its_call() {
         Err(eel::lang::ModelError::Eval(e)) => e,
         other => panic!("the inverted mesh must fail: {other:?}"),
     };
-    let d = m.diagnose(&err).expect("the error names the fem.solve node");
+    let d = m
+        .diagnose(&err)
+        .expect("the error names the fem.solve node");
     assert!(d.message.contains("non-positive volume"), "{}", d.message);
     assert_eq!(m.sources.line_col(d.span.file, d.span.start), (line, 11));
 }

@@ -267,12 +267,6 @@ fn solve_qp(
             solved = Some(solver);
             break;
         }
-        if std::env::var("EEL_DEBUG_QP").is_ok() {
-            eprintln!(
-                "QP status {:?} at tolerance {tol:e}",
-                solver.solution.status
-            );
-        }
     }
     let solver = solved.ok_or(fail)?;
     let x = solver.solution.x[..n].to_vec();

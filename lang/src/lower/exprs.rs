@@ -442,7 +442,39 @@ impl Lowerer<'_> {
                         }
                     }
                 };
-                let mut r = self.node("pow", &Attrs::new(), &[&a, &b], dim, span)?;
+                // A constant exponent lowers to cheaper primitives with the same values
+                // and derivatives: x^1 = x, x^2 = square, x^0.5 = sqrt, x^3 = square * x,
+                // x^4 = square(square), x^-1 = 1 / x, x^-2 = 1 / square (`pow` computes
+                // powf forward and powf and ln backward).
+                let c = b
+                    .konst
+                    .as_ref()
+                    .filter(|t| t.shape().is_scalar())
+                    .and_then(|t| t.item());
+                let none = Attrs::new();
+                let mut r = match c {
+                    Some(c) if c == 1.0 => a.clone(),
+                    Some(c) if c == 2.0 => self.node("square", &none, &[&a], dim, span)?,
+                    Some(c) if c == 0.5 => self.node("sqrt", &none, &[&a], dim, span)?,
+                    Some(c) if c == 3.0 => {
+                        let sq = self.node("square", &none, &[&a], dim, span)?;
+                        self.node("mul", &none, &[&sq, &a], dim, span)?
+                    }
+                    Some(c) if c == 4.0 => {
+                        let sq = self.node("square", &none, &[&a], dim, span)?;
+                        self.node("square", &none, &[&sq], dim, span)?
+                    }
+                    Some(c) if c == -1.0 || c == -2.0 => {
+                        let one = self.konst_value(Tensor::scalar(1.0), Dim::NONE, span, 1.0)?;
+                        let den = if c == -1.0 {
+                            a.clone()
+                        } else {
+                            self.node("square", &none, &[&a], dim.powi(-1), span)?
+                        };
+                        self.node("div", &none, &[&one, &den], dim, span)?
+                    }
+                    _ => self.node("pow", &none, &[&a, &b], dim, span)?,
+                };
                 r.dim = dim;
                 Ok(r)
             }

@@ -453,14 +453,14 @@ impl Lowerer<'_> {
                     .and_then(|t| t.item());
                 let none = Attrs::new();
                 let mut r = match c {
-                    Some(c) if c == 1.0 => a.clone(),
-                    Some(c) if c == 2.0 => self.node("square", &none, &[&a], dim, span)?,
-                    Some(c) if c == 0.5 => self.node("sqrt", &none, &[&a], dim, span)?,
-                    Some(c) if c == 3.0 => {
+                    Some(1.0) => a.clone(),
+                    Some(2.0) => self.node("square", &none, &[&a], dim, span)?,
+                    Some(0.5) => self.node("sqrt", &none, &[&a], dim, span)?,
+                    Some(3.0) => {
                         let sq = self.node("square", &none, &[&a], dim, span)?;
                         self.node("mul", &none, &[&sq, &a], dim, span)?
                     }
-                    Some(c) if c == 4.0 => {
+                    Some(4.0) => {
                         let sq = self.node("square", &none, &[&a], dim, span)?;
                         self.node("square", &none, &[&sq], dim, span)?
                     }

@@ -38,8 +38,8 @@
 //! have gone on.
 
 use super::sqp::{
-    QpFail, STATIONARY_VIOLATION, damped_bfgs, failed_start, feasibility_step, kkt_measure,
-    l1_violation, multiplier_term, qp_rows, qp_step, trial,
+    Bounds, QpFail, STATIONARY_VIOLATION, damped_bfgs, failed_start, feasibility_step, kkt_measure,
+    l1_violation, multiplier_term, qp_rows, qp_step, restoration_search, trial,
 };
 use super::{
     Iterate, Nlp, OptimResult, Options, Point, Status, WarmStart, effective_bounds, violation,
@@ -267,23 +267,23 @@ fn solve(
                     }
                     Some((d, pred)) => {
                         let v0 = viols.iter().sum::<f64>();
-                        let mut a = 1.0;
-                        let mut restored = None;
-                        while a >= 1e-10 {
-                            let xt = trial(&x, &d, a, &lb, &ub);
-                            evaluations += 1;
-                            match nlp.evaluate(&xt) {
-                                Ok(pt) if pt.is_finite() => {
-                                    if l1_violation(&pt.c, &cl, &cu) <= v0 - 1e-4 * a * pred {
-                                        restored = Some((xt, pt));
-                                        break;
-                                    }
-                                }
-                                _ => failed += 1,
-                            }
-                            a *= 0.5;
-                        }
-                        if let Some((xt, pt)) = restored {
+                        let bounds = Bounds {
+                            lb: &lb,
+                            ub: &ub,
+                            cl: &cl,
+                            cu: &cu,
+                        };
+                        let restored = restoration_search(
+                            nlp,
+                            &x,
+                            &d,
+                            v0,
+                            pred,
+                            &bounds,
+                            &mut evaluations,
+                            &mut failed,
+                        );
+                        if let Some((xt, pt, a)) = restored {
                             x = xt;
                             p = pt;
                             iteration += 1;

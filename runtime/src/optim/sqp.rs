@@ -346,6 +346,45 @@ pub(super) fn feasibility_step(
 pub(super) const STATIONARY_VIOLATION: f64 = 1e-6;
 
 /// The trial point `x + α d`, clipped into the bounds.
+/// Variable and constraint bounds of a problem.
+pub(super) struct Bounds<'a> {
+    pub(super) lb: &'a [f64],
+    pub(super) ub: &'a [f64],
+    pub(super) cl: &'a [f64],
+    pub(super) cu: &'a [f64],
+}
+
+/// The backtracking search along a feasibility-restoration direction `d` (both
+/// optimizers): halving from a full step down to 1e-10, the first trial point whose l1
+/// violation falls below `viol - 1e-4 a pred`, with its evaluation and step `a`.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn restoration_search(
+    nlp: &mut dyn Nlp,
+    x: &[f64],
+    d: &[f64],
+    viol: f64,
+    pred: f64,
+    b: &Bounds<'_>,
+    evaluations: &mut usize,
+    failed: &mut usize,
+) -> Option<(Vec<f64>, Point, f64)> {
+    let mut a = 1.0;
+    while a >= 1e-10 {
+        let xt = trial(x, d, a, b.lb, b.ub);
+        *evaluations += 1;
+        match nlp.evaluate(&xt) {
+            Ok(pt) if pt.is_finite() => {
+                if l1_violation(&pt.c, b.cl, b.cu) <= viol - 1e-4 * a * pred {
+                    return Some((xt, pt, a));
+                }
+            }
+            _ => *failed += 1,
+        }
+        a *= 0.5;
+    }
+    None
+}
+
 pub(super) fn trial(x: &[f64], d: &[f64], alpha: f64, lb: &[f64], ub: &[f64]) -> Vec<f64> {
     x.iter()
         .zip(d)
@@ -638,23 +677,23 @@ fn solve(
                         break;
                     }
                     Some((d, pred)) => {
-                        let mut a = 1.0;
-                        let mut restored = None;
-                        while a >= 1e-10 {
-                            let xt = trial(&x, &d, a, &lb, &ub);
-                            evaluations += 1;
-                            match nlp.evaluate(&xt) {
-                                Ok(pt) if pt.is_finite() => {
-                                    if l1_violation(&pt.c, &cl, &cu) <= viol - 1e-4 * a * pred {
-                                        restored = Some((xt, pt));
-                                        break;
-                                    }
-                                }
-                                _ => failed += 1,
-                            }
-                            a *= 0.5;
-                        }
-                        if let Some((xt, pt)) = restored {
+                        let bounds = Bounds {
+                            lb: &lb,
+                            ub: &ub,
+                            cl: &cl,
+                            cu: &cu,
+                        };
+                        let restored = restoration_search(
+                            nlp,
+                            &x,
+                            &d,
+                            viol,
+                            pred,
+                            &bounds,
+                            &mut evaluations,
+                            &mut failed,
+                        );
+                        if let Some((xt, pt, a)) = restored {
                             x = xt;
                             p = pt;
                             iteration += 1;

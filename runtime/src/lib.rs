@@ -35,6 +35,8 @@ pub mod program;
 pub mod registry;
 pub mod shape;
 pub mod tensor;
+#[cfg(feature = "testing")]
+pub mod testing;
 pub mod units;
 
 pub use check::{CheckOptions, CheckReport, check_operator, check_program};

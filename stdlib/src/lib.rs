@@ -9,13 +9,18 @@
 //!   dynamics, composite sections, actuator loads and input power), `beam.*`;
 //! - [`panel`]: unsteady source–doublet panel method with Kutta condition, prescribed
 //!   wake, unsteady Bernoulli pressure and Thwaites skin friction, `panel.*`;
-//! - [`fem`]: static nonlinear Neo-Hookean solid with follower pressure, `fem.*`.
+//! - [`fem`]: static nonlinear Neo-Hookean solid with follower pressure, `fem.*`;
+//! - [`numeric`]: the shared toolkit (one scalar trait with dual and tape types, 3-vector
+//!   helpers, dense factorizations with explicit parallelism) and [`error`], the
+//!   families' shared error type.
 
 use eel_runtime::Registry;
 
 pub mod beam;
+pub mod error;
 pub mod fem;
 pub mod geometry;
+pub mod numeric;
 pub mod panel;
 
 /// A registry with the runtime primitives and every stdlib operator.

@@ -1,6 +1,7 @@
 //! `beam.body_displacements`: rigid-body motions of the beam move every body point
 //! rigidly (exactly), points follow the interpolated bending, derivative checks, bad input.
 
+use eel_runtime::testing::run_forward;
 use eel_runtime::{Attrs, CheckOptions, Operator, Shape, Tensor, check_operator};
 use std::sync::Arc;
 
@@ -15,17 +16,9 @@ fn op() -> Arc<dyn Operator> {
 }
 
 fn run(inputs: &[Tensor]) -> Result<Tensor, String> {
-    let op = op();
-    let shapes: Vec<&Shape> = inputs.iter().map(|t| t.shape()).collect();
-    let s = op
-        .output_shapes(&shapes)
-        .map_err(|e| e.to_string())?
-        .remove(0);
-    let mut out = vec![Tensor::full(s, f64::NAN)];
-    let refs: Vec<&Tensor> = inputs.iter().collect();
-    op.forward(&refs, &mut out, false)
-        .map_err(|e| e.to_string())?;
-    Ok(out.remove(0))
+    run_forward(op().as_ref(), inputs)
+        .map(|mut o| o.remove(0))
+        .map_err(|e| e.to_string())
 }
 
 fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {

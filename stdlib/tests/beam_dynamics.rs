@@ -4,6 +4,7 @@
 //! derivative checks with respect to every input (through actuator loads and the mean
 //! power as well), and bad input.
 
+use eel_runtime::testing::run_forward;
 use eel_runtime::{
     Attr, Attrs, CheckOptions, Graph, Operator, Program, Shape, Tensor, check_program,
 };
@@ -28,16 +29,7 @@ fn fd_options() -> CheckOptions {
 }
 
 fn run(op: &Arc<dyn Operator>, inputs: &[Tensor]) -> Result<Vec<Tensor>, String> {
-    let shapes: Vec<&Shape> = inputs.iter().map(|t| t.shape()).collect();
-    let out_shapes = op.output_shapes(&shapes).map_err(|e| e.to_string())?;
-    let mut out: Vec<Tensor> = out_shapes
-        .into_iter()
-        .map(|s| Tensor::full(s, f64::NAN))
-        .collect();
-    let refs: Vec<&Tensor> = inputs.iter().collect();
-    op.forward(&refs, &mut out, false)
-        .map_err(|e| e.to_string())?;
-    Ok(out)
+    run_forward(op.as_ref(), inputs).map_err(|e| e.to_string())
 }
 
 /// The robot-sized beam of PHYSICS.md §2: 14 nodes along x (head at +x), three modules.
@@ -90,7 +82,9 @@ fn generalized_alpha_parameters() {
     assert_eq!((g.am, g.af, g.gamma, g.beta), (0.5, 0.5, 0.5, 0.25));
     let g = GenAlpha::new(0.0).unwrap();
     assert_eq!((g.am, g.af, g.gamma, g.beta), (-1.0, 0.0, 1.5, 1.0));
-    assert!(GenAlpha::new(1.5).unwrap_err().contains("[0, 1]"));
+    assert!(
+        matches!(GenAlpha::new(1.5), Err(eel_stdlib::beam::BeamError::Invalid(m)) if m.contains("[0, 1]"))
+    );
 }
 
 #[test]

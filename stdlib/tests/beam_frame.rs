@@ -2,6 +2,7 @@
 //! frequency table and the continuous frequencies of PHYSICS.md §2, free-free modes,
 //! frame invariance, derivative checks and bad input.
 
+use eel_runtime::testing::run_forward;
 use eel_runtime::{Attr, Attrs, CheckOptions, Graph, Operator, Shape, Tensor, check_operator};
 use eel_stdlib::beam::FrameSpec;
 use eel_stdlib::beam::element::Frame;
@@ -32,16 +33,7 @@ fn build(name: &str, attrs: &Attrs) -> Arc<dyn Operator> {
 }
 
 fn run(op: &Arc<dyn Operator>, inputs: &[Tensor]) -> Result<Vec<Tensor>, String> {
-    let shapes: Vec<&Shape> = inputs.iter().map(|t| t.shape()).collect();
-    let out_shapes = op.output_shapes(&shapes).map_err(|e| e.to_string())?;
-    let mut out: Vec<Tensor> = out_shapes
-        .into_iter()
-        .map(|s| Tensor::full(s, f64::NAN))
-        .collect();
-    let refs: Vec<&Tensor> = inputs.iter().collect();
-    op.forward(&refs, &mut out, false)
-        .map_err(|e| e.to_string())?;
-    Ok(out)
+    run_forward(op.as_ref(), inputs).map_err(|e| e.to_string())
 }
 
 /// A straight line of `n_el` elements from `a` to `b`.

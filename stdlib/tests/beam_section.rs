@@ -2,6 +2,7 @@
 //! the hand calculation, a fine ellipse against the closed forms (area, Saint-Venant
 //! torsion, semi-ellipse chamber), derivative checks, and bad input.
 
+use eel_runtime::testing::run_forward;
 use eel_runtime::{Attr, Attrs, CheckOptions, Operator, Shape, Tensor, check_operator};
 use std::f64::consts::PI;
 use std::sync::Arc;
@@ -15,16 +16,7 @@ fn build(name: &str, attrs: &Attrs) -> Arc<dyn Operator> {
 }
 
 fn run(op: &Arc<dyn Operator>, inputs: &[Tensor]) -> Result<Vec<Tensor>, String> {
-    let shapes: Vec<&Shape> = inputs.iter().map(|t| t.shape()).collect();
-    let out_shapes = op.output_shapes(&shapes).map_err(|e| e.to_string())?;
-    let mut out: Vec<Tensor> = out_shapes
-        .into_iter()
-        .map(|s| Tensor::full(s, f64::NAN))
-        .collect();
-    let refs: Vec<&Tensor> = inputs.iter().collect();
-    op.forward(&refs, &mut out, false)
-        .map_err(|e| e.to_string())?;
-    Ok(out)
+    run_forward(op.as_ref(), inputs).map_err(|e| e.to_string())
 }
 
 /// Silicone E = 0.6 MPa, nu = 0.49, rho = 1100; FR4 E = 24 GPa, nu = 0.12, rho = 1850,

@@ -4,6 +4,7 @@
 //! (`check_operator`: every node coordinate, both materials and the pressure; reverse,
 //! forward and the dot-product test).
 
+use eel_runtime::testing::run_forward;
 use eel_stdlib::fem::NewtonSettings;
 use eel_stdlib::fem::ops::{Element, MeshSource, Setup, SolveConfig};
 use eel_stdlib::fem::solid::Stats;
@@ -91,16 +92,7 @@ fn bar_inputs(s: &Setup, p: Tensor) -> Vec<Tensor> {
 }
 
 fn run(op: &FemSolve, inputs: &[Tensor]) -> Vec<Tensor> {
-    let refs: Vec<&Tensor> = inputs.iter().collect();
-    let shapes: Vec<_> = inputs.iter().map(|t| t.shape()).collect();
-    let mut out: Vec<Tensor> = op
-        .output_shapes(&shapes)
-        .unwrap()
-        .into_iter()
-        .map(|s| Tensor::full(s, f64::NAN))
-        .collect();
-    op.forward(&refs, &mut out, false).unwrap();
-    out
+    run_forward(op, inputs).unwrap()
 }
 
 /// FD tolerance. The solve converges to a relative residual of 1e-13 (or its round-off

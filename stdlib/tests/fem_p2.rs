@@ -5,9 +5,8 @@
 //! lambda and p separately plus the dot-product test, a nu = 0.49 cantilever against
 //! Timoshenko (where the linear element locks), and bad input.
 
-use eel_runtime::{
-    Attr, Attrs, CheckOptions, Graph, Operator, Tensor, check_operator, check_program,
-};
+use eel_runtime::testing::run_forward;
+use eel_runtime::{Attr, Attrs, CheckOptions, Graph, Tensor, check_operator, check_program};
 use eel_stdlib::fem::ops::{Element, MeshSource, Setup, SolveConfig};
 use eel_stdlib::fem::p2::Topology;
 use eel_stdlib::fem::solid::Stats;
@@ -161,17 +160,7 @@ fn bar_inputs(s: &Setup, p: Tensor) -> Vec<Tensor> {
 }
 
 fn run(op: &FemSolve, inputs: &[Tensor]) -> Result<Vec<Tensor>, String> {
-    let refs: Vec<&Tensor> = inputs.iter().collect();
-    let shapes: Vec<_> = inputs.iter().map(|t| t.shape()).collect();
-    let mut out: Vec<Tensor> = op
-        .output_shapes(&shapes)
-        .map_err(|e| e.to_string())?
-        .into_iter()
-        .map(|s| Tensor::full(s, f64::NAN))
-        .collect();
-    op.forward(&refs, &mut out, false)
-        .map_err(|e| e.to_string())?;
-    Ok(out)
+    run_forward(op, inputs).map_err(|e| e.to_string())
 }
 
 #[test]

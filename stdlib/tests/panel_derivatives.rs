@@ -3,7 +3,7 @@
 //! thread-count independence.
 
 use eel_runtime::check::Rng;
-use eel_runtime::{Attr, Attrs, CheckOptions, Operator, Registry, Tensor, check_operator};
+use eel_runtime::{Attr, Attrs, CheckOptions, OpError, Operator, Registry, Tensor, check_operator};
 use eel_stdlib::panel::mesh;
 use std::sync::Arc;
 
@@ -248,26 +248,33 @@ fn bad_inputs_are_errors() {
             .into_iter()
             .map(Tensor::zeros)
             .collect();
-        op.forward(&refs, &mut outs, false)
-            .map(|_| ())
-            .unwrap_err()
-            .to_string()
+        op.forward(&refs, &mut outs, false).map(|_| ()).unwrap_err()
     };
-    let e = run(bad);
+    let e = run(bad).to_string();
     assert!(e.contains("non-finite node coordinate"), "{e}");
     let flat = vec![0.0; m.nodes.len()];
-    let e = run(flat);
-    assert!(
-        e.contains("negative volume") || e.contains("degenerate panel"),
-        "{e}"
-    );
+    let err = run(flat);
+    // A collapsed mesh is invalid input, not a numerical failure.
+    assert!(matches!(err, OpError::Invalid { .. }), "{err:?}");
+    let e = err.to_string();
+    assert!(e.contains("encloses no volume"), "{e}");
+    // A flat plate (z = 0, non-degenerate panels) is collapsed too.
+    let plate: Vec<f64> = m
+        .nodes
+        .chunks_exact(3)
+        .flat_map(|c| [c[0], c[1], 0.0])
+        .collect();
+    let e = run(plate).to_string();
+    assert!(e.contains("encloses no volume"), "{e}");
     // Inward normals: mirror z.
     let mirrored: Vec<f64> = m
         .nodes
         .chunks_exact(3)
         .flat_map(|c| [c[0], c[1], -c[2]])
         .collect();
-    let e = run(mirrored);
+    let err = run(mirrored);
+    assert!(matches!(err, OpError::Invalid { .. }), "{err:?}");
+    let e = err.to_string();
     assert!(e.contains("normals point inward"), "{e}");
 }
 

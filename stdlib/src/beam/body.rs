@@ -19,7 +19,7 @@
 //! numbers ([`super::dual`]). The segment choice is fixed by the values (a point
 //! equidistant from two segments, or projecting onto a segment end, is a kink).
 
-use super::dual::{Dual, Real};
+use crate::numeric::{Dual, Real};
 use eel_runtime::operator::{InputCotangents, OutputTangents, expect_arity};
 use eel_runtime::{
     Arity, DerivArgs, OpError, OpInfo, Operator, Registry, Saved, Shape, Tensor, Uses,
@@ -37,9 +37,9 @@ fn seg_param<T: Real>(xa: [T; 3], xb: [T; 3], xp: [T; 3]) -> T {
     let r: [T; 3] = std::array::from_fn(|i| xp[i] - xa[i]);
     let dd = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
     let s = (r[0] * d[0] + r[1] * d[1] + r[2] * d[2]) / dd;
-    if s.value() < 0.0 {
+    if s.val() < 0.0 {
         T::cst(0.0)
-    } else if s.value() > 1.0 {
+    } else if s.val() > 1.0 {
         T::cst(1.0)
     } else {
         s

@@ -49,16 +49,17 @@
 
 use super::element::{Frame, NODE_DOF};
 use super::statics::{factor_spd, llt_solve};
+use super::{BeamError, BeamResult};
 use super::{
     FrameSpec, check_finite, expand, node_tangent, props_cotangent, props_tangent, restrict,
 };
+use crate::numeric::dense::{DenseLlt, DenseLu, FactorError, Par};
 use eel_runtime::operator::{InputCotangents, OutputTangents, expect_arity};
 use eel_runtime::{
     Arity, Attr, AttrKind, AttrSpec, DerivArgs, OpError, OpInfo, Operator, Registry, Saved, Shape,
     Tensor, Uses,
 };
-use faer::linalg::solvers::{Llt, PartialPivLu, SolveCore};
-use faer::{Conj, Mat, c64};
+use faer::{Mat, c64};
 use std::f64::consts::PI;
 use std::sync::Arc;
 
@@ -79,9 +80,11 @@ pub struct GenAlpha {
 
 impl GenAlpha {
     /// The Chung–Hulbert parameters for spectral radius `rho_inf ∈ [0, 1]`.
-    pub fn new(rho_inf: f64) -> Result<Self, String> {
+    pub fn new(rho_inf: f64) -> BeamResult<Self> {
         if !(0.0..=1.0).contains(&rho_inf) {
-            return Err(format!("rho_inf must be in [0, 1], got {rho_inf}"));
+            return Err(BeamError::invalid(format!(
+                "rho_inf must be in [0, 1], got {rho_inf}"
+            )));
         }
         let am = (2.0 * rho_inf - 1.0) / (rho_inf + 1.0);
         let af = rho_inf / (rho_inf + 1.0);
@@ -121,7 +124,7 @@ pub struct Integrator {
     m: Mat<f64>,
     dt: f64,
     ga: GenAlpha,
-    s: Llt<f64>,
+    s: DenseLlt,
 }
 
 impl Integrator {
@@ -133,16 +136,15 @@ impl Integrator {
         b_m: f64,
         dt: f64,
         ga: GenAlpha,
-    ) -> Result<Self, String> {
+    ) -> BeamResult<Self> {
         let n = k.nrows();
         let c = Mat::from_fn(n, n, |i, j| a_k * k[(i, j)] + b_m * m[(i, j)]);
         let s = Mat::from_fn(n, n, |i, j| {
             (1.0 - ga.am) * m[(i, j)]
                 + (1.0 - ga.af) * (ga.gamma * dt * c[(i, j)] + ga.beta * dt * dt * k[(i, j)])
         });
-        let s = s
-            .llt(faer::Side::Lower)
-            .map_err(|_| "the step matrix is not positive definite".to_string())?;
+        let s = DenseLlt::factor(s.as_ref(), Par::Seq)
+            .map_err(|_| BeamError::numerical("the step matrix is not positive definite"))?;
         Ok(Integrator {
             k: k.clone(),
             c,
@@ -154,19 +156,12 @@ impl Integrator {
     }
 
     /// The consistent initial acceleration `M a = F - C v - K d`.
-    pub fn initial_acceleration(
-        &self,
-        d: &[f64],
-        v: &[f64],
-        f: &[f64],
-    ) -> Result<Vec<f64>, String> {
+    pub fn initial_acceleration(&self, d: &[f64], v: &[f64], f: &[f64]) -> BeamResult<Vec<f64>> {
         let kd = matvec(&self.k, d);
         let cv = matvec(&self.c, v);
         let r: Vec<f64> = (0..f.len()).map(|i| f[i] - kd[i] - cv[i]).collect();
-        let llt = self
-            .m
-            .llt(faer::Side::Lower)
-            .map_err(|_| "the mass matrix is not positive definite".to_string())?;
+        let llt = DenseLlt::factor(self.m.as_ref(), Par::Seq)
+            .map_err(|_| BeamError::numerical("the mass matrix is not positive definite"))?;
         Ok(llt_solve(&llt, &r))
     }
 
@@ -242,8 +237,8 @@ pub struct PeriodicSolver {
     b_m: f64,
     /// DOFs (free-index) whose mean is pinned at zero (free-free frames).
     anchor: Vec<usize>,
-    k0: Llt<f64>,
-    lus: Vec<Option<(PartialPivLu<c64>, Vec<f64>)>>,
+    k0: DenseLlt,
+    lus: Vec<Option<(DenseLu<c64>, Vec<f64>)>>,
 }
 
 /// A periodic solution: histories `[N][n_free]` and the harmonics needed by derivatives.
@@ -418,23 +413,15 @@ impl PeriodicSolver {
             let z = Mat::from_fn(nf, nf, |i, j| {
                 (c.alpha * s.k[(i, j)] + c.mu * s.m[(i, j)]) * (dsc[i] * dsc[j])
             });
-            let lu = PartialPivLu::new(z.as_ref());
-            let u = lu.U();
-            let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-            for i in 0..nf {
-                let p = u[(i, i)].norm();
-                lo = lo.min(p);
-                hi = hi.max(p);
-            }
-            if !(lo > 1e3 * f64::EPSILON * nf as f64 * hi && hi.is_finite()) {
-                return Err(OpError::numerical(
+            let lu = DenseLu::factor(z.as_ref(), Par::Seq).map_err(|e| match e {
+                FactorError::Singular { ratio, .. } => OpError::numerical(
                     op,
                     format!(
-                        "the periodic system of harmonic {h} is singular (pivot ratio {:.3e}): is the undamped frame excited at a natural frequency?",
-                        lo / hi
+                        "the periodic system of harmonic {h} is singular (pivot ratio {ratio:.3e}): is the undamped frame excited at a natural frequency?"
                     ),
-                ));
-            }
+                ),
+                other => OpError::numerical(op, other.to_string()),
+            })?;
             lus.push(Some((lu, dsc)));
         }
         s.lus = lus;
@@ -442,10 +429,10 @@ impl PeriodicSolver {
     }
 
     /// `Z⁻¹ b` (or `conj(Z)⁻¹ b`) from the factorization of `D Z D`.
-    fn solve_c(f: &(PartialPivLu<c64>, Vec<f64>), b: &[c64], conj: bool) -> Vec<c64> {
+    fn solve_c(f: &(DenseLu<c64>, Vec<f64>), b: &[c64], conj: bool) -> Vec<c64> {
         let (lu, d) = f;
         let mut m = Mat::from_fn(b.len(), 1, |i, _| b[i] * d[i]);
-        lu.solve_in_place_with_conj(if conj { Conj::Yes } else { Conj::No }, m.as_mut());
+        lu.solve_in_place(m.as_mut(), false, conj);
         (0..b.len()).map(|i| m[(i, 0)] * d[i]).collect()
     }
 
@@ -700,7 +687,7 @@ impl BeamPeriodic {
         let n = frame.nodes.len();
         let free = self.spec.free_dofs(NAME, n)?;
         let n_steps = inputs[2].dims()[0];
-        let ga = GenAlpha::new(self.rho_inf).map_err(|m| OpError::invalid(NAME, m))?;
+        let ga = GenAlpha::new(self.rho_inf).map_err(|e| e.at(NAME))?;
         let anchor = if self.spec.fixed.is_empty() {
             (0..NODE_DOF).map(|c| NODE_DOF * self.anchor + c).collect()
         } else {
@@ -918,7 +905,7 @@ pub(crate) fn register(r: &mut Registry) -> Result<(), OpError> {
             |a| {
                 let spec = FrameSpec::from_attrs(NAME, a)?;
                 let rho_inf = a.float(NAME, "rho_inf")?;
-                GenAlpha::new(rho_inf).map_err(|m| OpError::invalid(NAME, m))?;
+                GenAlpha::new(rho_inf).map_err(|e| e.at(NAME))?;
                 let anchor = a.int(NAME, "anchor")?;
                 if anchor < 0 {
                     return Err(OpError::invalid(NAME, format!("anchor must be a node index, got {anchor}")));

@@ -25,7 +25,8 @@
 //! element). Matrices are dense (`faer::Mat`): the frames of the robot problem have about
 //! 84 DOFs, where dense factorizations beat sparse ones.
 
-use super::dual::{Dual, Real};
+use super::{BeamError, BeamResult};
+use crate::numeric::{Dual, Real};
 use faer::Mat;
 
 /// DOFs per node.
@@ -183,37 +184,37 @@ impl Frame {
     }
 
     /// Checks lengths, orientation and properties; the message says what is wrong.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> BeamResult<()> {
         for (e, &[a, b]) in self.elements.iter().enumerate() {
             if a >= self.nodes.len() || b >= self.nodes.len() || a == b {
-                return Err(format!(
+                return Err(BeamError::invalid(format!(
                     "element {e} connects nodes {a} and {b}, but there are {} nodes",
                     self.nodes.len()
-                ));
+                )));
             }
             let d = sub3(self.nodes[b], self.nodes[a]);
             let l = dot3(d, d).sqrt();
             if l.is_nan() || l <= 0.0 || !l.is_finite() {
-                return Err(format!(
+                return Err(BeamError::invalid(format!(
                     "element {e} (nodes {a}-{b}) has length {l}: node coordinates must be distinct and finite"
-                ));
+                )));
             }
             let u = self.up;
             let nu = dot3(u, u).sqrt();
             let c = cross3(d, u);
             let off = dot3(c, c).sqrt();
             if off.is_nan() || off <= 1e-8 * l * nu {
-                return Err(format!(
+                return Err(BeamError::invalid(format!(
                     "element {e} (nodes {a}-{b}) is parallel to the reference direction up = {u:?}"
-                ));
+                )));
             }
             let p = self.props[e];
             if p[..4].iter().any(|&v| !(v > 0.0 && v.is_finite()))
                 || p[4..].iter().any(|&v| !(v >= 0.0 && v.is_finite()))
             {
-                return Err(format!(
+                return Err(BeamError::invalid(format!(
                     "element {e} has section properties {p:?}: EA, EI_y, EI_z, GJ must be positive and rho_A, rho_J non-negative"
-                ));
+                )));
             }
         }
         Ok(())

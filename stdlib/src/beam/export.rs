@@ -5,24 +5,25 @@
 //! A history is a `[steps, n, 6]` tensor (`beam.periodic`'s outputs): per time sample and
 //! node the DOFs `[u_x, u_y, u_z, θ_x, θ_y, θ_z]`.
 
+use super::{BeamError, BeamResult};
 use eel_runtime::Tensor;
 use std::fmt::Write;
 
 /// DOF names of a history's last axis.
 pub const DOF_NAMES: [&str; 6] = ["ux", "uy", "uz", "rx", "ry", "rz"];
 
-fn dims(h: &Tensor) -> Result<(usize, usize), String> {
+fn dims(h: &Tensor) -> BeamResult<(usize, usize)> {
     match h.dims() {
         [s, n, 6] => Ok((*s, *n)),
-        d => Err(format!(
+        d => Err(BeamError::invalid(format!(
             "a history must have shape [steps, n, 6], got {d:?}"
-        )),
+        ))),
     }
 }
 
 /// CSV with the header `step,time,node,ux,uy,uz,rx,ry,rz`, one row per sample and node;
 /// `dt` is the sample spacing.
-pub fn history_csv(h: &Tensor, dt: f64) -> Result<String, String> {
+pub fn history_csv(h: &Tensor, dt: f64) -> BeamResult<String> {
     let (s, n) = dims(h)?;
     let mut out = String::from("step,time,node,ux,uy,uz,rx,ry,rz\n");
     for k in 0..s {
@@ -39,7 +40,7 @@ pub fn history_csv(h: &Tensor, dt: f64) -> Result<String, String> {
 }
 
 /// JSON `{"dt": .., "steps": .., "nodes": .., "dofs": [..], "data": [step][node][dof]}`.
-pub fn history_json(h: &Tensor, dt: f64) -> Result<String, String> {
+pub fn history_json(h: &Tensor, dt: f64) -> BeamResult<String> {
     let (s, n) = dims(h)?;
     let data: Vec<Vec<Vec<f64>>> = (0..s)
         .map(|k| {
@@ -50,18 +51,18 @@ pub fn history_json(h: &Tensor, dt: f64) -> Result<String, String> {
         .collect();
     let v =
         serde_json::json!({ "dt": dt, "steps": s, "nodes": n, "dofs": DOF_NAMES, "data": data });
-    serde_json::to_string(&v).map_err(|e| e.to_string())
+    serde_json::to_string(&v).map_err(|e| BeamError::invalid(e.to_string()))
 }
 
 /// An SVG of the center-line in the x-z plane: the undeformed line (gray) and the
 /// deformed one `X + scale u` at every sample (colored by time), `nodes [n, 3]`.
-pub fn centerline_svg(nodes: &Tensor, h: &Tensor, scale: f64) -> Result<String, String> {
+pub fn centerline_svg(nodes: &Tensor, h: &Tensor, scale: f64) -> BeamResult<String> {
     let (s, n) = dims(h)?;
     if nodes.dims() != [n, 3] {
-        return Err(format!(
+        return Err(BeamError::invalid(format!(
             "nodes must have shape [{n}, 3], got {:?}",
             nodes.dims()
-        ));
+        )));
     }
     let x = |i: usize| nodes.data()[3 * i];
     let z = |i: usize| nodes.data()[3 * i + 2];
@@ -95,7 +96,9 @@ pub fn centerline_svg(nodes: &Tensor, h: &Tensor, scale: f64) -> Result<String, 
         z1 = z1.max(b);
     }
     if !(x0.is_finite() && x1.is_finite() && z0.is_finite() && z1.is_finite()) {
-        return Err("the center-line has non-finite coordinates".into());
+        return Err(BeamError::invalid(
+            "the center-line has non-finite coordinates",
+        ));
     }
     let (w, hgt, pad) = (800.0, 400.0, 20.0);
     // Equal scales on both axes (exaggerate deflections with `scale`).
@@ -146,6 +149,7 @@ mod tests {
         assert!(
             history_csv(&Tensor::zeros([3, 2]), 0.1)
                 .unwrap_err()
+                .message()
                 .contains("[steps, n, 6]")
         );
     }

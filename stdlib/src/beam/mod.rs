@@ -23,7 +23,6 @@
 
 pub mod actuation;
 pub mod body;
-pub mod dual;
 pub mod dynamics;
 pub mod element;
 pub mod export;
@@ -31,6 +30,16 @@ pub mod modal;
 pub mod section;
 pub mod statics;
 pub mod transient;
+
+/// Errors of the beam family: the standard library's shared
+/// [`crate::error::PhysicsError`]. A frame, section or setting that does not define a
+/// beam (zero-area sections, non-positive properties, `rho_inf` outside [0, 1]) is
+/// invalid input; a matrix that is not positive definite or singular for valid input is a
+/// numerical failure.
+pub type BeamError = crate::error::PhysicsError;
+
+/// Results of the beam routines.
+pub type BeamResult<T> = Result<T, BeamError>;
 
 use eel_runtime::{Attr, AttrKind, AttrSpec, Attrs, OpError, Registry, Shape, Tensor};
 use element::{Frame, N_PROPS, NODE_DOF};
@@ -229,7 +238,7 @@ impl FrameSpec {
             elements,
             up: self.up,
         };
-        f.validate().map_err(|m| OpError::invalid(op, m))?;
+        f.validate().map_err(|e| e.at(op))?;
         Ok(f)
     }
 }

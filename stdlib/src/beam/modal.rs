@@ -14,12 +14,13 @@
 
 use super::element::Frame;
 use super::{FrameSpec, node_tangent, props_cotangent, props_tangent, restrict};
+use crate::numeric::dense::{DenseLlt, Par, symmetric_eigen};
 use eel_runtime::operator::{InputCotangents, OutputTangents, expect_arity};
 use eel_runtime::{
     Arity, Attr, AttrKind, AttrSpec, DerivArgs, OpError, OpInfo, Operator, Registry, Saved, Shape,
     Tensor, Uses,
 };
-use faer::{Mat, Side};
+use faer::Mat;
 use std::sync::Arc;
 
 const NAME: &str = "beam.modes";
@@ -53,25 +54,22 @@ pub fn solve_modes(op: &str, frame: Frame, free: Vec<usize>) -> Result<Modes, Op
     let (k, m) = frame.assemble();
     let (k, m) = (restrict(&k, &free), restrict(&m, &free));
     let nf = free.len();
-    let llt = m.llt(Side::Lower).map_err(|_| {
+    let llt = DenseLlt::factor(m.as_ref(), Par::Seq).map_err(|_| {
         OpError::numerical(op, format!("the {nf}x{nf} mass matrix is not positive definite (rho_A and rho_J must be positive)"))
     })?;
-    let l = llt.L();
+    let l = llt.l();
     // A = L⁻¹ K L⁻ᵀ: solve L X = K, then L Aᵀ = Xᵀ.
     let mut x = k.clone();
-    faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, x.as_mut(), faer::Par::Seq);
+    faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, x.as_mut(), Par::Seq);
     let mut a = x.transpose().to_owned();
-    faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, a.as_mut(), faer::Par::Seq);
+    faer::linalg::triangular_solve::solve_lower_triangular_in_place(l, a.as_mut(), Par::Seq);
     let a = Mat::from_fn(nf, nf, |i, j| 0.5 * (a[(i, j)] + a[(j, i)]));
-    let eig = a
-        .self_adjoint_eigen(Side::Lower)
+    let (lambda, mut phi) = symmetric_eigen(a.as_ref(), Par::Seq)
         .map_err(|_| OpError::numerical(op, "the symmetric eigensolver did not converge"))?;
-    let lambda: Vec<f64> = (0..nf).map(|i| eig.S()[i]).collect();
-    let mut phi = eig.U().to_owned();
     faer::linalg::triangular_solve::solve_upper_triangular_in_place(
         l.transpose(),
         phi.as_mut(),
-        faer::Par::Seq,
+        Par::Seq,
     );
     Ok(Modes {
         frame,

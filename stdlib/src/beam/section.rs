@@ -35,7 +35,8 @@
 //! (forward); they are exact wherever no point lies on `z = 0` (where the clipping and
 //! the chord have kinks).
 
-use super::dual::{Dual, Real};
+use super::{BeamError, BeamResult};
+use crate::numeric::{Dual, Real};
 use eel_runtime::operator::{InputCotangents, OutputTangents, expect_arity};
 use eel_runtime::{
     Arity, DerivArgs, OpError, OpInfo, Operator, Registry, Saved, Shape, Tensor, Uses,
@@ -71,7 +72,7 @@ fn clip_upper<T: Real>(p: &[[T; 2]]) -> Vec<[T; 2]> {
     for i in 0..p.len() {
         let a = p[i];
         let b = p[(i + 1) % p.len()];
-        let (ina, inb) = (a[1].value() >= 0.0, b[1].value() >= 0.0);
+        let (ina, inb) = (a[1].val() >= 0.0, b[1].val() >= 0.0);
         if ina != inb {
             let t = a[1] / (a[1] - b[1]);
             out.push([a[0] + t * (b[0] - a[0]), T::cst(0.0)]);
@@ -87,18 +88,18 @@ fn clip_upper<T: Real>(p: &[[T; 2]]) -> Vec<[T; 2]> {
 pub fn section_properties<T: Real>(
     p: &[[T; 2]],
     mat: [T; N_MATERIALS],
-) -> Result<([T; 6], [T; 2]), String> {
+) -> BeamResult<([T; 6], [T; 2])> {
     if p.len() < 3 {
-        return Err(format!(
+        return Err(BeamError::invalid(format!(
             "a section needs at least 3 points, got {}",
             p.len()
-        ));
+        )));
     }
     let [es, nus, rhos, ep, nup, rhop, tp] = mat;
     let mut s = poly_integrals(p);
-    let sign = if s[0].value() < 0.0 { -1.0 } else { 1.0 };
-    if s[0].value().is_nan() || s[0].value() == 0.0 {
-        return Err("the section polygon has zero area".into());
+    let sign = if s[0].val() < 0.0 { -1.0 } else { 1.0 };
+    if s[0].val().is_nan() || s[0].val() == 0.0 {
+        return Err(BeamError::invalid("the section polygon has zero area"));
     }
     for v in &mut s {
         *v = *v * T::cst(sign);
@@ -108,22 +109,24 @@ pub fn section_properties<T: Real>(
     let mut ys: Vec<T> = Vec::new();
     for i in 0..p.len() {
         let (u, w) = (p[i], p[(i + 1) % p.len()]);
-        if (u[1].value() > 0.0) != (w[1].value() > 0.0) {
+        if (u[1].val() > 0.0) != (w[1].val() > 0.0) {
             let t = u[1] / (u[1] - w[1]);
             ys.push(u[0] + t * (w[0] - u[0]));
         }
     }
     if ys.len() < 2 {
-        return Err("the section boundary does not cross its center plane z = 0 twice".into());
+        return Err(BeamError::invalid(
+            "the section boundary does not cross its center plane z = 0 twice",
+        ));
     }
     let lo = ys
         .iter()
         .copied()
-        .fold(ys[0], |m, y| if y.value() < m.value() { y } else { m });
+        .fold(ys[0], |m, y| if y.val() < m.val() { y } else { m });
     let hi = ys
         .iter()
         .copied()
-        .fold(ys[0], |m, y| if y.value() > m.value() { y } else { m });
+        .fold(ys[0], |m, y| if y.val() > m.val() { y } else { m });
     let h = hi - lo;
     let c = T::cst;
     let ap = h * tp;
@@ -148,8 +151,10 @@ pub fn section_properties<T: Real>(
     let up = clip_upper(p);
     let su = poly_integrals(&up);
     let au = su[0] * c(sign);
-    if au.value().is_nan() || au.value() <= 0.0 {
-        return Err("the section has no area on the chamber side z > 0".into());
+    if au.val().is_nan() || au.val() <= 0.0 {
+        return Err(BeamError::invalid(
+            "the section has no area on the chamber side z > 0",
+        ));
     }
     let zbar = su[2] * c(sign) / au;
     Ok(([ea, eiy, eiz, gj, rha, rhj], [au, zbar]))
@@ -237,7 +242,7 @@ impl BeamSection {
             })
             .collect();
         let m = std::array::from_fn(|i| Dual::new(mat[i], seed_m[i]));
-        section_properties(&p, m).map_err(|e| OpError::numerical(NAME, e))
+        section_properties(&p, m).map_err(|e| e.at(NAME))
     }
 }
 
@@ -277,7 +282,7 @@ impl Operator for BeamSection {
             let d = &inputs[0].data()[s * 2 * l.points..(s + 1) * 2 * l.points];
             let p: Vec<[f64; 2]> = d.chunks(2).map(|c| [c[0], c[1]]).collect();
             let (pr, ch) = section_properties(&p, mat)
-                .map_err(|e| OpError::numerical(NAME, format!("section {s}: {e}")))?;
+                .map_err(|e| e.context(format!("section {s}")).at(NAME))?;
             po[0].data_mut()[6 * s..6 * s + 6].copy_from_slice(&pr);
             co[0].data_mut()[2 * s..2 * s + 2].copy_from_slice(&ch);
         }

@@ -12,12 +12,12 @@
 
 use super::element::{Frame, NODE_DOF};
 use super::{FrameSpec, check_finite, node_tangent, props_cotangent, props_tangent, restrict};
+use crate::numeric::dense::{DenseLlt, Par};
 use eel_runtime::operator::{InputCotangents, OutputTangents, expect_arity};
 use eel_runtime::{
     Arity, DerivArgs, OpError, OpInfo, Operator, Registry, Saved, Shape, Tensor, Uses,
 };
-use faer::linalg::solvers::{Llt, Solve};
-use faer::{Mat, Side};
+use faer::Mat;
 use std::sync::Arc;
 
 const NAME: &str = "beam.static";
@@ -32,13 +32,14 @@ pub struct BeamStatic {
 struct State {
     frame: Frame,
     free: Vec<usize>,
-    llt: Llt<f64>,
+    llt: DenseLlt,
     u: Vec<f64>,
 }
 
 /// Cholesky of a reduced stiffness, or a clear error.
-pub(crate) fn factor_spd(op: &str, k: &Mat<f64>, what: &str) -> Result<Llt<f64>, OpError> {
-    k.llt(Side::Lower).map_err(|_| {
+/// (sequential: the same rounding for any thread count).
+pub(crate) fn factor_spd(op: &str, k: &Mat<f64>, what: &str) -> Result<DenseLlt, OpError> {
+    DenseLlt::factor(k.as_ref(), Par::Seq).map_err(|_| {
         OpError::numerical(
             op,
             format!(
@@ -50,10 +51,8 @@ pub(crate) fn factor_spd(op: &str, k: &Mat<f64>, what: &str) -> Result<Llt<f64>,
 }
 
 /// Solves `llt x = b` for a vector.
-pub(crate) fn llt_solve(llt: &Llt<f64>, b: &[f64]) -> Vec<f64> {
-    let mut m = Mat::from_fn(b.len(), 1, |i, _| b[i]);
-    llt.solve_in_place(m.as_mut());
-    (0..b.len()).map(|i| m[(i, 0)]).collect()
+pub(crate) fn llt_solve(llt: &DenseLlt, b: &[f64]) -> Vec<f64> {
+    llt.solve(b)
 }
 
 impl BeamStatic {

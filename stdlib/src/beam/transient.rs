@@ -31,13 +31,13 @@ use super::statics::llt_solve;
 use super::{
     FrameSpec, check_finite, expand, node_tangent, props_cotangent, props_tangent, restrict,
 };
+use crate::numeric::dense::{DenseLlt, Par};
 use eel_runtime::operator::{InputCotangents, OutputTangents, expect_arity};
 use eel_runtime::{
     Arity, Attr, AttrKind, AttrSpec, DerivArgs, OpError, OpInfo, Operator, Registry, Saved, Shape,
     Tensor, Uses,
 };
-use faer::linalg::solvers::Llt;
-use faer::{Mat, Side};
+use faer::Mat;
 use std::sync::Arc;
 
 const NAME: &str = "beam.transient";
@@ -57,8 +57,8 @@ struct State {
     k: Mat<f64>,
     m: Mat<f64>,
     c: Mat<f64>,
-    s: Llt<f64>,
-    ml: Llt<f64>,
+    s: DenseLlt,
+    ml: DenseLlt,
     ga: GenAlpha,
     dt: f64,
     a_k: f64,
@@ -161,7 +161,7 @@ impl BeamTransient {
             ));
         }
         let (a_k, b_m) = (dmp[0], dmp[1]);
-        let ga = GenAlpha::new(self.rho_inf).map_err(|m| OpError::invalid(NAME, m))?;
+        let ga = GenAlpha::new(self.rho_inf).map_err(|e| e.at(NAME))?;
         let n = frame.nodes.len();
         let free = self.spec.free_dofs(NAME, n)?;
         let (k, m) = frame.assemble();
@@ -178,8 +178,8 @@ impl BeamTransient {
                 format!("the {nf}x{nf} {what} is not positive definite"),
             )
         };
-        let s = s.llt(Side::Lower).map_err(|_| not_pd("step matrix"))?;
-        let ml = m.llt(Side::Lower).map_err(|_| not_pd("mass matrix"))?;
+        let s = DenseLlt::factor(s.as_ref(), Par::Seq).map_err(|_| not_pd("step matrix"))?;
+        let ml = DenseLlt::factor(m.as_ref(), Par::Seq).map_err(|_| not_pd("mass matrix"))?;
         let steps = inputs[2].dims()[0];
         let f = gather(inputs[2].data(), &free, steps, n);
         let mut st = State {
@@ -484,7 +484,7 @@ pub(crate) fn register(r: &mut Registry) -> Result<(), OpError> {
             |a| {
                 let spec = FrameSpec::from_attrs(NAME, a)?;
                 let rho_inf = a.float(NAME, "rho_inf")?;
-                GenAlpha::new(rho_inf).map_err(|m| OpError::invalid(NAME, m))?;
+                GenAlpha::new(rho_inf).map_err(|e| e.at(NAME))?;
                 Ok(Arc::new(BeamTransient { spec, rho_inf }) as Arc<dyn Operator>)
             },
         )

@@ -29,6 +29,16 @@ pub mod solid;
 pub mod vtk;
 
 pub use mesh::{Mesh, MeshError};
+
+/// Errors of the FEM family: the standard library's shared
+/// [`crate::error::PhysicsError`]. A mesh, material table or support set that does not
+/// define a problem (an element with non-positive volume in the given coordinates, a
+/// material index out of range, every DOF prescribed) is invalid input; a Newton solve
+/// that does not converge or a singular tangent is a numerical failure.
+pub type FemError = crate::error::PhysicsError;
+
+/// Results of the FEM routines.
+pub type FemResult<T> = Result<T, FemError>;
 pub use ops::{Element, FemSolve, Setup, SolveConfig};
 pub use solid::{NewtonSettings, Problem, Support};
 

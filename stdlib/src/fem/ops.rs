@@ -452,7 +452,7 @@ impl Setup {
             ends,
             c.settings.clone(),
         )
-        .map_err(|m| OpError::invalid(op, m))?;
+        .map_err(|e| e.at(op))?;
         Ok(Setup {
             mesh,
             problem,
@@ -617,7 +617,7 @@ impl FemSolve {
             };
             let sol = pr
                 .solve(x, mu, lam, p[k], start, stats)
-                .map_err(|f| OpError::numerical("fem.solve", f.to_string()))?;
+                .map_err(|f| f.at("fem.solve"))?;
             prev = Some((sol.u.clone(), p[k]));
             out[k] = sol.u;
         }
@@ -703,7 +703,7 @@ impl Operator for FemSolve {
                 };
                 let st = pr
                     .stresses(&xf, u, mu.data(), lam.data())
-                    .map_err(|m| OpError::numerical("fem.solve", m))?;
+                    .map_err(|e| e.at("fem.solve"))?;
                 vtk::write(
                     Path::new(&path),
                     &self.setup.mesh.tets,
@@ -719,9 +719,7 @@ impl Operator for FemSolve {
             if save {
                 let f = pr
                     .factor_at(&xf, u, mu.data(), lam.data(), p.data()[k])
-                    .map_err(|m| {
-                        OpError::numerical("fem.solve", format!("converged tangent: {m}"))
-                    })?;
+                    .map_err(|e| e.context("converged tangent").at("fem.solve"))?;
                 levels.push((u.clone(), f));
             }
         }
@@ -774,7 +772,7 @@ impl Operator for FemSolve {
             let neg: Vec<f64> = pr.prolong(&lf).iter().map(|v| -v).collect();
             gp[k] += pr
                 .residual_vjp(x, u, mu, lam, p[k], &neg, &mut gx, &mut gmu, &mut glam)
-                .map_err(|m| OpError::numerical("fem.solve", m))?;
+                .map_err(|e| e.at("fem.solve"))?;
         }
         let shape = |i: usize| args.input_shape(i).clone();
         let t = |i: usize, v: Vec<f64>| -> Result<Option<Tensor>, OpError> {
@@ -826,7 +824,7 @@ impl Operator for FemSolve {
                     tan[2].map(|t| t.data()),
                     dp,
                 )
-                .map_err(|m| OpError::numerical("fem.solve", m))?;
+                .map_err(|e| e.at("fem.solve"))?;
             let mut rf = pr.restrict(&r);
             fac.solve(&mut rf, false);
             let du: Vec<f64> = pr.prolong(&rf).iter().map(|v| -v).collect();

@@ -22,6 +22,7 @@
 use super::kernel::{self, Geo};
 use super::mesh::{FACES, Mesh};
 use super::p2::{self, Geo10, NQ, NQF, TetPoint, Topology, TriPoint};
+use super::{FemError, FemResult};
 use faer::linalg::solvers::SolveCore;
 use faer::sparse::linalg::solvers::{Llt, Lu, SymbolicLlt, SymbolicLu};
 use faer::sparse::{SparseColMat, SymbolicSparseColMat};
@@ -80,18 +81,34 @@ pub struct HistoryEntry {
 /// Why a solve failed, with its residual history.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SolveFailure {
-    /// What went wrong.
-    pub message: String,
+    /// What went wrong: invalid input (an inverted element in the given coordinates) or a
+    /// numerical failure (Newton did not converge, a singular tangent).
+    pub error: FemError,
     /// Every Newton iteration taken.
     pub history: Vec<HistoryEntry>,
 }
 
+impl SolveFailure {
+    /// As an operator error of `op`, keeping the kind and the residual history.
+    pub fn at(&self, op: &str) -> eel_runtime::OpError {
+        let message = self.to_string();
+        match &self.error {
+            FemError::Numerical(_) => FemError::numerical(message),
+            _ => FemError::invalid(message),
+        }
+        .at(op)
+    }
+}
+
 impl fmt::Display for SolveFailure {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.history.is_empty() {
+            return write!(f, "{}", self.error);
+        }
         write!(
             f,
             "{}; residual history (load factor, iteration, |R|):",
-            self.message
+            self.error
         )?;
         let n = self.history.len();
         let skip = n.saturating_sub(30);
@@ -173,8 +190,8 @@ pub struct Problem {
     src_ptr: Vec<usize>,
     src: Vec<u32>,
     /// Whether the lower triangle of each column is stored first (always true here).
-    symbolic_lu: std::sync::OnceLock<Result<SymbolicLu<usize>, String>>,
-    symbolic_llt: std::sync::OnceLock<Result<SymbolicLlt<usize>, String>>,
+    symbolic_lu: std::sync::OnceLock<FemResult<SymbolicLu<usize>>>,
+    symbolic_llt: std::sync::OnceLock<FemResult<SymbolicLlt<usize>>>,
 }
 
 /// A factorized tangent.

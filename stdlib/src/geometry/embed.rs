@@ -30,6 +30,7 @@
 //! volume Jacobian at an outside point's projection.
 
 use super::bspline::BSpline;
+use super::error::{GeoResult, GeometryError};
 use super::linear::LinearMap;
 use super::project::{Projector, for_each_term, local};
 use super::sparse::BasisMatrix;
@@ -66,36 +67,38 @@ pub struct Embedding {
 
 /// Embeds `points` (flat `x, y, z` triples) in `v`. Errors name the first point that is
 /// too far from the volume or whose extension is singular.
-pub fn embed(v: &BSpline, points: &[f64], max_relative_distance: f64) -> Result<Embedding, String> {
+pub fn embed(v: &BSpline, points: &[f64], max_relative_distance: f64) -> GeoResult<Embedding> {
     if points.is_empty() || points.len() % 3 != 0 {
-        return Err(format!(
+        return Err(GeometryError::invalid(format!(
             "`points` must be a non-empty list of (x, y, z) triples, got {} numbers",
             points.len()
-        ));
+        )));
     }
     if let Some(x) = points.iter().find(|x| !x.is_finite()) {
-        return Err(format!("`points` holds a non-finite number ({x})"));
+        return Err(GeometryError::invalid(format!(
+            "`points` holds a non-finite number ({x})"
+        )));
     }
     if max_relative_distance.is_nan() || max_relative_distance <= 0.0 {
-        return Err(format!(
+        return Err(GeometryError::invalid(format!(
             "`max_relative_distance` must be positive, got {max_relative_distance}"
-        ));
+        )));
     }
-    let proj = Projector::new(v).map_err(|e| e.to_string())?;
+    let proj = Projector::new(v)?;
     let limit = max_relative_distance * proj.size();
     /// One point's parametric coordinates, extension offset, distance, constant offset.
     type Row = ([f64; 3], [f64; 3], f64, [f64; 3]);
-    let rows: Vec<Result<Row, String>> = points
+    let rows: Vec<GeoResult<Row>> = points
         .par_chunks(3)
         .enumerate()
         .map(|(a, x)| {
             let x = [x[0], x[1], x[2]];
             let p = proj.project(x);
             if p.distance > limit {
-                return Err(format!(
+                return Err(GeometryError::invalid(format!(
                     "point {a} ({:.6e}, {:.6e}, {:.6e}) is {:.3e} from the volume (nearest point ({:.6e}, {:.6e}, {:.6e})), more than max_relative_distance x the size ({limit:.3e})",
                     x[0], x[1], x[2], p.distance, p.point[0], p.point[1], p.point[2]
-                ));
+                )));
             }
             let l = local(v, &p.t);
             let r = nalgebra::Vector3::new(x[0] - l.p[0], x[1] - l.p[1], x[2] - l.p[2]);
@@ -152,7 +155,7 @@ fn build(a: &Attrs) -> Result<Arc<dyn Operator>, OpError> {
     let v = volume_attr(NAME, a)?;
     let points = a.floats(NAME, "points")?;
     let rel = a.float(NAME, "max_relative_distance")?;
-    let e = embed(&v, &points, rel).map_err(|m| OpError::invalid(NAME, m))?;
+    let e = embed(&v, &points, rel).map_err(|e| e.at(NAME))?;
     let map = embedding_matrix(&v, &e);
     let n = e.t.len();
     let linear = LinearMap::new(NAME, Arc::new(map), 3, cp_shape(&v), Shape::new(&[n, 3]))?;

@@ -24,16 +24,24 @@
 //! ends of the around index. Net force `f_inv F_p + f_fric F_f`.
 //!
 //! # Adjoint
-//! Reverse over the steps: the O(N) parts are recorded on a tape ([`real::Var`]); the
+//! Reverse over the steps: the O(N) parts are recorded on a tape ([`crate::numeric::Var`]); the
 //! dense matrix and its LU are recomputed per step (memory O(N²) for one step plus O(N)
 //! per step for the stored doublet strengths); the O(N²) pair derivatives are
 //! hand-written ([`kernel::influence_rev`]).
 
 pub mod kernel;
 pub mod mesh;
-pub mod real;
 pub mod solver;
 pub mod vtk;
+
+/// Errors of the panel method: the standard library's shared
+/// [`crate::error::PhysicsError`]. A mesh that does not define a body (degenerate panels,
+/// inward normals, collapsed volume, collinear neighbours) is invalid input; a singular
+/// influence matrix or a non-finite result is a numerical failure.
+pub type PanelError = crate::error::PhysicsError;
+
+/// Results of the panel method.
+pub type PanelResult<T> = Result<T, PanelError>;
 
 use eel_runtime::operator::{InputCotangents, expect_arity};
 use eel_runtime::{
@@ -279,11 +287,9 @@ impl Operator for Unsteady {
     ) -> Result<Saved, OpError> {
         let p = self.problem(inputs);
         let keep = !self.vtk.is_empty();
-        let sol = solver::solve(&self.cfg, &p, keep, save)
-            .map_err(|e| OpError::numerical(Self::NAME, e))?;
+        let sol = solver::solve(&self.cfg, &p, keep, save).map_err(|e| e.at(Self::NAME))?;
         if keep {
-            vtk::write(&self.vtk, p.ni, p.nj, p.nodes, &sol)
-                .map_err(|e| OpError::numerical(Self::NAME, e))?;
+            vtk::write(&self.vtk, p.ni, p.nj, p.nodes, &sol).map_err(|e| e.at(Self::NAME))?;
         }
         let k = self.window(p.steps);
         write_steps(&mut outputs[0], &sol.force);
@@ -328,8 +334,7 @@ impl Operator for Unsteady {
                 bars.friction[n][d] += cot[5].data()[d] / k as f64;
             }
         }
-        let g = solver::adjoint(&self.cfg, &p, sol, &bars)
-            .map_err(|e| OpError::numerical(Self::NAME, e))?;
+        let g = solver::adjoint(&self.cfg, &p, sol, &bars).map_err(|e| e.at(Self::NAME))?;
         let sh = |i: usize| args.input_shape(i).clone();
         let out: Vec<Option<Tensor>> = vec![
             wanted[0].then(|| Tensor::new(sh(0), g.nodes)).transpose()?,
@@ -431,11 +436,9 @@ impl Operator for Steady {
         let zeros = vec![0.0; inputs[0].numel()];
         let p = self.problem(inputs, &zeros);
         let keep = !self.vtk.is_empty();
-        let sol = solver::solve(&self.cfg, &p, keep, save)
-            .map_err(|e| OpError::numerical(Self::NAME, e))?;
+        let sol = solver::solve(&self.cfg, &p, keep, save).map_err(|e| e.at(Self::NAME))?;
         if keep {
-            vtk::write(&self.vtk, p.ni, p.nj, p.nodes, &sol)
-                .map_err(|e| OpError::numerical(Self::NAME, e))?;
+            vtk::write(&self.vtk, p.ni, p.nj, p.nodes, &sol).map_err(|e| e.at(Self::NAME))?;
         }
         outputs[0].data_mut().copy_from_slice(&sol.force[0]);
         outputs[1].data_mut().copy_from_slice(&sol.moment[0]);
@@ -464,8 +467,7 @@ impl Operator for Steady {
             pressure: steps_of(&cot[2]),
             friction: steps_of(&cot[3]),
         };
-        let g = solver::adjoint(&self.cfg, &p, sol, &bars)
-            .map_err(|e| OpError::numerical(Self::NAME, e))?;
+        let g = solver::adjoint(&self.cfg, &p, sol, &bars).map_err(|e| e.at(Self::NAME))?;
         let out: Vec<Option<Tensor>> = vec![
             wanted[0]
                 .then(|| Tensor::new(args.input_shape(0).clone(), g.nodes))

@@ -14,12 +14,11 @@
 //! size N² is kept between steps, only the doublet strengths of every step); `λ = M⁻ᵀ μ̄`; then one pass over all panel pairs,
 //! column blocks in parallel, contracts `λ` with the hand-written kernel derivatives.
 
+use super::PanelResult;
 use super::kernel::{self, Panel, PanelBar};
-use super::real::{Real, Tape, V3, Var, add, cross, dot, norm, scale, sub, vals};
-use faer::dyn_stack::{MemBuffer, MemStack};
-use faer::linalg::lu::partial_pivoting::{factor as lu_factor, solve as lu_solve_imp};
-use faer::perm::PermRef;
-use faer::{Conj, Mat, MatRef, Par};
+use crate::error::PhysicsError;
+use crate::numeric::dense::{DenseLu, FactorError, Par};
+use crate::numeric::{Real, Tape, V3, Var, add, cross, dot, norm, scale, sub, vals};
 use rayon::prelude::*;
 use std::f64::consts::PI;
 

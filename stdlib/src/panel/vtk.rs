@@ -12,7 +12,7 @@ pub fn write(
     nj: usize,
     nodes: &[f64],
     sol: &Solution,
-) -> Result<(), String> {
+) -> super::PanelResult<()> {
     let stride = (ni + 1) * nj * 3;
     for n in 0..sol.mu.len() {
         let x = &nodes[n * stride..(n + 1) * stride];
@@ -31,7 +31,8 @@ pub fn write(
         ];
         let text = grid(&format!("eel panel body, step {n}"), &pts, &quads, &fields);
         let path = format!("{prefix}_body_{n:04}.vtk");
-        std::fs::write(&path, text).map_err(|e| format!("cannot write {path}: {e}"))?;
+        std::fs::write(&path, text)
+            .map_err(|e| crate::error::PhysicsError::io(format!("cannot write {path}: {e}")))?;
         if let Some((lines, strengths)) = sol.wake.get(n) {
             if lines.len() < 2 {
                 continue;
@@ -54,7 +55,8 @@ pub fn write(
                 &[("mu", &mu)],
             );
             let path = format!("{prefix}_wake_{n:04}.vtk");
-            std::fs::write(&path, text).map_err(|e| format!("cannot write {path}: {e}"))?;
+            std::fs::write(&path, text)
+                .map_err(|e| crate::error::PhysicsError::io(format!("cannot write {path}: {e}")))?;
         }
     }
     Ok(())

@@ -17,14 +17,14 @@ impl Problem {
         gx: &mut [f64],
         gmu: &mut [f64],
         glam: &mut [f64],
-    ) -> Result<f64, String> {
+    ) -> FemResult<f64> {
         if let Some(q) = &self.quad {
             return self.residual_vjp_p2(q, x, u, mu, lam, p, lm, gx, gmu, glam);
         }
         let geo = self.linear_geometries(x)?;
         let st = self
             .states(&geo, u, mu, lam)
-            .ok_or("an element is inverted")?;
+            .ok_or_else(|| FemError::numerical("an element is inverted"))?;
         let parts: Vec<([[f64; 3]; 4], f64, f64)> = (0..self.tets.len())
             .into_par_iter()
             .map(|e| {
@@ -79,14 +79,14 @@ impl Problem {
         dmu: Option<&[f64]>,
         dlam: Option<&[f64]>,
         dp: f64,
-    ) -> Result<Vec<f64>, String> {
+    ) -> FemResult<Vec<f64>> {
         if let Some(q) = &self.quad {
             return self.residual_jvp_p2(q, x, u, mu, lam, p, dx, dmu, dlam, dp);
         }
         let geo = self.linear_geometries(x)?;
         let st = self
             .states(&geo, u, mu, lam)
-            .ok_or("an element is inverted")?;
+            .ok_or_else(|| FemError::numerical("an element is inverted"))?;
         let zero = vec![0.0; 3 * self.n_nodes];
         let dxv = dx.unwrap_or(&zero);
         let parts: Vec<[[f64; 3]; 4]> = (0..self.tets.len())
@@ -147,13 +147,13 @@ impl Problem {
         gx: &mut [f64],
         gmu: &mut [f64],
         glam: &mut [f64],
-    ) -> Result<f64, String> {
+    ) -> FemResult<f64> {
         let Geos::Quadratic(geo) = self.geometries(x)? else {
             unreachable!("a quadratic problem has quadratic geometries")
         };
         let st = self
             .states10(q, &geo, u, mu, lam)
-            .ok_or("an element is inverted")?;
+            .ok_or_else(|| FemError::numerical("an element is inverted"))?;
         let parts: Vec<([[f64; 3]; 10], f64, f64)> = (0..self.tets.len())
             .into_par_iter()
             .map(|e| {
@@ -209,13 +209,13 @@ impl Problem {
         dmu: Option<&[f64]>,
         dlam: Option<&[f64]>,
         dp: f64,
-    ) -> Result<Vec<f64>, String> {
+    ) -> FemResult<Vec<f64>> {
         let Geos::Quadratic(geo) = self.geometries(x)? else {
             unreachable!("a quadratic problem has quadratic geometries")
         };
         let st = self
             .states10(q, &geo, u, mu, lam)
-            .ok_or("an element is inverted")?;
+            .ok_or_else(|| FemError::numerical("an element is inverted"))?;
         let zero = vec![0.0; 3 * self.n_nodes];
         let dxv = dx.unwrap_or(&zero);
         let parts: Vec<[[f64; 3]; 10]> = (0..self.tets.len())

@@ -219,14 +219,15 @@ impl Problem {
     }
 
     /// Factorizes a tangent: Cholesky when `symmetric` and positive definite, else LU.
-    pub fn factor(&self, vals: Vec<f64>, symmetric: bool) -> Result<Factor, String> {
+    pub fn factor(&self, vals: Vec<f64>, symmetric: bool) -> FemResult<Factor> {
         if vals.iter().any(|v| !v.is_finite()) {
-            return Err("the tangent holds non-finite values".into());
+            return Err(FemError::numerical("the tangent holds non-finite values"));
         }
         let mat = SparseColMat::new(self.symbolic(), vals);
         if symmetric {
             let sym = self.symbolic_llt.get_or_init(|| {
-                SymbolicLlt::try_new(mat.symbolic(), Side::Lower).map_err(|e| format!("{e:?}"))
+                SymbolicLlt::try_new(mat.symbolic(), Side::Lower)
+                    .map_err(|e| FemError::numerical(format!("{e:?}")))
             });
             if let Ok(sym) = sym
                 && let Ok(f) = Llt::try_new_with_symbolic(sym.clone(), mat.as_ref(), Side::Lower)
@@ -236,12 +237,15 @@ impl Problem {
         }
         let sym = self
             .symbolic_lu
-            .get_or_init(|| SymbolicLu::try_new(mat.symbolic()).map_err(|e| format!("{e:?}")))
+            .get_or_init(|| {
+                SymbolicLu::try_new(mat.symbolic())
+                    .map_err(|e| FemError::numerical(format!("{e:?}")))
+            })
             .as_ref()
-            .map_err(|e| format!("symbolic LU failed: {e}"))?;
+            .map_err(|e| e.clone().context("symbolic LU failed"))?;
         Lu::try_new_with_symbolic(sym.clone(), mat.as_ref())
             .map(|f| Factor::Lu(Box::new(f)))
-            .map_err(|e| format!("the tangent is singular ({e:?})"))
+            .map_err(|e| FemError::numerical(format!("the tangent is singular ({e:?})")))
     }
 
     /// Whether the tangent is symmetric at pressure `p` (no follower load).

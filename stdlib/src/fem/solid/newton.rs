@@ -15,8 +15,8 @@ impl Problem {
         start: Option<(&[f64], f64, f64)>,
         stats: &mut Stats,
     ) -> Result<Solution, SolveFailure> {
-        let fail = |m: String, h: &[HistoryEntry]| SolveFailure {
-            message: m,
+        let fail = |e: FemError, h: &[HistoryEntry]| SolveFailure {
+            error: e,
             history: h.to_vec(),
         };
         let geo = self.geometries(x).map_err(|m| fail(m, &[]))?;
@@ -50,7 +50,10 @@ impl Problem {
             );
             if history.len() > s.max_total {
                 return Err(fail(
-                    format!("more than {} Newton iterations in total", s.max_total),
+                    FemError::numerical(format!(
+                        "more than {} Newton iterations in total",
+                        s.max_total
+                    )),
                     &history,
                 ));
             }
@@ -69,10 +72,10 @@ impl Problem {
                     cuts += 1;
                     if cuts > s.max_cuts {
                         return Err(fail(
-                            format!(
+                            FemError::numerical(format!(
                                 "Newton did not converge at pressure {pt:.6e} (load factor {target:.6}) after {} step cuts: {why}",
                                 s.max_cuts
-                            ),
+                            )),
                             &history,
                         ));
                     }
@@ -97,7 +100,7 @@ impl Problem {
         load: f64,
         history: &mut Vec<HistoryEntry>,
         stats: &mut Stats,
-    ) -> Result<usize, String> {
+    ) -> FemResult<usize> {
         let eval = |free: &[f64]| -> Option<(Vec<f64>, f64, f64, f64)> {
             let u = self.expand(free, t);
             let (r, fi, fp) = self.residual(x, geo, &u, mu, lam, p)?;
@@ -106,7 +109,9 @@ impl Problem {
             n.is_finite().then_some((rf, n, fi, fp))
         };
         let Some((mut r, mut rn, mut fi, mut fp)) = eval(free) else {
-            return Err("an element inverts at the start of the step".into());
+            return Err(FemError::numerical(
+                "an element inverts at the start of the step",
+            ));
         };
         for it in 0..=self.settings.max_iter {
             let scale = fi.max(fp).max(1e-300);
@@ -126,7 +131,7 @@ impl Problem {
             let t0 = std::time::Instant::now();
             let vals = self
                 .tangent(x, geo, &u, mu, lam, p)
-                .ok_or("an element is inverted")?;
+                .ok_or_else(|| FemError::numerical("an element is inverted"))?;
             stats.assembly_time += t0.elapsed().as_secs_f64();
             stats.assemblies += 1;
             let t0 = std::time::Instant::now();
@@ -136,7 +141,9 @@ impl Problem {
             stats.factor_time += t0.elapsed().as_secs_f64();
             stats.factorizations += 1;
             if du.iter().any(|v| !v.is_finite()) {
-                return Err("the Newton step is not finite (singular tangent)".into());
+                return Err(FemError::numerical(
+                    "the Newton step is not finite (singular tangent)",
+                ));
             }
             // A step below round-off of the displacements: converged.
             let du_max = du.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -177,13 +184,17 @@ impl Problem {
                     free.copy_from_slice(&trial);
                     (r, rn, fi, fp) = e;
                 }
-                None => return Err(format!("the line search failed at |R| = {rn:.3e}")),
+                None => {
+                    return Err(FemError::numerical(format!(
+                        "the line search failed at |R| = {rn:.3e}"
+                    )));
+                }
             }
         }
-        Err(format!(
+        Err(FemError::numerical(format!(
             "no convergence in {} iterations (|R| = {rn:.3e})",
             self.settings.max_iter
-        ))
+        )))
     }
 
     /// The converged tangent at `u`, factorized (for the adjoint).
@@ -194,11 +205,11 @@ impl Problem {
         mu: &[f64],
         lam: &[f64],
         p: f64,
-    ) -> Result<Factor, String> {
+    ) -> FemResult<Factor> {
         let geo = self.geometries(x)?;
         let vals = self
             .tangent(x, &geo, u, mu, lam, p)
-            .ok_or("an element is inverted")?;
+            .ok_or_else(|| FemError::numerical("an element is inverted"))?;
         self.factor(vals, self.symmetric(p))
     }
 

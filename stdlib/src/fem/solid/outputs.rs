@@ -128,7 +128,7 @@ impl Problem {
         u: &[f64],
         mu: &[f64],
         lam: &[f64],
-    ) -> Result<Vec<([f64; 9], f64)>, String> {
+    ) -> FemResult<Vec<([f64; 9], f64)>> {
         let cell = |s: &kernel::State| {
             let c = s.cauchy();
             let mut o = [0.0; 9];
@@ -146,7 +146,7 @@ impl Problem {
             };
             let st = self
                 .states10(q, &geo, u, mu, lam)
-                .ok_or("an element is inverted")?;
+                .ok_or_else(|| FemError::numerical("an element is inverted"))?;
             return Ok(st
                 .iter()
                 .zip(&geo)
@@ -168,7 +168,7 @@ impl Problem {
         let geo = self.linear_geometries(x)?;
         let st = self
             .states(&geo, u, mu, lam)
-            .ok_or("an element is inverted")?;
+            .ok_or_else(|| FemError::numerical("an element is inverted"))?;
         Ok(st.iter().map(cell).collect())
     }
 

@@ -15,7 +15,7 @@ impl Problem {
         supports: Vec<Support>,
         end_faces: (Vec<usize>, Vec<usize>),
         settings: NewtonSettings,
-    ) -> Result<Problem, String> {
+    ) -> FemResult<Problem> {
         Problem::with_element(
             mesh,
             None,
@@ -42,15 +42,19 @@ impl Problem {
         supports: Vec<Support>,
         end_faces: (Vec<usize>, Vec<usize>),
         settings: NewtonSettings,
-    ) -> Result<Problem, String> {
+    ) -> FemResult<Problem> {
         if let Some(t) = &quad
             && (t.n_corner != mesh.nodes.len() || t.tets.len() != mesh.tets.len())
         {
-            return Err("the quadratic topology is not that of the mesh".into());
+            return Err(FemError::invalid(
+                "the quadratic topology is not that of the mesh",
+            ));
         }
         let n_nodes = quad.as_ref().map_or(mesh.nodes.len(), Topology::n_nodes);
         if material.len() != mesh.tets.len() || material.iter().any(|&m| m >= n_materials) {
-            return Err("every tetrahedron needs a material index below the material count".into());
+            return Err(FemError::invalid(
+                "every tetrahedron needs a material index below the material count",
+            ));
         }
         // Orient the pressure faces by their tetrahedron.
         let mut by_key: HashMap<[usize; 3], [usize; 3]> = HashMap::new();
@@ -70,9 +74,9 @@ impl Problem {
             match by_key.get(&key) {
                 Some(t) => oriented.push((*t, s)),
                 None => {
-                    return Err(format!(
+                    return Err(FemError::invalid(format!(
                         "pressure triangle {tri:?} is not a boundary face of the tetrahedra"
-                    ));
+                    )));
                 }
             }
         }
@@ -82,10 +86,13 @@ impl Problem {
                 let faces = oriented
                     .iter()
                     .map(|(t, _)| {
-                        topo.triangle(t)
-                            .ok_or_else(|| format!("pressure triangle {t:?} has no mid-edge nodes"))
+                        topo.triangle(t).ok_or_else(|| {
+                            FemError::invalid(format!(
+                                "pressure triangle {t:?} has no mid-edge nodes"
+                            ))
+                        })
                     })
-                    .collect::<Result<Vec<_>, String>>()?;
+                    .collect::<FemResult<Vec<_>>>()?;
                 Some(Quadratic {
                     topo,
                     faces,
@@ -97,7 +104,7 @@ impl Problem {
         let mut free_of = vec![0usize; 3 * n_nodes];
         for s in &supports {
             if s.node >= n_nodes || s.dir > 2 || !s.value.is_finite() {
-                return Err(format!("invalid support {s:?}"));
+                return Err(FemError::invalid(format!("invalid support {s:?}")));
             }
             free_of[3 * s.node + s.dir] = usize::MAX;
         }
@@ -109,7 +116,7 @@ impl Problem {
             }
         }
         if n_free == 0 {
-            return Err("every degree of freedom is prescribed".into());
+            return Err(FemError::invalid("every degree of freedom is prescribed"));
         }
         let mut p = Problem {
             n_nodes,
@@ -144,7 +151,7 @@ impl Problem {
         self.row_idx.len()
     }
 
-    pub(super) fn build_pattern(&mut self) -> Result<(), String> {
+    pub(super) fn build_pattern(&mut self) -> FemResult<()> {
         let n = self.n_nodes;
         // Connectivity of the cells and pressure faces, with their matrix sizes.
         let (cells, faces): (Vec<&[usize]>, Vec<&[usize]>) = match &self.quad {
@@ -193,13 +200,13 @@ impl Problem {
             }
         }
         if row_idx.len() >= u32::MAX as usize {
-            return Err("the mesh is too large".into());
+            return Err(FemError::invalid("the mesh is too large"));
         }
         // Value slot of each (element or face, local row, local col).
         let n_e = cells.len();
         let total = esize * n_e + fsize * faces.len();
         if total >= u32::MAX as usize {
-            return Err("the mesh is too large".into());
+            return Err(FemError::invalid("the mesh is too large"));
         }
         let slot = |r: usize, c: usize| -> usize {
             let (lo, hi) = (col_ptr[c], col_ptr[c + 1]);
@@ -275,7 +282,7 @@ impl Problem {
     }
 
     /// Element reference geometries; an error names the first bad tetrahedron.
-    pub fn geometries(&self, x: &[f64]) -> Result<Geos, String> {
+    pub fn geometries(&self, x: &[f64]) -> FemResult<Geos> {
         match &self.quad {
             None => self.linear_geometries(x).map(Geos::Linear),
             Some(q) => q
@@ -285,9 +292,9 @@ impl Problem {
                 .enumerate()
                 .map(|(e, t)| {
                     p2::geometry(&t.map(|n| node_of(x, n)), &q.rule).ok_or_else(|| {
-                        format!(
+                        FemError::invalid(format!(
                             "quadratic tetrahedron {e} has a non-positive Jacobian determinant at an integration point in the given node coordinates"
-                        )
+                        ))
                     })
                 })
                 .collect::<Result<Vec<_>, _>>()
@@ -295,13 +302,15 @@ impl Problem {
         }
     }
 
-    pub(super) fn linear_geometries(&self, x: &[f64]) -> Result<Vec<Geo>, String> {
+    pub(super) fn linear_geometries(&self, x: &[f64]) -> FemResult<Vec<Geo>> {
         self.tets
             .par_iter()
             .enumerate()
             .map(|(e, t)| {
                 kernel::geometry(&t.map(|n| node_of(x, n))).ok_or_else(|| {
-                    format!("tetrahedron {e} has non-positive volume in the given node coordinates")
+                    FemError::invalid(format!(
+                        "tetrahedron {e} has non-positive volume in the given node coordinates"
+                    ))
                 })
             })
             .collect()

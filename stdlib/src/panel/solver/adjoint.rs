@@ -13,7 +13,7 @@ pub fn adjoint(
     p: &Problem<'_>,
     sol: &Solution,
     bars: &OutputBars,
-) -> Result<Gradient, String> {
+) -> PanelResult<Gradient> {
     let (ni, nj) = (p.ni, p.nj);
     let stride = p.stride();
     let np = p.n_panels();
@@ -134,7 +134,7 @@ pub fn adjoint(
             lu_solve(&sol.lu[n], &mut lam, true);
         } else {
             let (m, _) = assemble(ni, nj, cfg, &kp, &sigma, &kw, &muw_rest);
-            let lu = factor(&m, np).map_err(|e| format!("step {n}: {e}"))?;
+            let lu = factor(&m, np).map_err(|e| e.context(format!("step {n}")))?;
             drop(m);
             lu_solve(&lu, &mut lam, true);
         }

@@ -7,18 +7,18 @@ pub(super) fn zero<T: Real>() -> T {
 }
 
 /// Centroid, unit normal, area and tangent axes of a quad.
-pub(super) fn quad<T: Real>(r: [V3<T>; 4]) -> Result<QuadGeo<T>, String> {
+pub(super) fn quad<T: Real>(r: [V3<T>; 4]) -> PanelResult<QuadGeo<T>> {
     let d1 = sub(r[2], r[0]);
     let d2 = sub(r[3], r[1]);
     let av = scale(cross(d1, d2), T::cst(0.5));
     let area = norm(av);
     let scale_len = norm(d1).val().max(norm(d2).val());
     if area.val().is_nan() || area.val() <= 1e-14 * scale_len * scale_len {
-        return Err(format!(
+        return Err(PhysicsError::invalid(format!(
             "degenerate panel (area {:e}) with vertices {:?}",
             area.val(),
             r.map(vals)
-        ));
+        )));
     }
     let n = scale(av, T::cst(1.0) / area);
     let c = scale(add(add(r[0], r[1]), add(r[2], r[3])), T::cst(0.25));
@@ -26,7 +26,7 @@ pub(super) fn quad<T: Real>(r: [V3<T>; 4]) -> Result<QuadGeo<T>, String> {
     let et = sub(e, scale(n, dot(e, n)));
     let le = norm(et);
     if le.val().is_nan() || le.val() <= 0.0 {
-        return Err("panel without an around direction".into());
+        return Err(PhysicsError::invalid("panel without an around direction"));
     }
     let l = scale(et, T::cst(1.0) / le);
     let m = cross(n, l);
@@ -46,7 +46,7 @@ pub(crate) fn body<T: Real>(
     x: &[T],
     v: &[T],
     u: T,
-) -> Result<Vec<Geo<T>>, String> {
+) -> PanelResult<Vec<Geo<T>>> {
     let mut out = Vec::with_capacity(ni * (nj - 1));
     for i in 0..ni {
         for j in 0..nj - 1 {
@@ -57,7 +57,7 @@ pub(crate) fn body<T: Real>(
                 node(x, nj, i, j + 1),
             ];
             let (c, n, area, l, m) =
-                quad(r).map_err(|e| format!("body panel (i = {i}, j = {j}): {e}"))?;
+                quad(r).map_err(|e| e.context(format!("body panel (i = {i}, j = {j})")))?;
             let vs = [
                 node(v, nj, i, j),
                 node(v, nj, i + 1, j),
@@ -83,7 +83,7 @@ pub(crate) fn body<T: Real>(
 }
 
 /// Wake panels between consecutive lines (`[rows + 1][nj]`), row-major (row, strip).
-pub(super) fn wake_panels<T: Real>(lines: &[Vec<V3<T>>]) -> Result<Vec<Geo<T>>, String> {
+pub(super) fn wake_panels<T: Real>(lines: &[Vec<V3<T>>]) -> PanelResult<Vec<Geo<T>>> {
     let mut out = Vec::new();
     for k in 0..lines.len().saturating_sub(1) {
         for j in 0..lines[k].len() - 1 {
@@ -111,7 +111,7 @@ pub(super) fn wake_panels<T: Real>(lines: &[Vec<V3<T>>]) -> Result<Vec<Geo<T>>, 
                 continue;
             }
             let (c, n, area, l, m) =
-                quad(r).map_err(|e| format!("wake panel (row {k}, strip {j}): {e}"))?;
+                quad(r).map_err(|e| e.context(format!("wake panel (row {k}, strip {j})")))?;
             out.push(Geo {
                 r,
                 c,

@@ -2,89 +2,25 @@
 
 use super::*;
 
-/// A packed LU factorization with partial pivoting (`faer`), computed sequentially
+/// The influence matrix's LU: the toolkit's [`DenseLu`], computed sequentially
 /// (`Par::Seq`) so that its rounding, and with it every result, is the same for any
-/// thread count (faer's default parallel LU splits its updates by the number of threads
-/// of the pool). A fixed 2-task split (`Par::rayon(2)`) is deterministic too, but it was
+/// thread count. A fixed 2-task split (`Par::rayon(2)`) is deterministic too, but it was
 /// slower on the 2-core development machine at every size up to 1260 panels.
-#[derive(Clone, Debug)]
-pub struct Lu {
-    lu: Mat<f64>,
-    fwd: Vec<usize>,
-    bwd: Vec<usize>,
-}
+pub type Lu = DenseLu<f64>;
 
-/// Factorizes the row-major `n x n` matrix `m`.
-pub(super) fn factor(m: &[f64], n: usize) -> Result<Lu, String> {
-    let mut lu = MatRef::from_row_major_slice(m, n, n).to_owned();
-    let mut fwd = vec![0usize; n];
-    let mut bwd = vec![0usize; n];
-    let par = Par::Seq;
-    let mut buf = MemBuffer::new(lu_factor::lu_in_place_scratch::<usize, f64>(
-        n,
-        n,
-        par,
-        Default::default(),
-    ));
-    lu_factor::lu_in_place(
-        lu.as_mut(),
-        &mut fwd,
-        &mut bwd,
-        par,
-        MemStack::new(&mut buf),
-        Default::default(),
-    );
-    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-    for i in 0..n {
-        let p = lu[(i, i)].abs();
-        lo = lo.min(p);
-        hi = hi.max(p);
-    }
-    if lo.is_nan() || lo <= f64::EPSILON * n as f64 * hi || !hi.is_finite() {
-        return Err(format!(
-            "the {n}x{n} influence matrix is singular to working precision (pivot ratio {:.3e}); check the mesh",
-            lo / hi
-        ));
-    }
-    Ok(Lu { lu, fwd, bwd })
+/// Factorizes the row-major `n x n` influence matrix `m` (the toolkit's singularity rule).
+pub(super) fn factor(m: &[f64], n: usize) -> PanelResult<Lu> {
+    DenseLu::factor_row_major(m, n, Par::Seq).map_err(|e| match e {
+        FactorError::Singular { ratio, .. } => PhysicsError::numerical(format!(
+            "the {n}x{n} influence matrix is singular to working precision (pivot ratio {ratio:.3e}); check the mesh"
+        )),
+        other => other.into(),
+    })
 }
 
 /// Solves `M x = rhs` (or `Mᵀ x = rhs`) in place with the factorization of `M`.
 pub(super) fn lu_solve(lu: &Lu, rhs: &mut [f64], transpose: bool) {
-    let n = rhs.len();
-    let mut m = Mat::from_fn(n, 1, |i, _| rhs[i]);
-    let perm = PermRef::new_checked(&lu.fwd, &lu.bwd, n);
-    let par = Par::Seq;
-    let a = lu.lu.as_ref();
-    if transpose {
-        let mut buf =
-            MemBuffer::new(lu_solve_imp::solve_transpose_in_place_scratch::<usize, f64>(n, 1, par));
-        lu_solve_imp::solve_transpose_in_place_with_conj(
-            a,
-            a,
-            perm,
-            Conj::No,
-            m.as_mut(),
-            par,
-            MemStack::new(&mut buf),
-        );
-    } else {
-        let mut buf = MemBuffer::new(lu_solve_imp::solve_in_place_scratch::<usize, f64>(
-            n, 1, par,
-        ));
-        lu_solve_imp::solve_in_place_with_conj(
-            a,
-            a,
-            perm,
-            Conj::No,
-            m.as_mut(),
-            par,
-            MemStack::new(&mut buf),
-        );
-    }
-    for i in 0..n {
-        rhs[i] = m[(i, 0)];
-    }
+    lu.solve_vec(rhs, transpose);
 }
 
 /// Index of the first (`i = 0`) and last (`i = ni - 1`) panel of strip `j`.

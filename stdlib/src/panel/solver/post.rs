@@ -14,7 +14,7 @@ pub(crate) fn post<T: Real>(
     dt: T,
     f_inv: T,
     f_fric: T,
-) -> Result<Post<T>, String> {
+) -> PanelResult<Post<T>> {
     let npj = nj - 1;
     let np = geo.len();
     let idx = |i: usize, j: usize| i * npj + j;
@@ -76,9 +76,9 @@ pub(crate) fn post<T: Real>(
             }
             let det = sxx * syy - sxy * sxy;
             if det.val().is_nan() || det.val().abs() <= 1e-12 * (sxx.val() * syy.val()).abs() {
-                return Err(format!(
+                return Err(PhysicsError::invalid(format!(
                     "panel (i = {i}, j = {j}): the doublet gradient is undetermined (neighbours are collinear)"
-                ));
+                )));
             }
             let gl = (syy * sxd - sxy * syd) / det;
             let gm = (sxx * syd - sxy * sxd) / det;

@@ -3,28 +3,28 @@
 use super::*;
 
 /// Validates the problem's sizes and values.
-pub fn validate(p: &Problem<'_>) -> Result<(), String> {
+pub fn validate(p: &Problem<'_>) -> PanelResult<()> {
     if p.ni < 3 || p.nj < 3 {
-        return Err(format!(
+        return Err(PhysicsError::invalid(format!(
             "the mesh needs at least 3 panels around and 3 nodes along, got {} and {}",
             p.ni, p.nj
-        ));
+        )));
     }
     if p.steps == 0 {
-        return Err("no time steps".into());
+        return Err(PhysicsError::invalid("no time steps"));
     }
     let n = p.steps * p.stride();
     if p.nodes.len() != n || p.vel.len() != n {
-        return Err(format!(
+        return Err(PhysicsError::invalid(format!(
             "nodes and velocities must have {n} values, got {} and {}",
             p.nodes.len(),
             p.vel.len()
-        ));
+        )));
     }
     if let Some(k) = p.nodes.iter().chain(p.vel).position(|v| !v.is_finite()) {
-        return Err(format!(
+        return Err(PhysicsError::invalid(format!(
             "non-finite node coordinate or velocity at flat index {k}"
-        ));
+        )));
     }
     for (name, v) in [
         ("speed", p.speed),
@@ -33,11 +33,16 @@ pub fn validate(p: &Problem<'_>) -> Result<(), String> {
         ("friction_scale", p.f_fric),
     ] {
         if !v.is_finite() {
-            return Err(format!("{name} must be finite, got {v}"));
+            return Err(PhysicsError::invalid(format!(
+                "{name} must be finite, got {v}"
+            )));
         }
     }
     if p.dt <= 0.0 {
-        return Err(format!("dt must be positive, got {}", p.dt));
+        return Err(PhysicsError::invalid(format!(
+            "dt must be positive, got {}",
+            p.dt
+        )));
     }
     Ok(())
 }
@@ -61,9 +66,37 @@ pub fn volume(ni: usize, nj: usize, x: &[f64]) -> f64 {
     v
 }
 
+/// Rejects a node grid whose enclosed volume is not positive: a collapsed (flat) mesh, or
+/// one whose normals point inward. The volume is compared with the bounding box's, so the
+/// test does not depend on the units.
+pub fn check_volume(ni: usize, nj: usize, x: &[f64]) -> PanelResult<()> {
+    let vol = volume(ni, nj, x);
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in x.chunks_exact(3) {
+        for d in 0..3 {
+            lo[d] = lo[d].min(p[d]);
+            hi[d] = hi[d].max(p[d]);
+        }
+    }
+    let extent = (0..3)
+        .map(|d| (hi[d] - lo[d]).max(0.0))
+        .fold(0.0f64, f64::max);
+    if vol.is_nan() || vol.abs() <= 1e-12 * extent.powi(3) {
+        return Err(PhysicsError::invalid(format!(
+            "the mesh encloses no volume ({vol:e}): it is collapsed or flat (a closed body needs a thickness)"
+        )));
+    }
+    if vol < 0.0 {
+        return Err(PhysicsError::invalid(
+            "the mesh encloses a negative volume: its normals point inward (reverse the around direction)",
+        ));
+    }
+    Ok(())
+}
+
 /// Runs the forward solve over all steps. `keep` stores σ, Cp and the wake for export;
 /// `keep_lu` keeps the factorizations for the adjoint if they fit in `cfg.lu_budget`.
-pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool, keep_lu: bool) -> Result<Solution, String> {
+pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool, keep_lu: bool) -> PanelResult<Solution> {
     validate(p)?;
     let npan = p.n_panels();
     let keep_lu = keep_lu
@@ -79,19 +112,16 @@ pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool, keep_lu: bool) -> Result
     for n in 0..p.steps {
         let x = &p.nodes[n * stride..(n + 1) * stride];
         let v = &p.vel[n * stride..(n + 1) * stride];
-        if n == 0 && volume(ni, nj, x) <= 0.0 {
-            return Err(
-                "the mesh encloses a negative volume: its normals point inward (reverse the around direction)"
-                    .into(),
-            );
+        if n == 0 {
+            check_volume(ni, nj, x)?;
         }
-        let geo = body::<f64>(ni, nj, x, v, p.speed).map_err(|e| format!("step {n}: {e}"))?;
+        let geo = body::<f64>(ni, nj, x, v, p.speed).map_err(|e| e.context(format!("step {n}")))?;
         let kp: Vec<Panel> = geo.iter().map(to_kernel).collect();
         let sigma: Vec<f64> = geo.iter().map(|g| g.sigma).collect();
         let (kw, muw, lines) = if cfg.lifting {
             let te = |m: usize| te_line(ni, nj, &p.nodes[m * stride..(m + 1) * stride]);
             let lines = wake_lines::<f64>(cfg, n, &te, p.speed, p.dt);
-            let wg = wake_panels(&lines).map_err(|e| format!("step {n}: {e}"))?;
+            let wg = wake_panels(&lines).map_err(|e| e.context(format!("step {n}")))?;
             let rows = lines.len() - 1;
             let muw = wake_strengths(ni, nj, n, rows, &sol.mu);
             (wg.iter().map(to_kernel).collect::<Vec<_>>(), muw, lines)
@@ -99,12 +129,12 @@ pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool, keep_lu: bool) -> Result
             (Vec::new(), Vec::new(), Vec::new())
         };
         let (m, mut mu) = assemble(ni, nj, cfg, &kp, &sigma, &kw, &muw);
-        let lu = factor(&m, kp.len()).map_err(|e| format!("step {n}: {e}"))?;
+        let lu = factor(&m, kp.len()).map_err(|e| e.context(format!("step {n}")))?;
         lu_solve(&lu, &mut mu, false);
         if let Some(k) = mu.iter().position(|v| !v.is_finite()) {
-            return Err(format!(
+            return Err(PhysicsError::numerical(format!(
                 "step {n}: non-finite doublet strength at panel {k}"
-            ));
+            )));
         }
         let prev = if n > 0 && cfg.steady_wake.is_none() {
             Some(sol.mu[n - 1].as_slice())
@@ -117,12 +147,12 @@ pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool, keep_lu: bool) -> Result
             None
         };
         let out = post::<f64>(ni, nj, cfg, &geo, &mu, prev, prev2, p.dt, p.f_inv, p.f_fric)
-            .map_err(|e| format!("step {n}: {e}"))?;
+            .map_err(|e| e.context(format!("step {n}")))?;
         if out.force.iter().chain(&out.moment).any(|v| !v.is_finite()) {
-            return Err(format!(
+            return Err(PhysicsError::numerical(format!(
                 "step {n}: non-finite force {:?} (a zero edge velocity in the friction model?)",
                 out.force
-            ));
+            )));
         }
         sol.force.push(out.force);
         sol.moment.push(out.moment);

@@ -1,41 +1,13 @@
-//! A one-direction forward-mode dual number, `x = v + d ε` with `ε² = 0`, and the
-//! [`Real`] trait that lets the element and section formulas run on `f64` (values) or on
-//! [`Dual`] (exact directional derivatives, one input direction per pass).
+//! A one-direction forward-mode dual number, `x = v + d ε` with `ε² = 0`: generic
+//! [`Real`] code run on [`Dual`] gives exact directional derivatives, one input direction
+//! per pass.
 //!
 //! The beam operators differentiate their small per-element and per-section formulas
 //! this way and accumulate the results in reverse themselves: the formulas are written
 //! once, and their derivatives are exact to round-off (no finite differences).
 
+use super::Real;
 use std::ops::{Add, Div, Mul, Neg, Sub};
-
-/// The arithmetic the beam formulas need.
-pub trait Real:
-    Copy
-    + Add<Output = Self>
-    + Sub<Output = Self>
-    + Mul<Output = Self>
-    + Div<Output = Self>
-    + Neg<Output = Self>
-{
-    /// A constant (zero derivative).
-    fn cst(v: f64) -> Self;
-    /// The square root.
-    fn sqrt(self) -> Self;
-    /// The value part (for branching on signs and for validation).
-    fn value(self) -> f64;
-}
-
-impl Real for f64 {
-    fn cst(v: f64) -> Self {
-        v
-    }
-    fn sqrt(self) -> Self {
-        f64::sqrt(self)
-    }
-    fn value(self) -> f64 {
-        self
-    }
-}
 
 /// `v + d ε`: a value and its derivative along one direction.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
@@ -89,16 +61,50 @@ impl Neg for Dual {
     }
 }
 
+impl Add<f64> for Dual {
+    type Output = Dual;
+    fn add(self, o: f64) -> Dual {
+        Dual::new(self.v + o, self.d)
+    }
+}
+
+impl Sub<f64> for Dual {
+    type Output = Dual;
+    fn sub(self, o: f64) -> Dual {
+        Dual::new(self.v - o, self.d)
+    }
+}
+
+impl Mul<f64> for Dual {
+    type Output = Dual;
+    fn mul(self, o: f64) -> Dual {
+        Dual::new(self.v * o, self.d * o)
+    }
+}
+
+impl Div<f64> for Dual {
+    type Output = Dual;
+    fn div(self, o: f64) -> Dual {
+        Dual::new(self.v / o, self.d / o)
+    }
+}
+
 impl Real for Dual {
     fn cst(v: f64) -> Self {
         Dual::new(v, 0.0)
+    }
+    fn val(self) -> f64 {
+        self.v
     }
     fn sqrt(self) -> Self {
         let s = self.v.sqrt();
         Dual::new(s, 0.5 * self.d / s)
     }
-    fn value(self) -> f64 {
-        self.v
+    fn ln(self) -> Self {
+        Dual::new(self.v.ln(), self.d / self.v)
+    }
+    fn powi(self, n: i32) -> Self {
+        Dual::new(self.v.powi(n), self.d * f64::from(n) * self.v.powi(n - 1))
     }
 }
 
@@ -116,5 +122,15 @@ mod tests {
         let want = (1.5 * s + 0.5 * s * s * s) / ((1.0 + x) * (1.0 + x)) - 1.0;
         assert!((y.d - want).abs() < 1e-15, "{} vs {want}", y.d);
         assert!((y.v - (s * x / (1.0 + x) - x)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn mixed_scalar_operations_logarithm_and_powers_are_exact() {
+        // g(x) = ln(x) * 3 + x^3 / 2 - 1: g'(x) = 3 / x + 1.5 x^2.
+        let g = |x: Dual| x.ln() * 3.0 + x.powi(3) / 2.0 - 1.0 + (x - 0.5) * 0.0;
+        let x = 1.7;
+        let y = g(Dual::new(x, 1.0));
+        assert!((y.d - (3.0 / x + 1.5 * x * x)).abs() < 1e-14);
+        assert!((y.v - (3.0 * x.ln() + 0.5 * x.powi(3) - 1.0)).abs() < 1e-15);
     }
 }

@@ -1,58 +1,14 @@
-//! A scalar abstraction for the O(N) parts of the panel method (panel geometry, source
-//! strengths, surface velocities, pressures, friction and forces) and a small tape-based
-//! reverse-mode type [`Var`] that differentiates them exactly.
+//! A small tape-based reverse-mode scalar, [`Var`]: generic [`Real`] code run on `Var`
+//! records every operation on a thread-local tape, and one reverse sweep gives the exact
+//! gradient of the code that produced the values (the panel method's O(N) parts use it in
+//! their adjoint).
 //!
-//! The same generic code runs on `f64` in the forward solve and on [`Var`] in the
-//! adjoint, so the derivative is the derivative of the code that produced the values.
-//! The tape is thread-local: record with [`Tape::start`], then move the recording out
-//! with [`Tape::take`] and read gradients with [`Recording::gradient`]. The O(N²) influence kernel does not use the tape; it has a
-//! hand-written reverse pass (see `kernel.rs`).
+//! Record with [`Tape::start`], then move the recording out with [`Tape::take`] and read
+//! gradients with [`Recording::gradient`].
 
+use super::Real;
 use std::cell::RefCell;
 use std::ops::{Add, Div, Mul, Neg, Sub};
-
-/// The operations the generic panel code needs.
-pub trait Real:
-    Copy
-    + Add<Output = Self>
-    + Sub<Output = Self>
-    + Mul<Output = Self>
-    + Div<Output = Self>
-    + Neg<Output = Self>
-    + Add<f64, Output = Self>
-    + Sub<f64, Output = Self>
-    + Mul<f64, Output = Self>
-    + Div<f64, Output = Self>
-{
-    /// A constant.
-    fn cst(x: f64) -> Self;
-    /// The value.
-    fn val(self) -> f64;
-    /// Square root.
-    fn sqrt(self) -> Self;
-    /// Natural logarithm.
-    fn ln(self) -> Self;
-    /// Integer power.
-    fn powi(self, n: i32) -> Self;
-}
-
-impl Real for f64 {
-    fn cst(x: f64) -> Self {
-        x
-    }
-    fn val(self) -> f64 {
-        self
-    }
-    fn sqrt(self) -> Self {
-        f64::sqrt(self)
-    }
-    fn ln(self) -> Self {
-        f64::ln(self)
-    }
-    fn powi(self, n: i32) -> Self {
-        f64::powi(self, n)
-    }
-}
 
 const NONE: u32 = u32::MAX;
 
@@ -254,42 +210,6 @@ impl Real for Var {
     fn powi(self, n: i32) -> Self {
         Var::unary(self.v.powi(n), self, f64::from(n) * self.v.powi(n - 1))
     }
-}
-
-/// A 3-vector of scalars.
-pub type V3<T> = [T; 3];
-
-/// `a + b`.
-pub fn add<T: Real>(a: V3<T>, b: V3<T>) -> V3<T> {
-    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
-}
-/// `a - b`.
-pub fn sub<T: Real>(a: V3<T>, b: V3<T>) -> V3<T> {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-/// `s a`.
-pub fn scale<T: Real>(a: V3<T>, s: T) -> V3<T> {
-    [a[0] * s, a[1] * s, a[2] * s]
-}
-/// `a . b`.
-pub fn dot<T: Real>(a: V3<T>, b: V3<T>) -> T {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-/// `a x b`.
-pub fn cross<T: Real>(a: V3<T>, b: V3<T>) -> V3<T> {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-/// `|a|`.
-pub fn norm<T: Real>(a: V3<T>) -> T {
-    dot(a, a).sqrt()
-}
-/// The values of a vector.
-pub fn vals<T: Real>(a: V3<T>) -> [f64; 3] {
-    [a[0].val(), a[1].val(), a[2].val()]
 }
 
 #[cfg(test)]

@@ -57,7 +57,13 @@ enum Val {
     Module(String),
 }
 
-type R<T> = Result<T, ()>;
+/// Proof that a failure has been reported: a lowering step returns `Err(Reported)` only
+/// after pushing its diagnostic, so callers stop (or carry on with the next declaration)
+/// without reporting it again. (rustc's `ErrorGuaranteed`, in small.)
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Reported;
+
+type R<T> = Result<T, Reported>;
 
 #[derive(Clone)]
 enum Def {
@@ -346,7 +352,7 @@ impl<'r> Lowerer<'r> {
             if let Item::Design(d) = it {
                 let def = match self.design(&mut scope, d) {
                     Ok(tv) => Def::Input(tv),
-                    Err(()) => Def::Failed,
+                    Err(Reported) => Def::Failed,
                 };
                 define(&mut self, &mut scope, &d.binding.name, def);
             }
@@ -355,7 +361,7 @@ impl<'r> Lowerer<'r> {
             if let Item::Param(p) = it {
                 let def = match self.param(&mut scope, p) {
                     Ok(tv) => Def::Input(tv),
-                    Err(()) => Def::Failed,
+                    Err(Reported) => Def::Failed,
                 };
                 define(&mut self, &mut scope, &p.name, def);
             }
@@ -529,7 +535,7 @@ impl<'r> Lowerer<'r> {
 
     fn name_value(&mut self, scope: &mut Scope, id: &Ident) -> R<Val> {
         match scope.defs.get(&id.name).cloned() {
-            Some(Def::Failed) => Err(()),
+            Some(Def::Failed) => Err(Reported),
             Some(Def::Input(tv)) => Ok(Val::T(tv)),
             Some(Def::Module(m)) => Ok(Val::Module(m)),
             Some(Def::Model(m)) => {
@@ -541,11 +547,11 @@ impl<'r> Lowerer<'r> {
                     ),
                 ));
                 let _ = m;
-                Err(())
+                Err(Reported)
             }
             Some(Def::Let(k, b)) => match scope.lets.get(&k) {
                 Some(LetState::Done(v)) => Ok(v.clone()),
-                Some(LetState::Failed) => Err(()),
+                Some(LetState::Failed) => Err(Reported),
                 Some(LetState::InProgress) => {
                     self.err(
                         Diagnostic::error(
@@ -558,7 +564,7 @@ impl<'r> Lowerer<'r> {
                             "in this definition (a cycle of `let` definitions)",
                         ),
                     );
-                    Err(())
+                    Err(Reported)
                 }
                 None => {
                     scope.lets.insert(k, LetState::InProgress);
@@ -574,7 +580,7 @@ impl<'r> Lowerer<'r> {
                                     tv.shape
                                 ),
                             ));
-                            Err(())
+                            Err(Reported)
                         }
                         _ => Ok(v),
                     });
@@ -582,7 +588,7 @@ impl<'r> Lowerer<'r> {
                         k,
                         match &r {
                             Ok(v) => LetState::Done(v.clone()),
-                            Err(()) => LetState::Failed,
+                            Err(Reported) => LetState::Failed,
                         },
                     );
                     r
@@ -600,7 +606,7 @@ impl<'r> Lowerer<'r> {
                 if id.span != Span::default() {
                     self.unknown(scope, id, "name");
                 }
-                Err(())
+                Err(Reported)
             }
         }
     }

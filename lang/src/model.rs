@@ -201,9 +201,6 @@ pub enum ModelError {
         /// Given shape.
         got: Shape,
     },
-    /// A `--set` value that does not parse or has the wrong unit.
-    #[error("`--set {0}`: {1}")]
-    BadSetting(String, String),
     /// The runtime failed.
     #[error(transparent)]
     Eval(#[from] EvalError),

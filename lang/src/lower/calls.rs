@@ -22,7 +22,7 @@ impl Lowerer<'_> {
                         e.span,
                         format!("the configuration argument `{name}` must be dimensionless"),
                     ));
-                    return Err(());
+                    return Err(Reported);
                 }
                 let ints = || {
                     t.data()
@@ -45,7 +45,7 @@ impl Lowerer<'_> {
                             e.span,
                             format!("the argument `{name}` must be {}", kind.with_article()),
                         ));
-                        return Err(());
+                        return Err(Reported);
                     }
                 })
             }
@@ -54,7 +54,7 @@ impl Lowerer<'_> {
                     e.span,
                     format!("the argument `{name}` must be a value"),
                 ));
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -71,7 +71,7 @@ impl Lowerer<'_> {
                         id.span,
                         format!("`{}` is a value, not a function", id.name),
                     ));
-                    return Err(());
+                    return Err(Reported);
                 }
                 (id.name.clone(), id.span)
             }
@@ -84,7 +84,7 @@ impl Lowerer<'_> {
                         f.span,
                         "only operators and components can be called",
                     ));
-                    return Err(());
+                    return Err(Reported);
                 }
             },
             _ => {
@@ -92,7 +92,7 @@ impl Lowerer<'_> {
                     f.span,
                     "only operators and components can be called",
                 ));
-                return Err(());
+                return Err(Reported);
             }
         };
         let info = match self.registry.get(&name) {
@@ -103,7 +103,7 @@ impl Lowerer<'_> {
                     span: fspan,
                 };
                 self.unknown(scope, &id, "function");
-                return Err(());
+                return Err(Reported);
             }
         };
         // Positional arguments fill tensor inputs first, then attributes in declared order.
@@ -121,7 +121,7 @@ impl Lowerer<'_> {
                     if n_inputs.is_none_or(|n| inputs.len() < n) {
                         match self.tensor(scope, &a.value) {
                             Ok(t) => inputs.push((t, a.value.span)),
-                            Err(()) => failed = true,
+                            Err(Reported) => failed = true,
                         }
                     } else {
                         let Some(spec) = info.attrs.get(positional_attr) else {
@@ -138,7 +138,7 @@ impl Lowerer<'_> {
                         positional_attr += 1;
                         match self.attr_of(scope, &a.value, spec.kind, spec.name) {
                             Ok(v) => attrs.set(spec.name, v),
-                            Err(()) => failed = true,
+                            Err(Reported) => failed = true,
                         }
                     }
                 }
@@ -166,13 +166,13 @@ impl Lowerer<'_> {
                     }
                     match self.attr_of(scope, &a.value, spec.kind, spec.name) {
                         Ok(v) => attrs.set(spec.name, v),
-                        Err(()) => failed = true,
+                        Err(Reported) => failed = true,
                     }
                 }
             }
         }
         if failed {
-            return Err(());
+            return Err(Reported);
         }
         if let Some(n) = n_inputs
             && inputs.len() != n
@@ -184,7 +184,7 @@ impl Lowerer<'_> {
                 )
                 .with_hint(signature(&info)),
             );
-            return Err(());
+            return Err(Reported);
         }
         let refs: Vec<&TVal> = inputs.iter().map(|(t, _)| t).collect();
         let dims = self.call_units(&info, &inputs, &attrs, span)?;
@@ -222,7 +222,7 @@ impl Lowerer<'_> {
                 span,
                 format!("the units of `{name}` do not fit"),
             ));
-            return Err(());
+            return Err(Reported);
         };
         let this = format!("this is [{}]", display_unit(t.dim));
         match fault.kind {
@@ -271,7 +271,7 @@ impl Lowerer<'_> {
                     .with_label(this),
             ),
         }
-        Err(())
+        Err(Reported)
     }
 
     pub(super) fn instantiate(
@@ -287,7 +287,7 @@ impl Lowerer<'_> {
                 Diagnostic::error(span, format!("component `{name}` instantiates itself"))
                     .with_secondary(m.name.span, "defined here"),
             );
-            return Err(());
+            return Err(Reported);
         }
         let mut bound: HashMap<String, (TVal, Span)> = HashMap::new();
         let mut failed = false;
@@ -348,11 +348,11 @@ impl Lowerer<'_> {
                 Ok(t) => {
                     bound.insert(pname, (t, a.value.span));
                 }
-                Err(()) => failed = true,
+                Err(Reported) => failed = true,
             }
         }
         if failed {
-            return Err(());
+            return Err(Reported);
         }
         let mut scope = Scope {
             defs: HashMap::new(),
@@ -379,7 +379,7 @@ impl Lowerer<'_> {
                         };
                         match self.tensor(&mut tmp, e) {
                             Ok(t) => (t, e.span),
-                            Err(()) => return Err(()),
+                            Err(Reported) => return Err(Reported),
                         }
                     }
                     None => {
@@ -390,7 +390,7 @@ impl Lowerer<'_> {
                             )
                             .with_secondary(p.name.span, "declared here"),
                         );
-                        return Err(());
+                        return Err(Reported);
                     }
                 },
             };
@@ -408,7 +408,7 @@ impl Lowerer<'_> {
                         unit.dim,
                         &format!("input `{}` of `{name}` has the wrong unit", p.name.name),
                     );
-                    return Err(());
+                    return Err(Reported);
                 }
             }
             if let Some(d) = &p.dims
@@ -426,7 +426,7 @@ impl Lowerer<'_> {
                     )
                     .with_secondary(p.name.span, "declared here"),
                 );
-                return Err(());
+                return Err(Reported);
             }
             scope.order.push(p.name.name.clone());
             scope.defs.insert(p.name.name.clone(), Def::Input(tv));
@@ -437,7 +437,7 @@ impl Lowerer<'_> {
                     b.name.span,
                     format!("`{}` is defined twice in component `{name}`", b.name.name),
                 ));
-                return Err(());
+                return Err(Reported);
             }
             scope.order.push(b.name.name.clone());
             scope
@@ -459,7 +459,7 @@ impl Lowerer<'_> {
                     ));
                     ok = false;
                 }
-                Err(()) => ok = false,
+                Err(Reported) => ok = false,
             }
         }
         for b in &m.lets {
@@ -469,7 +469,7 @@ impl Lowerer<'_> {
         if ok {
             Ok(Val::Instance(name, outs))
         } else {
-            Err(())
+            Err(Reported)
         }
     }
 }

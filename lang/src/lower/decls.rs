@@ -13,7 +13,7 @@ impl Lowerer<'_> {
                     Diagnostic::error(span, format!("{what} must be known at compile time"))
                         .with_label("this depends on a design variable or parameter"),
                 );
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -27,7 +27,7 @@ impl Lowerer<'_> {
                     format!("this has unit {}", crate::units::display_unit(tv.dim)),
                 ),
             );
-            return Err(());
+            return Err(Reported);
         }
         match t.item() {
             Some(v) => Ok(v),
@@ -36,7 +36,7 @@ impl Lowerer<'_> {
                     Diagnostic::error(e.span, format!("{what} must be a scalar"))
                         .with_label(format!("this has shape {}", t.shape())),
                 );
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -55,7 +55,7 @@ impl Lowerer<'_> {
                 let s = Shape::new(d);
                 if s.checked_numel().is_none() {
                     self.err(Diagnostic::error(span, format!("`{name}` is declared with shape {s}, which has more elements than memory can hold")));
-                    return Err(());
+                    return Err(Reported);
                 }
                 if t.shape() == &s {
                     Ok((s, t))
@@ -72,7 +72,7 @@ impl Lowerer<'_> {
                         )
                         .with_label("this value"),
                     );
-                    Err(())
+                    Err(Reported)
                 }
             }
         }
@@ -100,7 +100,7 @@ impl Lowerer<'_> {
             }),
             Err(e) => {
                 self.graph_err(span, e);
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -125,7 +125,7 @@ impl Lowerer<'_> {
                     init.dim,
                     "a bound must have the unit of the design variable",
                 );
-                return Err(());
+                return Err(Reported);
             } else {
                 t
             };
@@ -141,7 +141,7 @@ impl Lowerer<'_> {
                         t.shape()
                     ),
                 ));
-                Err(())
+                Err(Reported)
             }
         };
         let (lower, upper) = match &d.bounds {
@@ -154,7 +154,7 @@ impl Lowerer<'_> {
                         lo.span.to(hi.span),
                         "the lower bound exceeds the upper bound",
                     ));
-                    return Err(());
+                    return Err(Reported);
                 }
                 if initial
                     .data()
@@ -264,13 +264,13 @@ impl Lowerer<'_> {
         } else {
             match self.reshape_scalar(tv, e.span) {
                 Ok(t) => t,
-                Err(()) => return,
+                Err(Reported) => return,
             }
         };
         let scale = match scale {
             Some(s) => match self.scalar_konst(scope, s, "a scale factor") {
                 Ok(v) => v,
-                Err(()) => return,
+                Err(Reported) => return,
             },
             None => 1.0,
         };
@@ -301,7 +301,7 @@ impl Lowerer<'_> {
             }),
             Err(e) => {
                 self.graph_err(span, e);
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -317,7 +317,7 @@ impl Lowerer<'_> {
         let scale = match scale {
             Some(s) => match self.scalar_konst(scope, s, "a scale factor") {
                 Ok(v) => v,
-                Err(()) => return,
+                Err(Reported) => return,
             },
             None => 1.0,
         };
@@ -431,7 +431,7 @@ impl Lowerer<'_> {
                     span,
                     format!("expected a scalar, this has shape {}", t.shape()),
                 ));
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -460,7 +460,7 @@ impl Lowerer<'_> {
                 )
                 .with_label(format!("this is [{}]", display_unit(unit.dim))),
             );
-            return Err(());
+            return Err(Reported);
         }
         Ok(Some((u.text.trim().to_string(), unit.scale)))
     }

@@ -17,21 +17,21 @@ impl Lowerer<'_> {
                     )
                     .with_label("not a number"),
                 );
-                Err(())
+                Err(Reported)
             }
             Val::Instance(name, _) => {
                 self.err(Diagnostic::error(
                     e.span,
                     format!("this is a record of outputs of `{name}`; use one of them (`.name`)"),
                 ));
-                Err(())
+                Err(Reported)
             }
             Val::Module(m) => {
                 self.err(Diagnostic::error(
                     e.span,
                     format!("`{m}` is a module; call one of its operators (`{m}.name(...)`)"),
                 ));
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -72,7 +72,7 @@ impl Lowerer<'_> {
                     d = d.with_hint(h);
                 }
                 self.err(d);
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -110,7 +110,7 @@ impl Lowerer<'_> {
                         )
                         .with_label("this element"),
                     );
-                    return Err(());
+                    return Err(Reported);
                 }
                 _ => {}
             }
@@ -118,7 +118,7 @@ impl Lowerer<'_> {
                 None => dim = Some((d, el.span)),
                 Some((d0, s0)) if d0 != d => {
                     self.unit_mismatch(el.span, d, s0, d0, "array elements need the same unit");
-                    return Err(());
+                    return Err(Reported);
                 }
                 _ => {}
             }
@@ -131,7 +131,7 @@ impl Lowerer<'_> {
                 span,
                 "an empty array has no shape to infer",
             ));
-            return Err(());
+            return Err(Reported);
         }
         Ok((data, shape, dim.map_or(Dim::NONE, |d| d.0)))
     }
@@ -159,13 +159,19 @@ impl Lowerer<'_> {
                             e.span,
                             "an array with a unit after it must hold plain numbers",
                         ));
-                        return Err(());
+                        return Err(Reported);
                     }
                     data.iter_mut().for_each(|x| *x = *x * u.scale + u.offset);
                     dim = u.dim;
                     ws = u.scale;
                 }
-                let t = Tensor::new(shape, data).map_err(|_| ())?;
+                let t = match Tensor::new(shape, data) {
+                    Ok(t) => t,
+                    Err(err) => {
+                        self.err(Diagnostic::error(e.span, err.to_string()));
+                        return Err(Reported);
+                    }
+                };
                 self.konst_value(t, dim, e.span, ws).map(Val::T)
             }
             ExprKind::Str(s) => Ok(Val::Str(s.clone(), e.span.file)),
@@ -180,7 +186,7 @@ impl Lowerer<'_> {
                         e.span,
                         format!("`{m}.{}` is an operator; call it with `(...)`", field.name),
                     ));
-                    return Err(());
+                    return Err(Reported);
                 }
                 match self.value(scope, base)? {
                     Val::Instance(name, outs) => match outs.get(&field.name) {
@@ -195,7 +201,7 @@ impl Lowerer<'_> {
                                 d = d.with_hint(format!("did you mean `{s}`?"));
                             }
                             self.err(d);
-                            Err(())
+                            Err(Reported)
                         }
                     },
                     _ => {
@@ -203,7 +209,7 @@ impl Lowerer<'_> {
                             field.span,
                             format!("this value has no field `{}`", field.name),
                         ));
-                        Err(())
+                        Err(Reported)
                     }
                 }
             }
@@ -254,7 +260,7 @@ impl Lowerer<'_> {
             Ok(op) => op,
             Err(e) => {
                 self.err(Diagnostic::error(span, e.to_string()).with_label("in this call"));
-                return Err(());
+                return Err(Reported);
             }
         };
         let vals: Vec<Value> = ins.iter().map(|t| self.lift(t, span)).collect::<R<_>>()?;
@@ -262,7 +268,7 @@ impl Lowerer<'_> {
             Ok(o) => o,
             Err(e) => {
                 self.graph_err(span, e);
-                return Err(());
+                return Err(Reported);
             }
         };
         if out.len() != 1 {
@@ -273,9 +279,15 @@ impl Lowerer<'_> {
                     out.len()
                 ),
             ));
-            return Err(());
+            return Err(Reported);
         }
-        let shape = self.g.shape(out[0]).map_err(|_| ())?.clone();
+        let shape = match self.g.shape(out[0]) {
+            Ok(s) => s.clone(),
+            Err(e) => {
+                self.graph_err(span, e);
+                return Err(Reported);
+            }
+        };
         let konst = self.fold(&op, ins);
         // The unit a value was written in carries through `-x`, `2 * x`, `x / 2` and sums
         // of values written alike: the value's one dimensional operand decides.
@@ -314,7 +326,7 @@ impl Lowerer<'_> {
             Ok(op) => op,
             Err(e) => {
                 self.err(Diagnostic::error(span, e.to_string()).with_label("in this call"));
-                return Err(());
+                return Err(Reported);
             }
         };
         let vals: Vec<Value> = ins.iter().map(|t| self.lift(t, span)).collect::<R<_>>()?;
@@ -322,7 +334,7 @@ impl Lowerer<'_> {
             Ok(o) => o,
             Err(e) => {
                 self.graph_err(span, e);
-                return Err(());
+                return Err(Reported);
             }
         };
         if out.len() != names.len() {
@@ -334,11 +346,17 @@ impl Lowerer<'_> {
                     names.len()
                 ),
             ));
-            return Err(());
+            return Err(Reported);
         }
         let mut fields = BTreeMap::new();
         for (i, (v, n)) in out.into_iter().zip(names).enumerate() {
-            let shape = self.g.shape(v).map_err(|_| ())?.clone();
+            let shape = match self.g.shape(v) {
+                Ok(s) => s.clone(),
+                Err(e) => {
+                    self.graph_err(span, e);
+                    return Err(Reported);
+                }
+            };
             fields.insert(
                 n.to_string(),
                 TVal {
@@ -395,7 +413,7 @@ impl Lowerer<'_> {
                         b.dim,
                         &format!("{what} quantities of different units"),
                     );
-                    return Err(());
+                    return Err(Reported);
                 }
                 self.binary_node(if op == BinOp::Add { "add" } else { "sub" }, a, b, span)
             }
@@ -407,7 +425,7 @@ impl Lowerer<'_> {
                         Diagnostic::error(eb.span, "an exponent must be dimensionless")
                             .with_label(format!("this is [{}]", crate::units::display_unit(b.dim))),
                     );
-                    return Err(());
+                    return Err(Reported);
                 }
                 let dim = if a.dim.is_dimensionless() {
                     Dim::NONE
@@ -419,7 +437,7 @@ impl Lowerer<'_> {
                                 Diagnostic::error(eb.span, "the exponent of a quantity with a unit must be a constant scalar").with_label("not known at compile time")
                                     .with_secondary(ea.span, format!("this is [{}]", crate::units::display_unit(a.dim))),
                             );
-                            return Err(());
+                            return Err(Reported);
                         }
                     };
                     let twice = (p * 2.0).round();
@@ -438,7 +456,7 @@ impl Lowerer<'_> {
                                     crate::units::display_unit(a.dim)
                                 ),
                             ));
-                            return Err(());
+                            return Err(Reported);
                         }
                     }
                 };
@@ -488,7 +506,7 @@ impl Lowerer<'_> {
                 e.span,
                 format!("{what} must be an integer, got {v}"),
             ));
-            return Err(());
+            return Err(Reported);
         }
         Ok(v as i64)
     }
@@ -510,7 +528,7 @@ impl Lowerer<'_> {
                     tv.shape
                 ),
             ));
-            return Err(());
+            return Err(Reported);
         }
         let mut axis = 0i64;
         for it in items {

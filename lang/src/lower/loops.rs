@@ -5,7 +5,7 @@
 //! `f[k]` becomes a row of `f` fed to the body at each step. The compiled body is then one
 //! runtime operator (`Implicit` or `Scan`) in the enclosing graph.
 
-use super::{Def, LetState, Lowerer, R, Scope, TVal, Val};
+use super::{Def, LetState, Lowerer, R, Reported, Scope, TVal, Val};
 use crate::ast::*;
 use crate::diag::Diagnostic;
 use crate::units::Dim;
@@ -77,7 +77,7 @@ impl Lowerer<'_> {
                 span,
                 "a value of a `solve` or `scan` body is used outside it",
             ));
-            return Err(());
+            return Err(Reported);
         }
         if let Some(k) = &tv.konst {
             return Ok(self.g.constant(k.clone()));
@@ -100,7 +100,7 @@ impl Lowerer<'_> {
             }
             Err(e) => {
                 self.graph_err(span, e);
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -144,7 +144,7 @@ impl Lowerer<'_> {
             }
             Err(e) => {
                 self.graph_err(span, e);
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -194,7 +194,7 @@ impl Lowerer<'_> {
                     };
                     match self.node("broadcast_to", &attrs, &[&s], dim, st.init.span) {
                         Ok(t) => t,
-                        Err(()) => {
+                        Err(Reported) => {
                             failed = true;
                             continue;
                         }
@@ -204,7 +204,7 @@ impl Lowerer<'_> {
             };
             out.push(tv);
         }
-        if failed { Err(()) } else { Ok(out) }
+        if failed { Err(Reported) } else { Ok(out) }
     }
 
     fn reshape_to_scalar(&mut self, tv: TVal, span: Span) -> R<TVal> {
@@ -253,7 +253,7 @@ impl Lowerer<'_> {
                 failed = true;
             }
         }
-        if failed { Err(()) } else { Ok(inner) }
+        if failed { Err(Reported) } else { Ok(inner) }
     }
 
     /// Applies a runtime operator built here (not from the registry) to `ins`.
@@ -270,12 +270,18 @@ impl Lowerer<'_> {
             Ok(o) => o,
             Err(e) => {
                 self.graph_err(span, e);
-                return Err(());
+                return Err(Reported);
             }
         };
         let mut r = Vec::new();
         for (v, d) in out.into_iter().zip(dims) {
-            let shape = self.g.shape(v).map_err(|_| ())?.clone();
+            let shape = match self.g.shape(v) {
+                Ok(s) => s.clone(),
+                Err(e) => {
+                    self.graph_err(span, e);
+                    return Err(Reported);
+                }
+            };
             r.push(TVal {
                 v,
                 dim: *d,
@@ -330,10 +336,10 @@ impl Lowerer<'_> {
                 Ok(v) => {
                     m.insert(name.name.clone(), (v, a.value.span));
                 }
-                Err(()) => failed = true,
+                Err(Reported) => failed = true,
             }
         }
-        if failed { Err(()) } else { Ok(m) }
+        if failed { Err(Reported) } else { Ok(m) }
     }
 
     fn count_opt(
@@ -350,7 +356,7 @@ impl Lowerer<'_> {
                     span,
                     format!("`{name}` must be a positive integer, got {v}"),
                 ));
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -369,7 +375,7 @@ impl Lowerer<'_> {
                     span,
                     format!("`{name}` must be a non-negative number, got {v}"),
                 ));
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -407,14 +413,14 @@ impl Lowerer<'_> {
                         Diagnostic::error(u.span, "`bracket` needs the ends of the bracket")
                             .with_hint("write `using bracket(lo = a, hi = b)`"),
                     );
-                    return Err(());
+                    return Err(Reported);
                 };
                 if n_states != 1 {
                     self.err(Diagnostic::error(
                         u.span,
                         "`bracket` solves for one scalar state",
                     ));
-                    return Err(());
+                    return Err(Reported);
                 }
                 Ok(Method::Bracket(BracketOptions {
                     lo: lo.0,
@@ -432,7 +438,7 @@ impl Lowerer<'_> {
                     None => d.with_hint(format!("the methods are {}", METHODS.join(", "))),
                 };
                 self.err(d);
-                Err(())
+                Err(Reported)
             }
         }
     }
@@ -452,7 +458,7 @@ impl Lowerer<'_> {
                 )
                 .with_hint("write one `lhs == rhs` per state"),
             );
-            return Err(());
+            return Err(Reported);
         }
         let method = self.method(scope, se.using.as_ref(), n)?;
         // Pair equations with states: by name when every left-hand side is a distinct
@@ -476,7 +482,7 @@ impl Lowerer<'_> {
                 Diagnostic::error(span, "Gauss-Seidel needs each equation in the form `state == expression`, one per state")
                     .with_hint("use `newton` for equations in other forms"),
             );
-            return Err(());
+            return Err(Reported);
         }
         let order: Vec<usize> = by_name.clone().unwrap_or_else(|| (0..n).collect());
         self.push_frame(None);
@@ -493,7 +499,7 @@ impl Lowerer<'_> {
             Ok(p) => Ok(p),
             Err(e) => {
                 l.graph_err(span, e);
-                Err(())
+                Err(Reported)
             }
         };
         let res_prog = compile(self, &body)?;
@@ -505,7 +511,7 @@ impl Lowerer<'_> {
             Ok(op) => op,
             Err(e) => {
                 self.err(Diagnostic::error(span, e.to_string()));
-                return Err(());
+                return Err(Reported);
             }
         };
         let mut ins: Vec<&TVal> = inits.iter().collect();
@@ -565,13 +571,13 @@ impl Lowerer<'_> {
             if gauss_seidel {
                 match self.tensor(&mut inner, &eq.rhs) {
                     Ok(t) => rhs[i] = Some(t),
-                    Err(()) => failed = true,
+                    Err(Reported) => failed = true,
                 }
             }
             residuals[i] = Some(r);
         }
         if failed {
-            return Err(());
+            return Err(Reported);
         }
         let residuals: Vec<TVal> = residuals.into_iter().map(|r| r.expect("all set")).collect();
         let mut upd_graph = None;
@@ -582,7 +588,7 @@ impl Lowerer<'_> {
                 let v = self.lift(t, se.equations[0].span)?;
                 if let Err(e) = g.output(&format!("g{i}"), v) {
                     self.graph_err(se.equations[0].span, e);
-                    return Err(());
+                    return Err(Reported);
                 }
             }
             upd_graph = Some(g);
@@ -591,7 +597,7 @@ impl Lowerer<'_> {
             let v = self.lift(r, se.equations[0].span)?;
             if let Err(e) = self.g.output(&format!("r{i}"), v) {
                 self.graph_err(se.equations[0].span, e);
-                return Err(());
+                return Err(Reported);
             }
         }
         Ok(upd_graph)
@@ -640,7 +646,7 @@ impl Lowerer<'_> {
                         "carry earlier values in the loop state; later steps are not known yet",
                     ),
             );
-            return Some(Err(()));
+            return Some(Err(Reported));
         }
         Some((|| {
             let src = self.tensor(scope, base)?;
@@ -649,14 +655,14 @@ impl Lowerer<'_> {
                     Diagnostic::error(base.span, format!("`{}` is computed inside the loop, so it has no steps to index by `{var}`", self.text(base.span)))
                         .with_hint("per-step inputs are tensors defined outside the loop, with one row per step"),
                 );
-                return Err(());
+                return Err(Reported);
             }
             if src.shape.rank() == 0 || src.shape.dim(0) != steps {
                 self.err(
                     Diagnostic::error(base.span, format!("a per-step input needs one row per step ({steps}), but `{}` has shape {}", self.text(base.span), src.shape))
                         .with_label("indexed by the step variable"),
                 );
-                return Err(());
+                return Err(Reported);
             }
             // The body input for row k, at the loop's level (reused if already made).
             let frame = &self.frames[d - 1];
@@ -677,7 +683,7 @@ impl Lowerer<'_> {
                         Ok(v) => v,
                         Err(e) => {
                             self.graph_err(span, e);
-                            return Err(());
+                            return Err(Reported);
                         }
                     };
                     let f = &mut self.frames[d - 1];
@@ -707,7 +713,7 @@ impl Lowerer<'_> {
                 se.steps.span,
                 format!("a loop needs at least one step, got {steps}"),
             ));
-            return Err(());
+            return Err(Reported);
         }
         let steps = steps as usize;
         let inits = self.state_inits(scope, &se.states)?;
@@ -725,7 +731,7 @@ impl Lowerer<'_> {
                     )
                     .with_hint("write `using checkpoints(every = n)`"),
                 );
-                return Err(());
+                return Err(Reported);
             }
         };
         // The step index as a per-step input: 0, 1, ..., steps-1.
@@ -743,7 +749,7 @@ impl Lowerer<'_> {
             Ok(p) => p,
             Err(e) => {
                 self.graph_err(span, e);
-                return Err(());
+                return Err(Reported);
             }
         };
         let roles: Vec<BodyInput> = frame
@@ -759,7 +765,7 @@ impl Lowerer<'_> {
             Ok(op) => op,
             Err(e) => {
                 self.err(Diagnostic::error(span, e.to_string()));
-                return Err(());
+                return Err(Reported);
             }
         };
         let mut ins: Vec<&TVal> = inits.iter().collect();
@@ -787,7 +793,7 @@ impl Lowerer<'_> {
                     st.name.span,
                     format!("`{}` is the step variable of this loop", st.name.name),
                 ));
-                return Err(());
+                return Err(Reported);
             }
             let tv = self.state_input(&st.name.name, i, init, st.name.span)?;
             states.push((st.name.name.clone(), tv));
@@ -797,7 +803,7 @@ impl Lowerer<'_> {
             Ok(v) => v,
             Err(e) => {
                 self.graph_err(se.var.span, e);
-                return Err(());
+                return Err(Reported);
             }
         };
         {
@@ -920,25 +926,25 @@ impl Lowerer<'_> {
                     });
                     outs.push((b.name.span, tv));
                 }
-                Err(()) => failed = true,
+                Err(Reported) => failed = true,
             }
         }
         if failed {
-            return Err(());
+            return Err(Reported);
         }
         for (i, tv) in nexts.into_iter().enumerate() {
             let tv = tv.expect("checked");
             let v = self.lift(&tv, se.states[i].name.span)?;
             if let Err(e) = self.g.output(&format!("next{i}"), v) {
                 self.graph_err(se.states[i].name.span, e);
-                return Err(());
+                return Err(Reported);
             }
         }
         for (j, (sp, tv)) in outs.iter().enumerate() {
             let v = self.lift(tv, *sp)?;
             if let Err(e) = self.g.output(&format!("out{j}"), v) {
                 self.graph_err(*sp, e);
-                return Err(());
+                return Err(Reported);
             }
         }
         Ok((names, dims, acc))

@@ -245,6 +245,29 @@ impl Model {
         Ok(())
     }
 
+    /// Replaces a design variable's initial value (SI; the optimizers start there). A
+    /// single number fills the design's shape. Bounds are not checked here (the
+    /// optimizers clip a start into them; `eel::apply_set` refuses a value outside).
+    pub fn set_design_start(&mut self, name: &str, value: Tensor) -> Result<(), ModelError> {
+        let Some(d) = self.designs.iter_mut().find(|d| d.name == name) else {
+            return Err(ModelError::UnknownDesign(name.to_string()));
+        };
+        let value = if value.shape() != &d.shape && value.numel() == 1 {
+            Tensor::full(d.shape.clone(), value.data()[0])
+        } else {
+            value
+        };
+        if value.shape() != &d.shape {
+            return Err(ModelError::Shape {
+                name: name.to_string(),
+                expected: d.shape.clone(),
+                got: value.shape().clone(),
+            });
+        }
+        d.initial = value;
+        Ok(())
+    }
+
     /// Program inputs for a design point: the design tensors followed by parameter values.
     pub fn inputs(&self, design: &[Tensor]) -> Vec<Tensor> {
         design

@@ -2,17 +2,40 @@
 //!
 //! The facade of eel: compile `.eel` models ([`compile_file`], [`compile_str`]) against the
 //! standard library's operator registry, evaluate them and their derivatives, or build
-//! graphs directly with the runtime. The `eelc` binary is built on it.
+//! graphs directly with the runtime. The `eelc` binary is a thin command line over it;
+//! what it does is here for anyone embedding eel:
+//!
+//! - [`apply_set`] ([`set`]): `NAME=VALUE` settings of parameters and design starts
+//!   (`eelc --set`), with units, bounds and "did you mean";
+//! - [`optimize()`] ([`mod@optimize`]): SQP or SLSQP from the initial design or from
+//!   seeded Latin-hypercube starts in parallel, reporting to an
+//!   [`Observer`](optimize::Observer) (progress and recording are observers; the
+//!   optimizers do no I/O);
+//! - [`json`]: the JSON documents of `eelc run`, `grad`, `optimize`, `bench` and `ops` as
+//!   typed serde structs;
+//! - [`history`]: the SQLite optimization history; [`render`]: diagnostics as text.
 //!
 //! ```
 //! let model = eel::compile_str("demo.eel", "design x = 1.5 in [0, 3]\nminimize (x - 2)^2").unwrap();
 //! let mut ev = model.program.evaluator();
 //! let g = model.gradients(&mut ev, &model.initial_design(), eel::Mode::Auto).unwrap();
 //! assert!((g.objective.unwrap()[0].item().unwrap() - (-1.0)).abs() < 1e-12);
+//!
+//! // Start the design elsewhere and optimize.
+//! let mut model = model;
+//! eel::apply_set(&mut model, "x=0.5").unwrap();
+//! let outcome = eel::optimize(&model, &Default::default(), &mut eel::optimize::NoObserver).unwrap();
+//! assert!((outcome.best().unwrap().design[0].item().unwrap() - 2.0).abs() < 1e-6);
 //! ```
 
 pub mod history;
+pub mod json;
+pub mod optimize;
 pub mod render;
+pub mod set;
+
+pub use optimize::{Observer, Outcome, optimize};
+pub use set::{SetError, apply_set};
 
 pub use eel_lang as lang;
 pub use eel_lang::{Diagnostic, Model, SourceMap};

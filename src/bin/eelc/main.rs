@@ -1,0 +1,291 @@
+//! `eelc`, the eel command line: `check` a model, `run` it, compute its total derivatives
+//! (`grad`, with `--check` against finite differences), time it (`bench`), `optimize` it,
+//! print a recorded `history`, and list the operators (`ops`).
+//!
+//! A thin layer over the `eel` library (`eel::apply_set`, `eel::optimize`, `eel::json`):
+//! this file holds the command-line definitions and the dispatch, one module per
+//! subcommand the printing.
+//!
+//! Exit codes: 0 success, 1 failed run (an evaluation error, a failed derivative check),
+//! 2 bad input (diagnostics, a bad `--set`, an unknown operator).
+
+mod common;
+
+mod bench;
+mod check;
+mod grad;
+mod history;
+mod ops;
+mod optimize;
+mod run;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "eelc",
+    version,
+    about = "eel: declarative MDO models with exact total derivatives"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Parse and check a model; print every diagnostic.
+    Check {
+        /// The `.eel` file.
+        file: PathBuf,
+    },
+    /// Evaluate a model at its initial design: reports, objective and constraints.
+    Run {
+        /// The `.eel` file.
+        file: PathBuf,
+        /// Override a parameter or a design start: `NAME=VALUE` (VALUE may carry a unit,
+        /// `0.3 [m/s]`; a bare number is in the unit the quantity was written in).
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// Machine-readable output (schema in docs/cli.md).
+        #[arg(long)]
+        json: bool,
+        /// Stop at the first node that produces NaN or infinity and name its source line.
+        #[arg(long)]
+        trace_nan: bool,
+    },
+    /// Total derivatives of the objective and constraints with respect to the design.
+    Grad {
+        /// The `.eel` file.
+        file: PathBuf,
+        /// Override a parameter or a design start: `NAME=VALUE`.
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// Compare with central finite differences and the other mode; exit 1 above `--tol`.
+        #[arg(long)]
+        check: bool,
+        /// Tolerance of `--check` (relative error).
+        #[arg(long, default_value_t = 1e-5)]
+        tol: f64,
+        /// Relative step of the central differences of `--check`:
+        /// `h = step * max(|x|, 1)` for each design number. Without it, the check starts
+        /// at 6e-6 and differences a design number whose entries fail again at 10 and
+        /// 100 times that step (a step study: a noisy function's best step is larger);
+        /// each entry is judged at its best step, which the check names.
+        #[arg(long)]
+        step: Option<f64>,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Time one evaluation and one gradient (values and every derivative of the objective
+    /// and constraints) at the initial design, in this process; prints medians and their
+    /// ratio.
+    Bench {
+        /// The `.eel` file.
+        file: PathBuf,
+        /// Override a parameter or a design start: `NAME=VALUE`.
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// Timed repetitions of each (after one untimed warm-up of each).
+        #[arg(long, default_value_t = 5)]
+        repeat: usize,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Optimize a model from its initial design; prints the status, the optimum and the
+    /// constraints. A design variable without bounds is an error here.
+    Optimize {
+        /// The `.eel` file.
+        file: PathBuf,
+        /// Override a parameter or a design start: `NAME=VALUE`.
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// The optimizer.
+        #[arg(long, value_enum, default_value_t = OptimizerKind::Sqp)]
+        optimizer: OptimizerKind,
+        /// Iteration limit (major iterations, for both optimizers). Default:
+        /// max(200, 10 n) for n design numbers.
+        #[arg(long)]
+        max_iter: Option<usize>,
+        /// Optimality tolerance (scaled KKT residual).
+        #[arg(long, default_value_t = 1e-8)]
+        opt_tol: f64,
+        /// Feasibility tolerance (largest scaled constraint violation).
+        #[arg(long, default_value_t = 1e-8)]
+        feas_tol: f64,
+        /// Automatic scaling of variables, objective and constraints from the initial
+        /// design (`auto`: on unless the model writes a `scale`; `on`; `off`).
+        #[arg(long, value_enum, default_value_t = AutoScale::Auto)]
+        auto_scale: AutoScale,
+        /// No progress on stderr.
+        #[arg(long)]
+        quiet: bool,
+        /// One progress line per iteration on stderr, even when it is not a terminal
+        /// (by default a live line is drawn on a terminal and nothing otherwise).
+        #[arg(long, conflicts_with = "quiet")]
+        verbose: bool,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+        /// Record every iterate in this SQLite file (each committed as it happens).
+        #[arg(long, value_name = "FILE.db")]
+        record: Option<PathBuf>,
+        /// Continue a recorded run in FILE.db (the last run of this model, or `--run N`)
+        /// from its last checkpoint (with the optimizer's state), recording into the same
+        /// run. The optimizer and the `--set` values must be those of the run.
+        #[arg(long, value_name = "FILE.db", conflicts_with = "record")]
+        resume: Option<PathBuf>,
+        /// With `--resume`: the run to continue.
+        #[arg(long, requires = "resume")]
+        run: Option<i64>,
+        /// Run from N starting points (the initial design and N-1 seeded Latin-hypercube
+        /// points within the bounds) in parallel, and report the best converged one.
+        #[arg(long, default_value_t = 1, conflicts_with = "resume", value_parser = clap::value_parser!(u64).range(1..))]
+        starts: u64,
+    },
+    /// Print a recorded optimization history; export it as CSV or an SVG plot.
+    History {
+        /// The SQLite file written by `eelc optimize --record`.
+        db: PathBuf,
+        /// Which run (default: the last).
+        #[arg(long)]
+        run: Option<i64>,
+        /// Write the iterates as CSV to this file.
+        #[arg(long, value_name = "FILE.csv")]
+        csv: Option<PathBuf>,
+        /// Write a convergence plot to this file.
+        #[arg(long, value_name = "FILE.svg")]
+        svg: Option<PathBuf>,
+    },
+    /// List the registered operators, or describe one.
+    Ops {
+        /// An operator name; without it, all operators are listed.
+        name: Option<String>,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// The optimizers `eelc optimize` offers.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum OptimizerKind {
+    /// eel's SQP (Clarabel QP subproblems, damped BFGS, L1 merit line search).
+    Sqp,
+    /// Kraft's SLSQP (the `slsqp` crate).
+    Slsqp,
+}
+
+/// `--auto-scale`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum AutoScale {
+    /// On unless the model writes a `scale` (then the user's scaling is kept as it is).
+    Auto,
+    /// Always on (on top of written scales).
+    On,
+    /// Off.
+    Off,
+}
+
+impl From<OptimizerKind> for eel::optimize::Optimizer {
+    fn from(k: OptimizerKind) -> Self {
+        match k {
+            OptimizerKind::Sqp => eel::optimize::Optimizer::Sqp,
+            OptimizerKind::Slsqp => eel::optimize::Optimizer::Slsqp,
+        }
+    }
+}
+
+impl From<AutoScale> for eel::optimize::AutoScale {
+    fn from(a: AutoScale) -> Self {
+        match a {
+            AutoScale::Auto => eel::optimize::AutoScale::Auto,
+            AutoScale::On => eel::optimize::AutoScale::On,
+            AutoScale::Off => eel::optimize::AutoScale::Off,
+        }
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Check { file } => check::check(&file),
+        Command::Run {
+            file,
+            set,
+            json,
+            trace_nan,
+        } => run::run(&file, &set, json, trace_nan),
+        Command::Grad {
+            file,
+            set,
+            check,
+            tol,
+            step,
+            json,
+        } => grad::grad(&file, &set, check, tol, step, json),
+        Command::Bench {
+            file,
+            set,
+            repeat,
+            json,
+        } => bench::bench(&file, &set, repeat, json),
+        Command::Optimize {
+            file,
+            set,
+            optimizer,
+            max_iter,
+            opt_tol,
+            feas_tol,
+            auto_scale,
+            quiet,
+            verbose,
+            json,
+            record,
+            resume,
+            run,
+            starts,
+        } => {
+            let opts = eel::optimize::Options {
+                optimizer: optimizer.into(),
+                max_iter,
+                opt_tol,
+                feas_tol,
+                auto_scale: auto_scale.into(),
+                starts: starts as usize,
+                ..Default::default()
+            };
+            if starts > 1 {
+                optimize::multistart(&file, &set, &opts, json, record.as_deref())
+            } else {
+                let progress = if quiet {
+                    optimize::Progress::Quiet
+                } else if verbose {
+                    optimize::Progress::Lines
+                } else if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+                    optimize::Progress::Live
+                } else {
+                    optimize::Progress::Quiet
+                };
+                optimize::optimize(
+                    &file,
+                    &set,
+                    &opts,
+                    progress,
+                    json,
+                    record.as_deref(),
+                    resume.as_deref(),
+                    run,
+                )
+            }
+        }
+        Command::History { db, run, csv, svg } => {
+            history::history(&db, run, csv.as_deref(), svg.as_deref())
+        }
+        Command::Ops { name, json } => ops::ops(name.as_deref(), json),
+    }
+}

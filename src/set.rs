@@ -18,7 +18,10 @@
 //! assert_eq!(model.params[0].value.item(), Some(3000.0));
 //! assert_eq!(model.designs[0].initial.item(), Some(2.5));
 //! let err = eel::apply_set(&mut model, "x=5").unwrap_err();
-//! assert!(err.to_string().contains("outside the bounds"), "{err}");
+//! assert_eq!(
+//!     err.to_string(),
+//!     "`--set x=5`: `x` = 5 [m] is outside its bounds [0, 3] [m]"
+//! );
 //! ```
 
 use crate::Model;
@@ -81,7 +84,7 @@ pub enum SetError {
     },
     /// A design's start outside its bounds (values in the design's written unit).
     #[error(
-        "`--set {setting}`: {what} = {value}{unit} is outside the bounds of `{name}`, [{lower}, {upper}]{unit}"
+        "`--set {setting}`: {what} = {value}{unit} is outside its bounds [{lower}, {upper}]{unit}"
     )]
     OutOfBounds {
         /// The setting as given.

@@ -363,3 +363,74 @@ fn statuses_scaling_and_multi_start_honesty() {
     let (code, _, err) = eelc(&["optimize", &scaled, "--starts", "0"]);
     assert_eq!(code, 2, "{err}");
 }
+
+#[test]
+fn set_moves_a_design_start_for_run_grad_bench_and_optimize() {
+    let tie_rod = model("tie_rod.eel");
+    // `d = 20 [mm]`: a bare number is in mm.
+    let (code, out, err) = eelc(&["run", &tie_rod, "--set", "d=30", "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let d = v["design"][0]["value"]["value"][0].as_f64().unwrap();
+    assert!((d - 0.03).abs() < 1e-15, "{d}");
+    // mass = rho * pi d^2 / 4 * L
+    let mass = v["reports"][1]["value"]["value"][0].as_f64().unwrap();
+    let expected = 2700.0 * std::f64::consts::PI * 0.03 * 0.03 / 4.0 * 1.5;
+    assert!((mass - expected).abs() < 1e-12 * expected, "{mass}");
+    let (code, out, _) = eelc(&["run", &tie_rod, "--set", "d=3 [cm]"]);
+    assert_eq!(code, 0);
+    assert!(out.contains("mass = 2.8627763056e0 [kg]"), "{out}");
+
+    let rosenbrock = model("rosenbrock.eel");
+    let (code, out, _) = eelc(&["grad", &rosenbrock, "--set", "x=[1, 1, 1, 1]"]);
+    assert_eq!(code, 0);
+    assert!(
+        out.contains("d/dx = [4] 0.000000e0 0.000000e0 0.000000e0 0.000000e0"),
+        "the gradient vanishes at the minimum: {out}"
+    );
+    let (code, out, _) = eelc(&["bench", &rosenbrock, "--set", "x=1", "--repeat", "1"]);
+    assert_eq!(code, 0, "{out}");
+
+    // The optimizer starts there: the first start of a multi-start is the set design.
+    let (code, out, err) = eelc(&[
+        "optimize",
+        &rosenbrock,
+        "--set",
+        "x=[0.1,0,0,0]",
+        "--starts",
+        "2",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{out}{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(
+        v["starts"][0]["start_point"],
+        serde_json::json!([0.1, 0.0, 0.0, 0.0])
+    );
+    let (code, out, _) = eelc(&["optimize", &tie_rod, "--set", "d=10", "--quiet"]);
+    assert_eq!(code, 0, "{out}");
+    assert!(out.starts_with("status: converged"), "{out}");
+
+    // Outside the bounds, the wrong shape, unknown names: exit 2 with one line.
+    let (code, _, err) = eelc(&["run", &tie_rod, "--set", "d=60"]);
+    assert_eq!(code, 2);
+    assert_eq!(
+        err.trim(),
+        "error: `--set d=60`: `d` = 60 [mm] is outside its bounds [2, 50] [mm]"
+    );
+    let (code, _, err) = eelc(&["optimize", &rosenbrock, "--set", "x=[1, 1, 7, 1]"]);
+    assert_eq!(code, 2);
+    assert_eq!(
+        err.trim(),
+        "error: `--set x=[1, 1, 7, 1]`: `x[2]` = 7 is outside its bounds [-5, 5]"
+    );
+    let (code, _, err) = eelc(&["grad", &rosenbrock, "--set", "x=[1, 1]"]);
+    assert_eq!(code, 2);
+    assert!(err.contains("`x` has shape [4], got [2]"), "{err}");
+    let (code, _, err) = eelc(&["run", &tie_rod, "--set", "dd=1"]);
+    assert_eq!(code, 2);
+    assert_eq!(
+        err.trim(),
+        "error: `--set dd=1`: the model has no parameter or design variable `dd` (did you mean `d`?)"
+    );
+}

@@ -9,7 +9,7 @@
 //!   (`eelc --set`), with units, bounds and "did you mean";
 //! - [`optimize()`] ([`mod@optimize`]): SQP or SLSQP from the initial design or from
 //!   seeded Latin-hypercube starts in parallel, reporting to an
-//!   [`Observer`](optimize::Observer) (progress and recording are observers; the
+//!   [`Observer`] (progress and recording are observers; the
 //!   optimizers do no I/O);
 //! - [`json`]: the JSON documents of `eelc run`, `grad`, `optimize`, `bench` and `ops` as
 //!   typed serde structs;

@@ -10,7 +10,7 @@
 //! ```
 //! let mut model = eel::compile_str(
 //!     "demo.eel",
-//!     "param p = 2 [kN]\ndesign x = 1 [m] in [0, 3]\nminimize (x - p / 1 [kN])^2",
+//!     "param p = 2 [kN]\ndesign x = 1 [m] in [0, 3]\nminimize (x / 1 [m] - p / 1 [kN])^2",
 //! )
 //! .unwrap();
 //! eel::apply_set(&mut model, "p=3").unwrap(); // 3 kN
@@ -26,7 +26,7 @@
 
 use crate::Model;
 use eel_lang::units::display_unit;
-use eel_runtime::{Shape, Tensor};
+use eel_runtime::Tensor;
 
 /// Why a `NAME=VALUE` setting was refused. Every message starts with `` `--set
 /// NAME=VALUE`: `` (the setting as given).
@@ -71,16 +71,16 @@ pub enum SetError {
         got: String,
     },
     /// The value has another shape (and is not a single number).
-    #[error("`--set {setting}`: `{name}` has shape {expected}, got {got}")]
+    #[error("`--set {setting}`: `{name}` has shape {expected:?}, got {got:?}")]
     Shape {
         /// The setting as given.
         setting: String,
         /// The name.
         name: String,
-        /// The quantity's shape.
-        expected: Shape,
+        /// The quantity's shape (dimensions).
+        expected: Vec<usize>,
         /// The value's shape.
-        got: Shape,
+        got: Vec<usize>,
     },
     /// A design's start outside its bounds (values in the design's written unit).
     #[error(
@@ -163,8 +163,8 @@ pub fn apply_set(model: &mut Model, setting: &str) -> Result<(), SetError> {
         eel_lang::ModelError::Shape { expected, got, .. } => SetError::Shape {
             setting: s.to_string(),
             name: name.to_string(),
-            expected,
-            got,
+            expected: expected.dims().to_vec(),
+            got: got.dims().to_vec(),
         },
         e => bad(e.to_string()),
     };

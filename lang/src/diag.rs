@@ -81,6 +81,11 @@ pub struct SourceMap {
     files: Vec<(String, String)>,
     /// Byte offset of the start of every line, per file (for fast line/column lookup).
     line_starts: Vec<Vec<usize>>,
+    /// Per file, for every multi-byte character: its byte offset and the number of extra
+    /// bytes (beyond one per character) up to and including it. A column is then a
+    /// byte difference minus a difference of two binary-searched counts, so a lookup is
+    /// O(log n) even on a megabyte-long line (the compiler locates every node it builds).
+    multibyte: Vec<Vec<(usize, usize)>>,
 }
 
 impl SourceMap {
@@ -95,6 +100,16 @@ impl SourceMap {
         let mut starts = vec![0];
         starts.extend(text.match_indices('\n').map(|(i, _)| i + 1));
         self.line_starts.push(starts);
+        let mut extra = 0;
+        let multibyte = text
+            .char_indices()
+            .filter(|(_, c)| c.len_utf8() > 1)
+            .map(|(i, c)| {
+                extra += c.len_utf8() - 1;
+                (i, extra)
+            })
+            .collect();
+        self.multibyte.push(multibyte);
         self.files.len() - 1
     }
 
@@ -126,7 +141,15 @@ impl SourceMap {
             return (1, 1);
         };
         let line = starts.partition_point(|&s| s <= offset).max(1);
-        let col = text[starts[line - 1]..offset].chars().count() + 1;
+        let extra_before = |at: usize| -> usize {
+            let mb = &self.multibyte[file];
+            match mb.partition_point(|&(i, _)| i < at) {
+                0 => 0,
+                k => mb[k - 1].1,
+            }
+        };
+        let start = starts[line - 1];
+        let col = (offset - start) - (extra_before(offset) - extra_before(start)) + 1;
         (line, col)
     }
 
@@ -183,4 +206,24 @@ fn floor_char_boundary(s: &str, mut i: usize) -> usize {
         i -= 1;
     }
     i
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn columns_count_characters_not_bytes() {
+        let text = "let µ = 1 # σ ≥ 0\nreport µ + ∂x # é\n\nabc";
+        let mut m = SourceMap::new();
+        let f = m.add("t.eel", text);
+        for (offset, _) in text.char_indices().chain([(text.len(), ' ')]) {
+            let line_start = text[..offset].rfind('\n').map_or(0, |i| i + 1);
+            let want = (
+                text[..offset].matches('\n').count() + 1,
+                text[line_start..offset].chars().count() + 1,
+            );
+            assert_eq!(m.line_col(f, offset), want, "offset {offset}");
+        }
+    }
 }

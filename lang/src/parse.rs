@@ -574,6 +574,20 @@ impl Builder<'_> {
                 let v: f64 = n.as_str().parse().unwrap_or(f64::NAN);
                 ExprKind::Number(v, it.next().map(|u| self.unit(u)))
             }
+            Rule::num_array => {
+                let mut elems = Vec::new();
+                let mut unit = None;
+                for q in p.into_inner() {
+                    match q.as_rule() {
+                        Rule::unit => unit = Some(self.unit(q)),
+                        _ => elems.push(Expr {
+                            kind: ExprKind::Number(q.as_str().parse().unwrap_or(f64::NAN), None),
+                            span: self.span(&q),
+                        }),
+                    }
+                }
+                ExprKind::Array(elems, unit)
+            }
             Rule::array_lit => {
                 let mut elems = Vec::new();
                 let mut unit = None;

@@ -89,6 +89,8 @@ impl Lowerer<'_> {
         let mut dim: Option<(Dim, Span)> = None;
         for el in elems {
             let (vals, shape, d) = match &el.kind {
+                // Plain numbers need no graph node (literals of 1e6 numbers stay linear).
+                ExprKind::Number(v, None) => (vec![*v], Vec::new(), Dim::NONE),
                 ExprKind::Array(sub, None) => self.array_numbers(scope, sub, el.span)?,
                 _ => {
                     let tv = self.tensor(scope, el)?;

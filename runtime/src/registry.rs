@@ -236,6 +236,9 @@ impl Registry {
     }
 }
 
+/// The longest name [`closest`] looks for a suggestion for (in characters).
+pub const SUGGEST_MAX: usize = 256;
+
 /// Levenshtein edit distance.
 pub fn edit_distance(a: &str, b: &str) -> usize {
     let b: Vec<char> = b.chars().collect();
@@ -252,11 +255,21 @@ pub fn edit_distance(a: &str, b: &str) -> usize {
 }
 
 /// The candidate closest to `name` within an edit distance of a third of its length
-/// (at least 1), first in iteration order on ties.
+/// (at least 1), first in iteration order on ties. Names longer than [`SUGGEST_MAX`]
+/// characters get no suggestion, and a candidate whose length differs by more than the
+/// limit is skipped before any distance is computed (the distance is at least the length
+/// difference), so the cost stays bounded on any input.
 pub fn closest<'a>(name: &str, candidates: impl Iterator<Item = &'a str>) -> Option<&'a str> {
-    let limit = (name.chars().count() / 3).max(1);
+    let len = name.chars().count();
+    if len > SUGGEST_MAX {
+        return None;
+    }
+    let limit = (len / 3).max(1);
     let mut best: Option<(usize, &str)> = None;
     for c in candidates {
+        if c.chars().count().abs_diff(len) > limit {
+            continue;
+        }
         let d = edit_distance(name, c);
         if d <= limit && best.is_none_or(|(bd, _)| d < bd) {
             best = Some((d, c));
@@ -268,6 +281,29 @@ pub fn closest<'a>(name: &str, candidates: impl Iterator<Item = &'a str>) -> Opt
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn suggestions_are_bounded_on_huge_names() {
+        let huge = "x".repeat(65_536);
+        let long_candidate = "x".repeat(65_530);
+        // Above SUGGEST_MAX: no distance is computed (the unbounded one took 11 s here).
+        assert_eq!(
+            closest(
+                &huge,
+                ["sum", "matmul", long_candidate.as_str()].into_iter()
+            ),
+            None
+        );
+        assert_eq!(
+            closest("matmull", ["sum", "matmul"].into_iter()),
+            Some("matmul")
+        );
+        // Length filter: "ab" vs "abcdef" differ by 4 > limit 0 -> skipped.
+        assert_eq!(
+            closest("abcdef", ["ab", "abcdex"].into_iter()),
+            Some("abcdex")
+        );
+    }
 
     #[test]
     fn unknown_names_get_suggestions() {

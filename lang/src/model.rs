@@ -265,12 +265,23 @@ impl Model {
         Ok(())
     }
 
-    /// Program inputs for a design point: the design tensors followed by parameter values.
+    /// Program inputs for a design point: the design tensors followed by parameter values
+    /// (copies; [`Model::input_refs`] borrows instead).
     pub fn inputs(&self, design: &[Tensor]) -> Vec<Tensor> {
         design
             .iter()
             .cloned()
             .chain(self.params.iter().map(|p| p.value.clone()))
+            .collect()
+    }
+
+    /// [`Model::inputs`] by reference: the parameters are bound once, in the model, and
+    /// borrowed by every evaluation (no copy of a parameter per call; the evaluator reads
+    /// inputs in place and copies only what a derivative must keep).
+    pub fn input_refs<'a>(&'a self, design: &'a [Tensor]) -> Vec<&'a Tensor> {
+        design
+            .iter()
+            .chain(self.params.iter().map(|p| &p.value))
             .collect()
     }
 
@@ -293,7 +304,7 @@ impl Model {
         ev: &mut Evaluator,
         design: &[Tensor],
     ) -> Result<Evaluation, ModelError> {
-        let out = ev.eval(&self.inputs(design))?;
+        let out = ev.eval_refs(&self.input_refs(design))?;
         Ok(self.split(out))
     }
 
@@ -307,9 +318,9 @@ impl Model {
     ) -> Result<Gradients, ModelError> {
         let wrt: Vec<usize> = (0..self.designs.len()).collect();
         let of = self.problem_outputs();
-        let inputs = self.inputs(design);
+        let inputs = self.input_refs(design);
         if of.is_empty() || wrt.is_empty() {
-            let values = self.split(ev.eval(&inputs)?);
+            let values = self.split(ev.eval_refs(&inputs)?);
             return Ok(Gradients {
                 values,
                 objective: self.objective.as_ref().map(|_| vec![]),

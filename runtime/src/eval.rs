@@ -14,6 +14,7 @@ use crate::program::{BufferPlan, Def, NO_BUFFER, Program};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use smallvec::SmallVec;
+use std::borrow::Borrow;
 use std::cell::RefCell;
 use std::sync::Arc;
 
@@ -130,16 +131,16 @@ impl std::fmt::Debug for Evaluator {
     }
 }
 
-fn value_ref<'a>(
+fn value_ref<'a, B: Borrow<Tensor>>(
     prog: &'a Program,
     bufs: &'a [Tensor],
-    inputs: &'a [Tensor],
+    inputs: &'a [B],
     plan: &BufferPlan,
     v: u32,
 ) -> &'a Tensor {
     match prog.values[v as usize].def {
         Def::Const(c) => &prog.consts[c],
-        Def::Input(pos) => &inputs[pos],
+        Def::Input(pos) => inputs[pos].borrow(),
         Def::Instr(_) => &bufs[plan.buf_of[v as usize] as usize],
     }
 }
@@ -180,9 +181,9 @@ impl Evaluator {
         &self.prog
     }
 
-    fn run_forward(
+    fn run_forward<B: Borrow<Tensor>>(
         &mut self,
-        inputs: &[Tensor],
+        inputs: &[B],
         plan: Option<usize>,
     ) -> Result<Vec<Tensor>, EvalError> {
         let mut out = Vec::new();
@@ -192,9 +193,9 @@ impl Evaluator {
 
     /// Runs the program and writes its outputs into `out` (resized to the output count;
     /// tensors already there are reused as storage).
-    fn run_forward_into(
+    fn run_forward_into<B: Borrow<Tensor>>(
         &mut self,
-        inputs: &[Tensor],
+        inputs: &[B],
         plan: Option<usize>,
         out: &mut Vec<Tensor>,
     ) -> Result<(), EvalError> {
@@ -216,6 +217,7 @@ impl Evaluator {
         }
         let trace = tracing();
         for ((name, v), t) in prog.inputs.iter().zip(inputs) {
+            let t: &Tensor = t.borrow();
             let shape = &prog.values[*v as usize].shape;
             if t.shape() != shape {
                 return Err(EvalError::InputShape {
@@ -297,6 +299,13 @@ impl Evaluator {
         self.run_forward(inputs, None)
     }
 
+    /// [`Evaluator::eval`] on borrowed inputs: nothing is copied to call it (a model binds
+    /// its parameters once and passes references).
+    pub fn eval_refs(&mut self, inputs: &[&Tensor]) -> Result<Vec<Tensor>, EvalError> {
+        self.linearized = None;
+        self.run_forward(inputs, None)
+    }
+
     /// [`Evaluator::eval`] writing the outputs into `out`, whose tensors are reused as
     /// storage (no allocation once their sizes fit): for loops that evaluate one small
     /// program many times.
@@ -307,9 +316,10 @@ impl Evaluator {
 
     /// [`Evaluator::linearize`] writing the outputs into `out` (see
     /// [`Evaluator::eval_into`]).
-    pub fn linearize_into(
+    /// `inputs`: owned tensors (`&[Tensor]`) or references (`&[&Tensor]`).
+    pub fn linearize_into<B: Borrow<Tensor>>(
         &mut self,
-        inputs: &[Tensor],
+        inputs: &[B],
         wrt: &[usize],
         of: &[usize],
         out: &mut Vec<Tensor>,
@@ -419,9 +429,10 @@ impl Evaluator {
 
     /// Evaluates the outputs and keeps what derivatives of outputs `of` with respect to
     /// inputs `wrt` need. Afterwards [`Evaluator::vjp`] and [`Evaluator::jvp`] apply.
-    pub fn linearize(
+    /// `inputs`: owned tensors (`&[Tensor]`) or references (`&[&Tensor]`).
+    pub fn linearize<B: Borrow<Tensor>>(
         &mut self,
-        inputs: &[Tensor],
+        inputs: &[B],
         wrt: &[usize],
         of: &[usize],
     ) -> Result<Vec<Tensor>, EvalError> {
@@ -692,9 +703,10 @@ impl Evaluator {
     }
 
     /// The full Jacobian of outputs `of` with respect to inputs `wrt` at `inputs`.
-    pub fn jacobian(
+    /// `inputs`: owned tensors (`&[Tensor]`) or references (`&[&Tensor]`).
+    pub fn jacobian<B: Borrow<Tensor>>(
         &mut self,
-        inputs: &[Tensor],
+        inputs: &[B],
         wrt: &[usize],
         of: &[usize],
         mode: Mode,
@@ -704,9 +716,10 @@ impl Evaluator {
 
     /// [`Evaluator::jacobian`] with the values of every output at `inputs` (those of the
     /// linearizing forward pass: one forward pass in all).
-    pub fn jacobian_values(
+    /// `inputs`: owned tensors (`&[Tensor]`) or references (`&[&Tensor]`).
+    pub fn jacobian_values<B: Borrow<Tensor>>(
         &mut self,
-        inputs: &[Tensor],
+        inputs: &[B],
         wrt: &[usize],
         of: &[usize],
         mode: Mode,
@@ -796,9 +809,10 @@ impl Evaluator {
 
     /// The gradient of the scalar output `of` with respect to inputs `wrt` (one reverse
     /// sweep), with the output's value.
-    pub fn gradient(
+    /// `inputs`: owned tensors (`&[Tensor]`) or references (`&[&Tensor]`).
+    pub fn gradient<B: Borrow<Tensor>>(
         &mut self,
-        inputs: &[Tensor],
+        inputs: &[B],
         wrt: &[usize],
         of: usize,
     ) -> Result<(f64, Vec<Tensor>), EvalError> {

@@ -62,14 +62,14 @@ fn a_million_number_literal_compiles_and_holds_its_values() {
 
 #[test]
 fn an_error_inside_a_numeric_literal_is_located() {
-    let e = compile_str(
+    let Err(e) = compile_str(
         "t.eel",
         "report [1, 2, 3x]\n",
         None,
         &Registry::with_primitives(),
-    )
-    .err()
-    .expect("a syntax error");
+    ) else {
+        panic!("a syntax error was expected");
+    };
     let text: String = e.1.iter().map(|d| e.0.render_plain(d)).collect();
     assert!(text.contains("t.eel:1:"), "{text}");
 }

@@ -163,26 +163,39 @@ impl Binary {
         };
         Ok(Some(match self.kind {
             Add | Sub if same_a && same_b => {
-                let sign = if self.kind == Sub { -1.0 } else { 1.0 };
                 let g = std::mem::take(&mut cot[0]);
-                let (ga, mut gb) = match (wanted[0], wanted[1]) {
-                    (true, true) => (Some(args.copy(&g)), Some(g)),
-                    (true, false) => (Some(g), None),
-                    _ => (None, Some(g)),
+                // One pass over the data per cotangent: `b`'s is `-g` written while copying.
+                let negated = |g: &Tensor| {
+                    let mut t = args.uninit(g.shape());
+                    t.data_mut().iter_mut().zip(g.data()).for_each(|(o, &v)| *o = -v);
+                    t
                 };
-                if let Some(gb) = &mut gb
-                    && sign < 0.0
-                {
-                    gb.scale(-1.0);
+                match (wanted[0], wanted[1], self.kind == Sub) {
+                    (true, true, false) => smallvec![Some(args.copy(&g)), Some(g)],
+                    (true, true, true) => {
+                        let gb = negated(&g);
+                        smallvec![Some(g), Some(gb)]
+                    }
+                    (true, false, _) => smallvec![Some(g), None],
+                    (false, _, false) => smallvec![None, Some(g)],
+                    (false, _, true) => {
+                        let mut g = g;
+                        g.scale(-1.0);
+                        smallvec![None, Some(g)]
+                    }
                 }
-                smallvec![ga, gb]
             }
             Mul if same_a && same_b => {
                 // Only the partner of a wanted input is retained (see `uses`).
                 let g = std::mem::take(&mut cot[0]);
                 match (wanted[0], wanted[1]) {
                     (true, true) => {
-                        let ga = scaled(args.copy(&g), args.input(1)?.data());
+                        // `g * b` in one pass into fresh storage, then `g *= a` in place.
+                        let mut ga = args.uninit(g.shape());
+                        ga.data_mut()
+                            .iter_mut()
+                            .zip(g.data().iter().zip(args.input(1)?.data()))
+                            .for_each(|(o, (&g, &b))| *o = g * b);
                         smallvec![Some(ga), Some(scaled(g, args.input(0)?.data()))]
                     }
                     (true, false) => smallvec![Some(scaled(g, args.input(1)?.data())), None],

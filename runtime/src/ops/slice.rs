@@ -102,9 +102,10 @@ pub enum Selection {
     Index(i64),
 }
 
-/// The positions `start, start + step, ...` of the Python slice `start:stop:step` of an axis
-/// of length `n` (CPython's `PySlice_AdjustIndices`). `step` must be nonzero.
-pub fn slice_positions(n: usize, start: i64, stop: i64, step: i64) -> Vec<usize> {
+/// The first position and the length of the Python slice `start:stop:step` of an axis of
+/// length `n` (CPython's `PySlice_AdjustIndices`; `(0, 0)` when empty). `step` must be
+/// nonzero.
+pub fn slice_range(n: usize, start: i64, stop: i64, step: i64) -> (usize, usize) {
     let n = n as i64;
     let clamp = |v: i64| {
         if v < 0 {
@@ -133,16 +134,90 @@ pub fn slice_positions(n: usize, start: i64, stop: i64, step: i64) -> Vec<usize>
     } else {
         0
     };
-    (0..len).map(|j| (start + j * step) as usize).collect()
+    if len == 0 {
+        (0, 0)
+    } else {
+        (start as usize, len as usize)
+    }
 }
 
-/// The selection of one axis of an input shape: where, which positions, and the result.
+/// The positions `start, start + step, ...` of the Python slice `start:stop:step` of an axis
+/// of length `n` (CPython's `PySlice_AdjustIndices`). `step` must be nonzero.
+pub fn slice_positions(n: usize, start: i64, stop: i64, step: i64) -> Vec<usize> {
+    let (first, len) = slice_range(n, start, stop, step);
+    (0..len)
+        .map(|j| (first as i128 + j as i128 * step as i128) as usize)
+        .collect()
+}
+
+/// The selection of one axis of an input shape: where, which positions (the arithmetic
+/// progression `first + j step`, `j < len`: no position vector is built per call), and the
+/// result.
 struct Plan {
     outer: usize,
     n: usize,
     inner: usize,
-    pos: Vec<usize>,
+    first: usize,
+    step: isize,
+    len: usize,
     out: Shape,
+}
+
+impl Plan {
+    /// Position `j` of the selection.
+    fn at(&self, j: usize) -> usize {
+        (self.first as isize + j as isize * self.step) as usize
+    }
+
+    /// `out[o, j, i] = x[o, p_j, i]`. A unit step copies one contiguous run of
+    /// `len · inner` numbers per outer index (a `memcpy`).
+    fn take(&self, x: &[f64], out: &mut [f64]) {
+        let (n, m, inner) = (self.n, self.len, self.inner);
+        if m == 0 || inner == 0 {
+            return;
+        }
+        if self.step == 1 {
+            let run = m * inner;
+            for o in 0..self.outer {
+                let s = (o * n + self.first) * inner;
+                out[o * run..(o + 1) * run].copy_from_slice(&x[s..s + run]);
+            }
+            return;
+        }
+        for o in 0..self.outer {
+            for j in 0..m {
+                let s = (o * n + self.at(j)) * inner;
+                let d = (o * m + j) * inner;
+                out[d..d + inner].copy_from_slice(&x[s..s + inner]);
+            }
+        }
+    }
+
+    /// The cotangent of the input: `x̄[o, p_j, i] = ȳ[o, j, i]`, zero elsewhere (the
+    /// positions are distinct, so every element is written once, and only the elements
+    /// not selected are zeroed).
+    fn scatter(&self, y: &[f64], g: &mut [f64]) {
+        let (n, m, inner) = (self.n, self.len, self.inner);
+        if self.step == 1 {
+            let run = m * inner;
+            for o in 0..self.outer {
+                let base = o * n * inner;
+                let s = base + self.first * inner;
+                g[base..s].fill(0.0);
+                g[s..s + run].copy_from_slice(&y[o * run..(o + 1) * run]);
+                g[s + run..base + n * inner].fill(0.0);
+            }
+            return;
+        }
+        g.fill(0.0);
+        for o in 0..self.outer {
+            for j in 0..m {
+                let d = (o * n + self.at(j)) * inner;
+                let s = (o * m + j) * inner;
+                g[d..d + inner].copy_from_slice(&y[s..s + inner]);
+            }
+        }
+    }
 }
 
 /// `slice` or `index` of one axis.
@@ -192,11 +267,11 @@ impl Slice {
         })?;
         let (outer, n, inner) = split_axis(s.dims(), axis);
         let mut dims = s.dims().to_vec();
-        let pos = match self.sel {
+        let (first, step, len) = match self.sel {
             Selection::Range { start, stop, step } => {
-                let pos = slice_positions(n, start, stop, step);
-                dims[axis] = pos.len();
-                pos
+                let (first, len) = slice_range(n, start, stop, step);
+                dims[axis] = len;
+                (first, step as isize, len)
             }
             Selection::Index(i) => {
                 let p = if i < 0 { i + n as i64 } else { i };
@@ -208,14 +283,16 @@ impl Slice {
                     ));
                 }
                 dims.remove(axis);
-                vec![p as usize]
+                (p as usize, 1, 1)
             }
         };
         Ok(Plan {
             outer,
             n,
             inner,
-            pos,
+            first,
+            step,
+            len,
             out: Shape::from(dims),
         })
     }
@@ -241,14 +318,7 @@ impl Operator for Slice {
         _save: bool,
     ) -> Result<Saved, OpError> {
         let p = self.plan(inputs[0].shape())?;
-        take(
-            inputs[0].data(),
-            outputs[0].data_mut(),
-            p.outer,
-            p.n,
-            p.inner,
-            &p.pos,
-        );
+        p.take(inputs[0].data(), outputs[0].data_mut());
         Ok(None)
     }
 
@@ -267,8 +337,9 @@ impl Operator for Slice {
         }
         let s = args.input_shape(0);
         let p = self.plan(s)?;
-        let mut g = args.zeros(s);
-        put_add(cot[0].data(), g.data_mut(), p.outer, p.n, p.inner, &p.pos);
+        // `scatter` writes every element (the selected ones and zeros elsewhere).
+        let mut g = args.uninit(s);
+        p.scatter(cot[0].data(), g.data_mut());
         Ok(smallvec![Some(g)])
     }
 
@@ -280,7 +351,7 @@ impl Operator for Slice {
         let mut out = args.zeros(args.output_shape(0));
         if let Some(t) = tan[0] {
             let p = self.plan(args.input_shape(0))?;
-            take(t.data(), out.data_mut(), p.outer, p.n, p.inner, &p.pos);
+            p.take(t.data(), out.data_mut());
         }
         Ok(smallvec![out])
     }

@@ -167,7 +167,10 @@ impl Binary {
                 // One pass over the data per cotangent: `b`'s is `-g` written while copying.
                 let negated = |g: &Tensor| {
                     let mut t = args.uninit(g.shape());
-                    t.data_mut().iter_mut().zip(g.data()).for_each(|(o, &v)| *o = -v);
+                    t.data_mut()
+                        .iter_mut()
+                        .zip(g.data())
+                        .for_each(|(o, &v)| *o = -v);
                     t
                 };
                 match (wanted[0], wanted[1], self.kind == Sub) {

@@ -19,6 +19,13 @@ mod ops;
 mod optimize;
 mod run;
 
+/// eelc's allocator: mimalloc keeps freed memory for reuse, where glibc's malloc returns
+/// the top of the heap to the OS on every large free (`systrim`) and faults it back in
+/// on the next evaluation. For a gradient of `sum(square(x))` over 10^5 numbers, page
+/// faults were half of the time (docs/performance.md).
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use std::process::ExitCode;

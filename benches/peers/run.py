@@ -99,6 +99,7 @@ def jax_cases():
     jax.config.update("jax_enable_x64", True)
 
     def chain(y):
+        # JAX's rolled loop (an unrolled 10^5-node jit takes minutes to compile).
         return jax.lax.fori_loop(0, CHAIN, lambda _, y: jnp.sin(y) * 1.0000001 + 1e-9, y)
 
     def rosen(x):
@@ -113,7 +114,10 @@ def jax_cases():
     a = jnp.array([[(0.9 if i == j else 0.01 * ((i + 2 * j) % 5 - 2)) for j in range(REC_N)] for i in range(REC_N)])
 
     def rec(x):
-        return jnp.sum(jax.lax.fori_loop(0, REC_T, lambda _, x: a @ x + 0.01, x))
+        # Unrolled, as eel's and CasADi's definitions are (a Python loop under `jit`).
+        for _ in range(REC_T):
+            x = a @ x + 0.01
+        return jnp.sum(x)
 
     def case(f, x):
         fj, gj = jax.jit(f), jax.jit(jax.grad(f))

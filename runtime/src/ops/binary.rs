@@ -324,7 +324,11 @@ impl Operator for Binary {
                 inputs: InputUse::Mask(0b10),
                 outputs: wanted[1],
             },
-            Pow => Uses::ALL,
+            // d/da = b a^(b-1) reads both inputs; d/db = y ln a also the output.
+            Pow => Uses {
+                inputs: InputUse::All,
+                outputs: wanted[1],
+            },
             _ => Uses::INPUTS,
         }
     }
@@ -403,6 +407,29 @@ impl Operator for Binary {
                     }
                     if let (Some(gb), Some(y)) = (&mut gb, y) {
                         gb[ib] -= g[i] * y[i] / b[ib];
+                    }
+                });
+            }
+            Pow => {
+                // Only the wanted partials: `b a^(b-1)` for the base, `y ln a` (and the
+                // output) only when the exponent's cotangent is wanted.
+                let (a, b) = (args.input(0)?.data(), args.input(1)?.data());
+                let y = if wanted[1] {
+                    Some(args.output(0)?.data())
+                } else {
+                    None
+                };
+                bc.for_each(|i, ia, ib| {
+                    let (ai, bi) = (a[ia], b[ib]);
+                    if let Some(ga) = &mut ga
+                        && bi != 0.0
+                    {
+                        ga[ia] += g[i] * bi * ai.powf(bi - 1.0);
+                    }
+                    if let (Some(gb), Some(y)) = (&mut gb, y)
+                        && y[i] != 0.0
+                    {
+                        gb[ib] += g[i] * y[i] * ai.ln();
                     }
                 });
             }
@@ -491,7 +518,8 @@ impl Operator for Binary {
             }
             _ => {
                 let (a, b) = (args.input(0)?.data(), args.input(1)?.data());
-                let y = if self.kind == Pow {
+                // `pow` reads its output only for the exponent's partial (see `uses`).
+                let y = if self.kind == Pow && tb.is_some() {
                     Some(args.output(0)?.data())
                 } else {
                     None

@@ -86,12 +86,91 @@ pub struct Arg {
 }
 
 /// An expression.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Debug, PartialEq)]
 pub struct Expr {
     /// What it is.
     pub kind: ExprKind,
     /// Where it is.
     pub span: Span,
+}
+
+impl Clone for Expr {
+    /// Clones the left spine of operator chains in a loop (a sum of a million terms is a
+    /// spine a million nodes deep); the rest of the tree is nested no deeper than the
+    /// parser allows.
+    fn clone(&self) -> Self {
+        let mut spine = Vec::new();
+        let mut cur = self;
+        while let ExprKind::Binary(op, a, b) = &cur.kind {
+            spine.push((*op, b, cur.span));
+            cur = a;
+        }
+        let mut acc = stacker::maybe_grow(
+            crate::parse::STACK_RED_ZONE,
+            crate::parse::STACK_SEGMENT,
+            || Expr {
+                kind: cur.kind.clone(),
+                span: cur.span,
+            },
+        );
+        for (op, b, span) in spine.into_iter().rev() {
+            acc = Expr {
+                kind: ExprKind::Binary(op, Box::new(acc), b.clone()),
+                span,
+            };
+        }
+        acc
+    }
+}
+
+impl Drop for Expr {
+    /// Drops the tree with an explicit stack: a sum of a million terms is a left spine a
+    /// million nodes deep, which the recursive drop glue would overflow the stack on.
+    fn drop(&mut self) {
+        let mut stack: Vec<Expr> = Vec::new();
+        let take = |k: &mut ExprKind, stack: &mut Vec<Expr>| match std::mem::replace(
+            k,
+            ExprKind::Bool(false),
+        ) {
+            ExprKind::Binary(_, a, b) => {
+                stack.push(*a);
+                stack.push(*b);
+            }
+            ExprKind::Neg(x) | ExprKind::Field(x, _) => stack.push(*x),
+            ExprKind::Call(f, args) => {
+                stack.push(*f);
+                stack.extend(args.into_iter().map(|a| a.value));
+            }
+            ExprKind::Index(x, items) => {
+                stack.push(*x);
+                for it in items {
+                    match it {
+                        IndexItem::At(e) => stack.push(e),
+                        IndexItem::Slice {
+                            start, stop, step, ..
+                        } => stack.extend([start, stop, step].into_iter().flatten()),
+                    }
+                }
+            }
+            ExprKind::Array(v, _) => stack.extend(v),
+            _ => {}
+        };
+        if !matches!(
+            self.kind,
+            ExprKind::Binary(..)
+                | ExprKind::Neg(_)
+                | ExprKind::Field(..)
+                | ExprKind::Call(..)
+                | ExprKind::Index(..)
+                | ExprKind::Array(..)
+        ) {
+            return;
+        }
+        take(&mut self.kind, &mut stack);
+        while let Some(mut e) = stack.pop() {
+            take(&mut e.kind, &mut stack);
+        }
+    }
 }
 
 /// Expression forms.

@@ -12,6 +12,9 @@ pub mod units;
 pub use diag::{Diagnostic, Severity, SourceMap};
 pub use eel_runtime as runtime;
 pub(crate) mod lower;
+pub use lower::{
+    DEFAULT_MAX_ELEMENTS, MAX_SOURCE_BYTES, TOTAL_FACTOR, max_elements, set_max_elements,
+};
 pub mod model;
 pub mod problem;
 
@@ -20,6 +23,15 @@ pub use model::{
 };
 
 use eel_runtime::Registry;
+
+/// The start of the warning for a constant expression that folds to NaN or infinity from
+/// finite operands (`sqrt(-4)`); `eelc run --trace-nan` makes it an error.
+pub const NONFINITE_CONSTANT: &str = "this constant expression evaluates to";
+
+/// Whether `d` is the warning of a constant expression that evaluates to NaN or infinity.
+pub fn is_nonfinite_constant(d: &Diagnostic) -> bool {
+    d.message.starts_with(NONFINITE_CONSTANT)
+}
 use std::path::Path;
 
 /// Compiles `.eel` source text. `name` is used in locations (`name:line:column`); files
@@ -30,6 +42,7 @@ pub fn compile_str(
     dir: Option<&Path>,
     registry: &Registry,
 ) -> Result<Model, (SourceMap, Vec<Diagnostic>)> {
+    let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     // Lowering recurses along expressions; a thread with a large stack keeps deeply
     // nested models (or long forward-reference chains) from overflowing.
     std::thread::scope(|s| {
@@ -56,16 +69,19 @@ pub fn compile_file(
     path: &Path,
     registry: &Registry,
 ) -> Result<Model, (SourceMap, Vec<Diagnostic>)> {
-    match std::fs::read_to_string(path) {
-        Ok(text) => compile_str(&path.display().to_string(), &text, path.parent(), registry),
-        Err(e) => {
+    let shown = path.display().to_string();
+    match lower::read_source(path) {
+        Ok(text) => compile_str(&shown, &text, path.parent(), registry),
+        Err(lower::ReadError::Io(e)) => {
             let mut sources = SourceMap::new();
-            sources.add(&path.display().to_string(), "");
-            let d = Diagnostic::error(
-                ast::Span::default(),
-                format!("cannot read `{}`: {e}", path.display()),
-            );
+            sources.add(&shown, "");
+            let d = Diagnostic::error(ast::Span::default(), format!("cannot read `{shown}`: {e}"));
             Err((sources, vec![d]))
+        }
+        Err(lower::ReadError::Utf8 { text, at }) => {
+            let mut sources = SourceMap::new();
+            let id = sources.add(&shown, &text);
+            Err((sources, vec![lower::utf8_diagnostic(id, at)]))
         }
     }
 }

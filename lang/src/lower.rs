@@ -93,16 +93,24 @@ struct Scope {
 }
 
 /// The first unit written on a literal in `e` (`kPa` in `13.5 [kPa]` or `2 * 3 [kPa]`).
+/// Depth first, left to right, with an explicit stack (sums are long left spines).
 fn written_unit(e: &Expr) -> Option<String> {
-    match &e.kind {
-        ExprKind::Number(_, Some(u)) | ExprKind::Array(_, Some(u)) => {
-            Some(u.text.trim().to_string())
+    let mut stack = vec![e];
+    while let Some(e) = stack.pop() {
+        match &e.kind {
+            ExprKind::Number(_, Some(u)) | ExprKind::Array(_, Some(u)) => {
+                return Some(u.text.trim().to_string());
+            }
+            ExprKind::Array(items, None) => stack.extend(items.iter().rev()),
+            ExprKind::Neg(x) => stack.push(x),
+            ExprKind::Binary(_, a, b) => {
+                stack.push(b);
+                stack.push(a);
+            }
+            _ => {}
         }
-        ExprKind::Array(items, None) => items.iter().find_map(written_unit),
-        ExprKind::Neg(x) => written_unit(x),
-        ExprKind::Binary(_, a, b) => written_unit(a).or_else(|| written_unit(b)),
-        _ => None,
     }
+    None
 }
 
 /// Builtin names visible in expressions (besides registry operators), for "did you mean".
@@ -130,6 +138,97 @@ pub(crate) struct Lowerer<'r> {
     dirs: Vec<Option<PathBuf>>,
     /// The span of each node label (`file:line:col`) set on the graph.
     located: HashMap<String, Span>,
+    /// Elements of every tensor created so far (checked against [`max_elements`]).
+    elements: usize,
+}
+
+/// The default of [`max_elements`]: 2^27 elements (1 GiB of `f64`) per tensor.
+pub const DEFAULT_MAX_ELEMENTS: usize = 1 << 27;
+
+/// The model's tensors together may hold this many times [`max_elements`].
+pub const TOTAL_FACTOR: usize = 4;
+
+static MAX_ELEMENTS: std::sync::atomic::AtomicUsize =
+    std::sync::atomic::AtomicUsize::new(DEFAULT_MAX_ELEMENTS);
+
+/// The largest number of elements one tensor of a model may have (a shape known at
+/// compile time is checked before anything is allocated; all of a model's tensors
+/// together may hold [`TOTAL_FACTOR`] times as many). Process-wide.
+pub fn max_elements() -> usize {
+    MAX_ELEMENTS.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Sets [`max_elements`] for every later compilation in this process (`eelc
+/// --max-elements`).
+pub fn set_max_elements(n: usize) {
+    MAX_ELEMENTS.store(n.max(1), std::sync::atomic::Ordering::Relaxed);
+}
+
+/// The largest `.eel` file read: 256 MiB.
+pub const MAX_SOURCE_BYTES: u64 = 256 << 20;
+
+/// Why a source file could not be read.
+pub(crate) enum ReadError {
+    /// Not there, not a regular file, too large, unreadable: the message.
+    Io(String),
+    /// Not UTF-8: the text (invalid sequences replaced) and the offending byte.
+    Utf8 {
+        /// The text with replacement characters.
+        text: String,
+        /// Byte offset of the first invalid sequence.
+        at: usize,
+    },
+}
+
+/// The text of the `.eel` file `path`: a regular file (not a device, FIFO or
+/// directory) of at most [`MAX_SOURCE_BYTES`], UTF-8, a leading byte-order mark dropped.
+pub(crate) fn read_source(path: &Path) -> Result<String, ReadError> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path).map_err(|e| ReadError::Io(e.to_string()))?;
+    if meta.is_dir() {
+        return Err(ReadError::Io("it is a directory".into()));
+    }
+    if !meta.is_file() {
+        return Err(ReadError::Io(
+            "it is not a regular file (a device, FIFO or socket)".into(),
+        ));
+    }
+    if meta.len() > MAX_SOURCE_BYTES {
+        return Err(ReadError::Io(format!(
+            "it has {} bytes, over the limit of {MAX_SOURCE_BYTES}",
+            meta.len()
+        )));
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(MAX_SOURCE_BYTES + 1).read_to_end(&mut bytes))
+        .map_err(|e| ReadError::Io(e.to_string()))?;
+    if bytes.len() as u64 > MAX_SOURCE_BYTES {
+        return Err(ReadError::Io(format!(
+            "it grew past the limit of {MAX_SOURCE_BYTES} bytes while read"
+        )));
+    }
+    let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(&bytes);
+    match std::str::from_utf8(bytes) {
+        Ok(t) => Ok(t.to_string()),
+        Err(e) => Err(ReadError::Utf8 {
+            text: String::from_utf8_lossy(bytes).into_owned(),
+            at: e.valid_up_to(),
+        }),
+    }
+}
+
+/// The diagnostic for invalid UTF-8 at byte `at` of file `file`.
+pub(crate) fn utf8_diagnostic(file: usize, at: usize) -> Diagnostic {
+    Diagnostic::error(
+        Span {
+            file,
+            start: at,
+            end: at + char::REPLACEMENT_CHARACTER.len_utf8(),
+        },
+        format!("invalid UTF-8 at byte {at}; .eel files must be UTF-8 text"),
+    )
+    .with_label("not UTF-8")
 }
 
 /// The files to compile (with `use "file.eel"` resolved relative to each file).
@@ -168,7 +267,7 @@ fn collect_files(
                 ));
                 continue;
             }
-            match std::fs::read_to_string(&path) {
+            match read_source(&path) {
                 Ok(text) => {
                     seen.push(canon);
                     let id = l.sources.add(&path.display().to_string(), &text);
@@ -189,10 +288,15 @@ fn collect_files(
                         )
                     }));
                 }
-                Err(e) => l.diags.push(
+                Err(ReadError::Io(e)) => l.diags.push(
                     Diagnostic::error(*span, format!("cannot read `{}`: {e}", path.display()))
                         .with_label("used here"),
                 ),
+                Err(ReadError::Utf8 { text, at }) => {
+                    let id = l.sources.add(&path.display().to_string(), &text);
+                    l.diags
+                        .push(utf8_diagnostic(id, at).with_secondary(*span, "used here"));
+                }
             }
             continue;
         }
@@ -219,6 +323,50 @@ impl<'r> Lowerer<'r> {
             next_let: 1 << 40,
             dirs: Vec::new(),
             located: HashMap::new(),
+            elements: 0,
+        }
+    }
+
+    /// Refuses a tensor of `shape` (`what`, at `span`) before anything of its size is
+    /// allocated: more than [`max_elements`] elements, alone or with every tensor of the
+    /// model so far.
+    fn check_size(&mut self, shape: &Shape, span: Span, what: &str) -> R<()> {
+        let limit = max_elements();
+        let n = shape.checked_numel();
+        let total = n.and_then(|n| n.checked_add(self.elements));
+        match (n, total) {
+            (Some(n), Some(total)) if n <= limit && total <= limit.saturating_mul(TOTAL_FACTOR) => {
+                self.elements = total;
+                Ok(())
+            }
+            (Some(n), Some(_)) if n <= limit => {
+                self.err(
+                    Diagnostic::error(
+                        span,
+                        format!(
+                            "{what} (shape {shape}) brings the model to more than {} elements in all",
+                            limit.saturating_mul(TOTAL_FACTOR)
+                        ),
+                    )
+                    .with_label("over the size limit")
+                    .with_hint(format!("the limit is {TOTAL_FACTOR} x --max-elements ({limit})")),
+                );
+                Err(Reported)
+            }
+            _ => {
+                let count = n.map_or("more than 2^64".to_string(), |n| n.to_string());
+                self.err(
+                    Diagnostic::error(
+                        span,
+                        format!(
+                            "{what} has shape {shape}: {count} elements, over the limit of {limit}"
+                        ),
+                    )
+                    .with_label("too large")
+                    .with_hint("raise the limit with --max-elements if this is meant"),
+                );
+                Err(Reported)
+            }
         }
     }
 

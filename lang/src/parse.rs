@@ -87,8 +87,76 @@ fn rule_name(r: &Rule) -> String {
     }
 }
 
+/// The deepest nesting of brackets (`(`, `[`, `{`) and the longest run of right-associative
+/// operators (`^`, prefix `-`) an expression may have. Deeper input is refused with a
+/// diagnostic before it is parsed, so no recursive pass over the syntax tree can exhaust
+/// the stack (long flat chains such as a sum of a million terms are not nested and are
+/// not limited).
+pub const MAX_NESTING: usize = 256;
+
+/// Refuses brackets nested deeper than [`MAX_NESTING`] (outside comments and strings):
+/// the parser recurses once per level.
+fn check_nesting(file: usize, text: &str) -> Result<(), Box<Diagnostic>> {
+    let bytes = text.as_bytes();
+    let mut depth = 0usize;
+    let mut i = 0;
+    while i < bytes.len() {
+        match bytes[i] {
+            b'#' => {
+                while i < bytes.len() && bytes[i] != b'\n' {
+                    i += 1;
+                }
+                continue;
+            }
+            b'"' => {
+                i += 1;
+                while i < bytes.len() && bytes[i] != b'"' && bytes[i] != b'\n' {
+                    i += 1;
+                }
+            }
+            b'(' | b'[' | b'{' => {
+                depth += 1;
+                if depth > MAX_NESTING {
+                    return Err(Box::new(
+                        Diagnostic::error(
+                            Span {
+                                file,
+                                start: i,
+                                end: i + 1,
+                            },
+                            format!("expression nested deeper than {MAX_NESTING} levels"),
+                        )
+                        .with_label("too deep")
+                        .with_hint("name intermediate values with `let`"),
+                    ));
+                }
+            }
+            b')' | b']' | b'}' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+        i += 1;
+    }
+    Ok(())
+}
+
 /// Parses one file. `file` is its index in the source map (for spans).
 pub fn parse(file: usize, text: &str) -> Result<FileAst, Box<Diagnostic>> {
+    check_nesting(file, text)?;
+    // The generated parser recurses once per nesting level: give it room whatever the
+    // caller's stack (a test thread has 2 MiB). The segment is reserved, not committed.
+    let parsed = stacker::grow(PARSER_STACK, || parse_checked(file, text));
+    parsed
+}
+
+/// Stack for the parser and for building the syntax tree.
+const PARSER_STACK: usize = 256 << 20;
+
+/// When less stack than this is left, a recursive pass continues on a new segment ...
+pub(crate) const STACK_RED_ZONE: usize = 128 << 10;
+/// ... of this size.
+pub(crate) const STACK_SEGMENT: usize = 16 << 20;
+
+fn parse_checked(file: usize, text: &str) -> Result<FileAst, Box<Diagnostic>> {
     let mut pairs = EelParser::parse(Rule::file, text).map_err(|e| {
         let (start, end) = match e.location {
             pest::error::InputLocation::Pos(p) => (p, p + 1),
@@ -134,7 +202,11 @@ pub fn parse(file: usize, text: &str) -> Result<FileAst, Box<Diagnostic>> {
         )
     })?;
     let file_pair = pairs.next().expect("the file rule always produces a pair");
-    let b = Builder { file, text };
+    let b = Builder {
+        file,
+        text,
+        too_deep: std::cell::RefCell::new(None),
+    };
     let mut items = Vec::new();
     for p in file_pair.into_inner() {
         if p.as_rule() == Rule::EOI {
@@ -142,12 +214,17 @@ pub fn parse(file: usize, text: &str) -> Result<FileAst, Box<Diagnostic>> {
         }
         items.extend(b.item(p));
     }
+    if let Some(d) = b.too_deep.into_inner() {
+        return Err(d);
+    }
     Ok(FileAst { items })
 }
 
 struct Builder<'t> {
     file: usize,
     text: &'t str,
+    /// The first expression whose run of `^` and prefix `-` exceeds [`MAX_NESTING`].
+    too_deep: std::cell::RefCell<Option<Box<Diagnostic>>>,
 }
 
 impl Builder<'_> {
@@ -418,6 +495,48 @@ impl Builder<'_> {
 
     fn expr(&self, p: Pair<Rule>) -> Expr {
         debug_assert_eq!(p.as_rule(), Rule::expr);
+        let file = self.file;
+        // The Pratt parser recurses once per right-associative operator in a row
+        // (`a ^ b ^ c`, `- - x`); left-associative chains are built in a loop.
+        let (mut run, mut longest) = (0usize, 0usize);
+        for q in p.clone().into_inner() {
+            match q.as_rule() {
+                Rule::pow | Rule::neg => run += 1,
+                Rule::postfixed => {}
+                _ => run = 0,
+            }
+            if run > longest {
+                longest = run;
+                if longest > MAX_NESTING {
+                    let s = q.as_span();
+                    self.too_deep.borrow_mut().get_or_insert_with(|| {
+                        Box::new(
+                            Diagnostic::error(
+                                Span {
+                                    file,
+                                    start: s.start(),
+                                    end: s.end(),
+                                },
+                                format!(
+                                    "expression nested deeper than {MAX_NESTING} levels \
+                                     (a chain of `^` or prefix `-`)"
+                                ),
+                            )
+                            .with_label("too deep")
+                            .with_hint("name intermediate values with `let`"),
+                        )
+                    });
+                    return Expr {
+                        kind: ExprKind::Number(0.0, None),
+                        span: self.span(&p),
+                    };
+                }
+            }
+        }
+        stacker::maybe_grow(STACK_RED_ZONE, STACK_SEGMENT, || self.expr_checked(p))
+    }
+
+    fn expr_checked(&self, p: Pair<Rule>) -> Expr {
         let file = self.file;
         pratt()
             .map_primary(|q| self.postfixed(q))
@@ -736,16 +855,16 @@ mod tests {
         let Item::Let(b) = one("let y = -x^2 + a.b(1, k = 2)[0, 1:3] * 3") else {
             panic!()
         };
-        let ExprKind::Binary(BinOp::Add, l, r) = b.value.kind else {
+        let ExprKind::Binary(BinOp::Add, l, r) = &b.value.kind else {
             panic!()
         };
         assert!(
-            matches!(l.kind, ExprKind::Neg(ref e) if matches!(e.kind, ExprKind::Binary(BinOp::Pow, _, _)))
+            matches!(&l.kind, ExprKind::Neg(e) if matches!(e.kind, ExprKind::Binary(BinOp::Pow, _, _)))
         );
-        let ExprKind::Binary(BinOp::Mul, idx, _) = r.kind else {
+        let ExprKind::Binary(BinOp::Mul, idx, _) = &r.kind else {
             panic!()
         };
-        let ExprKind::Index(call, items) = idx.kind else {
+        let ExprKind::Index(call, items) = &idx.kind else {
             panic!()
         };
         assert!(matches!(
@@ -757,14 +876,14 @@ mod tests {
                 ..
             }
         ));
-        let ExprKind::Call(_, args) = call.kind else {
+        let ExprKind::Call(_, args) = &call.kind else {
             panic!()
         };
         assert_eq!(args[1].name.as_ref().map(|n| n.name.as_str()), Some("k"));
         let Item::Let(b) = one("let z = x[::2, :-1]") else {
             panic!()
         };
-        let ExprKind::Index(_, items) = b.value.kind else {
+        let ExprKind::Index(_, items) = &b.value.kind else {
             panic!()
         };
         assert!(matches!(

@@ -41,6 +41,22 @@ impl Lowerer<'_> {
         }
     }
 
+    /// A `scale` factor: a finite, nonzero constant scalar.
+    pub(super) fn scale_konst(&mut self, scope: &mut Scope, e: &Expr) -> R<f64> {
+        let v = self.scalar_konst(scope, e, "a scale factor")?;
+        if v == 0.0 || !v.is_finite() {
+            self.err(
+                Diagnostic::error(
+                    e.span,
+                    format!("a scale factor must be finite and nonzero, got {v}"),
+                )
+                .with_label("this scale"),
+            );
+            return Err(Reported);
+        }
+        Ok(v)
+    }
+
     pub(super) fn declared_shape(
         &mut self,
         dims: &Option<Vec<usize>>,
@@ -53,10 +69,7 @@ impl Lowerer<'_> {
             None => Ok((t.shape().clone(), t)),
             Some(d) => {
                 let s = Shape::new(d);
-                if s.checked_numel().is_none() {
-                    self.err(Diagnostic::error(span, format!("`{name}` is declared with shape {s}, which has more elements than memory can hold")));
-                    return Err(Reported);
-                }
+                self.check_size(&s, span, &format!("`{name}`"))?;
                 if t.shape() == &s {
                     Ok((s, t))
                 } else if t.numel() == 1 {
@@ -109,9 +122,27 @@ impl Lowerer<'_> {
         let b = &d.binding;
         let init = self.tensor(scope, &b.value)?;
         let (shape, initial) = self.declared_shape(&b.dims, &init, b.value.span, &b.name.name)?;
+        if let Some(x) = initial.data().iter().find(|x| !x.is_finite()) {
+            self.err(
+                Diagnostic::error(
+                    b.value.span,
+                    format!("the initial value of `{}` is {x}", b.name.name),
+                )
+                .with_label("not a finite number"),
+            );
+            return Err(Reported);
+        }
         let bound = |l: &mut Self, scope: &mut Scope, e: &Expr| -> R<Tensor> {
             let tv = l.tensor(scope, e)?;
             let t = l.konst_of(&tv, e.span, "a bound")?;
+            if let Some(x) = t.data().iter().find(|x| !x.is_finite()) {
+                l.err(
+                    Diagnostic::error(e.span, format!("a bound is {x}"))
+                        .with_label("not a finite number")
+                        .with_hint("leave the bounds out for an unbounded design variable"),
+                );
+                return Err(Reported);
+            }
             // A bare number is read in the unit the initial value was written in.
             let t = if tv.dim.is_dimensionless() && !init.dim.is_dimensionless() {
                 let mut t = t;
@@ -178,7 +209,7 @@ impl Lowerer<'_> {
             None => (None, None),
         };
         let scale = match &d.scale {
-            Some(e) => self.scalar_konst(scope, e, "a scale factor")?,
+            Some(e) => self.scale_konst(scope, e)?,
             None => 1.0,
         };
         let tv = self.input_value(
@@ -268,7 +299,7 @@ impl Lowerer<'_> {
             }
         };
         let scale = match scale {
-            Some(s) => match self.scalar_konst(scope, s, "a scale factor") {
+            Some(s) => match self.scale_konst(scope, s) {
                 Ok(v) => v,
                 Err(Reported) => return,
             },
@@ -315,7 +346,7 @@ impl Lowerer<'_> {
         span: Span,
     ) {
         let scale = match scale {
-            Some(s) => match self.scalar_konst(scope, s, "a scale factor") {
+            Some(s) => match self.scale_konst(scope, s) {
                 Ok(v) => v,
                 Err(Reported) => return,
             },

@@ -139,6 +139,15 @@ impl Lowerer<'_> {
     }
 
     pub(super) fn value(&mut self, scope: &mut Scope, e: &Expr) -> R<Val> {
+        // Nesting is bounded by the parser; the segment covers what it allows.
+        stacker::maybe_grow(
+            crate::parse::STACK_RED_ZONE,
+            crate::parse::STACK_SEGMENT,
+            || self.value_here(scope, e),
+        )
+    }
+
+    fn value_here(&mut self, scope: &mut Scope, e: &Expr) -> R<Val> {
         match &e.kind {
             ExprKind::Number(v, unit) => {
                 let (dim, scale, offset) = match unit {
@@ -219,7 +228,7 @@ impl Lowerer<'_> {
                 let tv = self.tensor(scope, x)?;
                 self.unary_node("neg", tv, e.span).map(Val::T)
             }
-            ExprKind::Binary(op, a, b) => self.binary(scope, *op, a, b, e.span).map(Val::T),
+            ExprKind::Binary(..) => self.binary_chain(scope, e).map(Val::T),
             ExprKind::Index(base, items) => {
                 if let Some(r) = self.step_index(scope, base, items, e.span) {
                     return r.map(Val::T);
@@ -265,6 +274,37 @@ impl Lowerer<'_> {
                 return Err(Reported);
             }
         };
+        // The unit a value was written in carries through `-x`, `2 * x`, `x / 2` and sums
+        // of values written alike: the value's one dimensional operand decides.
+        let dimensional: Vec<&&TVal> = ins.iter().filter(|t| !t.dim.is_dimensionless()).collect();
+        let written_scale = match dimensional.as_slice() {
+            [one] if one.dim == dim => one.written_scale,
+            [a, b] if a.dim == dim && b.dim == dim && a.written_scale == b.written_scale => {
+                a.written_scale
+            }
+            _ => 1.0,
+        };
+        // Constant operands: the result is folded into one constant, no node is added
+        // (a sum of a million numbers is a million folds, not a million graph nodes).
+        if !ins.is_empty()
+            && let Some(ks) = ins
+                .iter()
+                .map(|t| t.konst.as_ref())
+                .collect::<Option<Vec<_>>>()
+        {
+            let shapes: Vec<&Shape> = ks.iter().map(|t| t.shape()).collect();
+            if let Ok(out) = op.output_shapes(&shapes)
+                && out.len() == 1
+            {
+                self.check_size(&out[0], span, &format!("the result of `{name}`"))?;
+                if let Some(k) = self.fold(&op, ins) {
+                    self.warn_nonfinite(&k, ins, name, span);
+                    let mut tv = self.konst_value(k, dim, span, written_scale)?;
+                    tv.design_dep = ins.iter().any(|t| t.design_dep);
+                    return Ok(tv);
+                }
+            }
+        }
         let vals: Vec<Value> = ins.iter().map(|t| self.lift(t, span)).collect::<R<_>>()?;
         let out = match self.g.apply(op.clone(), &vals) {
             Ok(o) => o,
@@ -290,17 +330,11 @@ impl Lowerer<'_> {
                 return Err(Reported);
             }
         };
+        self.check_size(&shape, span, &format!("the result of `{name}`"))?;
         let konst = self.fold(&op, ins);
-        // The unit a value was written in carries through `-x`, `2 * x`, `x / 2` and sums
-        // of values written alike: the value's one dimensional operand decides.
-        let dimensional: Vec<&&TVal> = ins.iter().filter(|t| !t.dim.is_dimensionless()).collect();
-        let written_scale = match dimensional.as_slice() {
-            [one] if one.dim == dim => one.written_scale,
-            [a, b] if a.dim == dim && b.dim == dim && a.written_scale == b.written_scale => {
-                a.written_scale
-            }
-            _ => 1.0,
-        };
+        if let Some(k) = &konst {
+            self.warn_nonfinite(k, ins, name, span);
+        }
         Ok(TVal {
             v: out[0],
             dim,
@@ -310,6 +344,26 @@ impl Lowerer<'_> {
             written_scale,
             level: self.frames.len(),
         })
+    }
+
+    /// Warns at `span` when `name` of finite constants folded to NaN or infinity (the
+    /// value's source: later uses only pass it on).
+    fn warn_nonfinite(&mut self, k: &Tensor, ins: &[&TVal], name: &str, span: Span) {
+        let finite = |t: &Tensor| t.data().iter().all(|v| v.is_finite());
+        if let Some(x) = k.data().iter().find(|x| !x.is_finite())
+            && ins.iter().all(|t| t.konst.as_ref().is_some_and(finite))
+        {
+            self.diags.push(
+                Diagnostic::warning(
+                    span,
+                    format!(
+                        "{} {x} (`{name}` of finite constants)",
+                        crate::NONFINITE_CONSTANT
+                    ),
+                )
+                .with_label(format!("{x} here")),
+            );
+        }
     }
 
     /// A node of a multi-output operator: its outputs as a record with the registered
@@ -359,6 +413,7 @@ impl Lowerer<'_> {
                     return Err(Reported);
                 }
             };
+            self.check_size(&shape, span, &format!("output `{n}` of `{name}`"))?;
             fields.insert(
                 n.to_string(),
                 TVal {
@@ -389,16 +444,34 @@ impl Lowerer<'_> {
         self.node(name, &Attrs::new(), &[&a, &b], dim, span)
     }
 
+    /// A chain of binary operators: the left spine (`((a + b) + c) + ...`, as long as the
+    /// expression is) is walked in a loop, each right operand lowered on its own, so a sum
+    /// of a million terms does not recurse a million times.
+    fn binary_chain(&mut self, scope: &mut Scope, e: &Expr) -> R<TVal> {
+        let mut spine = Vec::new();
+        let mut cur = e;
+        while let ExprKind::Binary(op, a, b) = &cur.kind {
+            spine.push((*op, &**a, &**b, cur.span));
+            cur = a;
+        }
+        let mut acc = self.tensor(scope, cur);
+        for (op, ea, eb, span) in spine.into_iter().rev() {
+            let b = self.tensor(scope, eb);
+            acc = self.binary(op, ea, acc, eb, b, span);
+        }
+        acc
+    }
+
+    /// `a op b` of lowered operands (`ea`, `eb` are their expressions, for messages).
     pub(super) fn binary(
         &mut self,
-        scope: &mut Scope,
         op: BinOp,
         ea: &Expr,
+        a: R<TVal>,
         eb: &Expr,
+        b: R<TVal>,
         span: Span,
     ) -> R<TVal> {
-        let a = self.tensor(scope, ea);
-        let b = self.tensor(scope, eb);
         let (a, b) = (a?, b?);
         match op {
             BinOp::Add | BinOp::Sub => {

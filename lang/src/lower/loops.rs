@@ -547,7 +547,9 @@ impl Lowerer<'_> {
         let mut rhs: Vec<Option<TVal>> = vec![None; n];
         let mut failed = false;
         for (eq, &i) in se.equations.iter().zip(order) {
-            let r = self.binary(&mut inner, BinOp::Sub, &eq.lhs, &eq.rhs, eq.span);
+            let a = self.tensor(&mut inner, &eq.lhs);
+            let b = self.tensor(&mut inner, &eq.rhs);
+            let r = self.binary(BinOp::Sub, &eq.lhs, a, &eq.rhs, b, eq.span);
             let Ok(r) = r else {
                 failed = true;
                 continue;
@@ -716,6 +718,11 @@ impl Lowerer<'_> {
             return Err(Reported);
         }
         let steps = steps as usize;
+        self.check_size(
+            &Shape::new(&[steps]),
+            se.steps.span,
+            "the loop's step count",
+        )?;
         let inits = self.state_inits(scope, &se.states)?;
         let every = match &se.using {
             None => None,
@@ -951,29 +958,36 @@ impl Lowerer<'_> {
     }
 }
 
-/// Whether `e` mentions the name `var`.
+/// Whether `e` mentions the name `var` (an explicit stack: sums are long left spines).
 fn expr_mentions(e: &Expr, var: &str) -> bool {
-    match &e.kind {
-        ExprKind::Name(id) => id.name == var,
-        ExprKind::Number(..) | ExprKind::Str(_) | ExprKind::Bool(_) => false,
-        ExprKind::Array(es, _) => es.iter().any(|x| expr_mentions(x, var)),
-        ExprKind::Field(b, _) => expr_mentions(b, var),
-        ExprKind::Call(f, args) => {
-            expr_mentions(f, var) || args.iter().any(|a| expr_mentions(&a.value, var))
+    let mut stack = vec![e];
+    while let Some(e) = stack.pop() {
+        match &e.kind {
+            ExprKind::Name(id) if id.name == var => return true,
+            ExprKind::Name(_) | ExprKind::Number(..) | ExprKind::Str(_) | ExprKind::Bool(_) => {}
+            ExprKind::Array(es, _) => stack.extend(es),
+            ExprKind::Field(b, _) | ExprKind::Neg(b) => stack.push(b),
+            ExprKind::Call(f, args) => {
+                stack.push(f);
+                stack.extend(args.iter().map(|a| &a.value));
+            }
+            ExprKind::Index(b, items) => {
+                stack.push(b);
+                for it in items {
+                    match it {
+                        IndexItem::At(x) => stack.push(x),
+                        IndexItem::Slice {
+                            start, stop, step, ..
+                        } => stack.extend([start, stop, step].into_iter().flatten()),
+                    }
+                }
+            }
+            ExprKind::Binary(_, a, b) => {
+                stack.push(a);
+                stack.push(b);
+            }
+            ExprKind::Solve(_) | ExprKind::Scan(_) => {}
         }
-        ExprKind::Index(b, items) => {
-            expr_mentions(b, var)
-                || items.iter().any(|it| match it {
-                    IndexItem::At(x) => expr_mentions(x, var),
-                    IndexItem::Slice {
-                        start, stop, step, ..
-                    } => [start, stop, step]
-                        .iter()
-                        .any(|p| p.as_ref().is_some_and(|x| expr_mentions(x, var))),
-                })
-        }
-        ExprKind::Neg(x) => expr_mentions(x, var),
-        ExprKind::Binary(_, a, b) => expr_mentions(a, var) || expr_mentions(b, var),
-        ExprKind::Solve(_) | ExprKind::Scan(_) => false,
     }
+    false
 }

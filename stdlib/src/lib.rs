@@ -12,7 +12,8 @@
 //! - [`fem`]: static nonlinear Neo-Hookean solid with follower pressure, `fem.*`;
 //! - [`numeric`]: the shared toolkit (one scalar trait with dual and tape types, 3-vector
 //!   helpers, dense factorizations with explicit parallelism) and [`error`], the
-//!   families' shared error type.
+//!   families' shared error type;
+//! - [`io`]: reading the data files path attributes name (regular files, a size limit).
 
 use eel_runtime::Registry;
 
@@ -20,6 +21,7 @@ pub mod beam;
 pub mod error;
 pub mod fem;
 pub mod geometry;
+pub mod io;
 pub mod numeric;
 pub mod panel;
 

@@ -225,3 +225,197 @@ fn the_box_mesher_is_conforming_and_tagged() {
     assert!(Mesh::boxed([1.0, 1.0, 0.0], [1, 1, 1]).is_err());
     assert!(Mesh::boxed([1.0, 1.0, 1.0], [1, 0, 1]).is_err());
 }
+
+/// A structured box mesh written as a Gmsh 2.2 file (tetrahedra and tagged triangles).
+fn box_msh22(cells: usize) -> String {
+    let m = Mesh::boxed([1.0, 1.0, 1.0], [cells; 3]).unwrap();
+    let mut s = String::from("$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\n");
+    s.push_str(&format!("{}\n", m.nodes.len()));
+    for (i, p) in m.nodes.iter().enumerate() {
+        s.push_str(&format!("{} {} {} {}\n", i + 1, p[0], p[1], p[2]));
+    }
+    s.push_str("$EndNodes\n$Elements\n");
+    s.push_str(&format!("{}\n", m.tris.len() + m.tets.len()));
+    let mut k = 1;
+    for (t, g) in m.tris.iter().zip(&m.tri_tags) {
+        s.push_str(&format!(
+            "{k} 2 2 {g} 1 {} {} {}\n",
+            t[0] + 1,
+            t[1] + 1,
+            t[2] + 1
+        ));
+        k += 1;
+    }
+    for t in &m.tets {
+        s.push_str(&format!(
+            "{k} 4 2 1 1 {} {} {} {}\n",
+            t[0] + 1,
+            t[1] + 1,
+            t[2] + 1,
+            t[3] + 1
+        ));
+        k += 1;
+    }
+    s.push_str("$EndElements\n");
+    s
+}
+
+/// One seeded mutation of `text`: a token replaced by an extreme or malformed number, a
+/// line deleted, duplicated or swapped, a truncation, a byte inserted or deleted.
+fn mutate(rng: &mut eel_runtime::check::Rng, text: &str) -> String {
+    const TOKENS: &[&str] = &[
+        "1e30",
+        "-1",
+        "0",
+        "18446744073709551616",
+        "9223372036854775807",
+        "-9223372036854775808",
+        "nan",
+        "inf",
+        "-inf",
+        "1e-300",
+        "4294967296",
+        "3",
+        "4",
+        "2",
+        "1.5",
+        "x",
+        "",
+        "$Nodes",
+        "$EndNodes",
+        "$Elements",
+        "$EndElements",
+        "$Entities",
+        "$EndEntities",
+        "4.1",
+        "2.2",
+    ];
+    let pick =
+        |rng: &mut eel_runtime::check::Rng, n: usize| (rng.next_u64() % n.max(1) as u64) as usize;
+    let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+    let rounds = 1 + pick(rng, 3);
+    for _ in 0..rounds {
+        if lines.is_empty() {
+            break;
+        }
+        let i = pick(rng, lines.len());
+        match pick(rng, 7) {
+            0 | 1 | 2 => {
+                let mut toks: Vec<String> =
+                    lines[i].split_whitespace().map(str::to_string).collect();
+                if !toks.is_empty() {
+                    let j = pick(rng, toks.len());
+                    toks[j] = TOKENS[pick(rng, TOKENS.len())].to_string();
+                }
+                lines[i] = toks.join(" ");
+            }
+            3 => {
+                lines.remove(i);
+            }
+            4 => {
+                let l = lines[i].clone();
+                lines.insert(i, l);
+            }
+            5 => {
+                let j = pick(rng, lines.len());
+                lines.swap(i, j);
+            }
+            _ => lines.truncate(i),
+        }
+    }
+    let mut out = lines.join("\n");
+    if pick(rng, 4) == 0 && !out.is_empty() {
+        let at = pick(rng, out.len());
+        if out.is_char_boundary(at) {
+            out.insert(at, ['\0', ' ', '-', '9', '\n', 'é'][pick(rng, 6)]);
+        }
+    }
+    out
+}
+
+/// The reader never panics: 10^4 seeded mutations of small 4.1 and 2.2 files and of a box
+/// mesh are each read to a mesh or an error (about a second in all).
+#[test]
+fn mutated_files_never_panic() {
+    let bases = [TET41.to_string(), TET22.to_string(), box_msh22(2)];
+    let mut rng = eel_runtime::check::Rng::new(22);
+    let (mut ok, mut failed) = (0, 0);
+    for case in 0..10_000 {
+        let base = &bases[case % bases.len()];
+        let text = mutate(&mut rng, base);
+        let r = std::panic::catch_unwind(|| Mesh::parse_gmsh(&text));
+        match r {
+            Ok(Ok(_)) => ok += 1,
+            Ok(Err(e)) => {
+                assert!(!e.message.is_empty());
+                failed += 1
+            }
+            Err(_) => panic!("the reader panicked on case {case}:\n{text}"),
+        }
+    }
+    assert!(ok > 0 && failed > 0, "{ok} read, {failed} refused");
+}
+
+#[test]
+fn an_entity_with_1e30_physical_tags_is_an_error() {
+    let text = TET41.replace("1 0 0 0 1 1 0 1 7 0", "1 0 0 0 1 1 0 1e30 7 0");
+    let e = error_of(&text);
+    assert!(
+        e.contains("line 11: entity lists 1e30 physical tags but has 2"),
+        "{e}"
+    );
+}
+
+#[test]
+fn devices_and_directories_are_refused() {
+    let e = Mesh::read_gmsh(Path::new("/dev/zero"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("`/dev/zero`: it is not a regular file"), "{e}");
+    let e = Mesh::read_gmsh(Path::new(env!("CARGO_MANIFEST_DIR")))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("it is a directory"), "{e}");
+}
+
+#[test]
+fn degenerate_and_tangled_meshes_are_refused_at_the_element() {
+    // A flat tetrahedron (the fourth node nearly in the plane of the others).
+    let flat = TET22.replace("4 0 0 1\n", "4 0.3 0.3 1e-14\n");
+    let e = error_of(&flat);
+    assert!(
+        e.contains("line 14: degenerate tetrahedron (near-zero volume"),
+        "{e}"
+    );
+    // Two tetrahedra sharing a face, the second written with the other orientation.
+    let inverted = "$MeshFormat
+2.2 0 8
+$EndMeshFormat
+$Nodes
+6
+1 0 0 0
+2 1 0 0
+3 0 1 0
+4 0 0 1
+5 0 0 -1
+6 0.1 0.1 0.5
+$EndNodes
+$Elements
+3
+1 4 2 9 1 1 2 3 4
+2 4 2 9 1 1 2 3 5
+3 4 2 9 1 1 2 6 4
+$EndElements
+";
+    let e = error_of(inverted);
+    assert!(
+        e.contains("line 16: inverted tetrahedron: its orientation is opposite to that of 2 of the mesh's 3 tetrahedra"),
+        "{e}"
+    );
+    // A face shared three times.
+    let triple = inverted
+        .replace("1 1 2 3 5\n", "1 1 3 2 5\n")
+        .replace("1 1 2 6 4\n", "1 1 2 3 6\n");
+    let e = error_of(&triple);
+    assert!(e.contains("shared by more than two tetrahedra"), "{e}");
+}

@@ -118,6 +118,45 @@ fn clip(s: &str) -> String {
     }
 }
 
+/// Volume over the cube of the longest edge below which a tetrahedron is degenerate (a
+/// regular one has 0.118).
+const MIN_SHAPE: f64 = 1e-10;
+
+/// The six edges of a tetrahedron.
+fn edges_of(t: &[usize; 4]) -> [(usize, usize); 6] {
+    [
+        (t[0], t[1]),
+        (t[0], t[2]),
+        (t[0], t[3]),
+        (t[1], t[2]),
+        (t[1], t[3]),
+        (t[2], t[3]),
+    ]
+}
+
+/// A tangled mesh is refused: a face shared by more than two tetrahedra. (Two neighbours
+/// on the same side of their shared face overlap too, but the actuator module's mesh has
+/// 67 such faces among 47,020 tetrahedra, so that alone is not refused.) `lines` are the
+/// elements' lines in the file.
+fn check_tangles(mesh: &Mesh, lines: &[usize]) -> Result<(), MeshError> {
+    let mut faces: HashMap<[usize; 3], u8> = HashMap::with_capacity(2 * mesh.tets.len());
+    for (e, t) in mesh.tets.iter().enumerate() {
+        for f in FACES {
+            let mut key = [t[f[0]], t[f[1]], t[f[2]]];
+            key.sort_unstable();
+            let count = faces.entry(key).or_insert(0);
+            *count += 1;
+            if *count > 2 {
+                return err(
+                    lines[e],
+                    "tangled mesh: a face of this tetrahedron is shared by more than two tetrahedra",
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Parses whitespace-separated numbers of one line; at least `min` of them.
 fn nums<T: std::str::FromStr>(
     n: usize,
@@ -175,11 +214,9 @@ struct Raw {
 impl Mesh {
     /// Reads a Gmsh `.msh` file (4.1 or 2.2 ASCII).
     pub fn read_gmsh(path: &Path) -> Result<Mesh, MeshError> {
-        let text = std::fs::read(path).map_err(|e| MeshError {
-            line: 0,
-            message: format!("cannot read `{}`: {e}", path.display()),
-        })?;
-        let text = String::from_utf8(text).map_err(|_| MeshError {
+        let bytes = crate::io::read_bytes(path, crate::io::MAX_FILE_BYTES)
+            .map_err(|message| MeshError { line: 0, message })?;
+        let text = String::from_utf8(bytes).map_err(|_| MeshError {
             line: 0,
             message: format!(
                 "`{}` is not a text file (binary .msh files are not supported; save as ASCII)",
@@ -314,18 +351,58 @@ impl Mesh {
             physical_names: raw.names,
             ..Mesh::default()
         };
+        // A file writes its tetrahedra with one orientation (Gmsh: positive; some 2.2
+        // writers: negative); those of the other sign are inverted.
+        let total = tets_i.len();
+        let negative = tets_i
+            .iter()
+            .filter(|(e, _, _)| signed_volume(&raw.coords, e) < 0.0)
+            .count();
+        let (inverted_sign, minority) = if 2 * negative <= total {
+            (-1.0, negative)
+        } else {
+            (1.0, total - negative)
+        };
+        let mut lines = Vec::with_capacity(total);
         for (e, tag, line) in tets_i {
             let mut t = e.map(|i| new_index[i]);
             let v = signed_volume(&mesh.nodes, &t);
+            let longest = edges_of(&t)
+                .iter()
+                .map(|&(a, b)| {
+                    let d = sub(mesh.nodes[a], mesh.nodes[b]);
+                    dot(d, d).sqrt()
+                })
+                .fold(0.0f64, f64::max);
             if v == 0.0 || !v.is_finite() {
                 return err(line, "degenerate tetrahedron (zero volume)");
+            }
+            if v.abs() <= MIN_SHAPE * longest.powi(3) {
+                return err(
+                    line,
+                    format!(
+                        "degenerate tetrahedron (near-zero volume {:.3e} for its longest edge {longest:.3e})",
+                        v.abs()
+                    ),
+                );
+            }
+            if minority > 0 && v * inverted_sign > 0.0 {
+                return err(
+                    line,
+                    format!(
+                        "inverted tetrahedron: its orientation is opposite to that of {} of the mesh's {total} tetrahedra",
+                        total - minority
+                    ),
+                );
             }
             if v < 0.0 {
                 t.swap(1, 2);
             }
             mesh.tets.push(t);
             mesh.tet_tags.push(tag);
+            lines.push(line);
         }
+        check_tangles(&mesh, &lines)?;
         for (t, tag, line) in &raw.tris {
             let mut e = [0; 3];
             for k in 0..3 {
@@ -553,10 +630,22 @@ fn read_entities(
             let (n, l) = ls.next("an entity")?;
             let v = nums::<f64>(n, l, if dim == 0 { 5 } else { 8 }, "an entity")?;
             let at = if dim == 0 { 4 } else { 7 };
-            let np = v[at] as usize;
-            if v.len() < at + 1 + np {
-                return err(n, format!("entity lists {np} physical tags but has fewer"));
+            let np = v[at];
+            if !(np >= 0.0 && np.fract() == 0.0 && np <= (v.len() - at - 1) as f64) {
+                let shown = if np.fract() == 0.0 && np.abs() < 1e15 {
+                    format!("{}", np as i64)
+                } else {
+                    format!("{np:e}")
+                };
+                return err(
+                    n,
+                    format!(
+                        "entity lists {shown} physical tags but has {}",
+                        v.len() - at - 1
+                    ),
+                );
             }
+            let np = np as usize;
             let tags = v[at + 1..at + 1 + np].iter().map(|&t| t as i32).collect();
             phys.insert((dim, v[0] as i64), tags);
         }
@@ -708,7 +797,7 @@ fn read_elements2(ls: &mut Lines<'_>, raw: &mut Raw) -> Result<(), MeshError> {
                 );
             }
         };
-        if v.len() < 3 + ntags + nn {
+        if ntags > v.len() || v.len() < 3 + ntags + nn {
             return err(
                 n,
                 format!(

@@ -165,8 +165,7 @@ impl FemCsv {
     /// Reads `path`.
     pub fn read(path: &str) -> Result<FemCsv, OpError> {
         let op = "fem.csv";
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| OpError::invalid(op, format!("cannot read `{path}`: {e}")))?;
+        let text = crate::io::read_text(Path::new(path)).map_err(|e| OpError::invalid(op, e))?;
         let mut data = Vec::new();
         let mut cols = 0;
         let mut rows = 0;
@@ -889,6 +888,16 @@ pub fn solve_config(a: &Attrs) -> Result<SolveConfig, OpError> {
             rtol,
             max_cuts: int("max_cuts", 0)?,
             max_total: int("max_total", 1)?,
+            max_seconds: {
+                let v = a.float(op, "max_seconds")?;
+                if !(v > 0.0) {
+                    return Err(OpError::invalid(
+                        op,
+                        format!("`max_seconds` must be positive, got {v}"),
+                    ));
+                }
+                v
+            },
         },
         vtk: a.str(op, "vtk")?.to_string(),
         element: Element::parse(op, a.str(op, "element")?)?,
@@ -920,6 +929,7 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         AttrSpec::optional("rtol", AttrKind::Float, Attr::Float(1e-10)),
         AttrSpec::optional("max_cuts", AttrKind::Int, Attr::Int(10)),
         AttrSpec::optional("max_total", AttrKind::Int, Attr::Int(400)),
+        AttrSpec::optional("max_seconds", AttrKind::Float, Attr::Float(60.0)),
         AttrSpec::optional("vtk", AttrKind::Str, Attr::Str(String::new())),
         AttrSpec::optional("warm_start", AttrKind::Int, Attr::Int(0)),
         AttrSpec::optional("element", AttrKind::Str, Attr::Str("p1".into())),

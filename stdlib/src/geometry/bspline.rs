@@ -671,8 +671,7 @@ impl BSpline {
 
     /// Reads a B-spline JSON file.
     pub fn read(path: &std::path::Path) -> GeoResult<Self> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| GeometryError::Io(format!("cannot read `{}`: {e}", path.display())))?;
+        let text = crate::io::read_text(path).map_err(GeometryError::Io)?;
         BSpline::from_json(&text).map_err(|e| match e {
             GeometryError::Io(m) | GeometryError::Invalid(m) => {
                 GeometryError::Io(format!("`{}`: {m}", path.display()))

@@ -80,12 +80,48 @@ pub fn load_volume(path: &Path) -> Result<Arc<BSpline>, GeometryError> {
             v.dim()
         )));
     }
+    check_volume(path, &v)?;
     let v = Arc::new(v);
     cache()
         .lock()
         .map_err(poisoned)?
         .insert(key, (stamp.0, stamp.1, v.clone()));
     Ok(v)
+}
+
+/// A volume's control points are finite and span a solid: a volume collapsed to a
+/// surface, a line or a point (no extent along a coordinate) is refused naming its file.
+fn check_volume(path: &Path, v: &BSpline) -> Result<(), GeometryError> {
+    let cp = v.control_points();
+    if let Some(i) = cp.iter().position(|x| !x.is_finite()) {
+        return Err(GeometryError::invalid(format!(
+            "`{}`: control point {} has a non-finite coordinate",
+            path.display(),
+            i / 3
+        )));
+    }
+    let mut extent = [0.0f64; 3];
+    for (k, e) in extent.iter_mut().enumerate() {
+        let (lo, hi) = cp
+            .iter()
+            .skip(k)
+            .step_by(3)
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+                (a.min(x), b.max(x))
+            });
+        *e = hi - lo;
+    }
+    let size = extent.iter().fold(0.0f64, |m, &e| m.max(e));
+    if let Some(k) = extent.iter().position(|&e| !(e > 1e-12 * size) || e == 0.0) {
+        return Err(GeometryError::invalid(format!(
+            "`{}`: the B-spline volume is collapsed: its control points span {:e} along {} (extents {:?})",
+            path.display(),
+            extent[k],
+            ["x", "y", "z"][k],
+            extent
+        )));
+    }
+    Ok(())
 }
 
 fn poisoned<T>(_: T) -> GeometryError {

@@ -86,10 +86,20 @@ enum LetState {
 #[derive(Clone)]
 struct Scope {
     defs: HashMap<String, Def>,
+    /// The top level's components and modules, shared by every component scope (each
+    /// instance used to copy them: 4,000 nested components took gigabytes).
+    globals: Arc<HashMap<String, Def>>,
     order: Vec<String>,
     lets: HashMap<usize, LetState>,
     /// Names of the components being expanded (to report recursion).
     prefix: String,
+}
+
+impl Scope {
+    /// The definition of `name`: the scope's own, else a top-level component or module.
+    fn def(&self, name: &str) -> Option<&Def> {
+        self.defs.get(name).or_else(|| self.globals.get(name))
+    }
 }
 
 /// The first unit written on a literal in `e` (`kPa` in `13.5 [kPa]` or `2 * 3 [kPa]`).
@@ -140,6 +150,8 @@ pub(crate) struct Lowerer<'r> {
     located: HashMap<String, Span>,
     /// Elements of every tensor created so far (checked against [`max_elements`]).
     elements: usize,
+    /// The top level's components and modules, once the first component is expanded.
+    globals: Option<Arc<HashMap<String, Def>>>,
 }
 
 /// The default of [`max_elements`]: 2^27 elements (1 GiB of `f64`) per tensor.
@@ -324,6 +336,7 @@ impl<'r> Lowerer<'r> {
             dirs: Vec::new(),
             located: HashMap::new(),
             elements: 0,
+            globals: None,
         }
     }
 
@@ -432,6 +445,7 @@ impl<'r> Lowerer<'r> {
         }
         let mut scope = Scope {
             defs: HashMap::new(),
+            globals: Arc::default(),
             order: Vec::new(),
             lets: HashMap::new(),
             prefix: String::new(),
@@ -530,6 +544,8 @@ impl<'r> Lowerer<'r> {
                 _ => {}
             }
         }
+        // Every component is declared now: what an earlier expansion saw is outdated.
+        self.globals = None;
         // Every let, in declaration order: each usually refers to earlier ones, which are
         // then already lowered, so resolution stays shallow even for long chains (and
         // lets nobody uses are still checked).
@@ -682,7 +698,7 @@ impl<'r> Lowerer<'r> {
     }
 
     fn name_value(&mut self, scope: &mut Scope, id: &Ident) -> R<Val> {
-        match scope.defs.get(&id.name).cloned() {
+        match scope.def(&id.name).cloned() {
             Some(Def::Failed) => Err(Reported),
             Some(Def::Input(tv)) => Ok(Val::T(tv)),
             Some(Def::Module(m)) => Ok(Val::Module(m)),

@@ -201,3 +201,22 @@ fn a_byte_order_mark_is_accepted() {
     let m = ok("\u{feff}report 2\n");
     assert_eq!(report0(&m), [2.0]);
 }
+
+#[test]
+fn four_thousand_nested_components_compile() {
+    // Each component instantiates the previous one: scopes share the top level's
+    // components instead of copying them (quadratic memory before: 2,000 took 1.9 GiB).
+    let n = 4000;
+    let mut text = String::from("model C0(x) {\n output y = x + 1\n}\n");
+    for i in 1..n {
+        text.push_str(&format!(
+            "model C{i}(x) {{\n let c = C{}(x = x)\n output y = c.y + 1\n}}\n",
+            i - 1
+        ));
+    }
+    text.push_str(&format!(
+        "design d = 0\nlet top = C{}(x = d)\nminimize top.y\nreport top.y\n",
+        n - 1
+    ));
+    assert_eq!(report0(&ok(&text)), [n as f64]);
+}

@@ -63,10 +63,10 @@ impl Lowerer<'_> {
         // What is called: a component, a module operator, or a builtin operator.
         let (name, fspan) = match &f.kind {
             ExprKind::Name(id) => {
-                if let Some(Def::Model(m)) = scope.defs.get(&id.name).cloned() {
+                if let Some(Def::Model(m)) = scope.def(&id.name).cloned() {
                     return self.instantiate(scope, &m, args, span);
                 }
-                if scope.defs.contains_key(&id.name) {
+                if scope.def(&id.name).is_some() {
                     self.err(Diagnostic::error(
                         id.span,
                         format!("`{}` is a value, not a function", id.name),
@@ -76,7 +76,7 @@ impl Lowerer<'_> {
                 (id.name.clone(), id.span)
             }
             ExprKind::Field(base, op) => match &base.kind {
-                ExprKind::Name(m) if matches!(scope.defs.get(&m.name), Some(Def::Module(_))) => {
+                ExprKind::Name(m) if matches!(scope.def(&m.name), Some(Def::Module(_))) => {
                     (format!("{}.{}", m.name, op.name), f.span)
                 }
                 _ => {
@@ -354,18 +354,33 @@ impl Lowerer<'_> {
         if failed {
             return Err(Reported);
         }
+        // Components see other components and modules of the top level, not its values.
+        let globals = if outer.prefix.is_empty() {
+            match &self.globals {
+                Some(g) => g.clone(),
+                None => {
+                    let g: Arc<HashMap<String, Def>> = Arc::new(
+                        outer
+                            .defs
+                            .iter()
+                            .filter(|(_, d)| matches!(d, Def::Model(_) | Def::Module(_)))
+                            .map(|(k, d)| (k.clone(), d.clone()))
+                            .collect(),
+                    );
+                    self.globals = Some(g.clone());
+                    g
+                }
+            }
+        } else {
+            outer.globals.clone()
+        };
         let mut scope = Scope {
             defs: HashMap::new(),
+            globals,
             order: Vec::new(),
             lets: HashMap::new(),
             prefix: format!("{}{name}.", outer.prefix),
         };
-        // Components see other components and modules of the top level, not its values.
-        for (k, d) in &outer.defs {
-            if matches!(d, Def::Model(_) | Def::Module(_)) {
-                scope.defs.insert(k.clone(), d.clone());
-            }
-        }
         for p in &m.params {
             let (mut tv, aspan) = match bound.remove(&p.name.name) {
                 Some(x) => x,
@@ -373,6 +388,7 @@ impl Lowerer<'_> {
                     Some(e) => {
                         let mut tmp = Scope {
                             defs: scope.defs.clone(),
+                            globals: scope.globals.clone(),
                             order: vec![],
                             lets: HashMap::new(),
                             prefix: scope.prefix.clone(),
@@ -432,7 +448,7 @@ impl Lowerer<'_> {
             scope.defs.insert(p.name.name.clone(), Def::Input(tv));
         }
         for (k, b) in m.lets.iter().chain(&m.outputs).enumerate() {
-            if scope.defs.contains_key(&b.name.name) {
+            if scope.def(&b.name.name).is_some() {
                 self.err(Diagnostic::error(
                     b.name.span,
                     format!("`{}` is defined twice in component `{name}`", b.name.name),

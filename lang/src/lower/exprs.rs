@@ -190,7 +190,7 @@ impl Lowerer<'_> {
             ExprKind::Name(id) => self.name_value(scope, id),
             ExprKind::Field(base, field) => {
                 if let ExprKind::Name(id) = &base.kind
-                    && let Some(Def::Module(m)) = scope.defs.get(&id.name)
+                    && let Some(Def::Module(m)) = scope.def(&id.name)
                 {
                     let m = m.clone();
                     self.err(Diagnostic::error(

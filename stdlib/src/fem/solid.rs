@@ -16,8 +16,8 @@
 //! residual has reached its round-off floor). A load
 //! step that does not converge within `max_iter` iterations is halved (at most `max_cuts`
 //! times in a row); a step that converges in at most 4 iterations doubles the next one.
-//! The total number of Newton iterations is bounded by `max_total`, so a solve always
-//! ends; a failure reports its residual history.
+//! The total number of Newton iterations is bounded by `max_total` and the solve's time
+//! by `max_seconds`, so a solve always ends; a failure reports its residual history.
 
 use super::kernel::{self, Geo};
 use super::mesh::{FACES, Mesh};
@@ -50,6 +50,9 @@ pub struct NewtonSettings {
     pub max_cuts: usize,
     /// Bound on the total number of Newton iterations of one solve.
     pub max_total: usize,
+    /// Wall-clock budget of one solve in seconds: past it, the solve stops with its
+    /// residual history (a bound on time whatever the cost of an iteration).
+    pub max_seconds: f64,
 }
 
 impl Default for NewtonSettings {
@@ -60,6 +63,7 @@ impl Default for NewtonSettings {
             rtol: 1e-10,
             max_cuts: 10,
             max_total: 400,
+            max_seconds: 60.0,
         }
     }
 }

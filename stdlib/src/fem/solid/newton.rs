@@ -2,6 +2,16 @@
 
 use super::*;
 
+/// The last residual norms of a history, for a failure's message.
+fn residuals(history: &[HistoryEntry]) -> String {
+    let from = history.len().saturating_sub(8);
+    let last: Vec<String> = history[from..]
+        .iter()
+        .map(|h| format!("{:.2e}", h.residual))
+        .collect();
+    format!("residual history (last {}): {}", last.len(), last.join(" "))
+}
+
 impl Problem {
     /// Solves for the displacements at pressure `p` (and the supports' full values),
     /// starting from `start` (a converged state at pressure `start_p` and load factor
@@ -25,6 +35,7 @@ impl Problem {
             None => (vec![0.0; 3 * self.n_nodes], 0.0, 0.0),
         };
         let s = &self.settings;
+        let started = std::time::Instant::now();
         let mut history = Vec::new();
         let mut done = 0.0f64;
         let mut dt = 1.0 / s.steps.max(1) as f64;
@@ -47,12 +58,25 @@ impl Problem {
                 target,
                 &mut history,
                 stats,
+                started,
             );
             if history.len() > s.max_total {
                 return Err(fail(
                     FemError::numerical(format!(
-                        "more than {} Newton iterations in total",
-                        s.max_total
+                        "more than {} Newton iterations in total (max_total) at pressure {pt:.6e}, load factor {target:.6}; {}",
+                        s.max_total,
+                        residuals(&history)
+                    )),
+                    &history,
+                ));
+            }
+            if started.elapsed().as_secs_f64() > s.max_seconds {
+                return Err(fail(
+                    FemError::numerical(format!(
+                        "the solve ran past its budget of {} s (max_seconds) after {} Newton iterations, at pressure {pt:.6e}, load factor {target:.6} of the way; {}",
+                        s.max_seconds,
+                        history.len(),
+                        residuals(&history)
                     )),
                     &history,
                 ));
@@ -73,8 +97,9 @@ impl Problem {
                     if cuts > s.max_cuts {
                         return Err(fail(
                             FemError::numerical(format!(
-                                "Newton did not converge at pressure {pt:.6e} (load factor {target:.6}) after {} step cuts: {why}",
-                                s.max_cuts
+                                "Newton did not converge at pressure {pt:.6e} (load factor {target:.6}) after {} step cuts: {why}; {}",
+                                s.max_cuts,
+                                residuals(&history)
                             )),
                             &history,
                         ));
@@ -100,6 +125,7 @@ impl Problem {
         load: f64,
         history: &mut Vec<HistoryEntry>,
         stats: &mut Stats,
+        started: std::time::Instant,
     ) -> FemResult<usize> {
         let eval = |free: &[f64]| -> Option<(Vec<f64>, f64, f64, f64)> {
             let u = self.expand(free, t);
@@ -124,7 +150,9 @@ impl Problem {
                 });
                 return Ok(it);
             }
-            if it == self.settings.max_iter {
+            if it == self.settings.max_iter
+                || started.elapsed().as_secs_f64() > self.settings.max_seconds
+            {
                 break;
             }
             let u = self.expand(free, t);

@@ -40,10 +40,11 @@ impl Lowerer<'_> {
         &mut self,
         t: Tensor,
         dim: Dim,
-        span: Span,
+        _span: Span,
         written_scale: f64,
     ) -> R<TVal> {
-        self.locate(span);
+        // A constant cannot fail: it needs no location (setting one per literal was a
+        // large part of the time of a sum of a million numbers).
         let shape = t.shape().clone();
         let v = self.g.constant(t.clone());
         Ok(TVal {
@@ -266,7 +267,6 @@ impl Lowerer<'_> {
         dim: Dim,
         span: Span,
     ) -> R<TVal> {
-        self.locate(span);
         let op = match self.registry.build(name, attrs) {
             Ok(op) => op,
             Err(e) => {
@@ -305,6 +305,7 @@ impl Lowerer<'_> {
                 }
             }
         }
+        self.locate(span);
         let vals: Vec<Value> = ins.iter().map(|t| self.lift(t, span)).collect::<R<_>>()?;
         let out = match self.g.apply(op.clone(), &vals) {
             Ok(o) => o,

@@ -11,9 +11,9 @@ const TRUE_E_S: f64 = 0.25e6;
 const TRUE_E_C: f64 = 2.0e6;
 
 fn model() -> eel::Model {
-    // The model's CSV path is relative to the repository root, where cargo runs tests.
+    // The model's CSV path is relative to the model's file (tests/hardening.rs runs it
+    // from another working directory).
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    assert_eq!(std::env::current_dir().unwrap(), root);
     eel::compile_file(root.join("models/fem/calibration.eel")).unwrap_or_else(|e| panic!("{e}"))
 }
 
@@ -143,6 +143,11 @@ fn a_failed_fem_solve_points_at_its_call() {
     let d = m
         .diagnose(&err)
         .expect("the error names the fem.solve node");
-    assert!(d.message.contains("non-positive volume"), "{}", d.message);
+    assert!(
+        d.message
+            .contains("tetrahedron 0 (nodes 1308 4516 5043 4561) is inverted"),
+        "{}",
+        d.message
+    );
     assert_eq!(m.sources.line_col(d.span.file, d.span.start), (line, 11));
 }

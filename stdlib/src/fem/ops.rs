@@ -929,7 +929,7 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         AttrSpec::optional("rtol", AttrKind::Float, Attr::Float(1e-10)),
         AttrSpec::optional("max_cuts", AttrKind::Int, Attr::Int(10)),
         AttrSpec::optional("max_total", AttrKind::Int, Attr::Int(400)),
-        AttrSpec::optional("max_seconds", AttrKind::Float, Attr::Float(60.0)),
+        AttrSpec::optional("max_seconds", AttrKind::Float, Attr::Float(50.0)),
         AttrSpec::optional("vtk", AttrKind::Str, Attr::Str(String::new())),
         AttrSpec::optional("warm_start", AttrKind::Int, Attr::Int(0)),
         AttrSpec::optional("element", AttrKind::Str, Attr::Str("p1".into())),

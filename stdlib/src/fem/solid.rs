@@ -63,7 +63,7 @@ impl Default for NewtonSettings {
             rtol: 1e-10,
             max_cuts: 10,
             max_total: 400,
-            max_seconds: 60.0,
+            max_seconds: 50.0,
         }
     }
 }

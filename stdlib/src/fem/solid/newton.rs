@@ -2,16 +2,6 @@
 
 use super::*;
 
-/// The last residual norms of a history, for a failure's message.
-fn residuals(history: &[HistoryEntry]) -> String {
-    let from = history.len().saturating_sub(8);
-    let last: Vec<String> = history[from..]
-        .iter()
-        .map(|h| format!("{:.2e}", h.residual))
-        .collect();
-    format!("residual history (last {}): {}", last.len(), last.join(" "))
-}
-
 impl Problem {
     /// Solves for the displacements at pressure `p` (and the supports' full values),
     /// starting from `start` (a converged state at pressure `start_p` and load factor
@@ -63,9 +53,8 @@ impl Problem {
             if history.len() > s.max_total {
                 return Err(fail(
                     FemError::numerical(format!(
-                        "more than {} Newton iterations in total (max_total) at pressure {pt:.6e}, load factor {target:.6}; {}",
-                        s.max_total,
-                        residuals(&history)
+                        "more than {} Newton iterations in total (max_total) at pressure {pt:.6e}, load factor {target:.6}",
+                        s.max_total
                     )),
                     &history,
                 ));
@@ -73,10 +62,9 @@ impl Problem {
             if started.elapsed().as_secs_f64() > s.max_seconds {
                 return Err(fail(
                     FemError::numerical(format!(
-                        "the solve ran past its budget of {} s (max_seconds) after {} Newton iterations, at pressure {pt:.6e}, load factor {target:.6} of the way; {}",
+                        "the solve ran past its budget of {} s (max_seconds) after {} Newton iterations, at pressure {pt:.6e}, load factor {target:.6}",
                         s.max_seconds,
-                        history.len(),
-                        residuals(&history)
+                        history.len()
                     )),
                     &history,
                 ));
@@ -97,9 +85,8 @@ impl Problem {
                     if cuts > s.max_cuts {
                         return Err(fail(
                             FemError::numerical(format!(
-                                "Newton did not converge at pressure {pt:.6e} (load factor {target:.6}) after {} step cuts: {why}; {}",
-                                s.max_cuts,
-                                residuals(&history)
+                                "Newton did not converge at pressure {pt:.6e} (load factor {target:.6}) after {} step cuts: {why}",
+                                s.max_cuts
                             )),
                             &history,
                         ));

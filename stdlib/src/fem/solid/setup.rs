@@ -307,9 +307,17 @@ impl Problem {
             .par_iter()
             .enumerate()
             .map(|(e, t)| {
-                kernel::geometry(&t.map(|n| node_of(x, n))).ok_or_else(|| {
+                let p = t.map(|n| node_of(x, n));
+                kernel::geometry(&p).ok_or_else(|| {
+                    let v = super::super::mesh::signed_volume(&p, &[0, 1, 2, 3]) / 6.0;
+                    let what = if v.is_finite() {
+                        format!("is inverted or degenerate (volume {v:e})")
+                    } else {
+                        "has non-finite node coordinates".to_string()
+                    };
                     FemError::invalid(format!(
-                        "tetrahedron {e} has non-positive volume in the given node coordinates"
+                        "tetrahedron {e} (nodes {} {} {} {}) {what} in the given node coordinates X",
+                        t[0], t[1], t[2], t[3]
                     ))
                 })
             })

@@ -1,6 +1,8 @@
 //! The parser and checker never panic: seeded mutations of every test and example model
-//! (deleted, inserted, swapped characters, truncations, spliced lines) and random token
-//! soup are compiled; errors are expected, a panic fails the test.
+//! (deleted, inserted, swapped characters, truncations, spliced lines), amplified ones
+//! (a piece repeated thousands of times, deep bracket nesting, long operator chains, huge
+//! shapes) and random token soup are compiled; errors are expected, a panic fails the
+//! test, and a stack overflow or an allocation failure would abort the whole test binary.
 
 use eel::runtime::check::Rng;
 use std::panic::{AssertUnwindSafe, catch_unwind};
@@ -132,6 +134,62 @@ fn mutated_models_never_panic() {
         }
     }
     assert!(n >= 600, "{n} mutants");
+}
+
+/// Mutations that make a model large rather than wrong: each must end in a result or an
+/// error, never a stack overflow, an allocation abort or a hang (issue 22).
+#[test]
+fn amplified_models_never_crash() {
+    let mut rng = Rng::new(22);
+    let seeds = seeds();
+    let mut n = 0;
+    for s in &seeds {
+        for _ in 0..4 {
+            let mut t = s.clone();
+            if t.is_empty() {
+                continue;
+            }
+            let i = char_boundary(&t, (rng.next_u64() as usize) % t.len());
+            let j = char_boundary(&t, (i + 1 + (rng.next_u64() as usize) % 40).min(t.len()));
+            let piece = t[i..j].to_string();
+            match rng.next_u64() % 5 {
+                // A piece of the model repeated in place.
+                0 => t.insert_str(i, &piece.repeat(1 + (rng.next_u64() % 3000) as usize)),
+                // Deep nesting of brackets around a piece.
+                1 => {
+                    let depth = 100 + (rng.next_u64() % 2000) as usize;
+                    let (o, c) = [("(", ")"), ("[", "]"), ("abs(", ")"), ("{", "}")]
+                        [(rng.next_u64() % 4) as usize];
+                    t.replace_range(i..j, &format!("{}{piece}{}", o.repeat(depth), c.repeat(depth)));
+                }
+                // A long flat chain or a long right-associative one.
+                2 => {
+                    let op = ["+1", "*1", "-x", "^1", "/2"][(rng.next_u64() % 5) as usize];
+                    t.insert_str(j, &op.repeat(1 + (rng.next_u64() % 50_000) as usize));
+                }
+                // Huge declared shapes and loop counts.
+                3 => t.push_str(
+                    [
+                        "\nparam huge[100000, 100000] = 1\n",
+                        "\nlet e = eye(100000)\n",
+                        "\nparam x[1000000000] = 0\nreport x\n",
+                        "\nlet s = scan i in range(4294967296) with x = 0 { next x = x + 1 }\nreport s.x\n",
+                    ][(rng.next_u64() % 4) as usize],
+                ),
+                // Many chained lets.
+                _ => {
+                    let k = 1 + (rng.next_u64() % 5000) as usize;
+                    t.push_str("\nlet chain0 = 1\n");
+                    for m in 1..k {
+                        t.push_str(&format!("let chain{m} = chain{} + 1\n", m - 1));
+                    }
+                }
+            }
+            compiles_without_panic("amplified.eel", &t);
+            n += 1;
+        }
+    }
+    assert!(n >= 40, "{n} amplified mutants");
 }
 
 #[test]

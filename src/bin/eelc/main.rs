@@ -32,6 +32,10 @@ use std::process::ExitCode;
 struct Cli {
     #[command(subcommand)]
     command: Command,
+    /// The most elements one tensor of a model may have (all of them together: 4 times
+    /// as many); larger shapes are compile errors at their declaration.
+    #[arg(long, global = true, value_name = "N", default_value_t = eel::lang::DEFAULT_MAX_ELEMENTS)]
+    max_elements: usize,
 }
 
 #[derive(Subcommand)]
@@ -212,6 +216,7 @@ impl From<AutoScale> for eel::optimize::AutoScale {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    eel::lang::set_max_elements(cli.max_elements);
     match cli.command {
         Command::Check { file } => check::check(&file),
         Command::Run {

@@ -12,6 +12,14 @@ pub fn run(file: &Path, sets: &[String], json_out: bool, trace: bool) -> ExitCod
     let Some(model) = load(file, sets) else {
         return ExitCode::from(2);
     };
+    // A constant that folded to NaN or infinity was warned about at its source; with
+    // `--trace-nan` it is the first producer, so it is the error.
+    if trace && model.warnings.iter().any(eel::lang::is_nonfinite_constant) {
+        eprintln!(
+            "error: --trace-nan: a constant expression evaluates to NaN or infinity (see the warning above)"
+        );
+        return ExitCode::from(1);
+    }
     let mut ev = model.program.evaluator();
     ev.options = EvalOptions {
         trace_nonfinite: trace,

@@ -144,8 +144,7 @@ pub fn parse(file: usize, text: &str) -> Result<FileAst, Box<Diagnostic>> {
     check_nesting(file, text)?;
     // The generated parser recurses once per nesting level: give it room whatever the
     // caller's stack (a test thread has 2 MiB). The segment is reserved, not committed.
-    let parsed = stacker::grow(PARSER_STACK, || parse_checked(file, text));
-    parsed
+    stacker::grow(PARSER_STACK, || parse_checked(file, text))
 }
 
 /// Stack for the parser and for building the syntax tree.

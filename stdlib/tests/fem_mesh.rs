@@ -300,7 +300,7 @@ fn mutate(rng: &mut eel_runtime::check::Rng, text: &str) -> String {
         }
         let i = pick(rng, lines.len());
         match pick(rng, 7) {
-            0 | 1 | 2 => {
+            0..=2 => {
                 let mut toks: Vec<String> =
                     lines[i].split_whitespace().map(str::to_string).collect();
                 if !toks.is_empty() {

@@ -890,7 +890,7 @@ pub fn solve_config(a: &Attrs) -> Result<SolveConfig, OpError> {
             max_total: int("max_total", 1)?,
             max_seconds: {
                 let v = a.float(op, "max_seconds")?;
-                if !(v > 0.0) {
+                if v.is_nan() || v <= 0.0 {
                     return Err(OpError::invalid(
                         op,
                         format!("`max_seconds` must be positive, got {v}"),

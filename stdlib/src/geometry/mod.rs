@@ -112,7 +112,10 @@ fn check_volume(path: &Path, v: &BSpline) -> Result<(), GeometryError> {
         *e = hi - lo;
     }
     let size = extent.iter().fold(0.0f64, |m, &e| m.max(e));
-    if let Some(k) = extent.iter().position(|&e| !(e > 1e-12 * size) || e == 0.0) {
+    if let Some(k) = extent
+        .iter()
+        .position(|&e| e.is_nan() || e <= 1e-12 * size || e == 0.0)
+    {
         return Err(GeometryError::invalid(format!(
             "`{}`: the B-spline volume is collapsed: its control points span {:e} along {} (extents {:?})",
             path.display(),

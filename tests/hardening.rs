@@ -199,3 +199,30 @@ fn an_impossible_fem_solve_fails_within_its_budget() {
     assert!(err.contains("residual history"), "{err}");
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+#[test]
+fn collapsed_and_device_volumes_name_their_file() {
+    use eel::stdlib::geometry::load_volume;
+    let d = scratch("volume");
+    let text =
+        std::fs::read_to_string(root().join("models/eel/data/baseline_volume.json")).unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    // Flatten the body onto z = 0: a surface, not a volume.
+    let cp = v["control_points"].as_array_mut().unwrap();
+    for (i, x) in cp.iter_mut().enumerate() {
+        if let Some(row) = x.as_array_mut() {
+            row[2] = serde_json::json!(0.0);
+        } else if i % 3 == 2 {
+            *x = serde_json::json!(0.0);
+        }
+    }
+    let flat = d.join("flat.json");
+    std::fs::write(&flat, v.to_string()).unwrap();
+    let e = load_volume(&flat).unwrap_err().to_string();
+    assert!(e.contains(&format!("`{}`", flat.display())), "{e}");
+    assert!(e.contains("collapsed"), "{e}");
+    assert!(e.contains("along z"), "{e}");
+    let e = load_volume(Path::new("/dev/zero")).unwrap_err().to_string();
+    assert!(e.contains("`/dev/zero`: it is not a regular file"), "{e}");
+    std::fs::remove_dir_all(&d).unwrap();
+}

@@ -25,6 +25,7 @@ impl Problem {
             None => (vec![0.0; 3 * self.n_nodes], 0.0, 0.0),
         };
         let s = &self.settings;
+        let started = std::time::Instant::now();
         let mut history = Vec::new();
         let mut done = 0.0f64;
         let mut dt = 1.0 / s.steps.max(1) as f64;
@@ -47,12 +48,23 @@ impl Problem {
                 target,
                 &mut history,
                 stats,
+                started,
             );
             if history.len() > s.max_total {
                 return Err(fail(
                     FemError::numerical(format!(
-                        "more than {} Newton iterations in total",
+                        "more than {} Newton iterations in total (max_total) at pressure {pt:.6e}, load factor {target:.6}",
                         s.max_total
+                    )),
+                    &history,
+                ));
+            }
+            if started.elapsed().as_secs_f64() > s.max_seconds {
+                return Err(fail(
+                    FemError::numerical(format!(
+                        "the solve ran past its budget of {} s (max_seconds) after {} Newton iterations, at pressure {pt:.6e}, load factor {target:.6}",
+                        s.max_seconds,
+                        history.len()
                     )),
                     &history,
                 ));
@@ -100,6 +112,7 @@ impl Problem {
         load: f64,
         history: &mut Vec<HistoryEntry>,
         stats: &mut Stats,
+        started: std::time::Instant,
     ) -> FemResult<usize> {
         let eval = |free: &[f64]| -> Option<(Vec<f64>, f64, f64, f64)> {
             let u = self.expand(free, t);
@@ -124,7 +137,9 @@ impl Problem {
                 });
                 return Ok(it);
             }
-            if it == self.settings.max_iter {
+            if it == self.settings.max_iter
+                || started.elapsed().as_secs_f64() > self.settings.max_seconds
+            {
                 break;
             }
             let u = self.expand(free, t);

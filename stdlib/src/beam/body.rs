@@ -16,7 +16,7 @@
 //! points for the deformed body; fitting them into the geometry's B-spline space is the
 //! geometry module's job). Linear in the displacements; the dependence on node
 //! coordinates and points (through `s` and `X_0`) is differentiated exactly with dual
-//! numbers ([`super::dual`]). The segment choice is fixed by the values (a point
+//! numbers ([`crate::numeric::Dual`]). The segment choice is fixed by the values (a point
 //! equidistant from two segments, or projecting onto a segment end, is a kink).
 
 use crate::numeric::{Dual, Real};

@@ -4,7 +4,7 @@
 //! equation and the input/output layouts):
 //!
 //! - [`element`]: the 12-DOF frame element, consistent mass, assembly, and the exact
-//!   derivatives of the assembled matrices (dual numbers per element, see [`dual`]);
+//!   derivatives of the assembled matrices (dual numbers per element, see [`crate::numeric::Dual`]);
 //! - [`statics`]: `beam.static`, a linear static solve `K u = f`;
 //! - [`modal`]: `beam.modes`, natural frequencies `K φ = ω² M φ`;
 //! - [`dynamics`]: generalized-alpha time stepping (Rust API) and `beam.periodic`, the

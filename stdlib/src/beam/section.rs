@@ -31,7 +31,7 @@
 //! Inputs: `points [m, 2]` (one section) or `[s, m, 2]` (a batch), `materials [7]`.
 //! Outputs (record): `props [6]` or `[s, 6]` (`[EA, EI_y, EI_z, GJ, rho_A, rho_J]`, the
 //! beam operators' layout) and `chamber [2]` or `[s, 2]`. Derivatives: the formulas run
-//! on dual numbers ([`super::dual`]), one pass per input entry (reverse) or per direction
+//! on dual numbers ([`crate::numeric::Dual`]), one pass per input entry (reverse) or per direction
 //! (forward); they are exact wherever no point lies on `z = 0` (where the clipping and
 //! the chord have kinks).
 

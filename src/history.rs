@@ -321,12 +321,27 @@ impl History {
         })
     }
 
+    /// The SQLite connection (for the sweep tables of [`crate::sweep`]).
+    pub(crate) fn connection(&self) -> &Connection {
+        &self.conn
+    }
+
+    /// Takes the recording lock of sweep `id` (as [`History::lock_run`], the lock file
+    /// `FILE.db-sweep-N.lock`).
+    pub fn lock_sweep(&self, id: i64) -> Result<RunLock, HistoryError> {
+        self.lock_named(&format!("-sweep-{id}.lock"), id)
+    }
+
     /// Takes the recording lock of `run`: a lock file `FILE.db-run-N.lock` held in an
     /// exclusive SQLite transaction (released when the lock is dropped or the process
     /// dies). A second process gets [`HistoryError::Locked`].
     pub fn lock_run(&self, run: i64) -> Result<RunLock, HistoryError> {
+        self.lock_named(&format!("-run-{run}.lock"), run)
+    }
+
+    fn lock_named(&self, suffix: &str, run: i64) -> Result<RunLock, HistoryError> {
         let mut name = self.path.as_os_str().to_owned();
-        name.push(format!("-run-{run}.lock"));
+        name.push(suffix);
         let path = PathBuf::from(name);
         let conn = Connection::open(&path)?;
         conn.busy_timeout(std::time::Duration::ZERO)?;
@@ -536,89 +551,14 @@ impl History {
         s
     }
 
-    /// A convergence plot: the objective (linear) and the optimality and feasibility
-    /// measures (log scale) against the iteration.
-    pub fn svg(rows: &[Row], title: &str) -> String {
-        let (w, h, pad) = (720.0, 420.0, 56.0);
-        let n = rows.len().max(2) as f64 - 1.0;
-        let px = |i: usize| pad + (w - 2.0 * pad) * i as f64 / n;
-        let fin = |v: f64| v.is_finite();
-        let fs: Vec<f64> = rows.iter().map(|r| r.f).filter(|v| fin(*v)).collect();
-        let (fmin, fmax) = fs
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
-                (a.min(v), b.max(v))
-            });
-        let span = if fmax > fmin { fmax - fmin } else { 1.0 };
-        let top = pad;
-        let mid = h / 2.0;
-        let fy = |v: f64| top + (mid - top - 10.0) * (1.0 - (v - fmin) / span);
-        let logs: Vec<f64> = rows
-            .iter()
-            .flat_map(|r| [r.optimality, r.feasibility])
-            .filter(|v| fin(*v) && *v > 0.0)
-            .map(f64::log10)
-            .collect();
-        let (lmin, lmax) = logs
-            .iter()
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &v| {
-                (a.min(v), b.max(v))
-            });
-        let (lmin, lmax) = if lmin.is_finite() {
-            (lmin.floor(), lmax.ceil().max(lmin.floor() + 1.0))
-        } else {
-            (-12.0, 0.0)
-        };
-        let ly = |v: f64| {
-            mid + 10.0
-                + (h - pad - mid - 10.0) * (lmax - v.max(10f64.powf(lmin)).log10()) / (lmax - lmin)
-        };
-        let path = |pts: Vec<(f64, f64)>| {
-            pts.iter()
-                .enumerate()
-                .map(|(k, (x, y))| format!("{}{x:.1},{y:.1}", if k == 0 { "M" } else { " L" }))
-                .collect::<String>()
-        };
-        let fpath = path(
-            rows.iter()
-                .enumerate()
-                .filter(|(_, r)| fin(r.f))
-                .map(|(i, r)| (px(i), fy(r.f)))
-                .collect(),
-        );
-        let opath = path(
-            rows.iter()
-                .enumerate()
-                .filter(|(_, r)| fin(r.optimality) && r.optimality > 0.0)
-                .map(|(i, r)| (px(i), ly(r.optimality)))
-                .collect(),
-        );
-        let vpath = path(
-            rows.iter()
-                .enumerate()
-                .filter(|(_, r)| fin(r.feasibility))
-                .map(|(i, r)| (px(i), ly(r.feasibility.max(1e-300))))
-                .collect(),
-        );
-        format!(
-            r##"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">
-<rect width="100%" height="100%" fill="white"/>
-<text x="{pad}" y="24" font-size="15">{title}</text>
-<text x="{pad}" y="{t1}">objective: {fmin:.6e} … {fmax:.6e}</text>
-<path d="{fpath}" fill="none" stroke="#1f77b4" stroke-width="2"/>
-<text x="{pad}" y="{t2}">optimality (orange) and feasibility (green), log10 from {lmin} to {lmax}</text>
-<path d="{opath}" fill="none" stroke="#ff7f0e" stroke-width="2"/>
-<path d="{vpath}" fill="none" stroke="#2ca02c" stroke-width="2" stroke-dasharray="5,3"/>
-<line x1="{pad}" y1="{axis}" x2="{x2}" y2="{axis}" stroke="black"/>
-<text x="{x2}" y="{axis_t}" text-anchor="end">iteration {last}</text>
-</svg>
-"##,
-            t1 = top - 6.0,
-            t2 = mid + 4.0,
-            axis = h - pad,
-            x2 = w - pad,
-            axis_t = h - pad + 16.0,
-            last = rows.last().map_or(0, |r| r.iteration),
-        )
+    /// A convergence plot ([`crate::plot::convergence`]): the objective (linear) and the
+    /// optimality and feasibility measures (log10) against the iteration, with ticked,
+    /// labelled axes.
+    pub fn svg(rows: &[Row], title: &str) -> Result<String, crate::plot::PlotError> {
+        let it: Vec<f64> = rows.iter().map(|r| r.iteration as f64).collect();
+        let f: Vec<f64> = rows.iter().map(|r| r.f).collect();
+        let o: Vec<f64> = rows.iter().map(|r| r.optimality).collect();
+        let v: Vec<f64> = rows.iter().map(|r| r.feasibility).collect();
+        crate::plot::convergence(title, &it, &f, &o, &v)
     }
 }

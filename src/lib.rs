@@ -13,7 +13,10 @@
 //!   optimizers do no I/O);
 //! - [`json`]: the JSON documents of `eelc run`, `grad`, `optimize`, `bench` and `ops` as
 //!   typed serde structs;
-//! - [`history`]: the SQLite optimization history; [`render`]: diagnostics as text.
+//! - [`history`]: the SQLite optimization history; [`render`]: diagnostics as text;
+//! - [`sweep`]: parameter and design studies (grids, lists, Latin hypercubes),
+//!   recorded and resumable;
+//! - [`plot`]: every plot as SVG (convergence, line plots, heat maps).
 //!
 //! ```
 //! let model = eel::compile_str("demo.eel", "design x = 1.5 in [0, 3]\nminimize (x - 2)^2").unwrap();
@@ -31,8 +34,10 @@
 pub mod history;
 pub mod json;
 pub mod optimize;
+pub mod plot;
 pub mod render;
 pub mod set;
+pub mod sweep;
 
 pub use optimize::{Observer, Outcome, optimize};
 pub use set::{SetError, apply_set};

@@ -327,6 +327,13 @@ pub fn optimize(
     opts: &Options,
     observer: &mut dyn Observer,
 ) -> Result<Outcome, OptimizeError> {
+    let points = start_points(model, opts)?;
+    Ok(run_starts(model, opts, &points, None, observer))
+}
+
+/// The starting points of [`optimize`] (in the optimizer's scaled variables): the initial
+/// design, then `opts.starts - 1` seeded Latin-hypercube points within the bounds.
+pub fn start_points(model: &Model, opts: &Options) -> Result<Vec<Vec<f64>>, OptimizeError> {
     check_optimizable(model)?;
     let probe = ModelNlp::new(model);
     let mut points = vec![probe.start()];
@@ -334,7 +341,109 @@ pub fn optimize(
         let (lb, ub) = probe.bounds();
         points.extend(latin_hypercube(&lb, &ub, opts.starts - 1, opts.seed));
     }
-    Ok(run_starts(model, opts, &points, None, observer))
+    Ok(points)
+}
+
+/// Runs start `k` of [`optimize`] alone from `x0` (one of [`start_points`]), for callers
+/// that distribute the starts themselves (`eelc` over MPI ranks); [`outcome`] gathers
+/// them. The result is the one [`optimize`] gives for that start.
+pub fn run_start(model: &Model, opts: &Options, k: usize, x0: &[f64]) -> StartOutcome {
+    let ropts = opts.optimizer_options(model);
+    one_start(model, opts.optimizer, &ropts, k, x0, None, &mut NoObserver)
+}
+
+/// The [`Outcome`] of starts run by [`run_start`] (in start order): picks the best.
+pub fn outcome(model: &Model, opts: &Options, starts: Vec<StartOutcome>) -> Outcome {
+    Outcome {
+        optimizer: opts.optimizer,
+        options: opts.optimizer_options(model),
+        best: best_of(&starts),
+        starts,
+    }
+}
+
+fn best_of(starts: &[StartOutcome]) -> Option<usize> {
+    starts
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| s.converged())
+        .min_by(|a, b| a.1.result.f.total_cmp(&b.1.result.f))
+        .map(|(k, _)| k)
+}
+
+/// What a start sends between processes (floats as their bits, so bit-exact).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct StartWire {
+    status: String,
+    x: Vec<u64>,
+    f: u64,
+    c: Vec<u64>,
+    iterations: usize,
+    evaluations: usize,
+    failed_evaluations: usize,
+    optimality: u64,
+    feasibility: u64,
+    start_point: Vec<u64>,
+}
+
+/// A start's result as bytes, for [`decode_start`] in another process.
+pub fn encode_start(s: &StartOutcome) -> Vec<u8> {
+    let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<u64>>();
+    let r = &s.result;
+    serde_json::to_vec(&StartWire {
+        status: r.status.to_string(),
+        x: bits(&r.x),
+        f: r.f.to_bits(),
+        c: bits(&r.c),
+        iterations: r.iterations,
+        evaluations: r.evaluations,
+        failed_evaluations: r.failed_evaluations,
+        optimality: r.optimality.to_bits(),
+        feasibility: r.feasibility.to_bits(),
+        start_point: bits(&s.start_point),
+    })
+    .unwrap_or_default()
+}
+
+/// Start `k` from the bytes of [`encode_start`]: the optimizer's result as sent, the
+/// model evaluated again at its design here (deterministic, so equal to the sender's).
+/// `None` for bytes that are not an encoded start.
+pub fn decode_start(model: &Model, k: usize, bytes: &[u8]) -> Option<StartOutcome> {
+    let w: StartWire = serde_json::from_slice(bytes).ok()?;
+    let fl = |v: &[u64]| v.iter().map(|x| f64::from_bits(*x)).collect::<Vec<f64>>();
+    let status = [
+        Status::Converged,
+        Status::IterationLimit,
+        Status::Infeasible,
+        Status::Unbounded,
+        Status::EvaluationFailed,
+        Status::LineSearchFailed,
+        Status::SubproblemFailed,
+    ]
+    .into_iter()
+    .find(|s| s.to_string() == w.status)?;
+    let result = OptimResult {
+        status,
+        x: fl(&w.x),
+        f: f64::from_bits(w.f),
+        c: fl(&w.c),
+        iterations: w.iterations,
+        evaluations: w.evaluations,
+        failed_evaluations: w.failed_evaluations,
+        optimality: f64::from_bits(w.optimality),
+        feasibility: f64::from_bits(w.feasibility),
+    };
+    let nlp = ModelNlp::new(model);
+    let design = nlp.unflatten(&result.x);
+    let mut ev = model.program.evaluator();
+    let evaluation = model.evaluate(&mut ev, &design);
+    Some(StartOutcome {
+        start: k,
+        start_point: fl(&w.start_point),
+        result,
+        design,
+        evaluation,
+    })
 }
 
 /// Continues one start from a recorded point `x0` (scaled, as in [`Iterate::x`]) with the
@@ -396,12 +505,7 @@ fn run_starts(
             })
             .collect()
     };
-    let best = starts
-        .iter()
-        .enumerate()
-        .filter(|(_, s)| s.converged())
-        .min_by(|a, b| a.1.result.f.total_cmp(&b.1.result.f))
-        .map(|(k, _)| k);
+    let best = best_of(&starts);
     Outcome {
         optimizer: opts.optimizer,
         options: ropts,

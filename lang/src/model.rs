@@ -134,7 +134,7 @@ pub fn shown(value: &Tensor, dim: Dim, display: Option<&(String, f64)>) -> (Tens
 }
 
 /// A compiled model.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub struct Model {
     /// The compiled program. Inputs: design variables, then parameters, in declaration
     /// order. Outputs: objective (if any), constraints, reports.

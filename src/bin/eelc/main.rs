@@ -1,6 +1,7 @@
 //! `eelc`, the eel command line: `check` a model, `run` it, compute its total derivatives
 //! (`grad`, with `--check` against finite differences), time it (`bench`), `optimize` it,
-//! print a recorded `history`, and list the operators (`ops`).
+//! study it over parameters and designs (`sweep`), print a recorded `history`, and list
+//! the operators (`ops`).
 //!
 //! A thin layer over the `eel` library (`eel::apply_set`, `eel::optimize`, `eel::json`):
 //! this file holds the command-line definitions and the dispatch, one module per
@@ -15,9 +16,12 @@ mod bench;
 mod check;
 mod grad;
 mod history;
+#[cfg(feature = "mpi")]
+mod mpi;
 mod ops;
 mod optimize;
 mod run;
+mod sweep;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -146,6 +150,75 @@ enum Command {
         /// points within the bounds) in parallel, and report the best converged one.
         #[arg(long, default_value_t = 1, conflicts_with = "resume", value_parser = clap::value_parser!(u64).range(1..))]
         starts: u64,
+        /// Threads of this process's pool (default: one per core). Under MPI, choose
+        /// ranks x threads <= cores.
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        threads: Option<u64>,
+    },
+    /// Evaluate, or optimize at, every point of a study over parameters and design
+    /// variables (grids, lists, Latin hypercubes); record, resume, export CSV and SVG.
+    Sweep {
+        /// The `.eel` file.
+        file: PathBuf,
+        /// Override a parameter or a design start at every point: `NAME=VALUE`.
+        #[arg(long = "set", value_name = "NAME=VALUE")]
+        set: Vec<String>,
+        /// A grid axis: `NAME=START:STOP:COUNT` (COUNT evenly spaced values) or
+        /// `NAME=V1,V2,...`, bare numbers in the unit NAME was written in. Several
+        /// `--over` make a full-factorial grid (the last varies fastest).
+        #[arg(long, value_name = "NAME=VALUES")]
+        over: Vec<String>,
+        /// N seeded Latin-hypercube design points within the design bounds (combined
+        /// with `--over`: every grid point at every one).
+        #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..=1_000_000))]
+        lhs: Option<u64>,
+        /// The seed of `--lhs`.
+        #[arg(long, default_value_t = eel::optimize::DEFAULT_SEED)]
+        seed: u64,
+        /// Optimize at each point (from the point's design) instead of evaluating.
+        #[arg(long)]
+        optimize: bool,
+        /// Also record the gradient of the objective and the constraints.
+        #[arg(long)]
+        grad: bool,
+        /// With `--optimize`: the optimizer.
+        #[arg(long, value_enum, default_value_t = OptimizerKind::Sqp)]
+        optimizer: OptimizerKind,
+        /// With `--optimize`: iteration limit.
+        #[arg(long)]
+        max_iter: Option<usize>,
+        /// With `--optimize`: optimality tolerance.
+        #[arg(long, default_value_t = 1e-8)]
+        opt_tol: f64,
+        /// With `--optimize`: feasibility tolerance.
+        #[arg(long, default_value_t = 1e-8)]
+        feas_tol: f64,
+        /// Record every point in this SQLite file as it finishes; the same command
+        /// again continues the sweep with the points it lacks.
+        #[arg(long, value_name = "FILE.db")]
+        record: Option<PathBuf>,
+        /// Write the points as CSV to this file.
+        #[arg(long, value_name = "FILE.csv")]
+        csv: Option<PathBuf>,
+        /// Write a plot of `--plot` to this file (a line plot for one axis, a heat map
+        /// for two).
+        #[arg(long, value_name = "FILE.svg")]
+        svg: Option<PathBuf>,
+        /// What `--svg` plots: `objective`, or a scalar report's or constraint's label.
+        #[arg(long, default_value = "objective")]
+        plot: String,
+        /// Threads of this process's pool (default: one per core).
+        #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
+        threads: Option<u64>,
+        /// No progress on stderr.
+        #[arg(long)]
+        quiet: bool,
+        /// One progress line per point on stderr (by default a bar on a terminal).
+        #[arg(long, conflicts_with = "quiet")]
+        verbose: bool,
+        /// Machine-readable output.
+        #[arg(long)]
+        json: bool,
     },
     /// Print a recorded optimization history; export it as CSV or an SVG plot.
     History {
@@ -157,9 +230,16 @@ enum Command {
         /// Write the iterates as CSV to this file.
         #[arg(long, value_name = "FILE.csv")]
         csv: Option<PathBuf>,
-        /// Write a convergence plot to this file.
+        /// Write a convergence plot to this file (with `--sweep`: the sweep's plot).
         #[arg(long, value_name = "FILE.svg")]
         svg: Option<PathBuf>,
+        /// Show a recorded sweep instead of a run (its id; without one, the last).
+        #[arg(long, value_name = "ID", num_args = 0..=1, default_missing_value = "0", conflicts_with = "run")]
+        sweep: Option<i64>,
+        /// With `--sweep`: what `--svg` plots (`objective`, or a scalar report's or
+        /// constraint's label).
+        #[arg(long, default_value = "objective", requires = "sweep")]
+        plot: String,
     },
     /// List the registered operators, or describe one.
     Ops {
@@ -210,6 +290,17 @@ impl From<AutoScale> for eel::optimize::AutoScale {
     }
 }
 
+/// Sizes the global rayon pool (`--threads`); the default is one thread per core.
+fn set_threads(threads: Option<u64>) {
+    if let Some(n) = threads
+        && let Err(e) = rayon::ThreadPoolBuilder::new()
+            .num_threads(n as usize)
+            .build_global()
+    {
+        eprintln!("warning: --threads {n}: {e}");
+    }
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match cli.command {
@@ -249,7 +340,24 @@ fn main() -> ExitCode {
             resume,
             run,
             starts,
+            threads,
         } => {
+            set_threads(threads);
+            #[cfg(feature = "mpi")]
+            if starts > 1
+                && let Some(world) = mpi::World::init()
+            {
+                let opts = eel::optimize::Options {
+                    optimizer: optimizer.into(),
+                    max_iter,
+                    opt_tol,
+                    feas_tol,
+                    auto_scale: auto_scale.into(),
+                    starts: starts as usize,
+                    ..Default::default()
+                };
+                return mpi::multistart(world, &file, &set, &opts, json, record.as_deref());
+            }
             let opts = eel::optimize::Options {
                 optimizer: optimizer.into(),
                 max_iter,
@@ -283,8 +391,78 @@ fn main() -> ExitCode {
                 )
             }
         }
-        Command::History { db, run, csv, svg } => {
-            history::history(&db, run, csv.as_deref(), svg.as_deref())
+        Command::History {
+            db,
+            run,
+            csv,
+            svg,
+            sweep,
+            plot,
+        } => match sweep {
+            Some(id) => history::sweep(&db, id, csv.as_deref(), svg.as_deref(), &plot),
+            None => history::history(&db, run, csv.as_deref(), svg.as_deref()),
+        },
+        Command::Sweep {
+            file,
+            set,
+            over,
+            lhs,
+            seed,
+            optimize,
+            grad,
+            optimizer,
+            max_iter,
+            opt_tol,
+            feas_tol,
+            record,
+            csv,
+            svg,
+            plot,
+            threads,
+            quiet,
+            verbose,
+            json,
+        } => {
+            set_threads(threads);
+            let args = sweep::Args {
+                file,
+                sets: set,
+                over,
+                lhs: lhs.map(|n| n as usize),
+                seed,
+                optimize,
+                grad,
+                opts: eel::optimize::Options {
+                    optimizer: optimizer.into(),
+                    max_iter,
+                    opt_tol,
+                    feas_tol,
+                    ..Default::default()
+                },
+                record,
+                csv,
+                svg,
+                plot,
+                json,
+                progress: if quiet {
+                    0
+                } else if verbose {
+                    2
+                } else if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+                    1
+                } else {
+                    0
+                },
+            };
+            #[cfg(feature = "mpi")]
+            if let Some(world) = mpi::World::init() {
+                return if world.rank() == 0 {
+                    sweep::sweep(&args, sweep::Exec::Mpi(world))
+                } else {
+                    sweep::worker(&args, world)
+                };
+            }
+            sweep::sweep(&args, sweep::Exec::Local)
         }
         Command::Ops { name, json } => ops::ops(name.as_deref(), json),
     }

@@ -238,9 +238,20 @@ pub fn multistart(
             return ExitCode::from(2);
         }
     };
+    print_multistart(file, &model, &outcome, json_out)
+}
+
+/// Prints a multi-start's outcome (table or JSON); the exit code.
+pub fn print_multistart(
+    file: &Path,
+    model: &Model,
+    outcome: &eel::Outcome,
+    json_out: bool,
+) -> ExitCode {
+    let model = model;
     let best = outcome.best;
     if json_out {
-        let doc = eel::json::MultiStartJson::new(&file.display().to_string(), &model, &outcome);
+        let doc = eel::json::MultiStartJson::new(&file.display().to_string(), model, outcome);
         out!("{}", eel::json::to_string_pretty(&doc));
     } else {
         out!(
@@ -275,7 +286,7 @@ pub fn multistart(
             if let Err(e) = &s.evaluation {
                 eprintln!(
                     "start {k} fails at {}: {e}",
-                    design_lines(&model, &s.design).join(", ")
+                    design_lines(model, &s.design).join(", ")
                 );
             }
         }
@@ -285,7 +296,7 @@ pub fn multistart(
             outcome.starts.len()
         );
         if let Some(b) = outcome.best() {
-            for line in design_lines(&model, &b.design) {
+            for line in design_lines(model, &b.design) {
                 out!("{line}");
             }
         } else {

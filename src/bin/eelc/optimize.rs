@@ -248,7 +248,6 @@ pub fn print_multistart(
     outcome: &eel::Outcome,
     json_out: bool,
 ) -> ExitCode {
-    let model = model;
     let best = outcome.best;
     if json_out {
         let doc = eel::json::MultiStartJson::new(&file.display().to_string(), model, outcome);

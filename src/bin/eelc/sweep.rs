@@ -272,6 +272,7 @@ pub fn sweep(a: &Args, exec: Exec) -> ExitCode {
                 &missing,
                 &|k| eel::sweep::encode(&work(k)),
                 &mut |k, bytes| {
+                    let Some(p) = points.get(k) else { return };
                     let r = eel::sweep::decode(&bytes).unwrap_or_else(|| PointResult {
                         point: k,
                         status: "failed".into(),
@@ -279,7 +280,7 @@ pub fn sweep(a: &Args, exec: Exec) -> ExitCode {
                         ..PointResult::default()
                     });
                     if let Ok(mut s) = sink.lock() {
-                        s.take(&points[k], r);
+                        s.take(p, r);
                     }
                 },
             );

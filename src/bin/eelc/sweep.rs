@@ -181,7 +181,7 @@ pub fn sweep(a: &Args, exec: Exec) -> ExitCode {
     let Some(model) = load(&a.file, &a.sets) else {
         return ExitCode::from(2);
     };
-    let Some((study, points)) = study(a, &model) else {
+    let Some((study, points)) = study(a, &model, false) else {
         return ExitCode::from(2);
     };
     let layout = Layout::new(&model, &study);
@@ -316,14 +316,20 @@ pub fn sweep(a: &Args, exec: Exec) -> ExitCode {
     report(a, &layout, &rows, sweep_id, recorded.len(), points.len())
 }
 
-/// The study of the command line and its points; `None` after printing why not.
-fn study(a: &Args, model: &eel::Model) -> Option<(Study, Vec<Point>)> {
+/// The study of the command line and its points; `None` after printing why not (unless
+/// `quiet`: the workers of an MPI run leave that to rank 0).
+fn study(a: &Args, model: &eel::Model, quiet: bool) -> Option<(Study, Vec<Point>)> {
+    let say = |e: &dyn std::fmt::Display| {
+        if !quiet {
+            eprintln!("error: {e}");
+        }
+    };
     let mut axes = Vec::new();
     for o in &a.over {
         match Axis::parse(o) {
             Ok(ax) => axes.push(ax),
             Err(e) => {
-                eprintln!("error: {e}");
+                say(&e);
                 return None;
             }
         }
@@ -338,13 +344,13 @@ fn study(a: &Args, model: &eel::Model) -> Option<(Study, Vec<Point>)> {
     if a.optimize
         && let Err(e) = eel::optimize::check_optimizable(model)
     {
-        eprintln!("error: --optimize: {e}");
+        say(&format!("--optimize: {e}"));
         return None;
     }
     match study.points(model) {
         Ok(p) => Some((study, p)),
         Err(e) => {
-            eprintln!("error: {e}");
+            say(&e);
             None
         }
     }
@@ -511,7 +517,7 @@ pub fn worker(a: &Args, world: crate::mpi::World) -> ExitCode {
             return ExitCode::from(2);
         }
     };
-    let Some((study, points)) = study(a, &model) else {
+    let Some((study, points)) = study(a, &model, true) else {
         crate::mpi::serve(&world, &|_| Vec::new());
         return ExitCode::from(2);
     };

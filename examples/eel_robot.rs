@@ -147,7 +147,7 @@ fn panels(s: &Snapshot, d: &Design, friction_scale: f64) -> Result<Solution, Str
         f_inv: 1.0,
         f_fric: friction_scale,
     };
-    solver::solve(&cfg, &p, true, false)
+    solver::solve(&cfg, &p, true, false).map_err(|e| e.to_string())
 }
 
 /// Blue (-1) - white (0) - red (+1).

@@ -108,11 +108,7 @@ impl Bar {
         match self.mode {
             1 => {
                 let w = 30;
-                let f = if self.total == 0 {
-                    w
-                } else {
-                    w * self.done / self.total
-                };
+                let f = (w * self.done).checked_div(self.total).unwrap_or(w);
                 eprint!(
                     "\r\x1b[2K[{}{}] {}/{} points, {} failed, {:.1} s",
                     "#".repeat(f),

@@ -98,13 +98,12 @@ pub fn farm(
         });
         let mut local = Some(task_tx);
         let give_local = |next: &mut usize, local: &mut Option<mpsc::Sender<usize>>| {
-            if *next < tasks.len() {
-                if let Some(tx) = local.as_ref()
-                    && tx.send(tasks[*next]).is_ok()
-                {
-                    *next += 1;
-                    return;
-                }
+            if *next < tasks.len()
+                && let Some(tx) = local.as_ref()
+                && tx.send(tasks[*next]).is_ok()
+            {
+                *next += 1;
+                return;
             }
             *local = None;
         };

@@ -86,6 +86,36 @@ fn an_mpi_sweep_writes_the_single_process_database() {
     // Only rank 0 wrote: one sweep, and the output printed once.
     let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(text.matches("8 point(s), 0 failed").count(), 1, "{text}");
+
+    // Failing points (x = 5 is outside x's bounds) are results like the others: every
+    // rank goes on, and the rows still equal a single process's.
+    let failing = |db: &Path| {
+        let mut a = args(db);
+        a.extend(["--over".to_string(), "x=1,5".to_string()]);
+        a
+    };
+    let (s2, r2) = (d.join("single2.db"), d.join("ranks2.db"));
+    let one = Command::new(env!("CARGO_BIN_EXE_eelc"))
+        .args(failing(&s2))
+        .output()
+        .unwrap();
+    let two = mpirun("2").args(failing(&r2)).output().unwrap();
+    assert_eq!(one.status.code(), Some(1));
+    assert_eq!(
+        two.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&two.stderr)
+    );
+    let (a, b) = (rows(&s2), rows(&r2));
+    assert_eq!(a.len(), 16);
+    assert_eq!(
+        a.iter()
+            .filter(|r| r.contains("outside its bounds"))
+            .count(),
+        8
+    );
+    assert_eq!(a, b);
 }
 
 #[test]

@@ -365,3 +365,42 @@ fn history_svg_has_ticked_labelled_axes() {
     assert!(has(&svg, "0") && has(&svg, "1") && has(&svg, "2"), "{svg}");
     assert!(has(&svg, "1e-8") && has(&svg, "0.01"), "log ticks: {svg}");
 }
+
+#[test]
+fn axes_parse_and_results_travel_bit_exact() {
+    use eel::sweep::{Axis, PointResult, decode, encode};
+    let a = Axis::parse("frequency=0.5:2:4").unwrap();
+    assert_eq!(a.name, "frequency");
+    assert_eq!(a.values, vec![0.5, 1.0, 1.5, 2.0]);
+    assert_eq!(Axis::parse("p = 1e3, 2e3").unwrap().values, vec![1e3, 2e3]);
+    assert_eq!(Axis::parse("p=3:3:1").unwrap().values, vec![3.0]);
+    assert!(Axis::parse("p=1:2:1").is_err());
+    assert!(Axis::parse("p=inf").is_err());
+    let r = PointResult {
+        point: 3,
+        status: "failed".into(),
+        error: Some("no".into()),
+        objective: Some(f64::NAN),
+        constraints: vec![f64::INFINITY, -0.0, 1.0 / 3.0],
+        gradient: Some(vec![f64::MIN_POSITIVE]),
+        ..PointResult::default()
+    };
+    let back = decode(&encode(&r)).unwrap();
+    assert_eq!(
+        back.objective.map(f64::to_bits),
+        r.objective.map(f64::to_bits)
+    );
+    assert_eq!(
+        back.constraints
+            .iter()
+            .map(|v| v.to_bits())
+            .collect::<Vec<_>>(),
+        r.constraints
+            .iter()
+            .map(|v| v.to_bits())
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(back.gradient, r.gradient);
+    assert_eq!(back.error, r.error);
+    assert!(decode(b"not a result").is_none());
+}

@@ -23,7 +23,7 @@ fn pratt() -> &'static PrattParser<Rule> {
         PrattParser::new()
             .op(Op::infix(Rule::add, Assoc::Left) | Op::infix(Rule::sub, Assoc::Left))
             .op(Op::infix(Rule::mul, Assoc::Left) | Op::infix(Rule::div, Assoc::Left))
-            .op(Op::prefix(Rule::neg))
+            .op(Op::prefix(Rule::neg) | Op::prefix(Rule::pos))
             .op(Op::infix(Rule::pow, Assoc::Right))
     })
 }
@@ -55,6 +55,7 @@ fn rule_name(r: &Rule) -> String {
         | Rule::output_decl => "a declaration (`param`, `design`, `let`, `model`, `minimize`, `subject to`, `report`, ...)".into(),
         Rule::kw_to => "`to`".into(),
         Rule::neg => "`-`".into(),
+        Rule::pos => "`+`".into(),
         Rule::kw_use => "`use`".into(),
         Rule::kw_param => "`param`".into(),
         Rule::kw_design => "`design`".into(),
@@ -500,7 +501,7 @@ impl Builder<'_> {
         let (mut run, mut longest) = (0usize, 0usize);
         for q in p.clone().into_inner() {
             match q.as_rule() {
-                Rule::pow | Rule::neg => run += 1,
+                Rule::pow | Rule::neg | Rule::pos => run += 1,
                 Rule::postfixed => {}
                 _ => run = 0,
             }
@@ -545,6 +546,12 @@ impl Builder<'_> {
                     start: op.as_span().start(),
                     end: rhs.span.end,
                 };
+                if op.as_rule() == Rule::pos {
+                    // Unary `+` is the identity (its span covers the sign).
+                    let mut e = rhs;
+                    e.span = s;
+                    return e;
+                }
                 Expr {
                     kind: ExprKind::Neg(Box::new(rhs)),
                     span: s,

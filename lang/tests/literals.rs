@@ -73,3 +73,17 @@ fn an_error_inside_a_numeric_literal_is_located() {
     let text: String = e.1.iter().map(|d| e.0.render_plain(d)).collect();
     assert!(text.contains("t.eel:1:"), "{text}");
 }
+
+#[test]
+fn unary_plus_is_the_identity() {
+    let r = reports(
+        "param a = 2\n\
+         report +a, -+a, 3 * +a, +a^2, [+1, -2] , +(a - 5)\n",
+    );
+    assert_eq!(r[0].item(), Some(2.0));
+    assert_eq!(r[1].item(), Some(-2.0));
+    assert_eq!(r[2].item(), Some(6.0));
+    assert_eq!(r[3].item(), Some(4.0));
+    assert_eq!(r[4].data(), &[1.0, -2.0]);
+    assert_eq!(r[5].item(), Some(-3.0));
+}

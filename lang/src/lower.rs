@@ -502,6 +502,11 @@ impl<'r> Lowerer<'r> {
                     );
                     continue;
                 }
+                // `use beam` is idempotent: a file and the files it uses (a diamond of
+                // `use`s) may all say it.
+                if self.modules.contains(target) {
+                    continue;
+                }
                 self.modules.push(target.clone());
                 let id = Ident {
                     name: target.clone(),

@@ -119,30 +119,10 @@ enum Command {
         /// Override a parameter or a design start: `NAME=VALUE`.
         #[arg(long = "set", value_name = "NAME=VALUE")]
         set: Vec<String>,
-        /// The optimizer.
-        #[arg(long, value_enum, default_value_t = OptimizerKind::Sqp)]
-        optimizer: OptimizerKind,
-        /// Iteration limit (major iterations, for both optimizers). Default:
-        /// max(200, 10 n) for n design numbers.
-        #[arg(long)]
-        max_iter: Option<usize>,
-        /// Optimality tolerance (scaled KKT residual).
-        #[arg(long, default_value_t = 1e-8)]
-        opt_tol: f64,
-        /// Feasibility tolerance (largest scaled constraint violation).
-        #[arg(long, default_value_t = 1e-8)]
-        feas_tol: f64,
-        /// Automatic scaling of variables, objective and constraints from the initial
-        /// design (`auto`: on unless the model writes a `scale`; `on`; `off`).
-        #[arg(long, value_enum, default_value_t = AutoScale::Auto)]
-        auto_scale: AutoScale,
-        /// No progress on stderr.
-        #[arg(long)]
-        quiet: bool,
-        /// One progress line per iteration on stderr, even when it is not a terminal
-        /// (by default a live line is drawn on a terminal and nothing otherwise).
-        #[arg(long, conflicts_with = "quiet")]
-        verbose: bool,
+        #[command(flatten)]
+        solver: SolverArgs,
+        #[command(flatten)]
+        progress: ProgressArgs,
         /// Machine-readable output.
         #[arg(long)]
         json: bool,
@@ -192,18 +172,9 @@ enum Command {
         /// Also record the gradient of the objective and the constraints.
         #[arg(long)]
         grad: bool,
-        /// With `--optimize`: the optimizer.
-        #[arg(long, value_enum, default_value_t = OptimizerKind::Sqp)]
-        optimizer: OptimizerKind,
-        /// With `--optimize`: iteration limit.
-        #[arg(long)]
-        max_iter: Option<usize>,
-        /// With `--optimize`: optimality tolerance.
-        #[arg(long, default_value_t = 1e-8)]
-        opt_tol: f64,
-        /// With `--optimize`: feasibility tolerance.
-        #[arg(long, default_value_t = 1e-8)]
-        feas_tol: f64,
+        /// With `--optimize`: the optimizer and its settings.
+        #[command(flatten)]
+        solver: SolverArgs,
         /// Record every point in this SQLite file as it finishes; the same command
         /// again continues the sweep with the points it lacks.
         #[arg(long, value_name = "FILE.db")]
@@ -221,12 +192,8 @@ enum Command {
         /// Threads of this process's pool (default: one per core).
         #[arg(long, value_parser = clap::value_parser!(u64).range(1..))]
         threads: Option<u64>,
-        /// No progress on stderr.
-        #[arg(long)]
-        quiet: bool,
-        /// One progress line per point on stderr (by default a bar on a terminal).
-        #[arg(long, conflicts_with = "quiet")]
-        verbose: bool,
+        #[command(flatten)]
+        progress: ProgressArgs,
         /// Machine-readable output.
         #[arg(long)]
         json: bool,
@@ -262,12 +229,75 @@ enum Command {
     },
 }
 
+/// The optimizer and its settings (`eelc optimize`, `eelc sweep --optimize`).
+#[derive(clap::Args)]
+struct SolverArgs {
+    /// The optimizer.
+    #[arg(long, value_enum, default_value_t = OptimizerKind::Sqp)]
+    optimizer: OptimizerKind,
+    /// Iteration limit (major iterations, for both optimizers). Default:
+    /// max(200, 10 n) for n design numbers.
+    #[arg(long)]
+    max_iter: Option<usize>,
+    /// Optimality tolerance (scaled KKT residual).
+    #[arg(long, default_value_t = 1e-8)]
+    opt_tol: f64,
+    /// Feasibility tolerance (largest scaled constraint violation).
+    #[arg(long, default_value_t = 1e-8)]
+    feas_tol: f64,
+    /// Automatic scaling of variables, objective and constraints from the initial
+    /// design (`auto`: on unless the model writes a `scale`; `on`; `off`).
+    #[arg(long, value_enum, default_value_t = AutoScale::Auto)]
+    auto_scale: AutoScale,
+}
+
+impl SolverArgs {
+    /// The library's options for `starts` starting points.
+    fn options(&self, starts: usize) -> eel::optimize::Options {
+        eel::optimize::Options {
+            optimizer: self.optimizer.into(),
+            max_iter: self.max_iter,
+            opt_tol: self.opt_tol,
+            feas_tol: self.feas_tol,
+            auto_scale: self.auto_scale.into(),
+            starts,
+            ..Default::default()
+        }
+    }
+}
+
+/// Progress on stderr (`eelc optimize`, `eelc sweep`).
+#[derive(clap::Args)]
+struct ProgressArgs {
+    /// No progress on stderr.
+    #[arg(long)]
+    quiet: bool,
+    /// One progress line per iteration (or sweep point) on stderr, even when it is not a
+    /// terminal (by default a live line is drawn on a terminal and nothing otherwise).
+    #[arg(long, conflicts_with = "quiet")]
+    verbose: bool,
+}
+
+impl ProgressArgs {
+    fn progress(&self) -> optimize::Progress {
+        if self.quiet {
+            optimize::Progress::Quiet
+        } else if self.verbose {
+            optimize::Progress::Lines
+        } else if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
+            optimize::Progress::Live
+        } else {
+            optimize::Progress::Quiet
+        }
+    }
+}
+
 /// The optimizers `eelc optimize` offers.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 enum OptimizerKind {
     /// eel's SQP (Clarabel QP subproblems, damped BFGS, L1 merit line search).
     Sqp,
-    /// Kraft's SLSQP (the `slsqp` crate).
+    /// Kraft's SLSQP (ported to safe Rust; the same QP solver).
     Slsqp,
 }
 
@@ -340,13 +370,8 @@ fn main() -> ExitCode {
         Command::Optimize {
             file,
             set,
-            optimizer,
-            max_iter,
-            opt_tol,
-            feas_tol,
-            auto_scale,
-            quiet,
-            verbose,
+            solver,
+            progress,
             json,
             record,
             resume,
@@ -355,47 +380,21 @@ fn main() -> ExitCode {
             threads,
         } => {
             set_threads(threads);
+            let opts = solver.options(starts as usize);
             #[cfg(feature = "mpi")]
             if starts > 1
                 && let Some(world) = mpi::World::init()
             {
-                let opts = eel::optimize::Options {
-                    optimizer: optimizer.into(),
-                    max_iter,
-                    opt_tol,
-                    feas_tol,
-                    auto_scale: auto_scale.into(),
-                    starts: starts as usize,
-                    ..Default::default()
-                };
                 return mpi::multistart(world, &file, &set, &opts, json, record.as_deref());
             }
-            let opts = eel::optimize::Options {
-                optimizer: optimizer.into(),
-                max_iter,
-                opt_tol,
-                feas_tol,
-                auto_scale: auto_scale.into(),
-                starts: starts as usize,
-                ..Default::default()
-            };
             if starts > 1 {
                 optimize::multistart(&file, &set, &opts, json, record.as_deref())
             } else {
-                let progress = if quiet {
-                    optimize::Progress::Quiet
-                } else if verbose {
-                    optimize::Progress::Lines
-                } else if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-                    optimize::Progress::Live
-                } else {
-                    optimize::Progress::Quiet
-                };
                 optimize::optimize(
                     &file,
                     &set,
                     &opts,
-                    progress,
+                    progress.progress(),
                     json,
                     record.as_deref(),
                     resume.as_deref(),
@@ -422,17 +421,13 @@ fn main() -> ExitCode {
             seed,
             optimize,
             grad,
-            optimizer,
-            max_iter,
-            opt_tol,
-            feas_tol,
+            solver,
             record,
             csv,
             svg,
             plot,
             threads,
-            quiet,
-            verbose,
+            progress,
             json,
         } => {
             set_threads(threads);
@@ -444,27 +439,13 @@ fn main() -> ExitCode {
                 seed,
                 optimize,
                 grad,
-                opts: eel::optimize::Options {
-                    optimizer: optimizer.into(),
-                    max_iter,
-                    opt_tol,
-                    feas_tol,
-                    ..Default::default()
-                },
+                opts: solver.options(1),
                 record,
                 csv,
                 svg,
                 plot,
                 json,
-                progress: if quiet {
-                    0
-                } else if verbose {
-                    2
-                } else if std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-                    1
-                } else {
-                    0
-                },
+                progress: progress.progress(),
             };
             #[cfg(feature = "mpi")]
             if let Some(world) = mpi::World::init() {

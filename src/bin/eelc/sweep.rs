@@ -6,6 +6,7 @@
 //! CSV and an SVG plot.
 
 use crate::common::{load, out};
+use crate::optimize::Progress;
 use eel::history::History;
 use eel::optimize::Options;
 use eel::sweep::{Axis, Layout, Point, PointResult, PointRow, Study};
@@ -45,8 +46,8 @@ pub struct Args {
     pub plot: String,
     /// `--json`.
     pub json: bool,
-    /// Progress: 0 quiet, 1 live bar, 2 lines.
-    pub progress: u8,
+    /// Progress on stderr.
+    pub progress: Progress,
 }
 
 /// The JSON of `eelc sweep --json`.
@@ -92,7 +93,7 @@ fn split(items: &[(String, usize)], v: &[f64]) -> BTreeMap<String, Vec<f64>> {
 
 /// Progress on stderr.
 struct Bar {
-    mode: u8,
+    mode: Progress,
     total: usize,
     done: usize,
     failed: usize,
@@ -106,7 +107,7 @@ impl Bar {
             self.failed += 1;
         }
         match self.mode {
-            1 => {
+            Progress::Live => {
                 let w = 30;
                 let f = (w * self.done).checked_div(self.total).unwrap_or(w);
                 eprint!(
@@ -122,7 +123,7 @@ impl Bar {
                     eprintln!();
                 }
             }
-            2 => eprintln!(
+            Progress::Lines => eprintln!(
                 "point {} ({}/{}) {}: {}{} in {:.2} s",
                 p.index,
                 self.done,
@@ -227,7 +228,7 @@ pub fn sweep(a: &Args, exec: Exec) -> ExitCode {
     };
     if let Some(id) = sweep_id
         && !recorded.is_empty()
-        && a.progress > 0
+        && a.progress != Progress::Quiet
     {
         eprintln!(
             "resuming sweep {id}: {} of {} points recorded, computing {}",

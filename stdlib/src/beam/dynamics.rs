@@ -48,7 +48,7 @@
 //! per harmonic.
 
 use super::element::{Frame, NODE_DOF};
-use super::statics::{factor_spd, llt_solve};
+use super::statics::factor_spd;
 use super::{BeamError, BeamResult};
 use super::{
     FrameSpec, check_finite, expand, node_tangent, props_cotangent, props_tangent, restrict,
@@ -162,7 +162,7 @@ impl Integrator {
         let r: Vec<f64> = (0..f.len()).map(|i| f[i] - kd[i] - cv[i]).collect();
         let llt = DenseLlt::factor(self.m.as_ref(), Par::Seq)
             .map_err(|_| BeamError::numerical("the mass matrix is not positive definite"))?;
-        Ok(llt_solve(&llt, &r))
+        Ok(llt.solve(&r))
     }
 
     /// One step from `s` (loads `f0` at `t_n`, `f1` at `t_{n+1}`).
@@ -197,7 +197,7 @@ impl Integrator {
         let rhs: Vec<f64> = (0..n)
             .map(|i| (1.0 - af) * f1[i] + af * f0[i] - am * ma[i] - cv[i] - kd[i])
             .collect();
-        let a1 = llt_solve(&self.s, &rhs);
+        let a1 = self.s.solve(&rhs);
         StepState {
             d: (0..n).map(|i| dp[i] + dt * dt * beta * a1[i]).collect(),
             v: (0..n).map(|i| vp[i] + dt * gamma * a1[i]).collect(),
@@ -448,7 +448,7 @@ impl PeriodicSolver {
         for &d in &self.anchor {
             b[d] = 0.0;
         }
-        llt_solve(&self.k0, &b)
+        self.k0.solve(&b)
     }
 
     /// The periodic response to loads `[N][n_free]` at `t_n`.

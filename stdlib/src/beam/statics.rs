@@ -50,11 +50,6 @@ pub(crate) fn factor_spd(op: &str, k: &Mat<f64>, what: &str) -> Result<DenseLlt,
     })
 }
 
-/// Solves `llt x = b` for a vector.
-pub(crate) fn llt_solve(llt: &DenseLlt, b: &[f64]) -> Vec<f64> {
-    llt.solve(b)
-}
-
 impl BeamStatic {
     fn solve(&self, inputs: &[&Tensor]) -> Result<State, OpError> {
         let frame = self.spec.frame(NAME, inputs[0], inputs[1])?;
@@ -64,7 +59,7 @@ impl BeamStatic {
         let (k, _) = frame.assemble();
         let llt = factor_spd(NAME, &restrict(&k, &free), "stiffness matrix")?;
         let f: Vec<f64> = free.iter().map(|&d| inputs[2].data()[d]).collect();
-        let uf = llt_solve(&llt, &f);
+        let uf = llt.solve(&f);
         let mut u = vec![0.0; n * NODE_DOF];
         for (i, &d) in free.iter().enumerate() {
             u[d] = uf[i];
@@ -120,7 +115,7 @@ impl Operator for BeamStatic {
         let s = args.saved::<State>()?;
         let ndof = s.frame.ndof();
         let ub: Vec<f64> = s.free.iter().map(|&d| cot[0].data()[d]).collect();
-        let lam = llt_solve(&s.llt, &ub);
+        let lam = s.llt.solve(&ub);
         let mut lam_full = vec![0.0; ndof];
         for (i, &d) in s.free.iter().enumerate() {
             lam_full[d] = lam[i];
@@ -165,7 +160,7 @@ impl Operator for BeamStatic {
             }
         }
         let rf: Vec<f64> = s.free.iter().map(|&d| r[d]).collect();
-        let du = llt_solve(&s.llt, &rf);
+        let du = s.llt.solve(&rf);
         let mut out = vec![0.0; ndof];
         for (i, &d) in s.free.iter().enumerate() {
             out[d] = du[i];

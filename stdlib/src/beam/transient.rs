@@ -27,7 +27,6 @@
 
 use super::dynamics::GenAlpha;
 use super::element::{Frame, NODE_DOF};
-use super::statics::llt_solve;
 use super::{
     FrameSpec, check_finite, expand, node_tangent, props_cotangent, props_tangent, restrict,
 };
@@ -118,7 +117,7 @@ impl State {
         let rhs: Vec<f64> = (0..nf)
             .map(|i| f_a[i] - am * ma[i] - cv[i] - kd[i])
             .collect();
-        let a1 = llt_solve(&self.s, &rhs);
+        let a1 = self.s.solve(&rhs);
         [
             (0..nf).map(|i| dp[i] + dt * dt * beta * a1[i]).collect(),
             (0..nf).map(|i| vp[i] + dt * gamma * a1[i]).collect(),
@@ -200,7 +199,7 @@ impl BeamTransient {
         };
         st.d.push(vec![0.0; nf]);
         st.v.push(vec![0.0; nf]);
-        st.a.push(llt_solve(&st.ml, &f[0]));
+        st.a.push(st.ml.solve(&f[0]));
         for k in 1..steps {
             let fa = lin(1.0 - ga.af, &f[k], ga.af, &f[k - 1]);
             let [d, v, a] = st.step((&st.d[k - 1], &st.v[k - 1], &st.a[k - 1]), &fa, None);
@@ -303,7 +302,7 @@ impl Operator for BeamTransient {
                 })
                 .collect();
             if k == 0 {
-                let lam = llt_solve(&st.ml, &ra);
+                let lam = st.ml.solve(&ra);
                 for i in 0..nf {
                     for j in 0..nf {
                         gm[(i, j)] -= lam[i] * st.a[0][j];
@@ -315,7 +314,7 @@ impl Operator for BeamTransient {
             let rhs: Vec<f64> = (0..nf)
                 .map(|i| ra[i] + dt * dt * beta * rd[i] + dt * gamma * rv[i])
                 .collect();
-            let lam3 = llt_solve(&st.s, &rhs);
+            let lam3 = st.s.solve(&rhs);
             let kl = mv(&st.k, &lam3);
             let cl = mv(&st.c, &lam3);
             let lam1: Vec<f64> = (0..nf).map(|i| rd[i] - (1.0 - af) * kl[i]).collect();
@@ -427,7 +426,7 @@ impl Operator for BeamTransient {
         });
         let (mut dd, mut vd, mut ad) = (vec![vec![0.0; nf]], vec![vec![0.0; nf]], vec![]);
         let r0: Vec<f64> = (0..nf).map(|i| fd[0][i] - mv(&md, &st.a[0])[i]).collect();
-        ad.push(llt_solve(&st.ml, &r0));
+        ad.push(st.ml.solve(&r0));
         for k in 1..steps {
             let dmid = lin(1.0 - af, &st.d[k], af, &st.d[k - 1]);
             let vmid = lin(1.0 - af, &st.v[k], af, &st.v[k - 1]);

@@ -131,12 +131,12 @@ pub fn adjoint(
         };
         let mut lam = mubar[n].clone();
         if sol.lu.len() == steps {
-            lu_solve(&sol.lu[n], &mut lam, true);
+            sol.lu[n].solve_vec(&mut lam, true);
         } else {
             let (m, _) = assemble(ni, nj, cfg, &kp, &sigma, &kw, &muw_rest);
             let lu = factor(&m, np).map_err(|e| e.context(format!("step {n}")))?;
             drop(m);
-            lu_solve(&lu, &mut lam, true);
+            lu.solve_vec(&mut lam, true);
         }
         // Strengths of every wake panel (row 0: the current Kutta difference).
         let mu = &sol.mu[n];

@@ -18,11 +18,6 @@ pub(super) fn factor(m: &[f64], n: usize) -> PanelResult<Lu> {
     })
 }
 
-/// Solves `M x = rhs` (or `Mᵀ x = rhs`) in place with the factorization of `M`.
-pub(super) fn lu_solve(lu: &Lu, rhs: &mut [f64], transpose: bool) {
-    lu.solve_vec(rhs, transpose);
-}
-
 /// Index of the first (`i = 0`) and last (`i = ni - 1`) panel of strip `j`.
 pub(super) fn te_panels(ni: usize, nj: usize, j: usize) -> (usize, usize) {
     (j, (ni - 1) * (nj - 1) + j)

@@ -130,7 +130,7 @@ pub fn solve(cfg: &Config, p: &Problem<'_>, keep: bool, keep_lu: bool) -> PanelR
         };
         let (m, mut mu) = assemble(ni, nj, cfg, &kp, &sigma, &kw, &muw);
         let lu = factor(&m, kp.len()).map_err(|e| e.context(format!("step {n}")))?;
-        lu_solve(&lu, &mut mu, false);
+        lu.solve_vec(&mut mu, false);
         if let Some(k) = mu.iter().position(|v| !v.is_finite()) {
             return Err(PhysicsError::numerical(format!(
                 "step {n}: non-finite doublet strength at panel {k}"

@@ -72,6 +72,19 @@ pub enum OpError {
         /// Which value.
         what: String,
     },
+    /// A step of a fused kernel produced NaN or infinity while non-finite values are
+    /// traced: names the original operator and its source label.
+    #[error("{op} produced {value} at element {index}{location}")]
+    NonFinite {
+        /// The original operator's name.
+        op: String,
+        /// Its source label.
+        location: Location,
+        /// Row-major element index.
+        index: usize,
+        /// The value (NaN or ±inf).
+        value: f64,
+    },
     /// No operator of this name is registered.
     #[error("unknown operator `{name}`{}", did_you_mean(.suggestion))]
     UnknownOperator {

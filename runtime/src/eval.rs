@@ -154,6 +154,22 @@ fn first_nonfinite(t: &Tensor) -> Option<(usize, f64)> {
 }
 
 fn op_err(source: OpError, location: &Location) -> EvalError {
+    if let OpError::NonFinite {
+        op,
+        location,
+        index,
+        value,
+    } = source
+    {
+        // A fused kernel names the step (and its source label) that produced it.
+        return EvalError::NonFinite {
+            op,
+            location,
+            output: 0,
+            index,
+            value,
+        };
+    }
     EvalError::Op {
         source,
         location: location.clone(),

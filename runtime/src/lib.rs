@@ -27,6 +27,7 @@ pub mod check;
 pub mod contract;
 pub mod error;
 pub mod eval;
+pub(crate) mod fuse;
 pub mod graph;
 pub mod operator;
 pub mod ops;

@@ -9,6 +9,7 @@
 //! the program frees or reuses every other buffer.
 
 use crate::error::OpError;
+use crate::ops::fused::ScalarOp;
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use smallvec::SmallVec;
@@ -368,6 +369,15 @@ pub trait Operator: Send + Sync + fmt::Debug {
     /// A key identifying this operator with its configuration: two nodes with equal keys
     /// and equal inputs are merged. `None` (the default) disables merging.
     fn cse_key(&self) -> Option<String> {
+        None
+    }
+
+    /// The scalar function this operator applies elementwise (or [`ScalarOp::Sum`] for a
+    /// sum over axes), if it is one: the compiler may then fuse it with its neighbours
+    /// into one kernel (`crate::ops::fused`). The kernel evaluates the function with the
+    /// formulas of the primitive of the same name, so only the runtime's own elementwise
+    /// primitives declare it.
+    fn fusable(&self) -> Option<ScalarOp> {
         None
     }
 

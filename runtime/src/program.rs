@@ -23,6 +23,11 @@ pub struct CompileOptions {
     pub fold_constants: bool,
     /// Merge nodes with equal operator keys and equal inputs, and equal small constants.
     pub merge_common: bool,
+    /// Fuse chains of elementwise instructions into kernels (`crate::ops::fused`).
+    /// Forward values are unchanged bit for bit; derivatives agree to rounding. On by
+    /// default; the environment variable `EEL_FUSE=0` turns it off for every program a
+    /// process compiles with the default options.
+    pub fuse: bool,
 }
 
 impl Default for CompileOptions {
@@ -31,6 +36,7 @@ impl Default for CompileOptions {
             eliminate_dead_code: true,
             fold_constants: true,
             merge_common: true,
+            fuse: std::env::var("EEL_FUSE").map_or(true, |v| v != "0"),
         }
     }
 }
@@ -46,8 +52,10 @@ pub struct CompileStats {
     pub folded: usize,
     /// Operator nodes and constants merged into an equal earlier one.
     pub merged: usize,
-    /// Instructions in the program.
+    /// Instructions in the program (a fused kernel counts once).
     pub instructions: usize,
+    /// Instructions that were fused into kernels.
+    pub fused: usize,
     /// Buffers of the function-evaluation plan (after reuse).
     pub buffers: usize,
     /// Intermediate values that own a buffer slot before reuse.
@@ -73,6 +81,8 @@ pub(crate) struct Instr {
     pub(crate) inputs: SmallVec<[u32; 4]>,
     pub(crate) outputs: SmallVec<[u32; 2]>,
     pub(crate) location: Location,
+    /// The kernel, when this instruction is a fused one (the same object as `op`).
+    pub(crate) kernel: Option<Arc<crate::ops::fused::Fused>>,
 }
 
 /// Where each value lives during one evaluation: `buf_of[v]` is a buffer index, or
@@ -222,6 +232,7 @@ impl Program {
                         inputs: pins,
                         outputs: outs,
                         location: node.location.clone(),
+                        kernel: None,
                     });
                 }
             }
@@ -231,6 +242,9 @@ impl Program {
             .iter()
             .map(|(n, v)| (n.clone(), map[v.index()]))
             .collect();
+        if opts.fuse {
+            p.stats.fused = crate::fuse::fuse(&mut p);
+        }
         p.forward_plan = p.plan_buffers(&vec![false; p.values.len()]);
         p.stats.instructions = p.instrs.len();
         p.stats.buffers = p.forward_plan.n_buffers;
@@ -366,9 +380,26 @@ impl Program {
         self.outputs.len()
     }
 
-    /// Operator names of the instructions, in execution order.
+    /// Operator names of the instructions, in execution order; a fused kernel lists the
+    /// operators it fused, in order (see [`Program::kernel_sizes`]).
     pub fn instruction_names(&self) -> Vec<&str> {
-        self.instrs.iter().map(|i| i.op.name()).collect()
+        let mut names = Vec::with_capacity(self.instrs.len());
+        for i in &self.instrs {
+            match &i.kernel {
+                Some(k) => names.extend(k.member_names()),
+                None => names.push(i.op.name()),
+            }
+        }
+        names
+    }
+
+    /// The number of operators in each fused kernel, in execution order (empty when
+    /// nothing was fused).
+    pub fn kernel_sizes(&self) -> Vec<usize> {
+        self.instrs
+            .iter()
+            .filter_map(|i| i.kernel.as_ref().map(|k| k.len()))
+            .collect()
     }
 
     /// A fresh evaluator (workspace) for this program.

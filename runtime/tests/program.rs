@@ -83,6 +83,7 @@ fn dead_code_is_removed_constants_folded_and_common_subexpressions_merged() {
             eliminate_dead_code: false,
             fold_constants: false,
             merge_common: false,
+            fuse: false,
         })
         .unwrap();
     assert_eq!(plain.instruction_names().len(), 7);
@@ -107,7 +108,15 @@ fn buffers_are_reused_along_a_chain() {
     }
     let s = g.sum(v, &[], false).unwrap();
     g.output("s", s).unwrap();
-    let prog = g.compile().unwrap();
+    // Fused, the chain is one kernel that keeps nothing but its input.
+    let fused = g.compile().unwrap();
+    assert_eq!(fused.kernel_sizes(), vec![201]);
+    let mut ev = fused.evaluator();
+    ev.linearize(&[Tensor::full([1000], 0.3)], &[0], &[0])
+        .unwrap();
+    assert!(ev.buffer_count() <= 3, "{}", ev.buffer_count());
+    // Unfused: the planner's buffer reuse.
+    let prog = unfused(&g);
     // input + two alternating intermediates + the scalar output
     assert!(prog.stats().buffers <= 4, "{:?}", prog.stats());
     let mut ev = prog.evaluator();
@@ -190,7 +199,7 @@ fn only_nodes_between_requested_inputs_and_outputs_take_part() {
     let h = g.sum(other, &[], false).unwrap();
     g.output("f", f).unwrap();
     g.output("h", h).unwrap();
-    let prog = g.compile().unwrap();
+    let prog = unfused(&g);
     let mut ev = prog.evaluator();
     let xs = [
         Tensor::vector(&[0.1, 0.2, 0.3, 0.4]),
@@ -435,4 +444,13 @@ fn a_step_study_separates_noise_from_a_wrong_derivative() {
     let bad = noisy(true).compile().unwrap();
     let r = check_program(&bad, &[x], &[0], &[0], &study).unwrap();
     assert!(r.fd_error > 5e-4, "{r}");
+}
+
+/// Compiled with every optimization but fusion (the tests of the unfused planner).
+fn unfused(g: &Graph) -> std::sync::Arc<eel_runtime::Program> {
+    g.compile_with(&eel_runtime::CompileOptions {
+        fuse: false,
+        ..Default::default()
+    })
+    .unwrap()
 }

@@ -16,6 +16,7 @@ use crate::operator::{
     DerivArgs, InputCotangents, InputUse, Operator, OutputTangents, Saved, Uses, expect_arity,
 };
 use crate::ops::broadcast::Bcast;
+use crate::ops::fused::ScalarOp;
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -81,7 +82,7 @@ impl Binary {
         Binary { kind, k }
     }
 
-    fn value(&self, a: f64, b: f64) -> f64 {
+    pub(crate) fn value(&self, a: f64, b: f64) -> f64 {
         use BinaryKind::*;
         match self.kind {
             Add => a + b,
@@ -99,7 +100,7 @@ impl Binary {
 
     /// (dy/da, dy/db) at (a, b) with y = f(a, b).
     #[inline]
-    fn partials(&self, a: f64, b: f64, y: f64) -> (f64, f64) {
+    pub(crate) fn partials(&self, a: f64, b: f64, y: f64) -> (f64, f64) {
         use BinaryKind::*;
         match self.kind {
             Add => (1.0, 1.0),
@@ -546,6 +547,22 @@ impl Operator for Binary {
 
     fn cse_key(&self) -> Option<String> {
         Some(format!("{self:?}"))
+    }
+
+    fn fusable(&self) -> Option<ScalarOp> {
+        use BinaryKind::*;
+        Some(match self.kind {
+            Add => ScalarOp::Add,
+            Sub => ScalarOp::Sub,
+            Mul => ScalarOp::Mul,
+            Div => ScalarOp::Div,
+            Pow => ScalarOp::Pow,
+            Atan2 => ScalarOp::Atan2,
+            Min => ScalarOp::Min,
+            Max => ScalarOp::Max,
+            SmoothMin => ScalarOp::SmoothMin(self.k),
+            SmoothMax => ScalarOp::SmoothMax(self.k),
+        })
     }
 }
 

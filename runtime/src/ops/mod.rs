@@ -8,6 +8,7 @@ pub mod concat;
 pub mod cross;
 pub mod cumsum;
 pub mod fill;
+pub mod fused;
 pub mod gather;
 pub mod implicit;
 pub mod matmul;

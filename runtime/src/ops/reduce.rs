@@ -16,6 +16,7 @@ use crate::operator::{
     DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
 };
 use crate::ops::broadcast::Bcast;
+use crate::ops::fused::ScalarOp;
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -294,6 +295,11 @@ impl Operator for Reduce {
 
     fn has_jvp(&self) -> bool {
         true
+    }
+
+    fn fusable(&self) -> Option<ScalarOp> {
+        // A sum over axes; the fusion pass fuses only full sums (one-element results).
+        (self.kind == ReduceKind::Sum).then_some(ScalarOp::Sum)
     }
 
     fn cse_key(&self) -> Option<String> {

@@ -12,6 +12,7 @@ use crate::graph::{Graph, Value};
 use crate::operator::{
     DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
 };
+use crate::ops::fused::ScalarOp;
 use crate::registry::{Arity, Attr, AttrKind, AttrSpec, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -249,6 +250,28 @@ impl Operator for Unary {
 
     fn cse_key(&self) -> Option<String> {
         Some(format!("{self:?}"))
+    }
+
+    fn fusable(&self) -> Option<ScalarOp> {
+        use UnaryKind::*;
+        Some(match self.kind {
+            Neg => ScalarOp::Neg,
+            Sin => ScalarOp::Sin,
+            Cos => ScalarOp::Cos,
+            Tan => ScalarOp::Tan,
+            Asin => ScalarOp::Asin,
+            Acos => ScalarOp::Acos,
+            Atan => ScalarOp::Atan,
+            Sinh => ScalarOp::Sinh,
+            Cosh => ScalarOp::Cosh,
+            Tanh => ScalarOp::Tanh,
+            Exp => ScalarOp::Exp,
+            Log => ScalarOp::Log,
+            Sqrt => ScalarOp::Sqrt,
+            Abs => ScalarOp::Abs,
+            Square => ScalarOp::Square,
+            SmoothAbs => ScalarOp::SmoothAbs(self.eps),
+        })
     }
 }
 

@@ -1,0 +1,1009 @@
+//! Fused elementwise kernels: one instruction that evaluates a chain of elementwise
+//! operators (and optionally full sums of them) in one loop, forward and in both
+//! derivative sweeps. The compiler's fusion pass (`crate::fuse`) builds them; users never
+//! write one.
+//!
+//! A kernel is a small register program in static single assignment: ids `0..n_in` are
+//! the kernel's inputs, id `n_in + s` is the result of step `s`, and each step applies one
+//! [`ScalarOp`] to one or two earlier ids. Two executions:
+//!
+//! - **Scalar kernels** (every value has one element — the chains of `let`s a model of
+//!   scalars compiles to, and `scan` bodies over scalars) run as a register machine over
+//!   one `f64` per id: no tensor, no buffer and no dynamic dispatch per node. A
+//!   linearizing forward pass keeps the registers (the derivative sweeps read them).
+//! - **Vector kernels** (every value has the kernel's shape; inputs may also be one-element
+//!   operands, broadcast) run over chunks of [`LANES`] elements that stay in the first-level
+//!   cache, so a chain of `k` operators reads and writes memory once instead of `k` times.
+//!   The reverse and forward sweeps recompute a chunk's forward values before using them,
+//!   so nothing but the kernel's inputs is kept between the passes.
+//!
+//! Each step's value and derivative are the formulas of its operator (`unary.rs`,
+//! `binary.rs`, the full `sum` of `reduce.rs`), so the forward results are identical bit
+//! for bit to the unfused program's. The derivatives agree to rounding: a value used by
+//! several steps and by other instructions sums its cotangent contributions in a different
+//! association, and a broadcast operand's cotangent is summed chunk by chunk
+//! (`docs/performance.md`, "Fusion"; `CompileOptions::fuse` switches fusion off).
+
+use crate::error::{Location, OpError};
+use crate::operator::{DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses};
+use crate::ops::binary::{Binary, BinaryKind};
+use crate::shape::Shape;
+use crate::tensor::Tensor;
+use smallvec::SmallVec;
+use std::sync::{Arc, Mutex};
+
+/// Elements per chunk of a vector kernel: the registers of a chunk of a kernel of a few
+/// dozen steps stay in the first-level cache.
+pub const LANES: usize = 256;
+
+/// The scalar function of an elementwise operator (or a full sum), as a fused kernel
+/// evaluates it. Operators that are such a function declare it with
+/// [`Operator::fusable`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ScalarOp {
+    /// -x
+    Neg,
+    /// sin x
+    Sin,
+    /// cos x
+    Cos,
+    /// tan x
+    Tan,
+    /// asin x
+    Asin,
+    /// acos x
+    Acos,
+    /// atan x
+    Atan,
+    /// sinh x
+    Sinh,
+    /// cosh x
+    Cosh,
+    /// tanh x
+    Tanh,
+    /// exp x
+    Exp,
+    /// ln x
+    Log,
+    /// sqrt x
+    Sqrt,
+    /// |x|
+    Abs,
+    /// x^2
+    Square,
+    /// sqrt(x^2 + eps^2)
+    SmoothAbs(f64),
+    /// a + b
+    Add,
+    /// a - b
+    Sub,
+    /// a * b
+    Mul,
+    /// a / b
+    Div,
+    /// a ^ b
+    Pow,
+    /// atan2(a, b)
+    Atan2,
+    /// min(a, b)
+    Min,
+    /// max(a, b)
+    Max,
+    /// smooth minimum with sharpness k
+    SmoothMin(f64),
+    /// smooth maximum with sharpness k
+    SmoothMax(f64),
+    /// The sum of all elements of the operand (one-element result).
+    Sum,
+}
+
+impl ScalarOp {
+    /// Whether the function takes two operands.
+    pub fn is_binary(self) -> bool {
+        use ScalarOp::*;
+        matches!(
+            self,
+            Add | Sub | Mul | Div | Pow | Atan2 | Min | Max | SmoothMin(_) | SmoothMax(_)
+        )
+    }
+
+    fn binary(self) -> Binary {
+        use ScalarOp::*;
+        let (kind, k) = match self {
+            Add => (BinaryKind::Add, 0.0),
+            Sub => (BinaryKind::Sub, 0.0),
+            Mul => (BinaryKind::Mul, 0.0),
+            Div => (BinaryKind::Div, 0.0),
+            Pow => (BinaryKind::Pow, 0.0),
+            Atan2 => (BinaryKind::Atan2, 0.0),
+            Min => (BinaryKind::Min, 0.0),
+            Max => (BinaryKind::Max, 0.0),
+            SmoothMin(k) => (BinaryKind::SmoothMin, k),
+            SmoothMax(k) => (BinaryKind::SmoothMax, k),
+            _ => (BinaryKind::Add, 0.0),
+        };
+        Binary::new(kind, k)
+    }
+
+    /// The value at (a, b) (b is ignored by unary functions; a sum of one element is
+    /// that element).
+    #[inline(always)]
+    fn value(self, a: f64, b: f64) -> f64 {
+        use ScalarOp::*;
+        match self {
+            Neg => -a,
+            Sin => a.sin(),
+            Cos => a.cos(),
+            Tan => a.tan(),
+            Asin => a.asin(),
+            Acos => a.acos(),
+            Atan => a.atan(),
+            Sinh => a.sinh(),
+            Cosh => a.cosh(),
+            Tanh => a.tanh(),
+            Exp => a.exp(),
+            Log => a.ln(),
+            Sqrt => a.sqrt(),
+            Abs => a.abs(),
+            Square => a * a,
+            SmoothAbs(eps) => (a * a + eps * eps).sqrt(),
+            Add => a + b,
+            Sub => a - b,
+            Mul => a * b,
+            Div => a / b,
+            Sum => -0.0 + a,
+            op => op.binary().value(a, b),
+        }
+    }
+
+    /// `g * f'(x)` for a unary function with y = f(x) (the formulas of `unary.rs`).
+    #[inline(always)]
+    fn unary_times(self, x: f64, y: f64, g: f64) -> f64 {
+        use ScalarOp::*;
+        match self {
+            Neg => -g,
+            Tan => g * (1.0 + y * y),
+            Tanh => g * (1.0 - y * y),
+            Exp => g * y,
+            Sqrt => g * 0.5 / y,
+            SmoothAbs(_) => g * (x / y),
+            Sin => g * x.cos(),
+            Cos => -g * x.sin(),
+            Asin => g / (1.0 - x * x).sqrt(),
+            Acos => -g / (1.0 - x * x).sqrt(),
+            Atan => g / (1.0 + x * x),
+            Sinh => g * x.cosh(),
+            Cosh => g * x.sinh(),
+            Log => g / x,
+            Abs => {
+                if x > 0.0 {
+                    g
+                } else if x < 0.0 {
+                    -g
+                } else {
+                    0.0
+                }
+            }
+            Square => 2.0 * g * x,
+            _ => g,
+        }
+    }
+
+    /// The cotangents `(g dy/da, g dy/db)` of a binary function (the formulas of
+    /// `binary.rs`); `b_scalar`: b is a one-element operand (the scalar-divisor form).
+    #[inline(always)]
+    fn binary_vjp(self, a: f64, b: f64, y: f64, g: f64, b_scalar: bool) -> (f64, f64) {
+        use ScalarOp::*;
+        match self {
+            Add => (g, g),
+            Sub => (g, -g),
+            Mul => (g * b, g * a),
+            Div if b_scalar => (g * (1.0 / b), -(g * y) / b),
+            Div => (g / b, -(g * y / b)),
+            Pow => (
+                if b != 0.0 {
+                    g * b * a.powf(b - 1.0)
+                } else {
+                    0.0
+                },
+                if y != 0.0 { g * y * a.ln() } else { 0.0 },
+            ),
+            op => {
+                let (da, db) = op.binary().partials(a, b, y);
+                (g * da, g * db)
+            }
+        }
+    }
+
+    /// The tangent of a binary function given the operands' tangents (`None`: constant).
+    #[inline(always)]
+    fn binary_jvp(self, a: f64, b: f64, y: f64, ta: Option<f64>, tb: Option<f64>) -> f64 {
+        use ScalarOp::*;
+        match self {
+            Add => ta.unwrap_or(0.0) + tb.unwrap_or(0.0),
+            Sub => ta.unwrap_or(0.0) + -tb.unwrap_or(0.0),
+            Mul => {
+                let mut v = 0.0;
+                if let Some(t) = ta {
+                    v += t * b;
+                }
+                if let Some(t) = tb {
+                    v += a * t;
+                }
+                v
+            }
+            Div => {
+                let mut v = ta.unwrap_or(0.0);
+                if let Some(t) = tb {
+                    v -= y * t;
+                }
+                v / b
+            }
+            op => {
+                let (da, db) = op.binary().partials(a, b, y);
+                let mut v = 0.0;
+                if let Some(t) = ta {
+                    v += da * t;
+                }
+                if let Some(t) = tb {
+                    v += db * t;
+                }
+                v
+            }
+        }
+    }
+}
+
+/// One step of a kernel: `op` applied to ids `a` and `b` (`b == a` for unary functions).
+#[derive(Clone, Debug)]
+pub(crate) struct Step {
+    pub(crate) op: ScalarOp,
+    pub(crate) a: u32,
+    pub(crate) b: u32,
+}
+
+/// A fused chain of elementwise operators (see the module docs).
+#[derive(Debug)]
+pub struct Fused {
+    n_in: usize,
+    steps: Vec<Step>,
+    /// The ids the kernel returns, in output order.
+    outputs: Vec<u32>,
+    out_shapes: Vec<Shape>,
+    /// Elements per value (1 for a scalar kernel).
+    numel: usize,
+    /// Input `j` is a one-element operand of a vector kernel (broadcast).
+    scalar_in: Vec<bool>,
+    /// Operator name and source label of each step (for non-finite tracing).
+    members: Vec<(String, Location)>,
+    /// Spare register files and flag vectors, reused across calls (a kernel may run on
+    /// several threads).
+    spare: Spares<f64>,
+    spare_flags: Spares<bool>,
+}
+
+/// Spare buffers of one element type, shared by the threads that run a kernel.
+type Spares<T> = Arc<Mutex<Vec<Vec<T>>>>;
+
+/// A buffer on loan from a kernel's spares, returned when dropped (a linearizing pass
+/// keeps a register file as its saved state). Reusing them keeps large kernels from
+/// asking the allocator for fresh pages on every call.
+struct Loan<T> {
+    data: Vec<T>,
+    home: Spares<T>,
+}
+
+/// A register file.
+type Regs = Loan<f64>;
+
+impl<T> Drop for Loan<T> {
+    fn drop(&mut self) {
+        if let Ok(mut s) = self.home.lock()
+            && s.len() < 8
+        {
+            s.push(std::mem::take(&mut self.data));
+        }
+    }
+}
+
+/// A zeroed (`T::default()`) buffer of `n` elements from `spares`.
+fn loan<T: Clone + Default>(spares: &Spares<T>, n: usize) -> Loan<T> {
+    let mut data = spares
+        .lock()
+        .ok()
+        .and_then(|mut s| s.pop())
+        .unwrap_or_default();
+    data.clear();
+    data.resize(n, T::default());
+    Loan {
+        data,
+        home: spares.clone(),
+    }
+}
+
+/// An operand lane of a vector kernel: a chunk of a value, or a broadcast scalar.
+#[derive(Clone, Copy)]
+enum Lane<'a> {
+    S(&'a [f64]),
+    C(f64),
+}
+
+impl<'a> Lane<'a> {
+    #[inline(always)]
+    fn at(&self, i: usize) -> f64 {
+        match *self {
+            Lane::S(s) => s[i],
+            Lane::C(c) => c,
+        }
+    }
+
+    /// The lane as a slice: a broadcast scalar is written into `tmp`.
+    #[inline]
+    fn slice<'b>(self, tmp: &'b mut [f64]) -> &'b [f64]
+    where
+        'a: 'b,
+    {
+        match self {
+            Lane::S(s) => s,
+            Lane::C(c) => {
+                tmp.fill(c);
+                tmp
+            }
+        }
+    }
+}
+
+impl Fused {
+    /// A kernel over `n_in` inputs; `numel` elements per value; `scalar_in[j]`: input `j`
+    /// has one element (broadcast) in a vector kernel.
+    pub(crate) fn new(
+        n_in: usize,
+        steps: Vec<Step>,
+        outputs: Vec<u32>,
+        out_shapes: Vec<Shape>,
+        numel: usize,
+        scalar_in: Vec<bool>,
+        members: Vec<(String, Location)>,
+    ) -> Self {
+        Fused {
+            n_in,
+            steps,
+            outputs,
+            out_shapes,
+            numel,
+            scalar_in,
+            members,
+            spare: Arc::default(),
+            spare_flags: Arc::default(),
+        }
+    }
+
+    /// The operator names of the fused steps, in order.
+    pub fn member_names(&self) -> impl Iterator<Item = &str> {
+        self.members.iter().map(|(n, _)| n.as_str())
+    }
+
+    /// Number of fused steps.
+    pub fn len(&self) -> usize {
+        self.steps.len()
+    }
+
+    /// Whether the kernel has no steps (never true of a compiled kernel).
+    pub fn is_empty(&self) -> bool {
+        self.steps.is_empty()
+    }
+
+    fn regs(&self, n: usize) -> Regs {
+        loan(&self.spare, n)
+    }
+
+    fn scalar(&self) -> bool {
+        self.numel == 1
+    }
+
+    fn n_ids(&self) -> usize {
+        self.n_in + self.steps.len()
+    }
+
+    fn nonfinite(&self, s: usize, index: usize, value: f64) -> OpError {
+        let (op, location) = self.members[s].clone();
+        OpError::NonFinite {
+            op,
+            location,
+            index,
+            value,
+        }
+    }
+
+    /// Scalar kernel: fills `r[n_in..]` from the inputs in `r[..n_in]`.
+    #[inline]
+    fn scalar_forward(&self, r: &mut [f64], trace: bool) -> Result<(), OpError> {
+        let n_in = self.n_in;
+        for (s, st) in self.steps.iter().enumerate() {
+            let v = st.op.value(r[st.a as usize], r[st.b as usize]);
+            r[n_in + s] = v;
+            if trace && !v.is_finite() {
+                return Err(self.nonfinite(s, 0, v));
+            }
+        }
+        Ok(())
+    }
+
+    /// Which ids carry derivatives: the varying inputs and what depends on them.
+    fn varying(&self, wanted: &[bool]) -> Loan<bool> {
+        let mut v = loan(&self.spare_flags, 0);
+        v.data.extend_from_slice(wanted);
+        for st in &self.steps {
+            let x = v.data[st.a as usize] || (st.op.is_binary() && v.data[st.b as usize]);
+            v.data.push(x);
+        }
+        v
+    }
+
+    /// Which steps the reverse sweep visits: varying steps that reach an output whose
+    /// cotangent is not zero (a zero cotangent contributes nothing, as in the evaluator).
+    fn live(&self, varies: &[bool], seeded: &[bool]) -> Loan<bool> {
+        let mut reached = loan(&self.spare_flags, self.n_ids());
+        let r = &mut reached.data;
+        for (&o, &s) in self.outputs.iter().zip(seeded) {
+            r[o as usize] |= s;
+        }
+        for (s, st) in self.steps.iter().enumerate().rev() {
+            let id = self.n_in + s;
+            if r[id] && varies[id] {
+                r[st.a as usize] = true;
+                r[st.b as usize] = true;
+            } else {
+                r[id] = false;
+            }
+        }
+        reached
+    }
+
+    /// Vector kernel: the forward values of the chunk `[c0, c0 + len)` into `regs`
+    /// (`LANES` per step); full sums accumulate into `sums`.
+    fn chunk_forward(
+        &self,
+        ins: &[&[f64]],
+        c0: usize,
+        len: usize,
+        regs: &mut [f64],
+        sums: &mut [f64],
+        w: usize,
+    ) {
+        for (s, st) in self.steps.iter().enumerate() {
+            let (lo, hi) = regs.split_at_mut(s * w);
+            let dst = &mut hi[..len];
+            let lane = |id: u32| -> Lane<'_> {
+                let id = id as usize;
+                if id < self.n_in {
+                    if self.scalar_in[id] {
+                        Lane::C(ins[id][0])
+                    } else {
+                        Lane::S(&ins[id][c0..c0 + len])
+                    }
+                } else {
+                    let o = (id - self.n_in) * w;
+                    Lane::S(&lo[o..o + len])
+                }
+            };
+            let a = lane(st.a);
+            if st.op == ScalarOp::Sum {
+                let mut acc = sums[s];
+                for i in 0..len {
+                    acc += a.at(i);
+                }
+                sums[s] = acc;
+                continue;
+            }
+            if st.op.is_binary() {
+                let b = lane(st.b);
+                binary_lanes(st.op, a, b, dst);
+            } else if let Lane::S(x) = a {
+                unary_lanes(st.op, x, dst);
+            }
+        }
+    }
+
+    fn vector_forward(
+        &self,
+        ins: &[&[f64]],
+        outputs: &mut [Tensor],
+        trace: bool,
+    ) -> Result<(), OpError> {
+        let n = self.numel;
+        // Tracing checks each step's values in order, over the whole tensor (one chunk),
+        // so the first step that produces a non-finite value is the one reported.
+        let w = if trace { n } else { LANES.min(n) };
+        let mut regs = self.regs(self.steps.len() * w);
+        let mut sums = vec![-0.0; self.steps.len()];
+        let mut c0 = 0;
+        while c0 < n {
+            let len = w.min(n - c0);
+            self.chunk_forward(ins, c0, len, &mut regs.data, &mut sums, w);
+            if trace {
+                for (s, st) in self.steps.iter().enumerate() {
+                    let vals = if st.op == ScalarOp::Sum {
+                        &sums[s..s + 1]
+                    } else {
+                        &regs.data[s * w..s * w + len]
+                    };
+                    if let Some((i, &v)) = vals.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                        return Err(self.nonfinite(s, i, v));
+                    }
+                }
+            }
+            for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
+                let s = o as usize - self.n_in;
+                if self.steps[s].op != ScalarOp::Sum {
+                    t.data_mut()[c0..c0 + len].copy_from_slice(&regs.data[s * w..s * w + len]);
+                }
+            }
+            c0 += len;
+        }
+        for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
+            let s = o as usize - self.n_in;
+            if self.steps[s].op == ScalarOp::Sum {
+                t.data_mut()[0] = sums[s];
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `dst = f(x)` over a chunk, one loop per function.
+#[inline]
+fn unary_lanes(op: ScalarOp, x: &[f64], dst: &mut [f64]) {
+    use ScalarOp::*;
+    macro_rules! map {
+        ($f:expr) => {
+            for (d, &v) in dst.iter_mut().zip(x) {
+                *d = $f(v);
+            }
+        };
+    }
+    match op {
+        Neg => map!(|v: f64| -v),
+        Sin => map!(f64::sin),
+        Cos => map!(f64::cos),
+        Tan => map!(f64::tan),
+        Exp => map!(f64::exp),
+        Log => map!(f64::ln),
+        Sqrt => map!(f64::sqrt),
+        Tanh => map!(f64::tanh),
+        Abs => map!(f64::abs),
+        Square => map!(|v: f64| v * v),
+        op => map!(|v: f64| op.value(v, 0.0)),
+    }
+}
+
+/// `dst = f(a, b)` over a chunk, one loop per function and operand form.
+#[inline]
+fn binary_lanes(op: ScalarOp, a: Lane<'_>, b: Lane<'_>, dst: &mut [f64]) {
+    use ScalarOp::*;
+    macro_rules! zip {
+        ($f:expr) => {
+            match (a, b) {
+                (Lane::S(a), Lane::S(b)) => {
+                    for ((d, &x), &y) in dst.iter_mut().zip(a).zip(b) {
+                        *d = $f(x, y);
+                    }
+                }
+                (Lane::S(a), Lane::C(y)) => {
+                    for (d, &x) in dst.iter_mut().zip(a) {
+                        *d = $f(x, y);
+                    }
+                }
+                (Lane::C(x), Lane::S(b)) => {
+                    for (d, &y) in dst.iter_mut().zip(b) {
+                        *d = $f(x, y);
+                    }
+                }
+                (Lane::C(x), Lane::C(y)) => dst.fill($f(x, y)),
+            }
+        };
+    }
+    match op {
+        Add => zip!(|x: f64, y: f64| x + y),
+        Sub => zip!(|x: f64, y: f64| x - y),
+        Mul => zip!(|x: f64, y: f64| x * y),
+        Div => zip!(|x: f64, y: f64| x / y),
+        op => zip!(|x: f64, y: f64| op.value(x, y)),
+    }
+}
+
+impl Operator for Fused {
+    fn name(&self) -> &str {
+        "fused"
+    }
+
+    fn output_shapes(&self, _inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
+        Ok(self.out_shapes.clone())
+    }
+
+    fn forward(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        save: bool,
+    ) -> Result<Saved, OpError> {
+        let trace = crate::eval::tracing();
+        if self.scalar() {
+            let mut r = self.regs(self.n_ids());
+            for (x, t) in r.data.iter_mut().zip(inputs) {
+                *x = t.data()[0];
+            }
+            self.scalar_forward(&mut r.data, trace)?;
+            for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
+                t.data_mut()[0] = r.data[o as usize];
+            }
+            return Ok(if save { Some(Box::new(r)) } else { None });
+        }
+        let ins: SmallVec<[&[f64]; 8]> = inputs.iter().map(|t| t.data()).collect();
+        self.vector_forward(&ins, outputs, trace)?;
+        Ok(None)
+    }
+
+    fn uses(&self, _wanted: &[bool]) -> Uses {
+        if self.scalar() {
+            // The saved registers hold every value the sweeps read.
+            Uses::NONE
+        } else {
+            // The sweeps recompute each chunk from the inputs.
+            Uses::INPUTS
+        }
+    }
+
+    fn vjp(
+        &self,
+        args: &DerivArgs<'_>,
+        cot: &mut [Tensor],
+        wanted: &[bool],
+    ) -> Result<InputCotangents, OpError> {
+        let varies = self.varying(wanted);
+        let varies = &varies.data;
+        let seeded: SmallVec<[bool; 4]> = cot
+            .iter()
+            .map(|c| c.data().iter().any(|&x| x != 0.0))
+            .collect();
+        let live = self.live(varies, &seeded);
+        let live = &live.data;
+        let n_in = self.n_in;
+        if self.scalar() {
+            let r = &args.saved::<Regs>()?.data;
+            let mut adj = self.regs(self.n_ids());
+            let g = &mut adj.data;
+            for (c, &o) in cot.iter().zip(&self.outputs) {
+                g[o as usize] += c.data()[0];
+            }
+            for (s, st) in self.steps.iter().enumerate().rev() {
+                let id = n_in + s;
+                if !live[id] {
+                    continue;
+                }
+                let (a, b, gy) = (st.a as usize, st.b as usize, g[id]);
+                if st.op.is_binary() {
+                    let (ga, gb) = st.op.binary_vjp(r[a], r[b], r[id], gy, true);
+                    if varies[a] {
+                        g[a] += ga;
+                    }
+                    if varies[b] {
+                        g[b] += gb;
+                    }
+                } else {
+                    g[a] += st.op.unary_times(r[a], r[id], gy);
+                }
+            }
+            let out = (0..n_in)
+                .map(|j| {
+                    wanted[j]
+                        .then(|| Tensor::new(args.input_shape(j).clone(), vec![g[j]]))
+                        .transpose()
+                })
+                .collect::<Result<InputCotangents, _>>()?;
+            return Ok(out);
+        }
+        // Vector kernel: recompute each chunk, then sweep it backwards.
+        let n = self.numel;
+        let w = LANES.min(n);
+        let ins: SmallVec<[&[f64]; 8]> = (0..n_in)
+            .map(|j| args.input(j).map(|t| t.data()))
+            .collect::<Result<_, _>>()?;
+        let mut res: InputCotangents = (0..n_in)
+            .map(|j| wanted[j].then(|| args.zeros(args.input_shape(j))))
+            .collect();
+        let mut regs = self.regs(self.steps.len() * w);
+        let mut adj = self.regs(self.n_ids() * w);
+        let mut sums = vec![-0.0; self.steps.len()];
+        let mut gtmp = vec![0.0; w];
+        let (mut tmp_a, mut tmp_b) = (vec![0.0; w], vec![0.0; w]);
+        let mut c0 = 0;
+        while c0 < n {
+            let len = w.min(n - c0);
+            self.chunk_forward(&ins, c0, len, &mut regs.data, &mut sums, w);
+            let g = &mut adj.data;
+            g.fill(0.0);
+            for (k, (c, &o)) in cot.iter().zip(&self.outputs).enumerate() {
+                if !seeded[k] {
+                    continue;
+                }
+                let o = o as usize;
+                let dst = &mut g[o * w..o * w + len];
+                if self.steps[o - n_in].op == ScalarOp::Sum {
+                    dst.fill(c.data()[0]);
+                } else {
+                    dst.copy_from_slice(&c.data()[c0..c0 + len]);
+                }
+            }
+            for (s, st) in self.steps.iter().enumerate().rev() {
+                let id = n_in + s;
+                if !live[id] {
+                    continue;
+                }
+                gtmp[..len].copy_from_slice(&g[id * w..id * w + len]);
+                let gy = &gtmp[..len];
+                let val = |id: usize| -> Lane<'_> {
+                    if id < n_in {
+                        if self.scalar_in[id] {
+                            Lane::C(ins[id][0])
+                        } else {
+                            Lane::S(&ins[id][c0..c0 + len])
+                        }
+                    } else {
+                        let o = (id - n_in) * w;
+                        Lane::S(&regs.data[o..o + len])
+                    }
+                };
+                let (a, b) = (st.a as usize, st.b as usize);
+                let x = val(a);
+                if st.op == ScalarOp::Sum {
+                    g[a * w..a * w + len]
+                        .iter_mut()
+                        .zip(gy)
+                        .for_each(|(d, &gy)| *d += gy);
+                    continue;
+                }
+                let y = &regs.data[s * w..s * w + len];
+                if st.op.is_binary() {
+                    let bv = val(b);
+                    let b_scalar = matches!(bv, Lane::C(_));
+                    let xs = x.slice(&mut tmp_a[..len]);
+                    let bs = bv.slice(&mut tmp_b[..len]);
+                    // Operand `a`'s cotangent, then `b`'s (in that order when a == b).
+                    if varies[a] {
+                        let ga = &mut g[a * w..a * w + len];
+                        adjoint_binary(st.op, false, xs, bs, y, gy, ga, b_scalar);
+                    }
+                    if varies[b] {
+                        let gb = &mut g[b * w..b * w + len];
+                        adjoint_binary(st.op, true, xs, bs, y, gy, gb, b_scalar);
+                    }
+                } else {
+                    adjoint_unary(st.op, x, y, gy, &mut g[a * w..a * w + len]);
+                }
+            }
+            for (j, r) in res.iter_mut().enumerate() {
+                let Some(r) = r else { continue };
+                let gj = &g[j * w..j * w + len];
+                if self.scalar_in[j] {
+                    let mut acc = r.data()[0];
+                    for &v in gj {
+                        acc += v;
+                    }
+                    r.data_mut()[0] = acc;
+                } else {
+                    r.data_mut()[c0..c0 + len]
+                        .iter_mut()
+                        .zip(gj)
+                        .for_each(|(d, &v)| *d += v);
+                }
+            }
+            c0 += len;
+        }
+        Ok(res)
+    }
+
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
+        let n_in = self.n_in;
+        let wanted: SmallVec<[bool; 8]> = tan.iter().map(Option::is_some).collect();
+        let varies = self.varying(&wanted);
+        let varies = &varies.data;
+        if self.scalar() {
+            let r = &args.saved::<Regs>()?.data;
+            let mut t = self.regs(self.n_ids());
+            let dt = &mut t.data;
+            for (j, tj) in tan.iter().enumerate() {
+                dt[j] = tj.map_or(0.0, |t| t.data()[0]);
+            }
+            for (s, st) in self.steps.iter().enumerate() {
+                let id = n_in + s;
+                if !varies[id] {
+                    continue;
+                }
+                let (a, b) = (st.a as usize, st.b as usize);
+                dt[id] = if st.op.is_binary() {
+                    let ta = varies[a].then(|| dt[a]);
+                    let tb = varies[b].then(|| dt[b]);
+                    st.op.binary_jvp(r[a], r[b], r[id], ta, tb)
+                } else {
+                    st.op.unary_times(r[a], r[id], dt[a])
+                };
+            }
+            return self
+                .outputs
+                .iter()
+                .zip(&self.out_shapes)
+                .map(|(&o, sh)| Tensor::new(sh.clone(), vec![dt[o as usize]]))
+                .collect();
+        }
+        let n = self.numel;
+        let w = LANES.min(n);
+        let ins: SmallVec<[&[f64]; 8]> = (0..n_in)
+            .map(|j| args.input(j).map(|t| t.data()))
+            .collect::<Result<_, _>>()?;
+        let mut outs: OutputTangents = self.out_shapes.iter().map(|sh| args.zeros(sh)).collect();
+        let mut regs = self.regs(self.steps.len() * w);
+        let mut dt = self.regs(self.steps.len() * w);
+        let mut sums = vec![-0.0; self.steps.len()];
+        let mut tsums = vec![-0.0; self.steps.len()];
+        let mut c0 = 0;
+        while c0 < n {
+            let len = w.min(n - c0);
+            self.chunk_forward(&ins, c0, len, &mut regs.data, &mut sums, w);
+            for (s, st) in self.steps.iter().enumerate() {
+                let id = n_in + s;
+                if !varies[id] {
+                    continue;
+                }
+                let (lo, hi) = dt.data.split_at_mut(s * w);
+                let d = &mut hi[..len];
+                let tl = |id: usize| -> Option<Lane<'_>> {
+                    if !varies[id] {
+                        None
+                    } else if id < n_in {
+                        let t = tan[id].map(|t| t.data()).unwrap_or(&[]);
+                        Some(if self.scalar_in[id] {
+                            Lane::C(t[0])
+                        } else {
+                            Lane::S(&t[c0..c0 + len])
+                        })
+                    } else {
+                        let o = (id - n_in) * w;
+                        Some(Lane::S(&lo[o..o + len]))
+                    }
+                };
+                let val = |id: usize| -> Lane<'_> {
+                    if id < n_in {
+                        if self.scalar_in[id] {
+                            Lane::C(ins[id][0])
+                        } else {
+                            Lane::S(&ins[id][c0..c0 + len])
+                        }
+                    } else {
+                        let o = (id - n_in) * w;
+                        Lane::S(&regs.data[o..o + len])
+                    }
+                };
+                let (a, b) = (st.a as usize, st.b as usize);
+                if st.op == ScalarOp::Sum {
+                    if let Some(ta) = tl(a) {
+                        let mut acc = tsums[s];
+                        for i in 0..len {
+                            acc += ta.at(i);
+                        }
+                        tsums[s] = acc;
+                    }
+                    continue;
+                }
+                let y = &regs.data[s * w..s * w + len];
+                let x = val(a);
+                if st.op.is_binary() {
+                    let (bv, ta, tb) = (val(b), tl(a), tl(b));
+                    for i in 0..len {
+                        d[i] = st.op.binary_jvp(
+                            x.at(i),
+                            bv.at(i),
+                            y[i],
+                            ta.map(|t| t.at(i)),
+                            tb.map(|t| t.at(i)),
+                        );
+                    }
+                } else if let Some(ta) = tl(a) {
+                    for i in 0..len {
+                        d[i] = st.op.unary_times(x.at(i), y[i], ta.at(i));
+                    }
+                }
+            }
+            for (t, &o) in outs.iter_mut().zip(&self.outputs) {
+                let s = o as usize - n_in;
+                if varies[o as usize] && self.steps[s].op != ScalarOp::Sum {
+                    t.data_mut()[c0..c0 + len].copy_from_slice(&dt.data[s * w..s * w + len]);
+                }
+            }
+            c0 += len;
+        }
+        for (t, &o) in outs.iter_mut().zip(&self.outputs) {
+            let s = o as usize - n_in;
+            if varies[o as usize] && self.steps[s].op == ScalarOp::Sum {
+                t.data_mut()[0] = tsums[s];
+            }
+        }
+        Ok(outs)
+    }
+
+    fn has_jvp(&self) -> bool {
+        true
+    }
+
+    fn foldable(&self) -> bool {
+        true
+    }
+}
+
+/// `ga += g f'(x)` over a chunk, one loop per function.
+#[inline]
+fn adjoint_unary(op: ScalarOp, x: Lane<'_>, y: &[f64], g: &[f64], ga: &mut [f64]) {
+    use ScalarOp::*;
+    let Lane::S(x) = x else {
+        // A unary step of a vector kernel reads a full-size value.
+        return;
+    };
+    macro_rules! each {
+        ($f:expr) => {
+            for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
+                *d += $f(x, y, g);
+            }
+        };
+    }
+    match op {
+        Sin => each!(|x: f64, _y: f64, g: f64| g * x.cos()),
+        Cos => each!(|x: f64, _y: f64, g: f64| -g * x.sin()),
+        Exp => each!(|_x: f64, y: f64, g: f64| g * y),
+        Tanh => each!(|_x: f64, y: f64, g: f64| g * (1.0 - y * y)),
+        Square => each!(|x: f64, _y: f64, g: f64| 2.0 * g * x),
+        Neg => each!(|_x: f64, _y: f64, g: f64| -g),
+        op => each!(|x: f64, y: f64, g: f64| op.unary_times(x, y, g)),
+    }
+}
+
+/// `ga += g dy/da` (or, with `second`, `gb += g dy/db`) over a chunk, one loop per
+/// function; `b_scalar`: b is a broadcast one-element operand.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn adjoint_binary(
+    op: ScalarOp,
+    second: bool,
+    a: &[f64],
+    b: &[f64],
+    y: &[f64],
+    g: &[f64],
+    acc: &mut [f64],
+    b_scalar: bool,
+) {
+    use ScalarOp::*;
+    macro_rules! each {
+        ($f:expr) => {
+            for ((((d, &a), &b), &y), &g) in acc.iter_mut().zip(a).zip(b).zip(y).zip(g) {
+                *d += $f(a, b, y, g);
+            }
+        };
+    }
+    match (op, second) {
+        (Add, _) | (Sub, false) => acc.iter_mut().zip(g).for_each(|(d, &g)| *d += g),
+        (Sub, true) => acc.iter_mut().zip(g).for_each(|(d, &g)| *d += -g),
+        (Mul, false) => each!(|_a: f64, b: f64, _y: f64, g: f64| g * b),
+        (Mul, true) => each!(|a: f64, _b: f64, _y: f64, g: f64| g * a),
+        (Div, false) if b_scalar => each!(|_a: f64, b: f64, _y: f64, g: f64| g * (1.0 / b)),
+        (Div, false) => each!(|_a: f64, b: f64, _y: f64, g: f64| g / b),
+        (Div, true) if b_scalar => each!(|_a: f64, b: f64, y: f64, g: f64| -(g * y) / b),
+        (Div, true) => each!(|_a: f64, b: f64, y: f64, g: f64| -(g * y / b)),
+        (op, false) => {
+            each!(|a: f64, b: f64, y: f64, g: f64| op.binary_vjp(a, b, y, g, b_scalar).0)
+        }
+        (op, true) => each!(|a: f64, b: f64, y: f64, g: f64| op.binary_vjp(a, b, y, g, b_scalar).1),
+    }
+}

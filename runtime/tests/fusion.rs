@@ -1,0 +1,289 @@
+//! The fusion pass against the unfused program on random elementwise programs: scalar
+//! kernels (one element per value), vector kernels of one chunk and of several chunks
+//! (with a partial last chunk), broadcast one-element operands, full sums, values read
+//! outside their kernel, and non-fusable instructions between the members.
+//!
+//! Tolerances: forward values identical bit for bit; reverse and forward-mode Jacobians
+//! of the fused program within 1e-12 (relative to max(1, |entry|)) of the unfused ones
+//! (the kernels sum some cotangent contributions in another association); finite
+//! differences within 1e-6 and forward/reverse and dot-product agreement within 1e-12
+//! (`check_program`).
+
+use eel_runtime::check::Rng;
+use eel_runtime::ops::binary::{Binary, BinaryKind};
+use eel_runtime::ops::unary::{Unary, UnaryKind};
+use eel_runtime::{
+    CheckOptions, CompileOptions, EvalError, EvalOptions, Graph, Mode, Tensor, Value, check_program,
+};
+use std::sync::Arc;
+
+fn unary(g: &mut Graph, k: UnaryKind, x: Value) -> Value {
+    g.apply1(Arc::new(Unary::new(k, 0.3)), &[x]).unwrap()
+}
+
+fn binary(g: &mut Graph, k: BinaryKind, a: Value, b: Value) -> Value {
+    g.apply1(Arc::new(Binary::new(k, 4.0)), &[a, b]).unwrap()
+}
+
+/// A random program over inputs x[n], p[n] and s[] whose values stay bounded, and its
+/// inputs. Outputs: the sum of the last value, one intermediate value, and a sum of a
+/// value that is also used later.
+fn random_program(rng: &mut Rng, n: usize) -> (Graph, Vec<Tensor>) {
+    let mut g = Graph::new();
+    let shape: Vec<usize> = if n == 1 { vec![] } else { vec![n] };
+    let x = g.input("x", shape.clone()).unwrap();
+    let p = g.input("p", shape.clone()).unwrap();
+    let s = g.input("s", []).unwrap();
+    let c = g.scalar(0.7);
+    let mut pool = vec![x, p];
+    let mut mid = None;
+    for step in 0..24 {
+        g.set_location(Some(format!("random.eel:{}:1", step + 1)));
+        let pick =
+            |rng: &mut Rng, pool: &[Value]| pool[(rng.next_u64() % pool.len() as u64) as usize];
+        let a = pick(rng, &pool);
+        let b = pick(rng, &pool);
+        let v = match rng.next_u64() % 16 {
+            0 => unary(&mut g, UnaryKind::Sin, a),
+            1 => unary(&mut g, UnaryKind::Cos, a),
+            2 => unary(&mut g, UnaryKind::Tanh, a),
+            3 => unary(&mut g, UnaryKind::Atan, a),
+            4 => unary(&mut g, UnaryKind::SmoothAbs, a),
+            5 => {
+                let t = unary(&mut g, UnaryKind::Tanh, a);
+                unary(&mut g, UnaryKind::Exp, t)
+            }
+            6 => {
+                let q = unary(&mut g, UnaryKind::Square, a);
+                let q1 = binary(&mut g, BinaryKind::Add, q, c);
+                let l = unary(&mut g, UnaryKind::Log, q1);
+                let r = unary(&mut g, UnaryKind::Sqrt, q1);
+                binary(&mut g, BinaryKind::Max, r, l)
+            }
+            7 => binary(&mut g, BinaryKind::Add, a, b),
+            8 => binary(&mut g, BinaryKind::Sub, a, b),
+            9 => {
+                let m = binary(&mut g, BinaryKind::Mul, a, b);
+                unary(&mut g, UnaryKind::Tanh, m)
+            }
+            10 => {
+                let q = unary(&mut g, UnaryKind::Square, b);
+                let d = binary(&mut g, BinaryKind::Add, q, c);
+                binary(&mut g, BinaryKind::Div, a, d)
+            }
+            11 => {
+                // A broadcast one-element operand (an input, and a constant).
+                let t = binary(&mut g, BinaryKind::Mul, a, s);
+                binary(&mut g, BinaryKind::Sub, t, c)
+            }
+            12 => {
+                let q = unary(&mut g, UnaryKind::Square, a);
+                let base = binary(&mut g, BinaryKind::Add, q, c);
+                let e = unary(&mut g, UnaryKind::Tanh, b);
+                binary(&mut g, BinaryKind::Pow, base, e)
+            }
+            13 => binary(&mut g, BinaryKind::SmoothMax, a, b),
+            14 => binary(&mut g, BinaryKind::Atan2, a, b),
+            _ => {
+                // A non-fusable instruction between fusable ones: its result is a
+                // one-element operand of later steps.
+                let m = g.mean(a, &[], false).unwrap();
+                binary(&mut g, BinaryKind::Mul, b, m)
+            }
+        };
+        if step == 11 {
+            mid = Some(v);
+        }
+        pool.push(v);
+        if pool.len() > 6 {
+            pool.remove(0);
+        }
+    }
+    let last = *pool.last().unwrap();
+    let f = g.sum(last, &[], false).unwrap();
+    g.output("f", f).unwrap();
+    g.output("mid", mid.unwrap()).unwrap();
+    let ms = g.sum(pool[2], &[], false).unwrap();
+    g.output("partial", ms).unwrap();
+    let inputs = vec![
+        rng.tensor(shape.clone(), -1.5, 1.5),
+        rng.tensor(shape, -1.5, 1.5),
+        Tensor::scalar(rng.uniform(-1.0, 1.0)),
+    ];
+    (g, inputs)
+}
+
+fn unfused() -> CompileOptions {
+    CompileOptions {
+        fuse: false,
+        ..Default::default()
+    }
+}
+
+fn fused() -> CompileOptions {
+    CompileOptions {
+        fuse: true,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn fused_programs_agree_with_unfused_ones() {
+    let mut rng = Rng::new(20261217);
+    let mut kernels = 0;
+    for trial in 0..36 {
+        let n = [1, 5, 600][trial % 3];
+        let (g, inputs) = random_program(&mut rng, n);
+        let plain = g.compile_with(&unfused()).unwrap();
+        let prog = g.compile_with(&fused()).unwrap();
+        assert!(plain.kernel_sizes().is_empty());
+        kernels += prog.kernel_sizes().len();
+        assert!(
+            prog.stats().instructions < plain.stats().instructions,
+            "trial {trial}: nothing fused ({:?})",
+            prog.stats()
+        );
+        // The same operators run, in a topological order.
+        let mut a = prog.instruction_names();
+        let mut b = plain.instruction_names();
+        a.sort_unstable();
+        b.sort_unstable();
+        assert_eq!(a, b, "trial {trial}");
+        let out = prog.evaluator().eval(&inputs).unwrap();
+        let out0 = plain.evaluator().eval(&inputs).unwrap();
+        for (x, y) in out.iter().zip(&out0) {
+            let same = x
+                .data()
+                .iter()
+                .zip(y.data())
+                .all(|(a, b)| a.to_bits() == b.to_bits() || (a == b));
+            assert!(same, "trial {trial}: forward values differ");
+        }
+        for mode in [Mode::Reverse, Mode::Forward] {
+            let wrt = [0, 1, 2];
+            let of = [0, 1, 2];
+            let j = prog.evaluator().jacobian(&inputs, &wrt, &of, mode).unwrap();
+            let j0 = plain
+                .evaluator()
+                .jacobian(&inputs, &wrt, &of, mode)
+                .unwrap();
+            for (a, b) in j.data.iter().zip(&j0.data) {
+                assert!(
+                    (a - b).abs() <= 1e-12 * b.abs().max(1.0),
+                    "trial {trial} {mode:?}: {a} vs {b}"
+                );
+            }
+        }
+        if n <= 5 {
+            let r = check_program(
+                &prog,
+                &inputs,
+                &[0, 1, 2],
+                &[0, 1, 2],
+                &CheckOptions::default(),
+            )
+            .unwrap();
+            r.verify_both_modes(1e-6, 1e-12)
+                .unwrap_or_else(|e| panic!("trial {trial}: {e}"));
+        }
+    }
+    assert!(kernels >= 36, "{kernels} kernels in 36 programs");
+}
+
+#[test]
+fn a_vector_chain_with_slices_and_a_sum_is_one_kernel() {
+    // Rosenbrock: the slices run before the kernel that computes the rest.
+    let n = 1000;
+    let mut g = Graph::new();
+    let x = g.input("x", [n]).unwrap();
+    let hi = g.slice(x, 0, 1, n as i64, 1).unwrap();
+    let lo = g.slice(x, 0, 0, n as i64 - 1, 1).unwrap();
+    let sq = g.square(lo).unwrap();
+    let d = g.sub(hi, sq).unwrap();
+    let d2 = g.square(d).unwrap();
+    let hundred = g.scalar(100.0);
+    let t1 = g.mul(hundred, d2).unwrap();
+    let one = g.scalar(1.0);
+    let e = g.sub(one, lo).unwrap();
+    let t2 = g.square(e).unwrap();
+    let t = g.add(t1, t2).unwrap();
+    let f = g.sum(t, &[], false).unwrap();
+    g.output("f", f).unwrap();
+    let prog = g.compile().unwrap();
+    assert_eq!(
+        prog.kernel_sizes(),
+        vec![8],
+        "{:?}",
+        prog.instruction_names()
+    );
+    assert_eq!(prog.stats().instructions, 3);
+    let mut rng = Rng::new(3);
+    let xs = [rng.tensor([n], -1.0, 1.0)];
+    let (v, grad) = prog.evaluator().gradient(&xs, &[0], 0).unwrap();
+    let plain = g.compile_with(&unfused()).unwrap();
+    let (v0, grad0) = plain.evaluator().gradient(&xs, &[0], 0).unwrap();
+    assert_eq!(v.to_bits(), v0.to_bits());
+    for (a, b) in grad[0].data().iter().zip(grad0[0].data()) {
+        assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{a} vs {b}");
+    }
+}
+
+#[test]
+fn tracing_names_the_step_inside_a_kernel() {
+    for n in [1usize, 700] {
+        let mut g = Graph::new();
+        let shape: Vec<usize> = if n == 1 { vec![] } else { vec![n] };
+        let x = g.input("x", shape.clone()).unwrap();
+        g.set_location(Some("m.eel:2:5".into()));
+        let s = g.sin(x).unwrap();
+        g.set_location(Some("m.eel:3:5".into()));
+        let l = g.log(s).unwrap();
+        g.set_location(Some("m.eel:4:5".into()));
+        let e = g.exp(l).unwrap();
+        let f = g.sum(e, &[], false).unwrap();
+        g.output("f", f).unwrap();
+        let prog = g.compile().unwrap();
+        assert_eq!(
+            prog.stats().instructions,
+            1,
+            "{:?}",
+            prog.instruction_names()
+        );
+        let mut ev = prog.evaluator();
+        ev.options = EvalOptions {
+            trace_nonfinite: true,
+        };
+        let mut x0 = Tensor::full(shape, 1.0);
+        let bad = n - 1;
+        x0.data_mut()[bad] = -1.0;
+        let err = ev.eval(&[x0]).unwrap_err();
+        match &err {
+            EvalError::NonFinite { op, index, .. } => {
+                assert_eq!(op, "log");
+                assert_eq!(*index, bad);
+            }
+            other => panic!("unexpected {other:?}"),
+        }
+        assert!(err.to_string().ends_with("at m.eel:3:5"), "{err}");
+    }
+}
+
+#[test]
+fn a_kernel_runs_on_several_threads_at_once() {
+    let mut rng = Rng::new(5);
+    let (g, inputs) = random_program(&mut rng, 1);
+    let prog = g.compile().unwrap();
+    let reference = prog.evaluator().gradient(&inputs, &[0, 1, 2], 0).unwrap();
+    std::thread::scope(|s| {
+        for _ in 0..4 {
+            s.spawn(|| {
+                let mut ev = prog.evaluator();
+                for _ in 0..50 {
+                    let r = ev.gradient(&inputs, &[0, 1, 2], 0).unwrap();
+                    assert_eq!(r.0.to_bits(), reference.0.to_bits());
+                    assert_eq!(r.1, reference.1);
+                }
+            });
+        }
+    });
+}

@@ -234,7 +234,8 @@ fn main() {
             jr,
         );
         if key == "chain" {
-            let n = c.prog.stats().instructions as f64;
+            // Operators of the graph (a fused kernel runs many of them as one instruction).
+            let n = c.prog.instruction_names().len() as f64;
             per_node = Some((f * 1e9 / n, g * 1e9 / n));
         }
     }

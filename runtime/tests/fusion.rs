@@ -287,3 +287,102 @@ fn a_kernel_runs_on_several_threads_at_once() {
         }
     });
 }
+
+/// A loop body of scalars: two carries (one passed through unchanged into the other), a
+/// per-step input, a parameter, and three per-step outputs.
+fn scalar_body(opts: &CompileOptions) -> Arc<eel_runtime::Program> {
+    let mut g = Graph::new();
+    let y = g.input("y", []).unwrap();
+    let z = g.input("z", []).unwrap();
+    let x = g.input("x", []).unwrap();
+    let p = g.input("p", []).unwrap();
+    let s = g.sin(y).unwrap();
+    let m = g.mul(s, p).unwrap();
+    let c = g.scalar(0.01);
+    let a = g.add(m, x).unwrap();
+    let y1 = g.add(a, c).unwrap();
+    let e = g.tanh(y1).unwrap();
+    let q = g.square(z).unwrap();
+    let w = g.add(q, e).unwrap();
+    g.output("y1", y1).unwrap();
+    g.output("z1", y).unwrap();
+    g.output("stack", e).unwrap();
+    g.output("sum", w).unwrap();
+    g.output("mean", x).unwrap();
+    g.compile_with(opts).unwrap()
+}
+
+fn scan_program(opts: &CompileOptions, steps: usize) -> Arc<eel_runtime::Program> {
+    use eel_runtime::ops::scan::{Accumulate, BodyInput, Scan};
+    let body = scalar_body(opts);
+    let scan = Scan::new(
+        "scan",
+        body,
+        vec![
+            BodyInput::Carry(0),
+            BodyInput::Carry(1),
+            BodyInput::Step(0),
+            BodyInput::Param(0),
+        ],
+        vec![Accumulate::Stack, Accumulate::Sum, Accumulate::Mean],
+        steps,
+        None,
+    )
+    .unwrap();
+    assert_eq!(scan.scalar_path(), opts.fuse);
+    let mut g = Graph::new();
+    let y0 = g.input("y0", []).unwrap();
+    let z0 = g.input("z0", []).unwrap();
+    let xs = g.input("xs", [steps]).unwrap();
+    let p = g.input("p", []).unwrap();
+    let outs = g.apply(Arc::new(scan), &[y0, z0, xs, p]).unwrap();
+    let names = ["y", "z", "stack", "sum", "mean"];
+    for (n, v) in names.iter().zip(outs) {
+        g.output(n, v).unwrap();
+    }
+    g.compile_with(opts).unwrap()
+}
+
+#[test]
+fn a_scan_over_a_scalar_kernel_runs_the_register_machine_and_agrees() {
+    let steps = 40;
+    let fast = scan_program(&fused(), steps);
+    let slow = scan_program(&unfused(), steps);
+    let mut rng = Rng::new(8);
+    let inputs = vec![
+        Tensor::scalar(0.3),
+        Tensor::scalar(-0.2),
+        rng.tensor([steps], -0.5, 0.5),
+        Tensor::scalar(0.9),
+    ];
+    let a = fast.evaluator().eval(&inputs).unwrap();
+    let b = slow.evaluator().eval(&inputs).unwrap();
+    for (x, y) in a.iter().zip(&b) {
+        for (u, v) in x.data().iter().zip(y.data()) {
+            assert!((u - v).abs() <= 1e-14 * v.abs().max(1.0), "{u} vs {v}");
+        }
+    }
+    let all = [0, 1, 2, 3];
+    let outs = [0, 1, 2, 3, 4];
+    for mode in [Mode::Reverse, Mode::Forward] {
+        let j = fast
+            .evaluator()
+            .jacobian(&inputs, &all, &outs, mode)
+            .unwrap();
+        let j0 = slow
+            .evaluator()
+            .jacobian(&inputs, &all, &outs, mode)
+            .unwrap();
+        for (u, v) in j.data.iter().zip(&j0.data) {
+            assert!(
+                (u - v).abs() <= 1e-12 * v.abs().max(1.0),
+                "{mode:?}: {u} vs {v}"
+            );
+        }
+    }
+    let r = check_program(&fast, &inputs, &all, &outs, &CheckOptions::default()).unwrap();
+    r.verify_both_modes(1e-6, 1e-12).unwrap();
+    // Some inputs only.
+    let r = check_program(&fast, &inputs, &[2], &[0, 3], &CheckOptions::default()).unwrap();
+    r.verify_both_modes(1e-6, 1e-12).unwrap();
+}

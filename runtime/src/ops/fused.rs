@@ -415,6 +415,64 @@ impl Fused {
         }
     }
 
+    /// Whether every value has one element (the register machine).
+    pub(crate) fn is_scalar(&self) -> bool {
+        self.scalar()
+    }
+
+    /// Number of registers of a scalar kernel: inputs, then one per step.
+    pub(crate) fn n_registers(&self) -> usize {
+        self.n_ids()
+    }
+
+    /// The register of each output.
+    pub(crate) fn output_ids(&self) -> &[u32] {
+        &self.outputs
+    }
+
+    /// Scalar kernel without tracing: fills `r[n_in..]` from `r[..n_in]`.
+    #[inline]
+    pub(crate) fn run_scalar(&self, r: &mut [f64]) {
+        let n_in = self.n_in;
+        for (s, st) in self.steps.iter().enumerate() {
+            r[n_in + s] = st.op.value(r[st.a as usize], r[st.b as usize]);
+        }
+    }
+
+    /// The masks of a reverse sweep of a scalar kernel whose outputs all receive
+    /// cotangents: (varying ids, live ids).
+    pub(crate) fn sweep_masks(&self, wanted: &[bool]) -> (Vec<bool>, Vec<bool>) {
+        let varies = self.varying(wanted).data.clone();
+        let seeded = vec![true; self.outputs.len()];
+        let live = self.live(&varies, &seeded).data.clone();
+        (varies, live)
+    }
+
+    /// The reverse sweep of a scalar kernel over registers `r`: `g` holds the output
+    /// cotangents on entry and the inputs' on return (in `g[..n_in]`).
+    #[inline]
+    pub(crate) fn scalar_reverse(&self, r: &[f64], g: &mut [f64], varies: &[bool], live: &[bool]) {
+        let n_in = self.n_in;
+        for (s, st) in self.steps.iter().enumerate().rev() {
+            let id = n_in + s;
+            if !live[id] {
+                continue;
+            }
+            let (a, b, gy) = (st.a as usize, st.b as usize, g[id]);
+            if st.op.is_binary() {
+                let (ga, gb) = st.op.binary_vjp(r[a], r[b], r[id], gy, true);
+                if varies[a] {
+                    g[a] += ga;
+                }
+                if varies[b] {
+                    g[b] += gb;
+                }
+            } else {
+                g[a] += st.op.unary_times(r[a], r[id], gy);
+            }
+        }
+    }
+
     /// Scalar kernel: fills `r[n_in..]` from the inputs in `r[..n_in]`.
     #[inline]
     fn scalar_forward(&self, r: &mut [f64], trace: bool) -> Result<(), OpError> {
@@ -676,24 +734,7 @@ impl Operator for Fused {
             for (c, &o) in cot.iter().zip(&self.outputs) {
                 g[o as usize] += c.data()[0];
             }
-            for (s, st) in self.steps.iter().enumerate().rev() {
-                let id = n_in + s;
-                if !live[id] {
-                    continue;
-                }
-                let (a, b, gy) = (st.a as usize, st.b as usize, g[id]);
-                if st.op.is_binary() {
-                    let (ga, gb) = st.op.binary_vjp(r[a], r[b], r[id], gy, true);
-                    if varies[a] {
-                        g[a] += ga;
-                    }
-                    if varies[b] {
-                        g[b] += gb;
-                    }
-                } else {
-                    g[a] += st.op.unary_times(r[a], r[id], gy);
-                }
-            }
+            self.scalar_reverse(r, g, varies, live);
             let out = (0..n_in)
                 .map(|j| {
                     wanted[j]

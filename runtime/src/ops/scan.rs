@@ -28,7 +28,8 @@ use crate::eval::Evaluator;
 use crate::operator::{
     DerivArgs, InputCotangents, InputUse, Operator, OutputTangents, Saved, Uses,
 };
-use crate::program::Program;
+use crate::ops::fused::Fused;
+use crate::program::{Def, Program};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use std::sync::{Arc, Mutex};
@@ -71,6 +72,77 @@ pub struct Scan {
     xs_pos: Vec<usize>,
     param_pos: Vec<usize>,
     spare: Mutex<Option<Evaluator>>,
+    /// The register-machine form of a body of scalars that is one fused kernel.
+    fast: Option<ScalarBody>,
+}
+
+/// Where a value of a scalar body comes from.
+#[derive(Clone, Copy, Debug)]
+enum Src {
+    /// Body input number `p`.
+    In(usize),
+    /// A constant.
+    K(f64),
+    /// A register of the kernel.
+    Reg(usize),
+}
+
+/// A body whose inputs and outputs are scalars and whose program is one scalar fused
+/// kernel: the loop runs the kernel's registers directly, with no evaluator per step.
+#[derive(Debug)]
+struct ScalarBody {
+    kernel: Arc<Fused>,
+    /// The source of each kernel input (a body input or a constant).
+    kin: Vec<Src>,
+    /// The source of each body output.
+    bout: Vec<Src>,
+}
+
+/// A scalar body keeps every step's registers for the reverse sweep while they take at
+/// most this many values (32 MB); longer loops use the checkpointed evaluator path.
+const FAST_KEEP_LIMIT: usize = 1 << 22;
+
+/// The registers of every step of a loop run by the scalar path.
+struct ScalarSaved {
+    regs: Vec<f64>,
+}
+
+impl ScalarBody {
+    /// The scalar form of `body`, if it has one.
+    fn of(body: &Program) -> Option<ScalarBody> {
+        if body.instrs.len() != 1 {
+            return None;
+        }
+        let ins = &body.instrs[0];
+        let kernel = ins.kernel.clone().filter(|k| k.is_scalar())?;
+        if body.values.iter().any(|v| v.shape.numel() != 1) {
+            return None;
+        }
+        let src = |v: u32| -> Option<Src> {
+            match body.values[v as usize].def {
+                Def::Input(p) => Some(Src::In(p)),
+                Def::Const(c) => Some(Src::K(body.consts[c].data()[0])),
+                Def::Instr(_) => {
+                    let o = ins.outputs.iter().position(|&x| x == v)?;
+                    Some(Src::Reg(kernel.output_ids()[o] as usize))
+                }
+            }
+        };
+        let kin = ins
+            .inputs
+            .iter()
+            .map(|&v| match src(v)? {
+                Src::Reg(_) => None,
+                s => Some(s),
+            })
+            .collect::<Option<Vec<_>>>()?;
+        let bout = body
+            .outputs
+            .iter()
+            .map(|&(_, v)| src(v))
+            .collect::<Option<Vec<_>>>()?;
+        Some(ScalarBody { kernel, kin, bout })
+    }
 }
 
 impl std::fmt::Debug for Scan {
@@ -166,6 +238,7 @@ impl Scan {
         let every = checkpoint_every
             .unwrap_or_else(|| (steps as f64).sqrt().ceil() as usize)
             .clamp(1, steps);
+        let body_ref = body.clone();
         Ok(Scan {
             name: name.to_string(),
             n_carry,
@@ -180,12 +253,20 @@ impl Scan {
             xs_pos,
             param_pos,
             spare: Mutex::new(None),
+            fast: ScalarBody::of(&body_ref),
         })
     }
 
     /// The number of steps.
     pub fn steps(&self) -> usize {
         self.steps
+    }
+
+    /// Whether the loop runs on the scalar path: a body of scalars compiled into one
+    /// fused kernel runs as a register machine, without an evaluator per step (a
+    /// linearizing pass keeps every step's registers when they fit in 32 MB).
+    pub fn scalar_path(&self) -> bool {
+        self.fast.is_some()
     }
 
     /// The checkpoint interval of the reverse sweep.
@@ -272,6 +353,180 @@ impl Scan {
     }
 }
 
+impl Scan {
+    /// The loop on the scalar path (see [`ScalarBody`]): `None` when it does not apply
+    /// (no scalar form, non-finite tracing on, or too many steps to keep).
+    fn forward_scalar(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        save: bool,
+    ) -> Option<Saved> {
+        let fast = self.fast.as_ref()?;
+        if crate::eval::tracing() {
+            return None;
+        }
+        let k = &fast.kernel;
+        let n_ids = k.n_registers();
+        let keep = save;
+        if keep
+            && self
+                .steps
+                .checked_mul(n_ids)
+                .is_none_or(|m| m > FAST_KEEP_LIMIT)
+        {
+            return None;
+        }
+        let mut bin = vec![0.0; self.roles.len()];
+        for (c, &p) in self.carry_pos.iter().enumerate() {
+            bin[p] = inputs[c].data()[0];
+        }
+        for (j, &p) in self.param_pos.iter().enumerate() {
+            bin[p] = inputs[self.n_carry + self.n_xs + j].data()[0];
+        }
+        for o in outputs[self.n_carry..].iter_mut() {
+            o.data_mut().fill(0.0);
+        }
+        let mut all = if keep {
+            vec![0.0; self.steps * n_ids]
+        } else {
+            Vec::new()
+        };
+        let mut r = vec![0.0; n_ids];
+        let mut y = vec![0.0; fast.bout.len()];
+        for t in 0..self.steps {
+            for (j, &p) in self.xs_pos.iter().enumerate() {
+                bin[p] = inputs[self.n_carry + j].data()[t];
+            }
+            for (x, src) in r.iter_mut().zip(&fast.kin) {
+                *x = match *src {
+                    Src::In(p) => bin[p],
+                    Src::K(v) => v,
+                    // Kernel inputs are body inputs or constants (`ScalarBody::of`).
+                    Src::Reg(_) => 0.0,
+                };
+            }
+            k.run_scalar(&mut r);
+            if keep {
+                all[t * n_ids..(t + 1) * n_ids].copy_from_slice(&r);
+            }
+            for (v, src) in y.iter_mut().zip(&fast.bout) {
+                *v = match *src {
+                    Src::In(p) => bin[p],
+                    Src::K(v) => v,
+                    Src::Reg(i) => r[i],
+                };
+            }
+            for (c, &p) in self.carry_pos.iter().enumerate() {
+                bin[p] = y[c];
+            }
+            for (kk, a) in self.acc.iter().enumerate() {
+                let o = outputs[self.n_carry + kk].data_mut();
+                match a {
+                    Accumulate::Stack => o[t] = y[self.n_carry + kk],
+                    _ => o[0] += y[self.n_carry + kk],
+                }
+            }
+        }
+        self.finish(outputs);
+        for (c, &p) in self.carry_pos.iter().enumerate() {
+            outputs[c].data_mut()[0] = bin[p];
+        }
+        Some(
+            keep.then(|| {
+                Box::new(ScalarSaved { regs: all }) as Box<dyn std::any::Any + Send + Sync>
+            }),
+        )
+    }
+
+    /// The reverse sweep of the scalar path over the registers of every step.
+    fn vjp_scalar(
+        &self,
+        fast: &ScalarBody,
+        all: &[f64],
+        inputs: &[&Tensor],
+        cot: &[Tensor],
+        wanted: &[bool],
+    ) -> InputCotangents {
+        let k = &fast.kernel;
+        let n_ids = k.n_registers();
+        let role_wanted = |p: usize| match self.roles[p] {
+            BodyInput::Carry(_) => true,
+            BodyInput::Step(j) => wanted[self.n_carry + j],
+            BodyInput::Param(q) => wanted[self.n_carry + self.n_xs + q],
+        };
+        let kin_wanted: Vec<bool> = fast
+            .kin
+            .iter()
+            .map(|s| matches!(*s, Src::In(p) if role_wanted(p)))
+            .collect();
+        let (varies, live) = k.sweep_masks(&kin_wanted);
+        let mut cbar: Vec<f64> = cot[..self.n_carry].iter().map(|c| c.data()[0]).collect();
+        let inv = 1.0 / self.steps as f64;
+        let ycot: Vec<&[f64]> = cot[self.n_carry..].iter().map(|c| c.data()).collect();
+        let mut xsbar: Vec<Option<Vec<f64>>> = (0..self.n_xs)
+            .map(|j| wanted[self.n_carry + j].then(|| vec![0.0; self.steps]))
+            .collect();
+        let mut pbar = vec![0.0; self.n_params];
+        let mut g = vec![0.0; n_ids];
+        let mut binbar = vec![0.0; self.roles.len()];
+        for t in (0..self.steps).rev() {
+            let r = &all[t * n_ids..(t + 1) * n_ids];
+            g.fill(0.0);
+            binbar.fill(0.0);
+            for (o, src) in fast.bout.iter().enumerate() {
+                let w = if o < self.n_carry {
+                    cbar[o]
+                } else {
+                    let kk = o - self.n_carry;
+                    match self.acc[kk] {
+                        Accumulate::Stack => ycot[kk][t],
+                        Accumulate::Sum => ycot[kk][0],
+                        Accumulate::Mean => ycot[kk][0] * inv,
+                    }
+                };
+                match *src {
+                    Src::Reg(i) => g[i] += w,
+                    Src::In(p) => binbar[p] += w,
+                    Src::K(_) => {}
+                }
+            }
+            k.scalar_reverse(r, &mut g, &varies, &live);
+            for (i, src) in fast.kin.iter().enumerate() {
+                if let Src::In(p) = *src
+                    && kin_wanted[i]
+                {
+                    binbar[p] += g[i];
+                }
+            }
+            for (c, &p) in self.carry_pos.iter().enumerate() {
+                cbar[c] = binbar[p];
+            }
+            for (j, &p) in self.xs_pos.iter().enumerate() {
+                if let Some(x) = xsbar[j].as_mut() {
+                    x[t] = binbar[p];
+                }
+            }
+            for (q, &p) in self.param_pos.iter().enumerate() {
+                pbar[q] += binbar[p];
+            }
+        }
+        let tensor = |i: usize, d: Vec<f64>| Tensor::from_parts(inputs[i].shape().clone(), d);
+        let mut out = InputCotangents::new();
+        for (c, v) in cbar.into_iter().enumerate() {
+            out.push(wanted[c].then(|| tensor(c, vec![v])));
+        }
+        for (j, x) in xsbar.into_iter().enumerate() {
+            out.push(x.map(|d| tensor(self.n_carry + j, d)));
+        }
+        for (q, v) in pbar.into_iter().enumerate() {
+            let i = self.n_carry + self.n_xs + q;
+            out.push(wanted[i].then(|| tensor(i, vec![v])));
+        }
+        out
+    }
+}
+
 impl Operator for Scan {
     fn name(&self) -> &str {
         &self.name
@@ -329,6 +584,9 @@ impl Operator for Scan {
         outputs: &mut [Tensor],
         save: bool,
     ) -> Result<Saved, OpError> {
+        if let Some(saved) = self.forward_scalar(inputs, outputs, save) {
+            return Ok(saved);
+        }
         let mut ev = {
             let mut slot = self.spare.lock().unwrap_or_else(|p| p.into_inner());
             slot.take().unwrap_or_else(|| self.body.evaluator())
@@ -383,10 +641,13 @@ impl Operator for Scan {
         cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<InputCotangents, OpError> {
-        let s = args.saved::<ScanSaved>()?;
         let inputs: Vec<&Tensor> = (0..args.n_inputs())
             .map(|i| args.input(i))
             .collect::<Result<_, _>>()?;
+        if let (Some(fast), Ok(saved)) = (&self.fast, args.saved::<ScalarSaved>()) {
+            return Ok(self.vjp_scalar(fast, &saved.regs, &inputs, cot, wanted));
+        }
+        let s = args.saved::<ScanSaved>()?;
         // Body inputs whose cotangents are needed: every carry, and the wanted others.
         let mut wrt = Vec::new();
         for (pos, r) in self.roles.iter().enumerate() {

@@ -296,6 +296,14 @@ struct Loan<T> {
 /// A register file.
 type Regs = Loan<f64>;
 
+/// The registers of every chunk of a vector kernel, kept by a linearizing pass so that
+/// the reverse sweep does not recompute them.
+struct Chunks(Regs);
+
+/// A vector kernel keeps its chunks' registers while they take at most this many values
+/// (128 MB); a larger one recomputes each chunk in the reverse sweep.
+const KEEP_LIMIT: usize = 1 << 24;
+
 impl<T> Drop for Loan<T> {
     fn drop(&mut self) {
         if let Ok(mut s) = self.home.lock()
@@ -395,6 +403,25 @@ impl Fused {
 
     fn regs(&self, n: usize) -> Regs {
         loan(&self.spare, n)
+    }
+
+    /// Registers with unspecified contents (every lane is written before it is read).
+    fn scratch(&self, n: usize) -> Regs {
+        let mut data = self
+            .spare
+            .lock()
+            .ok()
+            .and_then(|mut s| s.pop())
+            .unwrap_or_default();
+        if data.len() >= n {
+            data.truncate(n);
+        } else {
+            data.resize(n, 0.0);
+        }
+        Loan {
+            data,
+            home: self.spare.clone(),
+        }
     }
 
     fn scalar(&self) -> bool {
@@ -548,8 +575,9 @@ impl Fused {
             let a = lane(st.a);
             if st.op == ScalarOp::Sum {
                 let mut acc = sums[s];
-                for i in 0..len {
-                    acc += a.at(i);
+                match a {
+                    Lane::S(x) => x.iter().for_each(|&v| acc += v),
+                    Lane::C(c) => (0..len).for_each(|_| acc += c),
                 }
                 sums[s] = acc;
                 continue;
@@ -563,28 +591,39 @@ impl Fused {
         }
     }
 
+    /// Elements of the registers of every chunk (what a linearizing pass keeps).
+    fn kept_len(&self) -> usize {
+        let w = LANES.min(self.numel);
+        self.numel.div_ceil(w) * w * self.steps.len()
+    }
+
     fn vector_forward(
         &self,
         ins: &[&[f64]],
         outputs: &mut [Tensor],
         trace: bool,
-    ) -> Result<(), OpError> {
+        save: bool,
+    ) -> Result<Saved, OpError> {
         let n = self.numel;
         // Tracing checks each step's values in order, over the whole tensor (one chunk),
         // so the first step that produces a non-finite value is the one reported.
         let w = if trace { n } else { LANES.min(n) };
-        let mut regs = self.regs(self.steps.len() * w);
+        let keep = save && !trace && self.kept_len() <= KEEP_LIMIT;
+        let sw = self.steps.len() * w;
+        let mut regs = self.scratch(if keep { self.kept_len() } else { sw });
         let mut sums = vec![-0.0; self.steps.len()];
         let mut c0 = 0;
         while c0 < n {
             let len = w.min(n - c0);
-            self.chunk_forward(ins, c0, len, &mut regs.data, &mut sums, w);
+            let at = if keep { (c0 / w) * sw } else { 0 };
+            let regs = &mut regs.data[at..at + sw];
+            self.chunk_forward(ins, c0, len, regs, &mut sums, w);
             if trace {
                 for (s, st) in self.steps.iter().enumerate() {
                     let vals = if st.op == ScalarOp::Sum {
                         &sums[s..s + 1]
                     } else {
-                        &regs.data[s * w..s * w + len]
+                        &regs[s * w..s * w + len]
                     };
                     if let Some((i, &v)) = vals.iter().enumerate().find(|(_, v)| !v.is_finite()) {
                         return Err(self.nonfinite(s, i, v));
@@ -594,7 +633,7 @@ impl Fused {
             for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
                 let s = o as usize - self.n_in;
                 if self.steps[s].op != ScalarOp::Sum {
-                    t.data_mut()[c0..c0 + len].copy_from_slice(&regs.data[s * w..s * w + len]);
+                    t.data_mut()[c0..c0 + len].copy_from_slice(&regs[s * w..s * w + len]);
                 }
             }
             c0 += len;
@@ -605,7 +644,7 @@ impl Fused {
                 t.data_mut()[0] = sums[s];
             }
         }
-        Ok(())
+        Ok(keep.then(|| Box::new(Chunks(regs)) as Box<dyn std::any::Any + Send + Sync>))
     }
 }
 
@@ -687,7 +726,7 @@ impl Operator for Fused {
     ) -> Result<Saved, OpError> {
         let trace = crate::eval::tracing();
         if self.scalar() {
-            let mut r = self.regs(self.n_ids());
+            let mut r = self.scratch(self.n_ids());
             for (x, t) in r.data.iter_mut().zip(inputs) {
                 *x = t.data()[0];
             }
@@ -698,8 +737,7 @@ impl Operator for Fused {
             return Ok(if save { Some(Box::new(r)) } else { None });
         }
         let ins: SmallVec<[&[f64]; 8]> = inputs.iter().map(|t| t.data()).collect();
-        self.vector_forward(&ins, outputs, trace)?;
-        Ok(None)
+        self.vector_forward(&ins, outputs, trace, save)
     }
 
     fn uses(&self, _wanted: &[bool]) -> Uses {
@@ -750,20 +788,39 @@ impl Operator for Fused {
         let ins: SmallVec<[&[f64]; 8]> = (0..n_in)
             .map(|j| args.input(j).map(|t| t.data()))
             .collect::<Result<_, _>>()?;
+        // Full-size results are written chunk by chunk; broadcast ones accumulate.
         let mut res: InputCotangents = (0..n_in)
-            .map(|j| wanted[j].then(|| args.zeros(args.input_shape(j))))
+            .map(|j| {
+                wanted[j].then(|| {
+                    if self.scalar_in[j] {
+                        args.zeros(args.input_shape(j))
+                    } else {
+                        args.uninit(args.input_shape(j))
+                    }
+                })
+            })
             .collect();
-        let mut regs = self.regs(self.steps.len() * w);
-        let mut adj = self.regs(self.n_ids() * w);
+        let kept = args.saved::<Chunks>().ok().map(|c| &c.0.data[..]);
+        let sw = self.steps.len() * w;
+        let mut regs = self.scratch(if kept.is_some() { 0 } else { sw });
+        let mut adj = self.scratch(self.n_ids() * w);
         let mut sums = vec![-0.0; self.steps.len()];
-        let mut gtmp = vec![0.0; w];
         let (mut tmp_a, mut tmp_b) = (vec![0.0; w], vec![0.0; w]);
+        // Whether an id's adjoint lanes hold a contribution in this chunk (the first one
+        // is stored, later ones added; an id with none has a zero cotangent).
+        let mut written = vec![false; self.n_ids()];
         let mut c0 = 0;
         while c0 < n {
             let len = w.min(n - c0);
-            self.chunk_forward(&ins, c0, len, &mut regs.data, &mut sums, w);
+            let rr: &[f64] = match kept {
+                Some(k) => &k[(c0 / w) * sw..(c0 / w + 1) * sw],
+                None => {
+                    self.chunk_forward(&ins, c0, len, &mut regs.data, &mut sums, w);
+                    &regs.data
+                }
+            };
             let g = &mut adj.data;
-            g.fill(0.0);
+            written.fill(false);
             for (k, (c, &o)) in cot.iter().zip(&self.outputs).enumerate() {
                 if !seeded[k] {
                     continue;
@@ -775,14 +832,16 @@ impl Operator for Fused {
                 } else {
                     dst.copy_from_slice(&c.data()[c0..c0 + len]);
                 }
+                written[o] = true;
             }
             for (s, st) in self.steps.iter().enumerate().rev() {
                 let id = n_in + s;
-                if !live[id] {
+                if !live[id] || !written[id] {
                     continue;
                 }
-                gtmp[..len].copy_from_slice(&g[id * w..id * w + len]);
-                let gy = &gtmp[..len];
+                // Operands have smaller ids than the step: split the adjoints there.
+                let (lo, hi) = g.split_at_mut(id * w);
+                let gy = &hi[..len];
                 let val = |id: usize| -> Lane<'_> {
                     if id < n_in {
                         if self.scalar_in[id] {
@@ -792,51 +851,57 @@ impl Operator for Fused {
                         }
                     } else {
                         let o = (id - n_in) * w;
-                        Lane::S(&regs.data[o..o + len])
+                        Lane::S(&rr[o..o + len])
                     }
                 };
                 let (a, b) = (st.a as usize, st.b as usize);
                 let x = val(a);
                 if st.op == ScalarOp::Sum {
-                    g[a * w..a * w + len]
-                        .iter_mut()
-                        .zip(gy)
-                        .for_each(|(d, &gy)| *d += gy);
+                    let ga = &mut lo[a * w..a * w + len];
+                    if written[a] {
+                        ga.iter_mut().zip(gy).for_each(|(d, &gy)| *d += gy);
+                    } else {
+                        ga.copy_from_slice(gy);
+                    }
+                    written[a] = true;
                     continue;
                 }
-                let y = &regs.data[s * w..s * w + len];
+                let y = &rr[s * w..s * w + len];
                 if st.op.is_binary() {
                     let bv = val(b);
                     let b_scalar = matches!(bv, Lane::C(_));
                     let xs = x.slice(&mut tmp_a[..len]);
                     let bs = bv.slice(&mut tmp_b[..len]);
                     // Operand `a`'s cotangent, then `b`'s (in that order when a == b).
-                    if varies[a] {
-                        let ga = &mut g[a * w..a * w + len];
-                        adjoint_binary(st.op, false, xs, bs, y, gy, ga, b_scalar);
-                    }
-                    if varies[b] {
-                        let gb = &mut g[b * w..b * w + len];
-                        adjoint_binary(st.op, true, xs, bs, y, gy, gb, b_scalar);
+                    for (second, id) in [(false, a), (true, b)] {
+                        if varies[id] {
+                            let acc = &mut lo[id * w..id * w + len];
+                            let first = !written[id];
+                            adjoint_binary(st.op, second, xs, bs, y, gy, acc, b_scalar, first);
+                            written[id] = true;
+                        }
                     }
                 } else {
-                    adjoint_unary(st.op, x, y, gy, &mut g[a * w..a * w + len]);
+                    let first = !written[a];
+                    adjoint_unary(st.op, x, y, gy, &mut lo[a * w..a * w + len], first);
+                    written[a] = true;
                 }
             }
             for (j, r) in res.iter_mut().enumerate() {
                 let Some(r) = r else { continue };
                 let gj = &g[j * w..j * w + len];
                 if self.scalar_in[j] {
-                    let mut acc = r.data()[0];
-                    for &v in gj {
-                        acc += v;
+                    if written[j] {
+                        let mut acc = r.data()[0];
+                        for &v in gj {
+                            acc += v;
+                        }
+                        r.data_mut()[0] = acc;
                     }
-                    r.data_mut()[0] = acc;
+                } else if written[j] {
+                    r.data_mut()[c0..c0 + len].copy_from_slice(gj);
                 } else {
-                    r.data_mut()[c0..c0 + len]
-                        .iter_mut()
-                        .zip(gj)
-                        .for_each(|(d, &v)| *d += v);
+                    r.data_mut()[c0..c0 + len].fill(0.0);
                 }
             }
             c0 += len;
@@ -887,8 +952,8 @@ impl Operator for Fused {
             .map(|j| args.input(j).map(|t| t.data()))
             .collect::<Result<_, _>>()?;
         let mut outs: OutputTangents = self.out_shapes.iter().map(|sh| args.zeros(sh)).collect();
-        let mut regs = self.regs(self.steps.len() * w);
-        let mut dt = self.regs(self.steps.len() * w);
+        let mut regs = self.scratch(self.steps.len() * w);
+        let mut dt = self.scratch(self.steps.len() * w);
         let mut sums = vec![-0.0; self.steps.len()];
         let mut tsums = vec![-0.0; self.steps.len()];
         let mut c0 = 0;
@@ -985,9 +1050,9 @@ impl Operator for Fused {
     }
 }
 
-/// `ga += g f'(x)` over a chunk, one loop per function.
+/// `ga += g f'(x)` (with `first`, `ga = g f'(x)`) over a chunk, one loop per function.
 #[inline]
-fn adjoint_unary(op: ScalarOp, x: Lane<'_>, y: &[f64], g: &[f64], ga: &mut [f64]) {
+fn adjoint_unary(op: ScalarOp, x: Lane<'_>, y: &[f64], g: &[f64], ga: &mut [f64], first: bool) {
     use ScalarOp::*;
     let Lane::S(x) = x else {
         // A unary step of a vector kernel reads a full-size value.
@@ -995,8 +1060,14 @@ fn adjoint_unary(op: ScalarOp, x: Lane<'_>, y: &[f64], g: &[f64], ga: &mut [f64]
     };
     macro_rules! each {
         ($f:expr) => {
-            for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
-                *d += $f(x, y, g);
+            if first {
+                for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
+                    *d = $f(x, y, g);
+                }
+            } else {
+                for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
+                    *d += $f(x, y, g);
+                }
             }
         };
     }
@@ -1011,8 +1082,9 @@ fn adjoint_unary(op: ScalarOp, x: Lane<'_>, y: &[f64], g: &[f64], ga: &mut [f64]
     }
 }
 
-/// `ga += g dy/da` (or, with `second`, `gb += g dy/db`) over a chunk, one loop per
-/// function; `b_scalar`: b is a broadcast one-element operand.
+/// `ga += g dy/da` (or, with `second`, `gb += g dy/db`; with `first`, `=` instead of
+/// `+=`) over a chunk, one loop per function; `b_scalar`: b is a broadcast one-element
+/// operand.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn adjoint_binary(
@@ -1024,18 +1096,25 @@ fn adjoint_binary(
     g: &[f64],
     acc: &mut [f64],
     b_scalar: bool,
+    first: bool,
 ) {
     use ScalarOp::*;
     macro_rules! each {
         ($f:expr) => {
-            for ((((d, &a), &b), &y), &g) in acc.iter_mut().zip(a).zip(b).zip(y).zip(g) {
-                *d += $f(a, b, y, g);
+            if first {
+                for ((((d, &a), &b), &y), &g) in acc.iter_mut().zip(a).zip(b).zip(y).zip(g) {
+                    *d = $f(a, b, y, g);
+                }
+            } else {
+                for ((((d, &a), &b), &y), &g) in acc.iter_mut().zip(a).zip(b).zip(y).zip(g) {
+                    *d += $f(a, b, y, g);
+                }
             }
         };
     }
     match (op, second) {
-        (Add, _) | (Sub, false) => acc.iter_mut().zip(g).for_each(|(d, &g)| *d += g),
-        (Sub, true) => acc.iter_mut().zip(g).for_each(|(d, &g)| *d += -g),
+        (Add, _) | (Sub, false) => each!(|_a: f64, _b: f64, _y: f64, g: f64| g),
+        (Sub, true) => each!(|_a: f64, _b: f64, _y: f64, g: f64| -g),
         (Mul, false) => each!(|_a: f64, b: f64, _y: f64, g: f64| g * b),
         (Mul, true) => each!(|a: f64, _b: f64, _y: f64, g: f64| g * a),
         (Div, false) if b_scalar => each!(|_a: f64, b: f64, _y: f64, g: f64| g * (1.0 / b)),

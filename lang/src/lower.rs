@@ -152,6 +152,12 @@ pub(crate) struct Lowerer<'r> {
     elements: usize,
     /// The top level's components and modules, once the first component is expanded.
     globals: Option<Arc<HashMap<String, Def>>>,
+    /// Names defined by declarations with a syntax error (left out of the syntax tree):
+    /// their uses are not reported as unknown.
+    broken: std::collections::HashSet<String>,
+    /// Reading or parsing the files failed beyond recovery (a used file missing, nesting
+    /// too deep): checking would only report the consequences.
+    fatal: bool,
 }
 
 /// The default of [`max_elements`]: 2^27 elements (1 GiB of `f64`) per tensor.
@@ -252,13 +258,14 @@ fn collect_files(
     seen: &mut Vec<PathBuf>,
     depth: usize,
 ) {
-    let ast = match crate::parse::parse(root, l.sources.text(root)) {
-        Ok(a) => a,
-        Err(d) => {
-            l.diags.push(*d);
-            return;
-        }
-    };
+    let parsed = crate::parse::parse_recovering(root, l.sources.text(root));
+    l.diags.extend(parsed.errors);
+    l.broken.extend(parsed.broken.into_iter().map(|id| id.name));
+    if parsed.gave_up {
+        l.fatal = true;
+        return;
+    }
+    let ast = parsed.ast;
     for it in ast.items {
         if let Item::Use {
             target,
@@ -273,6 +280,7 @@ fn collect_files(
                 continue;
             }
             if depth > 32 {
+                l.fatal = true;
                 l.diags.push(Diagnostic::error(
                     *span,
                     "`use` nesting is deeper than 32 files",
@@ -300,11 +308,15 @@ fn collect_files(
                         )
                     }));
                 }
-                Err(ReadError::Io(e)) => l.diags.push(
-                    Diagnostic::error(*span, format!("cannot read `{}`: {e}", path.display()))
-                        .with_label("used here"),
-                ),
+                Err(ReadError::Io(e)) => {
+                    l.fatal = true;
+                    l.diags.push(
+                        Diagnostic::error(*span, format!("cannot read `{}`: {e}", path.display()))
+                            .with_label("used here"),
+                    );
+                }
                 Err(ReadError::Utf8 { text, at }) => {
+                    l.fatal = true;
                     let id = l.sources.add(&path.display().to_string(), &text);
                     l.diags
                         .push(utf8_diagnostic(id, at).with_secondary(*span, "used here"));
@@ -337,6 +349,8 @@ impl<'r> Lowerer<'r> {
             located: HashMap::new(),
             elements: 0,
             globals: None,
+            broken: std::collections::HashSet::new(),
+            fatal: false,
         }
     }
 
@@ -440,7 +454,9 @@ impl<'r> Lowerer<'r> {
         }
         self.set_dir(0, dir.clone());
         collect_files(&mut self, 0, dir, &mut items, &mut seen, 0);
-        if self.diags.iter().any(|d| d.is_error()) {
+        // Past syntax errors, the declarations that parsed are checked too (uses of the
+        // broken ones are not reported); other failures stop here.
+        if self.fatal {
             return Err((self.sources, self.diags));
         }
         let mut scope = Scope {
@@ -693,6 +709,10 @@ impl<'r> Lowerer<'r> {
     }
 
     fn unknown(&mut self, scope: &Scope, id: &Ident, what: &str) {
+        if self.broken.contains(&id.name) {
+            // Its declaration has a syntax error, already reported.
+            return;
+        }
         let names = self.all_names(scope);
         let mut d = Diagnostic::error(id.span, format!("unknown {what} `{}`", id.name))
             .with_label("not defined");

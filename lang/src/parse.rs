@@ -17,6 +17,9 @@ mod grammar {
 }
 use grammar::{EelParser, Rule};
 
+mod recover;
+pub use recover::{MAX_SYNTAX_ERRORS, Parsed, parse_recovering};
+
 fn pratt() -> &'static PrattParser<Rule> {
     static P: OnceLock<PrattParser<Rule>> = OnceLock::new();
     P.get_or_init(|| {
@@ -140,7 +143,8 @@ fn check_nesting(file: usize, text: &str) -> Result<(), Box<Diagnostic>> {
     Ok(())
 }
 
-/// Parses one file. `file` is its index in the source map (for spans).
+/// Parses one file, stopping at its first syntax error (see [`parse_recovering`] for all
+/// of them). `file` is its index in the source map (for spans).
 pub fn parse(file: usize, text: &str) -> Result<FileAst, Box<Diagnostic>> {
     check_nesting(file, text)?;
     // The generated parser recurses once per nesting level: give it room whatever the
@@ -157,51 +161,64 @@ pub(crate) const STACK_RED_ZONE: usize = 128 << 10;
 pub(crate) const STACK_SEGMENT: usize = 16 << 20;
 
 fn parse_checked(file: usize, text: &str) -> Result<FileAst, Box<Diagnostic>> {
-    let mut pairs = EelParser::parse(Rule::file, text).map_err(|e| {
-        let (start, end) = match e.location {
-            pest::error::InputLocation::Pos(p) => (p, p + 1),
-            pest::error::InputLocation::Span((a, b)) => (a, b.max(a + 1)),
-        };
-        let end = end.min(text.len()).max(start);
-        let message = match &e.variant {
-            pest::error::ErrorVariant::ParsingError {
-                positives,
-                negatives,
-            } => {
-                let mut names: Vec<String> = positives.iter().map(rule_name).collect();
-                names.dedup();
-                let mut m = if names.is_empty() {
-                    "unexpected input".to_string()
-                } else {
-                    format!("expected {}", names.join(" or "))
-                };
-                if !negatives.is_empty() && positives.is_empty() {
-                    m = format!(
-                        "unexpected {}",
-                        negatives
-                            .iter()
-                            .map(rule_name)
-                            .collect::<Vec<_>>()
-                            .join(" or ")
-                    );
-                }
-                m
+    let pairs =
+        EelParser::parse(Rule::file, text).map_err(|e| Box::new(syntax_error(file, text, &e)))?;
+    build(file, text, pairs)
+}
+
+/// The diagnostic of a pest error: what was expected at the position, and what was found.
+fn syntax_error(file: usize, text: &str, e: &pest::error::Error<Rule>) -> Diagnostic {
+    let (start, end) = match e.location {
+        pest::error::InputLocation::Pos(p) => (p, p + 1),
+        pest::error::InputLocation::Span((a, b)) => (a, b.max(a + 1)),
+    };
+    let end = end.min(text.len()).max(start);
+    let message = match &e.variant {
+        pest::error::ErrorVariant::ParsingError {
+            positives,
+            negatives,
+        } => {
+            let mut names: Vec<String> = positives.iter().map(rule_name).collect();
+            names.dedup();
+            let mut m = if names.is_empty() {
+                "unexpected input".to_string()
+            } else {
+                format!("expected {}", names.join(" or "))
+            };
+            if !negatives.is_empty() && positives.is_empty() {
+                m = format!(
+                    "unexpected {}",
+                    negatives
+                        .iter()
+                        .map(rule_name)
+                        .collect::<Vec<_>>()
+                        .join(" or ")
+                );
             }
-            pest::error::ErrorVariant::CustomError { message } => message.clone(),
-        };
-        let found = text[start.min(text.len())..]
-            .chars()
-            .next()
-            .map_or("end of file".to_string(), |c| format!("`{c}`"));
-        Box::new(
-            Diagnostic::error(
-                Span { file, start, end },
-                format!("syntax error: {message}"),
-            )
-            .with_label(format!("found {found}")),
-        )
-    })?;
-    let file_pair = pairs.next().expect("the file rule always produces a pair");
+            m
+        }
+        pest::error::ErrorVariant::CustomError { message } => message.clone(),
+    };
+    let found = text[start.min(text.len())..]
+        .chars()
+        .next()
+        .map_or("end of file".to_string(), |c| format!("`{c}`"));
+    Diagnostic::error(
+        Span { file, start, end },
+        format!("syntax error: {message}"),
+    )
+    .with_label(format!("found {found}"))
+}
+
+/// The syntax tree of a successful parse of the `file` rule.
+fn build(
+    file: usize,
+    text: &str,
+    mut pairs: pest::iterators::Pairs<Rule>,
+) -> Result<FileAst, Box<Diagnostic>> {
+    let Some(file_pair) = pairs.next() else {
+        return Ok(FileAst::default());
+    };
     let b = Builder {
         file,
         text,

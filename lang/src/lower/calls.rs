@@ -79,6 +79,12 @@ impl Lowerer<'_> {
                 ExprKind::Name(m) if matches!(scope.def(&m.name), Some(Def::Module(_))) => {
                     (format!("{}.{}", m.name, op.name), f.span)
                 }
+                // A module whose `use` has a syntax error (already reported).
+                ExprKind::Name(m)
+                    if scope.def(&m.name).is_none() && self.broken.contains(&m.name) =>
+                {
+                    return Err(Reported);
+                }
                 _ => {
                     self.err(Diagnostic::error(
                         f.span,

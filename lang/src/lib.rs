@@ -5,6 +5,7 @@
 //! every error as a [`Diagnostic`] with its source span.
 
 pub mod ast;
+pub(crate) mod data;
 pub mod diag;
 pub mod parse;
 pub mod units;

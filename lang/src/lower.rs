@@ -24,6 +24,7 @@ use std::sync::Arc;
 mod calls;
 mod decls;
 mod exprs;
+mod load;
 mod loops;
 
 /// A lowered tensor value.
@@ -124,7 +125,7 @@ fn written_unit(e: &Expr) -> Option<String> {
 }
 
 /// Builtin names visible in expressions (besides registry operators), for "did you mean".
-const EXTRA_BUILTINS: &[&str] = &["pi"];
+const EXTRA_BUILTINS: &[&str] = &["pi", "load"];
 
 /// State of one compilation.
 pub(crate) struct Lowerer<'r> {
@@ -201,31 +202,7 @@ pub(crate) enum ReadError {
 /// The text of the `.eel` file `path`: a regular file (not a device, FIFO or
 /// directory) of at most [`MAX_SOURCE_BYTES`], UTF-8, a leading byte-order mark dropped.
 pub(crate) fn read_source(path: &Path) -> Result<String, ReadError> {
-    use std::io::Read;
-    let meta = std::fs::metadata(path).map_err(|e| ReadError::Io(e.to_string()))?;
-    if meta.is_dir() {
-        return Err(ReadError::Io("it is a directory".into()));
-    }
-    if !meta.is_file() {
-        return Err(ReadError::Io(
-            "it is not a regular file (a device, FIFO or socket)".into(),
-        ));
-    }
-    if meta.len() > MAX_SOURCE_BYTES {
-        return Err(ReadError::Io(format!(
-            "it has {} bytes, over the limit of {MAX_SOURCE_BYTES}",
-            meta.len()
-        )));
-    }
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|f| f.take(MAX_SOURCE_BYTES + 1).read_to_end(&mut bytes))
-        .map_err(|e| ReadError::Io(e.to_string()))?;
-    if bytes.len() as u64 > MAX_SOURCE_BYTES {
-        return Err(ReadError::Io(format!(
-            "it grew past the limit of {MAX_SOURCE_BYTES} bytes while read"
-        )));
-    }
+    let bytes = read_bounded(path, MAX_SOURCE_BYTES).map_err(ReadError::Io)?;
     let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(&bytes);
     match std::str::from_utf8(bytes) {
         Ok(t) => Ok(t.to_string()),
@@ -234,6 +211,35 @@ pub(crate) fn read_source(path: &Path) -> Result<String, ReadError> {
             at: e.valid_up_to(),
         }),
     }
+}
+
+/// The bytes of the regular file `path` (not a device, FIFO or directory), at most
+/// `limit` of them; the error says what was wrong (without the file name).
+pub(crate) fn read_bounded(path: &Path, limit: u64) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path).map_err(|e| e.to_string())?;
+    if meta.is_dir() {
+        return Err("it is a directory".into());
+    }
+    if !meta.is_file() {
+        return Err("it is not a regular file (a device, FIFO or socket)".into());
+    }
+    if meta.len() > limit {
+        return Err(format!(
+            "it has {} bytes, over the limit of {limit}",
+            meta.len()
+        ));
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(limit + 1).read_to_end(&mut bytes))
+        .map_err(|e| e.to_string())?;
+    if bytes.len() as u64 > limit {
+        return Err(format!(
+            "it grew past the limit of {limit} bytes while read"
+        ));
+    }
+    Ok(bytes)
 }
 
 /// The diagnostic for invalid UTF-8 at byte `at` of file `file`.

@@ -73,6 +73,9 @@ impl Lowerer<'_> {
                     ));
                     return Err(Reported);
                 }
+                if id.name == "load" && self.registry.get("load").is_err() {
+                    return self.load_call(scope, args, span);
+                }
                 (id.name.clone(), id.span)
             }
             ExprKind::Field(base, op) => match &base.kind {

@@ -434,3 +434,32 @@ fn set_moves_a_design_start_for_run_grad_bench_and_optimize() {
         "error: `--set dd=1`: the model has no parameter or design variable `dd` (did you mean `d`?)"
     );
 }
+
+fn lang_case(name: &str) -> String {
+    format!("{}/tests/lang/{name}", env!("CARGO_MANIFEST_DIR"))
+}
+
+#[test]
+fn check_lists_every_syntax_error_of_a_file() {
+    // Issue 21 item 1: three syntax errors (and a name error found past them) in one run.
+    let file = lang_case("syntax_recovery.eel");
+    let (code, out, err) = eelc(&["check", &file]);
+    assert_eq!(code, 2, "{out}{err}");
+    let all = format!("{out}{err}");
+    for at in [":6:1", ":7:21", ":12:1", ":10:43"] {
+        assert!(all.contains(&format!("syntax_recovery.eel{at}")), "{at} missing in\n{all}");
+    }
+    assert_eq!(all.matches("error: syntax error").count(), 3, "{all}");
+    assert!(all.contains("could not be compiled (4 errors)"), "{all}");
+}
+
+#[test]
+fn run_a_model_with_loaded_data() {
+    // Issue 21 item 5: CSV, JSON and .npy data next to the model.
+    let (code, out, err) = eelc(&["run", &lang_case("load_data.eel")]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains("-9.41"), "{out}");
+    let (code, out, err) = eelc(&["run", &lang_case("load_errors.eel")]);
+    assert_eq!(code, 2, "{out}{err}");
+    assert!(format!("{out}{err}").contains("data/ragged.csv`: line 3 has 1 values"), "{out}{err}");
+}

@@ -447,7 +447,10 @@ fn check_lists_every_syntax_error_of_a_file() {
     assert_eq!(code, 2, "{out}{err}");
     let all = format!("{out}{err}");
     for at in [":6:1", ":7:21", ":12:1", ":10:43"] {
-        assert!(all.contains(&format!("syntax_recovery.eel{at}")), "{at} missing in\n{all}");
+        assert!(
+            all.contains(&format!("syntax_recovery.eel{at}")),
+            "{at} missing in\n{all}"
+        );
     }
     assert_eq!(all.matches("error: syntax error").count(), 3, "{all}");
     assert!(all.contains("could not be compiled (4 errors)"), "{all}");
@@ -461,5 +464,8 @@ fn run_a_model_with_loaded_data() {
     assert!(out.contains("-9.41"), "{out}");
     let (code, out, err) = eelc(&["run", &lang_case("load_errors.eel")]);
     assert_eq!(code, 2, "{out}{err}");
-    assert!(format!("{out}{err}").contains("data/ragged.csv`: line 3 has 1 values"), "{out}{err}");
+    assert!(
+        format!("{out}{err}").contains("data/ragged.csv`: line 3 has 1 values"),
+        "{out}{err}"
+    );
 }

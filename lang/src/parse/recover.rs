@@ -67,26 +67,47 @@ fn recover(file: usize, text: &str) -> Parsed {
     let mut out = Parsed::default();
     // The text with the broken declarations blanked (made on the first error).
     let mut work: Option<Vec<u8>> = None;
+    // Where the text still to check starts: the declarations before it parse (so each
+    // error costs a parse of the rest of the file, not of all of it).
+    let mut resume = 0;
     loop {
         let cur: &str = match &work {
             // Blanking keeps UTF-8 valid: whole characters become spaces.
             Some(w) => std::str::from_utf8(w).unwrap_or(text),
             None => text,
         };
-        let err = match EelParser::parse(Rule::file, cur) {
+        let rest = cur.get(resume..).unwrap_or("");
+        let err = match EelParser::parse(Rule::file, rest) {
             Ok(pairs) => {
-                match build(file, cur, pairs) {
-                    Ok(ast) => out.ast = ast,
-                    Err(d) => {
-                        out.errors.push(*d);
-                        out.gave_up = true;
+                // The syntax tree comes from one parse of the whole (blanked) text.
+                let pairs = if resume == 0 {
+                    Ok(pairs)
+                } else {
+                    EelParser::parse(Rule::file, cur)
+                };
+                match pairs {
+                    Ok(pairs) => {
+                        match build(file, cur, pairs) {
+                            Ok(ast) => out.ast = ast,
+                            Err(d) => {
+                                out.errors.push(*d);
+                                out.gave_up = true;
+                            }
+                        }
+                        return out;
+                    }
+                    // Not expected (the pieces parse): check the whole text again.
+                    Err(_) => {
+                        resume = 0;
+                        continue;
                     }
                 }
-                return out;
             }
             Err(e) => e,
         };
-        let d = syntax_error(file, cur, &err);
+        let mut d = syntax_error(file, rest, &err);
+        d.span.start += resume;
+        d.span.end += resume;
         if out.errors.len() >= MAX_SYNTAX_ERRORS {
             out.errors.push(
                 Diagnostic::error(
@@ -99,16 +120,22 @@ fn recover(file: usize, text: &str) -> Parsed {
             out.ast = FileAst::default();
             return out;
         }
-        let chunk = locate(cur);
+        let chunk = locate(rest);
         out.errors.push(d);
         out.broken
             .extend(chunk.names.into_iter().map(|(name, start, end)| Ident {
                 name,
-                span: Span { file, start, end },
+                span: Span {
+                    file,
+                    start: start + resume,
+                    end: end + resume,
+                },
             }));
+        let (start, end) = (chunk.start + resume, chunk.end + resume);
+        resume += chunk.resume;
         let w = work.get_or_insert_with(|| text.as_bytes().to_vec());
         let len = w.len();
-        if !blank(w, chunk.start, chunk.end) && !blank(w, chunk.start, len) {
+        if !blank(w, start, end) && !blank(w, start, len) {
             // Nothing left to blank: no progress is possible.
             out.gave_up = true;
             return out;
@@ -136,6 +163,9 @@ struct Chunk {
     start: usize,
     end: usize,
     names: Vec<(String, usize, usize)>,
+    /// Where parsing resumes once the chunk is blanked: its end, or the start of the
+    /// component whose body it is in.
+    resume: usize,
 }
 
 /// Keywords that start a declaration and never appear inside braces.
@@ -221,6 +251,7 @@ fn locate(cur: &str) -> Chunk {
         start,
         end,
         names: declared_name(cur, start, end).into_iter().collect(),
+        resume: end,
     }
 }
 
@@ -265,6 +296,7 @@ fn locate_in_model(cur: &str, m: usize) -> Chunk {
             start: m,
             end,
             names,
+            resume: end,
         }
     };
     let Ok(mut pairs) = EelParser::parse(Rule::model_prefix, &cur[m..]) else {
@@ -294,6 +326,7 @@ fn locate_in_model(cur: &str, m: usize) -> Chunk {
         start,
         end,
         names: declared_name(cur, start, end).into_iter().collect(),
+        resume: m,
     }
 }
 

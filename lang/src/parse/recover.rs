@@ -516,6 +516,19 @@ mod tests {
     }
 
     #[test]
+    fn errors_before_inside_and_after_a_component() {
+        // Parsing resumes at the component after a body error, after the declaration
+        // otherwise: every error is found once, at its place.
+        let src = "let a = 1 +\nmodel M(x) {\n  let b = x *\n  output y = x\n}\nlet c = 2 +\nreport M(1).y";
+        let p = parse_recovering(0, src);
+        let at: Vec<usize> = p.errors.iter().map(|d| d.span.start).collect();
+        assert_eq!(at, vec![12, 41, 68], "{:?}", p.errors);
+        assert_eq!(p.ast.items.len(), 2);
+        let names: Vec<&str> = p.broken.iter().map(|i| i.name.as_str()).collect();
+        assert_eq!(names, vec!["a", "b", "c"]);
+    }
+
+    #[test]
     fn a_missing_brace_drops_the_component_only() {
         let src = "model M(x) {\n  let a = x\nparam p = 2\nreport p";
         let p = parse_recovering(0, src);

@@ -24,6 +24,7 @@ use std::sync::Arc;
 mod calls;
 mod decls;
 mod exprs;
+mod load;
 mod loops;
 
 /// A lowered tensor value.
@@ -124,7 +125,7 @@ fn written_unit(e: &Expr) -> Option<String> {
 }
 
 /// Builtin names visible in expressions (besides registry operators), for "did you mean".
-const EXTRA_BUILTINS: &[&str] = &["pi"];
+const EXTRA_BUILTINS: &[&str] = &["pi", "load"];
 
 /// State of one compilation.
 pub(crate) struct Lowerer<'r> {
@@ -152,6 +153,12 @@ pub(crate) struct Lowerer<'r> {
     elements: usize,
     /// The top level's components and modules, once the first component is expanded.
     globals: Option<Arc<HashMap<String, Def>>>,
+    /// Names defined by declarations with a syntax error (left out of the syntax tree):
+    /// their uses are not reported as unknown.
+    broken: std::collections::HashSet<String>,
+    /// Reading or parsing the files failed beyond recovery (a used file missing, nesting
+    /// too deep): checking would only report the consequences.
+    fatal: bool,
 }
 
 /// The default of [`max_elements`]: 2^27 elements (1 GiB of `f64`) per tensor.
@@ -195,31 +202,7 @@ pub(crate) enum ReadError {
 /// The text of the `.eel` file `path`: a regular file (not a device, FIFO or
 /// directory) of at most [`MAX_SOURCE_BYTES`], UTF-8, a leading byte-order mark dropped.
 pub(crate) fn read_source(path: &Path) -> Result<String, ReadError> {
-    use std::io::Read;
-    let meta = std::fs::metadata(path).map_err(|e| ReadError::Io(e.to_string()))?;
-    if meta.is_dir() {
-        return Err(ReadError::Io("it is a directory".into()));
-    }
-    if !meta.is_file() {
-        return Err(ReadError::Io(
-            "it is not a regular file (a device, FIFO or socket)".into(),
-        ));
-    }
-    if meta.len() > MAX_SOURCE_BYTES {
-        return Err(ReadError::Io(format!(
-            "it has {} bytes, over the limit of {MAX_SOURCE_BYTES}",
-            meta.len()
-        )));
-    }
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|f| f.take(MAX_SOURCE_BYTES + 1).read_to_end(&mut bytes))
-        .map_err(|e| ReadError::Io(e.to_string()))?;
-    if bytes.len() as u64 > MAX_SOURCE_BYTES {
-        return Err(ReadError::Io(format!(
-            "it grew past the limit of {MAX_SOURCE_BYTES} bytes while read"
-        )));
-    }
+    let bytes = read_bounded(path, MAX_SOURCE_BYTES).map_err(ReadError::Io)?;
     let bytes = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(&bytes);
     match std::str::from_utf8(bytes) {
         Ok(t) => Ok(t.to_string()),
@@ -228,6 +211,35 @@ pub(crate) fn read_source(path: &Path) -> Result<String, ReadError> {
             at: e.valid_up_to(),
         }),
     }
+}
+
+/// The bytes of the regular file `path` (not a device, FIFO or directory), at most
+/// `limit` of them; the error says what was wrong (without the file name).
+pub(crate) fn read_bounded(path: &Path, limit: u64) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let meta = std::fs::metadata(path).map_err(|e| e.to_string())?;
+    if meta.is_dir() {
+        return Err("it is a directory".into());
+    }
+    if !meta.is_file() {
+        return Err("it is not a regular file (a device, FIFO or socket)".into());
+    }
+    if meta.len() > limit {
+        return Err(format!(
+            "it has {} bytes, over the limit of {limit}",
+            meta.len()
+        ));
+    }
+    let mut bytes = Vec::new();
+    std::fs::File::open(path)
+        .and_then(|f| f.take(limit + 1).read_to_end(&mut bytes))
+        .map_err(|e| e.to_string())?;
+    if bytes.len() as u64 > limit {
+        return Err(format!(
+            "it grew past the limit of {limit} bytes while read"
+        ));
+    }
+    Ok(bytes)
 }
 
 /// The diagnostic for invalid UTF-8 at byte `at` of file `file`.
@@ -252,13 +264,14 @@ fn collect_files(
     seen: &mut Vec<PathBuf>,
     depth: usize,
 ) {
-    let ast = match crate::parse::parse(root, l.sources.text(root)) {
-        Ok(a) => a,
-        Err(d) => {
-            l.diags.push(*d);
-            return;
-        }
-    };
+    let parsed = crate::parse::parse_recovering(root, l.sources.text(root));
+    l.diags.extend(parsed.errors);
+    l.broken.extend(parsed.broken.into_iter().map(|id| id.name));
+    if parsed.gave_up {
+        l.fatal = true;
+        return;
+    }
+    let ast = parsed.ast;
     for it in ast.items {
         if let Item::Use {
             target,
@@ -273,6 +286,7 @@ fn collect_files(
                 continue;
             }
             if depth > 32 {
+                l.fatal = true;
                 l.diags.push(Diagnostic::error(
                     *span,
                     "`use` nesting is deeper than 32 files",
@@ -300,11 +314,15 @@ fn collect_files(
                         )
                     }));
                 }
-                Err(ReadError::Io(e)) => l.diags.push(
-                    Diagnostic::error(*span, format!("cannot read `{}`: {e}", path.display()))
-                        .with_label("used here"),
-                ),
+                Err(ReadError::Io(e)) => {
+                    l.fatal = true;
+                    l.diags.push(
+                        Diagnostic::error(*span, format!("cannot read `{}`: {e}", path.display()))
+                            .with_label("used here"),
+                    );
+                }
                 Err(ReadError::Utf8 { text, at }) => {
+                    l.fatal = true;
                     let id = l.sources.add(&path.display().to_string(), &text);
                     l.diags
                         .push(utf8_diagnostic(id, at).with_secondary(*span, "used here"));
@@ -337,6 +355,8 @@ impl<'r> Lowerer<'r> {
             located: HashMap::new(),
             elements: 0,
             globals: None,
+            broken: std::collections::HashSet::new(),
+            fatal: false,
         }
     }
 
@@ -440,7 +460,9 @@ impl<'r> Lowerer<'r> {
         }
         self.set_dir(0, dir.clone());
         collect_files(&mut self, 0, dir, &mut items, &mut seen, 0);
-        if self.diags.iter().any(|d| d.is_error()) {
+        // Past syntax errors, the declarations that parsed are checked too (uses of the
+        // broken ones are not reported); other failures stop here.
+        if self.fatal {
             return Err((self.sources, self.diags));
         }
         let mut scope = Scope {
@@ -693,6 +715,10 @@ impl<'r> Lowerer<'r> {
     }
 
     fn unknown(&mut self, scope: &Scope, id: &Ident, what: &str) {
+        if self.broken.contains(&id.name) {
+            // Its declaration has a syntax error, already reported.
+            return;
+        }
         let names = self.all_names(scope);
         let mut d = Diagnostic::error(id.span, format!("unknown {what} `{}`", id.name))
             .with_label("not defined");

@@ -73,11 +73,20 @@ impl Lowerer<'_> {
                     ));
                     return Err(Reported);
                 }
+                if id.name == "load" && self.registry.get("load").is_err() {
+                    return self.load_call(scope, args, span);
+                }
                 (id.name.clone(), id.span)
             }
             ExprKind::Field(base, op) => match &base.kind {
                 ExprKind::Name(m) if matches!(scope.def(&m.name), Some(Def::Module(_))) => {
                     (format!("{}.{}", m.name, op.name), f.span)
+                }
+                // A module whose `use` has a syntax error (already reported).
+                ExprKind::Name(m)
+                    if scope.def(&m.name).is_none() && self.broken.contains(&m.name) =>
+                {
+                    return Err(Reported);
                 }
                 _ => {
                     self.err(Diagnostic::error(

@@ -139,6 +139,63 @@ impl Lowerer<'_> {
         Ok((data, shape, dim.map_or(Dim::NONE, |d| d.0)))
     }
 
+    /// Whether an array literal is made of numbers only (plain or with units, nested):
+    /// it becomes a constant without a graph node per element. Any other array is built
+    /// by [`Self::array_computed`].
+    fn array_is_literal(elems: &[Expr]) -> bool {
+        elems.iter().all(|el| match &el.kind {
+            ExprKind::Number(..) | ExprKind::Array(_, Some(_)) => true,
+            ExprKind::Array(sub, None) => Self::array_is_literal(sub),
+            ExprKind::Neg(x) => matches!(x.kind, ExprKind::Number(..)),
+            _ => false,
+        })
+    }
+
+    /// An array literal with computed elements: its elements (of one shape and one
+    /// unit) stacked along a new leading axis (`stack`, whose derivative is exact; an
+    /// array whose elements all turn out constant folds to a constant).
+    fn array_computed(&mut self, scope: &mut Scope, elems: &[Expr], span: Span) -> R<TVal> {
+        let mut vals: Vec<TVal> = Vec::with_capacity(elems.len());
+        for el in elems {
+            let tv = match &el.kind {
+                ExprKind::Array(sub, None) if !Self::array_is_literal(sub) => {
+                    self.array_computed(scope, sub, el.span)?
+                }
+                _ => self.tensor(scope, el)?,
+            };
+            if let Some(first) = vals.first() {
+                if first.shape != tv.shape {
+                    self.err(
+                        Diagnostic::error(
+                            el.span,
+                            format!(
+                                "array elements differ in shape: {} vs {}",
+                                first.shape, tv.shape
+                            ),
+                        )
+                        .with_label("this element"),
+                    );
+                    return Err(Reported);
+                }
+                if first.dim != tv.dim {
+                    self.unit_mismatch(
+                        el.span,
+                        tv.dim,
+                        elems[0].span,
+                        first.dim,
+                        "array elements need the same unit",
+                    );
+                    return Err(Reported);
+                }
+            }
+            vals.push(tv);
+        }
+        let dim = vals.first().map_or(Dim::NONE, |v| v.dim);
+        let refs: Vec<&TVal> = vals.iter().collect();
+        let attrs = Attrs::new().with("axis", Attr::Int(0));
+        self.node("stack", &attrs, &refs, dim, span)
+    }
+
     pub(super) fn value(&mut self, scope: &mut Scope, e: &Expr) -> R<Val> {
         // Nesting is bounded by the parser; the segment covers what it allows.
         stacker::maybe_grow(
@@ -160,6 +217,9 @@ impl Lowerer<'_> {
                 };
                 self.konst_value(Tensor::scalar(v * scale + offset), dim, e.span, scale)
                     .map(Val::T)
+            }
+            ExprKind::Array(elems, None) if !Self::array_is_literal(elems) && !elems.is_empty() => {
+                self.array_computed(scope, elems, e.span).map(Val::T)
             }
             ExprKind::Array(elems, unit) => {
                 let (mut data, shape, mut dim) = self.array_numbers(scope, elems, e.span)?;

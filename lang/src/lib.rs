@@ -6,6 +6,7 @@
 
 pub mod ast;
 pub mod diag;
+pub mod ide;
 pub mod parse;
 pub mod units;
 
@@ -42,24 +43,34 @@ pub fn compile_str(
     dir: Option<&Path>,
     registry: &Registry,
 ) -> Result<Model, (SourceMap, Vec<Diagnostic>)> {
+    compile_recording(name, text, dir, registry, None)
+}
+
+/// [`compile_str`], recording the type of every declared name into `recorder` when
+/// given (editor support, [`ide`]).
+pub(crate) fn compile_recording(
+    name: &str,
+    text: &str,
+    dir: Option<&Path>,
+    registry: &Registry,
+    recorder: Option<lower::Recorder>,
+) -> Result<Model, (SourceMap, Vec<Diagnostic>)> {
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
+    let run = || {
+        let mut l = lower::Lowerer::new(registry);
+        l.recorder = recorder.clone();
+        l.sources.add(name, text);
+        l.compile(dir.map(Path::to_path_buf))
+    };
     // Lowering recurses along expressions; a thread with a large stack keeps deeply
     // nested models (or long forward-reference chains) from overflowing.
     std::thread::scope(|s| {
         let worker = std::thread::Builder::new()
             .stack_size(256 << 20)
-            .spawn_scoped(s, || {
-                let mut l = lower::Lowerer::new(registry);
-                l.sources.add(name, text);
-                l.compile(dir.map(Path::to_path_buf))
-            });
+            .spawn_scoped(s, run);
         match worker {
             Ok(h) => h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)),
-            Err(_) => {
-                let mut l = lower::Lowerer::new(registry);
-                l.sources.add(name, text);
-                l.compile(dir.map(Path::to_path_buf))
-            }
+            Err(_) => run(),
         }
     })
 }

@@ -152,7 +152,14 @@ pub(crate) struct Lowerer<'r> {
     elements: usize,
     /// The top level's components and modules, once the first component is expanded.
     globals: Option<Arc<HashMap<String, Def>>>,
+    /// Editor support ([`crate::ide`]): when set, the type of every declared name is
+    /// recorded here, by the span of the name.
+    pub(crate) recorder: Option<Recorder>,
 }
+
+/// Where [`Lowerer`] records the type of each declared name (the first instance of a
+/// component body wins), for [`crate::ide`].
+pub(crate) type Recorder = Arc<std::sync::Mutex<HashMap<Span, crate::ide::DeclType>>>;
 
 /// The default of [`max_elements`]: 2^27 elements (1 GiB of `f64`) per tensor.
 pub const DEFAULT_MAX_ELEMENTS: usize = 1 << 27;
@@ -337,6 +344,49 @@ impl<'r> Lowerer<'r> {
             located: HashMap::new(),
             elements: 0,
             globals: None,
+            recorder: None,
+        }
+    }
+
+    /// Records the type of the name declared at `span` (editor support; a no-op unless
+    /// a [`Recorder`] is set). The first record of a span is kept.
+    fn record(&self, span: Span, v: &Val) {
+        let Some(r) = &self.recorder else { return };
+        let t = |tv: &TVal| crate::ide::TensorType {
+            shape: tv.shape.clone(),
+            dim: tv.dim,
+        };
+        let ty = match v {
+            Val::T(tv) => crate::ide::DeclType::Tensor(t(tv)),
+            Val::Str(s, _) => crate::ide::DeclType::Str(s.clone()),
+            Val::Bool(b) => crate::ide::DeclType::Bool(*b),
+            Val::Instance(c, outs) => crate::ide::DeclType::Instance {
+                component: c.clone(),
+                outputs: outs.iter().map(|(n, tv)| (n.clone(), t(tv))).collect(),
+            },
+            Val::Module(m) => crate::ide::DeclType::Module(m.clone()),
+        };
+        if let Ok(mut map) = r.lock() {
+            map.entry(span).or_insert(ty);
+        }
+    }
+
+    /// Records the types of the declarations of `scope` that have been computed.
+    fn record_scope(&self, scope: &Scope, spans: impl Iterator<Item = (Span, String)>) {
+        if self.recorder.is_none() {
+            return;
+        }
+        for (span, name) in spans {
+            match scope.defs.get(&name) {
+                Some(Def::Input(tv)) => self.record(span, &Val::T(tv.clone())),
+                Some(Def::Module(m)) => self.record(span, &Val::Module(m.clone())),
+                Some(Def::Let(k, b)) if b.name.span == span => {
+                    if let Some(LetState::Done(v)) = scope.lets.get(k) {
+                        self.record(span, v);
+                    }
+                }
+                _ => {}
+            }
         }
     }
 
@@ -563,6 +613,16 @@ impl<'r> Lowerer<'r> {
                 let _ = self.name_value(&mut scope, &id);
             }
         }
+        self.record_scope(
+            &scope,
+            items.iter().filter_map(|it| match it {
+                Item::Design(d) => Some((d.binding.name.span, d.binding.name.name.clone())),
+                Item::Param(b) | Item::Let(b) | Item::Output(b) => {
+                    Some((b.name.span, b.name.name.clone()))
+                }
+                _ => None,
+            }),
+        );
         // Pass 2: the problem statement, in order.
         for it in &items {
             match it {

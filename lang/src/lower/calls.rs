@@ -481,6 +481,14 @@ impl Lowerer<'_> {
         for b in &m.lets {
             let _ = self.name_value(&mut scope, &b.name);
         }
+        self.record_scope(
+            &scope,
+            m.params
+                .iter()
+                .map(|p| &p.name)
+                .chain(m.lets.iter().chain(&m.outputs).map(|b| &b.name))
+                .map(|n| (n.span, n.name.clone())),
+        );
         self.expanding.pop();
         if ok {
             Ok(Val::Instance(name, outs))

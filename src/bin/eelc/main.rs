@@ -1,7 +1,7 @@
 //! `eelc`, the eel command line: `check` a model, `run` it, compute its total derivatives
 //! (`grad`, with `--check` against finite differences), time it (`bench`), `optimize` it,
-//! study it over parameters and designs (`sweep`), print a recorded `history`, and list
-//! the operators (`ops`).
+//! study it over parameters and designs (`sweep`), print a recorded `history`, list
+//! the operators (`ops`), and serve editors (`lsp`, the language server).
 //!
 //! A thin layer over the `eel` library (`eel::apply_set`, `eel::optimize`, `eel::json`):
 //! this file holds the command-line definitions and the dispatch, one module per
@@ -16,6 +16,7 @@ mod bench;
 mod check;
 mod grad;
 mod history;
+mod lsp;
 #[cfg(feature = "mpi")]
 mod mpi;
 mod ops;
@@ -219,6 +220,9 @@ enum Command {
         #[arg(long, default_value = "objective", requires = "sweep")]
         plot: String,
     },
+    /// Run the language server (LSP over standard input and output) for editors:
+    /// diagnostics, hover, go-to-definition, completion (docs/editors.md).
+    Lsp,
     /// List the registered operators, or describe one.
     Ops {
         /// An operator name; without it, all operators are listed.
@@ -347,6 +351,7 @@ fn main() -> ExitCode {
     eel::lang::set_max_elements(cli.max_elements);
     match cli.command {
         Command::Check { file } => check::check(&file),
+        Command::Lsp => lsp::lsp(),
         Command::Run {
             file,
             set,

@@ -17,6 +17,8 @@ mod grammar {
 }
 use grammar::{EelParser, Rule};
 
+pub mod fmt;
+
 fn pratt() -> &'static PrattParser<Rule> {
     static P: OnceLock<PrattParser<Rule>> = OnceLock::new();
     P.get_or_init(|| {

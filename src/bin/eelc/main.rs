@@ -1,7 +1,8 @@
 //! `eelc`, the eel command line: `check` a model, `run` it, compute its total derivatives
 //! (`grad`, with `--check` against finite differences), time it (`bench`), `optimize` it,
 //! study it over parameters and designs (`sweep`), print a recorded `history`, list
-//! the operators (`ops`), and serve editors (`lsp`, the language server).
+//! the operators (`ops`), format models (`fmt`) and serve editors (`lsp`, the language
+//! server).
 //!
 //! A thin layer over the `eel` library (`eel::apply_set`, `eel::optimize`, `eel::json`):
 //! this file holds the command-line definitions and the dispatch, one module per
@@ -14,6 +15,7 @@ mod common;
 
 mod bench;
 mod check;
+mod fmt;
 mod grad;
 mod history;
 mod lsp;
@@ -220,6 +222,16 @@ enum Command {
         #[arg(long, default_value = "objective", requires = "sweep")]
         plot: String,
     },
+    /// Format `.eel` files in place (comments kept); with `--check`, list the files that
+    /// would change and exit with 1 if any.
+    Fmt {
+        /// The `.eel` files.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Change nothing: print the files that are not formatted.
+        #[arg(long)]
+        check: bool,
+    },
     /// Run the language server (LSP over standard input and output) for editors:
     /// diagnostics, hover, go-to-definition, completion (docs/editors.md).
     Lsp,
@@ -352,6 +364,7 @@ fn main() -> ExitCode {
     match cli.command {
         Command::Check { file } => check::check(&file),
         Command::Lsp => lsp::lsp(),
+        Command::Fmt { files, check } => fmt::fmt(&files, check),
         Command::Run {
             file,
             set,

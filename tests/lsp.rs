@@ -2,9 +2,9 @@
 //! standard input and output (`Content-Length` framed JSON-RPC): initialize, open a
 //! broken file and expect its diagnostics at the right range, hover a name for its unit
 //! and shape, go to definitions (in the file and in a used file), complete operator
-//! names, fix the file, shut down and exit. Every wait has a timeout, and the server is
-//! killed if the test fails, so a misbehaving server fails the test instead of hanging
-//! it.
+//! names, fix the file, format it, shut down and exit. Every wait has a timeout, and the
+//! server is killed if the test fails, so a misbehaving server fails the test instead of
+//! hanging it.
 
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader, Read, Write};
@@ -307,6 +307,23 @@ fn scripted_session() {
                "contentChanges": [{"text": "design x = 1 in [0, 2]\nminimize (x - 1)^2\n"}]}),
     );
     assert_eq!(s.diagnostics_for(&uri), Vec::<Value>::new());
+
+    // Formatting: the whole text replaced by `eelc fmt`'s layout.
+    s.notify(
+        "textDocument/didChange",
+        json!({"textDocument": {"uri": uri, "version": 4},
+               "contentChanges": [{"text": "param  a=1\nreport a*2"}]}),
+    );
+    let edits = s.request(
+        "textDocument/formatting",
+        json!({"textDocument": {"uri": uri}, "options": {"tabSize": 4, "insertSpaces": true}}),
+    );
+    assert_eq!(
+        edits[0]["newText"],
+        json!("param a = 1\nreport a * 2\n"),
+        "{edits}"
+    );
+    assert_eq!(range(&edits[0]), (0, 0, 1, 10));
 
     let r = s.request("shutdown", Value::Null);
     assert!(r.is_null());

@@ -6,7 +6,7 @@
 //! (`eel_lang::ide::analyze`, the same compilation and diagnostics as `eelc check`); the
 //! diagnostics of files it `use`s are published to those files. Hover, go-to-definition
 //! and completion answer from the last compilation of the document (see
-//! `eel_lang::ide`). Edits that arrive in a burst are compiled once, after the last.
+//! `eel_lang::ide`); formatting is `eelc fmt`'s. Edits that arrive in a burst are compiled once, after the last.
 //!
 //! The server never stops on bad input: a request with malformed parameters gets an
 //! error response, a payload that is not JSON is skipped, and a failure inside a handler
@@ -55,6 +55,7 @@ pub fn lsp() -> ExitCode {
         )),
         hover_provider: Some(lt::HoverProviderCapability::Simple(true)),
         definition_provider: Some(lt::OneOf::Left(true)),
+        document_formatting_provider: Some(lt::OneOf::Left(true)),
         completion_provider: Some(lt::CompletionOptions {
             trigger_characters: Some(vec![".".into(), "(".into(), ",".into()]),
             ..Default::default()
@@ -235,6 +236,15 @@ impl Server {
                     Err(e) => self.respond(bad_params(id, e)),
                 }
             }
+            "textDocument/formatting" => {
+                match serde_json::from_value::<lt::DocumentFormattingParams>(r.params) {
+                    Ok(p) => {
+                        let result = self.formatting(p.text_document.uri.as_str());
+                        self.respond(Response::new_ok(id, result));
+                    }
+                    Err(e) => self.respond(bad_params(id, e)),
+                }
+            }
             m => self.respond(Response::new_err(
                 id,
                 ErrorCode::MethodNotFound as i32,
@@ -404,6 +414,28 @@ impl Server {
             uri: target,
             range: range(a, span.file, span.start, span.end),
         }))
+    }
+
+    /// The document formatted as `eelc fmt` does: one edit replacing the whole text, none
+    /// when it is formatted, `None` when it does not parse.
+    fn formatting(&self, uri: &str) -> Option<Vec<lt::TextEdit>> {
+        let text = &self.docs.get(uri)?.text;
+        let formatted = eel::lang::parse::fmt::format(text).ok()?;
+        if formatted == *text {
+            return Some(Vec::new());
+        }
+        let ix = LineIndex::new(text);
+        let (line, character) = ix.position(text, text.len());
+        Some(vec![lt::TextEdit {
+            range: lt::Range {
+                start: lt::Position {
+                    line: 0,
+                    character: 0,
+                },
+                end: lt::Position { line, character },
+            },
+            new_text: formatted,
+        }])
     }
 
     fn completion(&mut self, p: &lt::TextDocumentPositionParams) -> Option<lt::CompletionResponse> {

@@ -19,6 +19,7 @@ use grammar::{EelParser, Rule};
 
 mod recover;
 pub use recover::{MAX_SYNTAX_ERRORS, Parsed, parse_recovering};
+pub mod fmt;
 
 fn pratt() -> &'static PrattParser<Rule> {
     static P: OnceLock<PrattParser<Rule>> = OnceLock::new();

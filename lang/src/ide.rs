@@ -253,7 +253,9 @@ pub fn analyze(name: &str, text: &str, dir: Option<&Path>, registry: &Registry) 
     let mut decls = Vec::new();
     let mut code = Vec::new();
     for f in 0..sources.len() {
-        let ast = crate::parse::parse(f, sources.text(f)).ok();
+        // The declarations that parse, so that hover, definition and completion work in
+        // a file with syntax errors too.
+        let ast = Some(crate::parse::parse_recovering(f, sources.text(f)).ast);
         if let Some(a) = &ast {
             collect_decls(a, &mut decls);
         }

@@ -38,7 +38,7 @@ struct Group {
 
 /// Fuses `p`'s elementwise chains in place (see the module docs); returns how many
 /// instructions went into kernels.
-pub(crate) fn fuse(p: &mut Program) -> usize {
+pub(crate) fn fuse(p: &mut Program, min_vector: usize) -> usize {
     let old = std::mem::take(&mut p.instrs);
     let nv = p.values.len();
     // Which group defines each value (u32::MAX: none).
@@ -105,6 +105,11 @@ pub(crate) fn fuse(p: &mut Program) -> usize {
         };
         let fits = |g: &Group| -> bool {
             if !arity_ok || n == 0 || g.members.len() >= MAX_STEPS {
+                return false;
+            }
+            if g.numel > 1 && g.numel < min_vector {
+                // Small vectors: a kernel's per-call bookkeeping costs more than the
+                // memory traffic it saves.
                 return false;
             }
             if g.numel == 1 {

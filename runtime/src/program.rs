@@ -28,6 +28,12 @@ pub struct CompileOptions {
     /// default; the environment variable `EEL_FUSE=0` turns it off for every program a
     /// process compiles with the default options.
     pub fuse: bool,
+    /// The fewest elements per value of a fused *vector* kernel (scalar chains are always
+    /// fused when `fuse` is on). Measured on a 2-core VM (`docs/performance.md`,
+    /// "Fusion"), chunked kernels gain over separate instructions only when the values
+    /// no longer fit in the second-level cache; below that their per-call bookkeeping
+    /// costs more than it saves. Default 2^18.
+    pub fuse_vectors_from: usize,
 }
 
 impl Default for CompileOptions {
@@ -37,6 +43,7 @@ impl Default for CompileOptions {
             fold_constants: true,
             merge_common: true,
             fuse: std::env::var("EEL_FUSE").map_or(true, |v| v != "0"),
+            fuse_vectors_from: 1 << 18,
         }
     }
 }
@@ -243,7 +250,7 @@ impl Program {
             .map(|(n, v)| (n.clone(), map[v.index()]))
             .collect();
         if opts.fuse {
-            p.stats.fused = crate::fuse::fuse(&mut p);
+            p.stats.fused = crate::fuse::fuse(&mut p, opts.fuse_vectors_from);
         }
         p.forward_plan = p.plan_buffers(&vec![false; p.values.len()]);
         p.stats.instructions = p.instrs.len();

@@ -3,7 +3,8 @@
 //! (with a partial last chunk), broadcast one-element operands, full sums, values read
 //! outside their kernel, and non-fusable instructions between the members.
 //!
-//! Tolerances: forward values identical bit for bit; reverse and forward-mode Jacobians
+//! Vector kernels are compiled at every size here (`fuse_vectors_from: 2`; the default
+//! fuses only large vectors). Tolerances: forward values identical bit for bit; reverse and forward-mode Jacobians
 //! of the fused program within 1e-12 (relative to max(1, |entry|)) of the unfused ones
 //! (the kernels sum some cotangent contributions in another association); finite
 //! differences within 1e-6 and forward/reverse and dot-product agreement within 1e-12
@@ -120,9 +121,11 @@ fn unfused() -> CompileOptions {
     }
 }
 
+/// Fusion on, vector kernels of any size (the default fuses only large vectors).
 fn fused() -> CompileOptions {
     CompileOptions {
         fuse: true,
+        fuse_vectors_from: 2,
         ..Default::default()
     }
 }
@@ -209,7 +212,7 @@ fn a_vector_chain_with_slices_and_a_sum_is_one_kernel() {
     let t = g.add(t1, t2).unwrap();
     let f = g.sum(t, &[], false).unwrap();
     g.output("f", f).unwrap();
-    let prog = g.compile().unwrap();
+    let prog = g.compile_with(&fused()).unwrap();
     assert_eq!(
         prog.kernel_sizes(),
         vec![8],
@@ -242,7 +245,7 @@ fn tracing_names_the_step_inside_a_kernel() {
         let e = g.exp(l).unwrap();
         let f = g.sum(e, &[], false).unwrap();
         g.output("f", f).unwrap();
-        let prog = g.compile().unwrap();
+        let prog = g.compile_with(&fused()).unwrap();
         assert_eq!(
             prog.stats().instructions,
             1,
@@ -272,7 +275,7 @@ fn tracing_names_the_step_inside_a_kernel() {
 fn a_kernel_runs_on_several_threads_at_once() {
     let mut rng = Rng::new(5);
     let (g, inputs) = random_program(&mut rng, 1);
-    let prog = g.compile().unwrap();
+    let prog = g.compile_with(&fused()).unwrap();
     let reference = prog.evaluator().gradient(&inputs, &[0, 1, 2], 0).unwrap();
     std::thread::scope(|s| {
         for _ in 0..4 {

@@ -84,6 +84,7 @@ fn dead_code_is_removed_constants_folded_and_common_subexpressions_merged() {
             fold_constants: false,
             merge_common: false,
             fuse: false,
+            fuse_vectors_from: 2,
         })
         .unwrap();
     assert_eq!(plain.instruction_names().len(), 7);
@@ -109,7 +110,12 @@ fn buffers_are_reused_along_a_chain() {
     let s = g.sum(v, &[], false).unwrap();
     g.output("s", s).unwrap();
     // Fused, the chain is one kernel that keeps nothing but its input.
-    let fused = g.compile().unwrap();
+    let fused = g
+        .compile_with(&eel_runtime::CompileOptions {
+            fuse_vectors_from: 2,
+            ..Default::default()
+        })
+        .unwrap();
     assert_eq!(fused.kernel_sizes(), vec![201]);
     let mut ev = fused.evaluator();
     ev.linearize(&[Tensor::full([1000], 0.3)], &[0], &[0])

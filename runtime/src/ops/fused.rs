@@ -611,13 +611,15 @@ impl Fused {
         let keep = save && !trace && self.kept_len() <= KEEP_LIMIT;
         let sw = self.steps.len() * w;
         let mut regs = self.scratch(if keep { self.kept_len() } else { sw });
-        let mut sums = vec![-0.0; self.steps.len()];
+        let mut sum_regs = self.scratch(self.steps.len());
+        let sums = &mut sum_regs.data;
+        sums.fill(-0.0);
         let mut c0 = 0;
         while c0 < n {
             let len = w.min(n - c0);
             let at = if keep { (c0 / w) * sw } else { 0 };
             let regs = &mut regs.data[at..at + sw];
-            self.chunk_forward(ins, c0, len, regs, &mut sums, w);
+            self.chunk_forward(ins, c0, len, regs, sums, w);
             if trace {
                 for (s, st) in self.steps.iter().enumerate() {
                     let vals = if st.op == ScalarOp::Sum {

@@ -314,15 +314,23 @@ impl<T> Drop for Loan<T> {
     }
 }
 
-/// A zeroed (`T::default()`) buffer of `n` elements from `spares`.
-fn loan<T: Clone + Default>(spares: &Spares<T>, n: usize) -> Loan<T> {
+/// A buffer of `n` elements from `spares`: all `T::default()` with `zeroed`, otherwise
+/// with unspecified contents (for buffers whose every element is written before it is
+/// read).
+fn loan<T: Clone + Default>(spares: &Spares<T>, n: usize, zeroed: bool) -> Loan<T> {
     let mut data = spares
         .lock()
         .ok()
         .and_then(|mut s| s.pop())
         .unwrap_or_default();
-    data.clear();
-    data.resize(n, T::default());
+    if zeroed {
+        data.clear();
+    }
+    if data.len() >= n {
+        data.truncate(n);
+    } else {
+        data.resize(n, T::default());
+    }
     Loan {
         data,
         home: spares.clone(),
@@ -401,27 +409,14 @@ impl Fused {
         self.steps.is_empty()
     }
 
+    /// Zeroed registers.
     fn regs(&self, n: usize) -> Regs {
-        loan(&self.spare, n)
+        loan(&self.spare, n, true)
     }
 
     /// Registers with unspecified contents (every lane is written before it is read).
     fn scratch(&self, n: usize) -> Regs {
-        let mut data = self
-            .spare
-            .lock()
-            .ok()
-            .and_then(|mut s| s.pop())
-            .unwrap_or_default();
-        if data.len() >= n {
-            data.truncate(n);
-        } else {
-            data.resize(n, 0.0);
-        }
-        Loan {
-            data,
-            home: self.spare.clone(),
-        }
+        loan(&self.spare, n, false)
     }
 
     fn scalar(&self) -> bool {
@@ -469,9 +464,9 @@ impl Fused {
     /// The masks of a reverse sweep of a scalar kernel whose outputs all receive
     /// cotangents: (varying ids, live ids).
     pub(crate) fn sweep_masks(&self, wanted: &[bool]) -> (Vec<bool>, Vec<bool>) {
-        let varies = self.varying(wanted).data.clone();
+        let varies = std::mem::take(&mut self.varying(wanted).data);
         let seeded = vec![true; self.outputs.len()];
-        let live = self.live(&varies, &seeded).data.clone();
+        let live = std::mem::take(&mut self.live(&varies, &seeded).data);
         (varies, live)
     }
 
@@ -516,7 +511,7 @@ impl Fused {
 
     /// Which ids carry derivatives: the varying inputs and what depends on them.
     fn varying(&self, wanted: &[bool]) -> Loan<bool> {
-        let mut v = loan(&self.spare_flags, 0);
+        let mut v = loan(&self.spare_flags, 0, true);
         v.data.extend_from_slice(wanted);
         for st in &self.steps {
             let x = v.data[st.a as usize] || (st.op.is_binary() && v.data[st.b as usize]);
@@ -528,7 +523,7 @@ impl Fused {
     /// Which steps the reverse sweep visits: varying steps that reach an output whose
     /// cotangent is not zero (a zero cotangent contributes nothing, as in the evaluator).
     fn live(&self, varies: &[bool], seeded: &[bool]) -> Loan<bool> {
-        let mut reached = loan(&self.spare_flags, self.n_ids());
+        let mut reached = loan(&self.spare_flags, self.n_ids(), true);
         let r = &mut reached.data;
         for (&o, &s) in self.outputs.iter().zip(seeded) {
             r[o as usize] |= s;
@@ -1044,10 +1039,6 @@ impl Operator for Fused {
     }
 
     fn has_jvp(&self) -> bool {
-        true
-    }
-
-    fn foldable(&self) -> bool {
         true
     }
 }

@@ -368,8 +368,7 @@ impl Scan {
         }
         let k = &fast.kernel;
         let n_ids = k.n_registers();
-        let keep = save;
-        if keep
+        if save
             && self
                 .steps
                 .checked_mul(n_ids)
@@ -387,7 +386,7 @@ impl Scan {
         for o in outputs[self.n_carry..].iter_mut() {
             o.data_mut().fill(0.0);
         }
-        let mut all = if keep {
+        let mut all = if save {
             vec![0.0; self.steps * n_ids]
         } else {
             Vec::new()
@@ -407,7 +406,7 @@ impl Scan {
                 };
             }
             k.run_scalar(&mut r);
-            if keep {
+            if save {
                 all[t * n_ids..(t + 1) * n_ids].copy_from_slice(&r);
             }
             for (v, src) in y.iter_mut().zip(&fast.bout) {
@@ -433,7 +432,7 @@ impl Scan {
             outputs[c].data_mut()[0] = bin[p];
         }
         Some(
-            keep.then(|| {
+            save.then(|| {
                 Box::new(ScalarSaved { regs: all }) as Box<dyn std::any::Any + Send + Sync>
             }),
         )

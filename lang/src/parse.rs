@@ -99,6 +99,29 @@ fn rule_name(r: &Rule) -> String {
 /// not limited).
 pub const MAX_NESTING: usize = 256;
 
+/// Where a scan of the source for brackets or declaration boundaries continues when
+/// byte `i` starts a comment (at the newline that ends it, which is still scanned) or a
+/// string (past its closing quote, or past the newline that ends an unterminated one);
+/// `None` for any other byte.
+pub(crate) fn skip_comment_or_string(bytes: &[u8], mut i: usize) -> Option<usize> {
+    match bytes[i] {
+        b'#' => {
+            while i < bytes.len() && bytes[i] != b'\n' {
+                i += 1;
+            }
+            Some(i)
+        }
+        b'"' => {
+            i += 1;
+            while i < bytes.len() && bytes[i] != b'"' && bytes[i] != b'\n' {
+                i += 1;
+            }
+            Some(i + 1)
+        }
+        _ => None,
+    }
+}
+
 /// Refuses brackets nested deeper than [`MAX_NESTING`] (outside comments and strings):
 /// the parser recurses once per level.
 fn check_nesting(file: usize, text: &str) -> Result<(), Box<Diagnostic>> {
@@ -106,19 +129,11 @@ fn check_nesting(file: usize, text: &str) -> Result<(), Box<Diagnostic>> {
     let mut depth = 0usize;
     let mut i = 0;
     while i < bytes.len() {
+        if let Some(next) = skip_comment_or_string(bytes, i) {
+            i = next;
+            continue;
+        }
         match bytes[i] {
-            b'#' => {
-                while i < bytes.len() && bytes[i] != b'\n' {
-                    i += 1;
-                }
-                continue;
-            }
-            b'"' => {
-                i += 1;
-                while i < bytes.len() && bytes[i] != b'"' && bytes[i] != b'\n' {
-                    i += 1;
-                }
-            }
             b'(' | b'[' | b'{' => {
                 depth += 1;
                 if depth > MAX_NESTING {

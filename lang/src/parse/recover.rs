@@ -17,7 +17,9 @@
 //! ([`Parsed::broken`]) so that checking can carry on without reporting their uses as
 //! unknown.
 
-use super::{EelParser, PARSER_STACK, Rule, build, check_nesting, syntax_error};
+use super::{
+    EelParser, PARSER_STACK, Rule, build, check_nesting, skip_comment_or_string, syntax_error,
+};
 use crate::ast::{FileAst, Ident, Span};
 use crate::diag::Diagnostic;
 use pest::Parser;
@@ -340,19 +342,11 @@ fn next_boundary(cur: &str, from: usize, whole_model: bool) -> usize {
     let mut opened = false;
     let mut i = from;
     while i < bytes.len() {
+        if let Some(next) = skip_comment_or_string(bytes, i) {
+            i = next;
+            continue;
+        }
         match bytes[i] {
-            b'#' => {
-                while i < bytes.len() && bytes[i] != b'\n' {
-                    i += 1;
-                }
-                continue;
-            }
-            b'"' => {
-                i += 1;
-                while i < bytes.len() && bytes[i] != b'"' && bytes[i] != b'\n' {
-                    i += 1;
-                }
-            }
             b'{' => {
                 depth += 1;
                 opened = true;
@@ -385,19 +379,11 @@ fn body_boundary(cur: &str, from: usize) -> usize {
     let mut depth = 0i64;
     let mut i = from;
     while i < bytes.len() {
+        if let Some(next) = skip_comment_or_string(bytes, i) {
+            i = next;
+            continue;
+        }
         match bytes[i] {
-            b'#' => {
-                while i < bytes.len() && bytes[i] != b'\n' {
-                    i += 1;
-                }
-                continue;
-            }
-            b'"' => {
-                i += 1;
-                while i < bytes.len() && bytes[i] != b'"' && bytes[i] != b'\n' {
-                    i += 1;
-                }
-            }
             b'{' => depth += 1,
             b'}' => {
                 depth -= 1;

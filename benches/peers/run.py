@@ -26,7 +26,7 @@ import tempfile
 import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-EELC = os.path.join(ROOT, "target", "release", "eelc")
+EELC = os.environ.get("EELC") or os.path.join(ROOT, "target", "release", "eelc")
 
 CHAIN = 100_000  # links of the scalar chain y <- sin(y) * 1.0000001 + 1e-9
 ROSEN = 100_000  # Rosenbrock dimension

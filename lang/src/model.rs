@@ -330,21 +330,18 @@ impl Model {
         // The values come from the linearizing forward pass (one forward pass in all).
         let (out, jac) = ev.jacobian_values(&inputs, &wrt, &of, mode)?;
         let values = self.split(out);
-        let mut row = 0;
+        let mut blocks = jac.into_blocks().into_iter();
         let objective = self.objective.as_ref().map(|_| {
-            row += 1;
-            (0..wrt.len())
-                .map(|i| {
-                    let b = jac.block(0, i);
-                    let s = self.designs[i].shape.clone();
-                    b.reshaped(s)
+            let row = blocks.next().expect("the objective's row of blocks");
+            row.into_iter()
+                .zip(&self.designs)
+                .map(|(b, d)| {
+                    b.reshaped(d.shape.clone())
                         .expect("a scalar objective's gradient has the design's shape")
                 })
                 .collect()
         });
-        let constraints = (0..self.constraints.len())
-            .map(|c| (0..wrt.len()).map(|i| jac.block(row + c, i)).collect())
-            .collect();
+        let constraints = blocks.collect();
         Ok(Gradients {
             values,
             objective,

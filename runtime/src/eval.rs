@@ -83,6 +83,26 @@ impl Jacobian {
         self.data[r * self.cols + c]
     }
 
+    /// Every block, `blocks[o][i] = d output[o] / d input[i]` (see [`Jacobian::block`]);
+    /// a Jacobian of one block hands over its storage.
+    pub fn into_blocks(mut self) -> Vec<Vec<Tensor>> {
+        if self.row_blocks.len() == 1 && self.col_blocks.len() == 1 {
+            let mut dims = self.row_blocks[0].1.dims().to_vec();
+            dims.extend_from_slice(self.col_blocks[0].1.dims());
+            let data = std::mem::take(&mut self.data);
+            return vec![vec![
+                Tensor::new(dims, data).expect("block size is consistent"),
+            ]];
+        }
+        (0..self.row_blocks.len())
+            .map(|o| {
+                (0..self.col_blocks.len())
+                    .map(|i| self.block(o, i))
+                    .collect()
+            })
+            .collect()
+    }
+
     /// The block `d output[o] / d input[i]` with shape `out_shape ++ in_shape`.
     pub fn block(&self, o: usize, i: usize) -> Tensor {
         let (r0, rs) = &self.row_blocks[o];
@@ -276,7 +296,15 @@ impl Evaluator {
                         .iter()
                         .map(|&v| value_ref(prog, &self.bufs, inputs, bplan, v)),
                 );
-                ins.op.forward(&args, &mut outs, save)
+                match plan {
+                    Some(p) if save => {
+                        let varies = &self.plans[p].varies;
+                        let v: SmallVec<[bool; 4]> =
+                            ins.inputs.iter().map(|&i| varies[i as usize]).collect();
+                        ins.op.forward_linearize(&args, &mut outs, &v)
+                    }
+                    _ => ins.op.forward(&args, &mut outs, save),
+                }
             };
             let saved = result.map_err(|e| op_err(e, &ins.location))?;
             if trace {
@@ -774,10 +802,14 @@ impl Evaluator {
             Mode::Auto => Mode::Forward,
             m => m,
         };
-        let mut data = vec![0.0; rows * cols];
+        let mut data;
         match mode {
             Mode::Reverse => {
-                for (bo, (r0, rs)) in row_blocks.iter().enumerate() {
+                // Rows in order, each the concatenated input cotangents (the column
+                // blocks are the inputs in order): written once, never zero-filled; one
+                // row of one input is the cotangent's own buffer.
+                data = Vec::new();
+                for (bo, (_, rs)) in row_blocks.iter().enumerate() {
                     for e in 0..rs.numel() {
                         let mut w: Vec<Tensor> = row_blocks
                             .iter()
@@ -785,14 +817,23 @@ impl Evaluator {
                             .collect();
                         w[bo].data_mut()[e] = 1.0;
                         let g = self.vjp(&w)?;
-                        let row = &mut data[(r0 + e) * cols..(r0 + e + 1) * cols];
-                        for ((c0, _), gi) in col_blocks.iter().zip(&g) {
-                            row[*c0..c0 + gi.numel()].copy_from_slice(gi.data());
+                        if rows == 1 && g.len() == 1 {
+                            data = g
+                                .into_iter()
+                                .next()
+                                .map(Tensor::into_data)
+                                .unwrap_or_default();
+                            continue;
+                        }
+                        data.reserve(rows * cols - data.len());
+                        for gi in &g {
+                            data.extend_from_slice(gi.data());
                         }
                     }
                 }
             }
             _ => {
+                data = vec![0.0; rows * cols];
                 for (bi, (c0, cs)) in col_blocks.iter().enumerate() {
                     for e in 0..cs.numel() {
                         let mut v: Vec<Tensor> = col_blocks

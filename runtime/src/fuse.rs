@@ -14,7 +14,13 @@
 //!
 //! A closed group of two or more members becomes one instruction whose outputs are the
 //! member values read outside the group (by later instructions or as program outputs).
-//! Instruction order stays topological; values keep their ids.
+//! A vector group whose values have fewer than `CompileOptions::fuse_vectors_from`
+//! elements stays unfused unless its outputs are all full sums (a small kernel's per-call
+//! bookkeeping costs more than it saves; a sums-only kernel computes its gradient in one
+//! pass). A vector group reads a contiguous view of another value — a unit-step slice, an
+//! `index` of a leading axis, a reshape ([`Operator::flat_view`](crate::Operator)) — in
+//! place, at its offset; a view instruction that nothing else reads then disappears.
+//! Instruction order stays topological; surviving values are renumbered in order.
 
 use crate::ops::fused::{Fused, ScalarOp, Step};
 use crate::program::{Def, Instr, Program};
@@ -56,7 +62,26 @@ pub(crate) fn fuse(p: &mut Program, min_vector: usize) -> usize {
     for &(_, v) in &p.outputs {
         is_output[v as usize] = true;
     }
+    // The contiguous view each value is of another (a slice or reshape whose elements are
+    // a range of its input's, followed through views of views): (root value, offset).
+    let mut view: Vec<Option<(u32, usize)>> = vec![None; nv];
+    for ins in &old {
+        if let ([x], [y]) = (&ins.inputs[..], &ins.outputs[..])
+            && let Some(off) = ins.op.flat_view(&p.values[*x as usize].shape)
+        {
+            let (root, base) = view[*x as usize].unwrap_or((*x, 0));
+            view[*y as usize] = Some((root, base + off));
+        }
+    }
     let mut member_of = vec![u32::MAX; old.len()];
+    let cx = Ctx {
+        p,
+        old: &old,
+        consumers: &consumers,
+        is_output: &is_output,
+        view: &view,
+        min_vector,
+    };
     let mut out: Vec<Instr> = Vec::with_capacity(old.len());
     let mut open: Option<Group> = None;
     let mut serial = 0u32;
@@ -72,15 +97,7 @@ pub(crate) fn fuse(p: &mut Program, min_vector: usize) -> usize {
                 .as_ref()
                 .is_some_and(|g| ins.inputs.iter().any(|&v| group_of[v as usize] == g.serial));
             if reads_open {
-                fused += close(
-                    p,
-                    &old,
-                    open.take(),
-                    &mut out,
-                    &consumers,
-                    &is_output,
-                    &member_of,
-                );
+                fused += close(&cx, &member_of, open.take(), &mut out);
             }
             out.push(ins.clone());
             continue;
@@ -107,11 +124,6 @@ pub(crate) fn fuse(p: &mut Program, min_vector: usize) -> usize {
             if !arity_ok || n == 0 || g.members.len() >= MAX_STEPS {
                 return false;
             }
-            if g.numel > 1 && g.numel < min_vector {
-                // Small vectors: a kernel's per-call bookkeeping costs more than the
-                // memory traffic it saves.
-                return false;
-            }
             if g.numel == 1 {
                 return n == 1 && ins.inputs.iter().all(|&v| numel(p, v) == 1);
             }
@@ -130,15 +142,7 @@ pub(crate) fn fuse(p: &mut Program, min_vector: usize) -> usize {
         };
         let joins = open.as_ref().is_some_and(fits);
         if !joins {
-            fused += close(
-                p,
-                &old,
-                open.take(),
-                &mut out,
-                &consumers,
-                &is_output,
-                &member_of,
-            );
+            fused += close(&cx, &member_of, open.take(), &mut out);
             let g = Group {
                 numel: n,
                 shape: shape.clone().unwrap_or_default(),
@@ -158,16 +162,9 @@ pub(crate) fn fuse(p: &mut Program, min_vector: usize) -> usize {
         member_of[k] = g.serial;
         group_of[y as usize] = g.serial;
     }
-    fused += close(
-        p,
-        &old,
-        open.take(),
-        &mut out,
-        &consumers,
-        &is_output,
-        &member_of,
-    );
+    fused += close(&cx, &member_of, open.take(), &mut out);
     p.instrs = out;
+    drop_unread(p);
     compact(p);
     fused
 }
@@ -208,35 +205,99 @@ fn compact(p: &mut Program) {
     }
 }
 
+/// What `close` reads of the program being fused.
+struct Ctx<'a> {
+    p: &'a Program,
+    /// The instructions before fusion.
+    old: &'a [Instr],
+    /// The instructions reading each value.
+    consumers: &'a [SmallVec<[u32; 2]>],
+    /// Whether each value is a program output.
+    is_output: &'a [bool],
+    /// The contiguous view each value is (root value, offset).
+    view: &'a [Option<(u32, usize)>],
+    /// The fewest elements of a vector kernel whose outputs are not all full sums.
+    min_vector: usize,
+}
+
+/// Removes instructions whose results nothing reads any more (views that kernels now
+/// read in place), last to first.
+fn drop_unread(p: &mut Program) {
+    let mut readers = vec![0usize; p.values.len()];
+    for &(_, v) in &p.outputs {
+        readers[v as usize] += 1;
+    }
+    for ins in &p.instrs {
+        for &v in &ins.inputs {
+            readers[v as usize] += 1;
+        }
+    }
+    let mut keep = vec![true; p.instrs.len()];
+    for (k, ins) in p.instrs.iter().enumerate().rev() {
+        if ins.outputs.iter().all(|&v| readers[v as usize] == 0) {
+            keep[k] = false;
+            for &v in &ins.inputs {
+                readers[v as usize] -= 1;
+            }
+        }
+    }
+    let mut k = 0;
+    p.instrs.retain(|_| {
+        k += 1;
+        keep[k - 1]
+    });
+}
+
 /// Emits a closed group: one fused instruction, or its lone member as it was.
-fn close(
-    p: &Program,
-    old: &[Instr],
-    g: Option<Group>,
-    out: &mut Vec<Instr>,
-    consumers: &[SmallVec<[u32; 2]>],
-    is_output: &[bool],
-    member_of: &[u32],
-) -> usize {
+fn close(cx: &Ctx<'_>, member_of: &[u32], g: Option<Group>, out: &mut Vec<Instr>) -> usize {
+    let (p, old) = (cx.p, cx.old);
     let Some(g) = g else { return 0 };
-    if g.members.len() < 2 {
+    // Small vectors: a kernel's per-call bookkeeping costs more than the memory traffic
+    // it saves, except when its outputs are all full sums (one pass computes values and
+    // gradients, `Fused::forward_linearize`).
+    let sums_only = || {
+        g.members.iter().all(|&k| {
+            let y = old[k].outputs[0];
+            let read_outside = cx.is_output[y as usize]
+                || cx.consumers[y as usize]
+                    .iter()
+                    .any(|&c| member_of[c as usize] != g.serial);
+            !read_outside || old[k].op.fusable() == Some(ScalarOp::Sum)
+        })
+    };
+    if g.members.len() < 2 || (g.numel > 1 && g.numel < cx.min_vector && !sums_only()) {
         out.extend(g.members.iter().map(|&k| old[k].clone()));
         return 0;
     }
-    // Ids: the group's inputs first (in order of first use), then one per member.
+    // Ids: the group's loads first (in order of first use), then one per member. A vector
+    // group reads a contiguous view of a value in place: the load is (root, offset).
     let mut id_of: std::collections::HashMap<u32, u32> = std::collections::HashMap::new();
     let mut inputs: SmallVec<[u32; 4]> = SmallVec::new();
+    let mut loads: Vec<(u32, usize)> = Vec::new();
+    let mut scalar_in = Vec::new();
     for &k in &g.members {
         for &v in &old[k].inputs {
             let inside =
                 matches!(p.values[v as usize].def, Def::Instr(d) if member_of[d] == g.serial);
-            if !inside && !id_of.contains_key(&v) {
-                id_of.insert(v, inputs.len() as u32);
-                inputs.push(v);
+            if inside || id_of.contains_key(&v) {
+                continue;
             }
+            let (root, off) = cx.view[v as usize]
+                .filter(|_| g.numel > 1)
+                .unwrap_or((v, 0));
+            let arg = match inputs.iter().position(|&u| u == root) {
+                Some(a) => a,
+                None => {
+                    inputs.push(root);
+                    inputs.len() - 1
+                }
+            };
+            id_of.insert(v, loads.len() as u32);
+            loads.push((arg as u32, off));
+            scalar_in.push(g.numel > 1 && p.values[v as usize].shape.numel() == 1);
         }
     }
-    let n_in = inputs.len() as u32;
+    let n_in = loads.len() as u32;
     let mut steps = Vec::with_capacity(g.members.len());
     let mut members = Vec::with_capacity(g.members.len());
     let mut outputs: SmallVec<[u32; 2]> = SmallVec::new();
@@ -255,8 +316,8 @@ fn close(
         };
         steps.push(Step { op, a, b });
         members.push((ins.op.name().to_string(), ins.location.clone()));
-        let read_outside = is_output[y as usize]
-            || consumers[y as usize]
+        let read_outside = cx.is_output[y as usize]
+            || cx.consumers[y as usize]
                 .iter()
                 .any(|&c| member_of[c as usize] != g.serial);
         if read_outside {
@@ -265,18 +326,12 @@ fn close(
             out_shapes.push(p.values[y as usize].shape.clone());
         }
     }
-    let scalar_in = inputs
+    let arg_numel: Vec<usize> = inputs
         .iter()
-        .map(|&v| g.numel > 1 && p.values[v as usize].shape.numel() == 1)
+        .map(|&v| p.values[v as usize].shape.numel())
         .collect();
     let kernel = Fused::new(
-        n_in as usize,
-        steps,
-        out_ids,
-        out_shapes,
-        g.numel,
-        scalar_in,
-        members,
+        loads, &arg_numel, steps, out_ids, out_shapes, g.numel, scalar_in, members,
     );
     let location = old[g.members[0]].location.clone();
     let kernel = Arc::new(kernel);

@@ -326,6 +326,22 @@ pub trait Operator: Send + Sync + fmt::Debug {
         save: bool,
     ) -> Result<Saved, OpError>;
 
+    /// The forward pass of a linearization: computes the outputs as [`Operator::forward`]
+    /// with `save` does and returns the saved state, knowing which inputs carry
+    /// derivatives (`varies`, as [`Operator::uses`] was told). An operator may
+    /// precompute its derivatives here (a fused kernel whose outputs are full sums
+    /// computes their gradients in the same pass as their values). Default:
+    /// `forward(inputs, outputs, true)`.
+    fn forward_linearize(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        varies: &[bool],
+    ) -> Result<Saved, OpError> {
+        let _ = varies;
+        self.forward(inputs, outputs, true)
+    }
+
     /// Which inputs and outputs `vjp` and `jvp` read when the inputs flagged in `wanted`
     /// carry derivatives (the others are constant with respect to the request: no
     /// cotangent is wanted for them and their tangent is zero). The program keeps exactly
@@ -378,6 +394,16 @@ pub trait Operator: Send + Sync + fmt::Debug {
     /// formulas of the primitive of the same name, so only the runtime's own elementwise
     /// primitives declare it.
     fn fusable(&self) -> Option<ScalarOp> {
+        None
+    }
+
+    /// When the output (of a one-input operator) is the input's elements
+    /// `offset .. offset + numel(output)` in their order — a reshape, or a slice of
+    /// contiguous memory — that `offset`. A fused kernel then reads the input in place
+    /// and the operator's own instruction disappears when nothing else reads its result
+    /// (`crate::fuse`). Derivatives follow: the view's cotangent is the input's over the
+    /// same range, zero elsewhere.
+    fn flat_view(&self, _input: &Shape) -> Option<usize> {
         None
     }
 

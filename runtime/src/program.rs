@@ -43,7 +43,10 @@ impl Default for CompileOptions {
             fold_constants: true,
             merge_common: true,
             fuse: std::env::var("EEL_FUSE").map_or(true, |v| v != "0"),
-            fuse_vectors_from: 1 << 18,
+            fuse_vectors_from: std::env::var("EEL_FUSE_VECTORS_FROM")
+                .ok()
+                .and_then(|v| v.parse().ok())
+                .unwrap_or(1 << 18),
         }
     }
 }

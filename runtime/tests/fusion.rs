@@ -195,7 +195,7 @@ fn fused_programs_agree_with_unfused_ones() {
 
 #[test]
 fn a_vector_chain_with_slices_and_a_sum_is_one_kernel() {
-    // Rosenbrock: the slices run before the kernel that computes the rest.
+    // Rosenbrock: the kernel reads `x` at offsets 1 and 0 in place of the slices.
     let n = 1000;
     let mut g = Graph::new();
     let x = g.input("x", [n]).unwrap();
@@ -219,7 +219,7 @@ fn a_vector_chain_with_slices_and_a_sum_is_one_kernel() {
         "{:?}",
         prog.instruction_names()
     );
-    assert_eq!(prog.stats().instructions, 3);
+    assert_eq!(prog.stats().instructions, 1);
     let mut rng = Rng::new(3);
     let xs = [rng.tensor([n], -1.0, 1.0)];
     let (v, grad) = prog.evaluator().gradient(&xs, &[0], 0).unwrap();
@@ -387,5 +387,176 @@ fn a_scan_over_a_scalar_kernel_runs_the_register_machine_and_agrees() {
     r.verify_both_modes(1e-6, 1e-12).unwrap();
     // Some inputs only.
     let r = check_program(&fast, &inputs, &[2], &[0, 3], &CheckOptions::default()).unwrap();
+    r.verify_both_modes(1e-6, 1e-12).unwrap();
+}
+
+/// A random program of elementwise chains over contiguous views — slices of a vector at
+/// three offsets, rows of a matrix (`index` of axis 0, and a slice of rows reshaped) —
+/// and of the vectors themselves, with outputs that are full sums (the kernel computes
+/// their gradients in its linearizing pass) or, with `chained`, also a full value.
+fn view_program(rng: &mut Rng, n: usize, chained: bool) -> (Graph, Vec<Tensor>) {
+    let mut g = Graph::new();
+    let x = g.input("x", [n + 2]).unwrap();
+    let m = g.input("m", [3, n]).unwrap();
+    let s = g.input("s", []).unwrap();
+    let v = g.input("v", [n]).unwrap();
+    let mut pool = vec![
+        g.slice(x, 0, 0, n as i64, 1).unwrap(),
+        g.slice(x, 0, 1, n as i64 + 1, 1).unwrap(),
+        g.slice(x, 0, 2, i64::MAX, 1).unwrap(),
+        g.index(m, 0, 1).unwrap(),
+        g.index(m, 0, -1).unwrap(),
+        {
+            let r = g.slice(m, 0, 0, 1, 1).unwrap();
+            g.reshape(r, &[n as i64]).unwrap()
+        },
+        v,
+    ];
+    let x0 = g.index(x, 0, 3).unwrap();
+    let c = g.scalar(0.6);
+    for _ in 0..10 {
+        let pick =
+            |rng: &mut Rng, pool: &[Value]| pool[(rng.next_u64() % pool.len() as u64) as usize];
+        let a = pick(rng, &pool);
+        let b = pick(rng, &pool);
+        let y = match rng.next_u64() % 7 {
+            0 => {
+                let t = binary(&mut g, BinaryKind::Mul, a, b);
+                unary(&mut g, UnaryKind::Tanh, t)
+            }
+            1 => binary(&mut g, BinaryKind::Sub, a, b),
+            2 => {
+                let q = unary(&mut g, UnaryKind::Square, a);
+                binary(&mut g, BinaryKind::Mul, q, c)
+            }
+            3 => {
+                let t = binary(&mut g, BinaryKind::Mul, a, s);
+                binary(&mut g, BinaryKind::Add, t, b)
+            }
+            4 => {
+                // A one-element view (an element of `x`) as a broadcast operand.
+                let t = binary(&mut g, BinaryKind::Mul, a, x0);
+                unary(&mut g, UnaryKind::Sin, t)
+            }
+            5 => unary(&mut g, UnaryKind::Neg, a),
+            _ => binary(&mut g, BinaryKind::Add, a, b),
+        };
+        pool.push(y);
+    }
+    let k = pool.len();
+    let f = g.sum(pool[k - 1], &[], false).unwrap();
+    g.output("f", f).unwrap();
+    let h = g.sum(pool[k - 3], &[], false).unwrap();
+    g.output("h", h).unwrap();
+    if chained {
+        g.output("last", pool[k - 2]).unwrap();
+    }
+    let inputs = vec![
+        rng.tensor([n + 2], -1.2, 1.2),
+        rng.tensor([3, n], -1.2, 1.2),
+        Tensor::scalar(rng.uniform(-1.0, 1.0)),
+        rng.tensor([n], -1.2, 1.2),
+    ];
+    (g, inputs)
+}
+
+#[test]
+fn kernels_read_views_in_place_and_agree_with_unfused_programs() {
+    let mut rng = Rng::new(771);
+    let mut folded = 0;
+    for trial in 0..30 {
+        let n = [4, 300, 700][trial % 3];
+        let chained = trial % 2 == 1;
+        let (g, inputs) = view_program(&mut rng, n, chained);
+        let plain = g.compile_with(&unfused()).unwrap();
+        let prog = g.compile_with(&fused()).unwrap();
+        let views = |p: &eel_runtime::Program| {
+            p.instruction_names()
+                .iter()
+                .filter(|s| ["slice", "index", "reshape"].contains(&&s[..]))
+                .count()
+        };
+        folded += views(&plain) - views(&prog);
+        let out = prog.evaluator().eval(&inputs).unwrap();
+        let out0 = plain.evaluator().eval(&inputs).unwrap();
+        for (x, y) in out.iter().zip(&out0) {
+            for (a, b) in x.data().iter().zip(y.data()) {
+                assert_eq!(
+                    a.to_bits(),
+                    b.to_bits(),
+                    "trial {trial}: forward values differ"
+                );
+            }
+        }
+        let of: Vec<usize> = (0..out.len()).collect();
+        // All inputs, and some of them (the kernel's gradients of the others are not
+        // computed).
+        for wrt in [vec![0, 1, 2, 3], vec![1], vec![0, 2]] {
+            for mode in [Mode::Reverse, Mode::Forward] {
+                let j = prog.evaluator().jacobian(&inputs, &wrt, &of, mode).unwrap();
+                let j0 = plain
+                    .evaluator()
+                    .jacobian(&inputs, &wrt, &of, mode)
+                    .unwrap();
+                for (a, b) in j.data.iter().zip(&j0.data) {
+                    assert!(
+                        (a - b).abs() <= 1e-12 * b.abs().max(1.0),
+                        "trial {trial} {wrt:?} {mode:?}: {a} vs {b}"
+                    );
+                }
+            }
+        }
+        if n == 4 {
+            let r = check_program(&prog, &inputs, &[0, 1, 2, 3], &of, &CheckOptions::default())
+                .unwrap();
+            r.verify_both_modes(1e-6, 1e-12)
+                .unwrap_or_else(|e| panic!("trial {trial}: {e}"));
+        }
+    }
+    assert!(folded >= 60, "only {folded} views folded into kernels");
+}
+
+#[test]
+fn small_kernels_fuse_by_default_only_when_their_outputs_are_sums() {
+    // tanh(z) * 1 read by a matmul stays unfused below the default vector threshold;
+    // sum(square(x - 1)) over 10 elements is one kernel (its gradient comes from the
+    // linearizing pass).
+    if !CompileOptions::default().fuse {
+        return; // EEL_FUSE=0 in the environment
+    }
+    let mut g = Graph::new();
+    let one = g.scalar(1.0);
+    let z = g.input("z", [10]).unwrap();
+    let a = g.input("a", [10, 10]).unwrap();
+    let t = g.tanh(z).unwrap();
+    let u = g.mul(t, one).unwrap();
+    let y = g.matmul(a, u).unwrap();
+    g.output("y", y).unwrap();
+    let x = g.input("x", [10]).unwrap();
+    let d = g.sub(x, one).unwrap();
+    let q = g.square(d).unwrap();
+    let f = g.sum(q, &[], false).unwrap();
+    g.output("f", f).unwrap();
+    let prog = g.compile_with(&CompileOptions::default()).unwrap();
+    assert_eq!(
+        prog.kernel_sizes(),
+        vec![3],
+        "{:?}",
+        prog.instruction_names()
+    );
+    let mut rng = Rng::new(4);
+    let inputs = [
+        rng.tensor([10], -1.0, 1.0),
+        rng.tensor([10, 10], -1.0, 1.0),
+        rng.tensor([10], -1.0, 1.0),
+    ];
+    let r = check_program(
+        &prog,
+        &inputs,
+        &[0, 1, 2],
+        &[0, 1],
+        &CheckOptions::default(),
+    )
+    .unwrap();
     r.verify_both_modes(1e-6, 1e-12).unwrap();
 }

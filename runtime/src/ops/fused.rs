@@ -4,8 +4,12 @@
 //! write one.
 //!
 //! A kernel is a small register program in static single assignment: ids `0..n_in` are
-//! the kernel's inputs, id `n_in + s` is the result of step `s`, and each step applies one
-//! [`ScalarOp`] to one or two earlier ids. Two executions:
+//! the kernel's *loads*, id `n_in + s` is the result of step `s`, and each step applies one
+//! [`ScalarOp`] to one or two earlier ids. A load reads one of the instruction's inputs,
+//! whole or — for a slice or reshape that the fusion pass folded into the kernel
+//! ([`Operator::flat_view`]) — the contiguous range of it that the view selects, so
+//! `x[1:] - x[:-1]` reads `x` twice at two offsets and its reverse sweep adds both
+//! cotangents into one buffer for `x`. Two executions:
 //!
 //! - **Scalar kernels** (every value has one element — the chains of `let`s a model of
 //!   scalars compiles to, and `scan` bodies over scalars) run as a register machine over
@@ -14,19 +18,29 @@
 //! - **Vector kernels** (every value has the kernel's shape; inputs may also be one-element
 //!   operands, broadcast) run over chunks of [`LANES`] elements that stay in the first-level
 //!   cache, so a chain of `k` operators reads and writes memory once instead of `k` times.
-//!   The reverse and forward sweeps recompute a chunk's forward values before using them,
-//!   so nothing but the kernel's inputs is kept between the passes.
+//!   A linearizing pass keeps every chunk's registers (up to 2^24 values; a
+//!   larger kernel keeps its inputs and the sweeps recompute each chunk). A kernel whose
+//!   outputs are all full sums — an objective `sum(f(x))` — computes the sums' gradients
+//!   in its linearizing pass instead, each chunk swept backwards while it is still in
+//!   the cache ([`Operator::forward_linearize`]); the reverse sweep then scales them by the
+//!   sums' cotangents, and nothing else is kept.
+//!
+//! In a reverse sweep an adjoint that is one number in every lane — a full sum's
+//! cotangent, and what additions, subtractions and products by a broadcast operand pass
+//! on from it — stays one number until a step needs its lanes.
 //!
 //! Each step's value and derivative are the formulas of its operator (`unary.rs`,
 //! `binary.rs`, the full `sum` of `reduce.rs`), so the forward results are identical bit
 //! for bit to the unfused program's. The derivatives agree to rounding: a value used by
 //! several steps and by other instructions sums its cotangent contributions in a different
-//! association, and a broadcast operand's cotangent is summed chunk by chunk
+//! association, a broadcast operand's cotangent is summed chunk by chunk, and a
+//! precomputed gradient is scaled by the cotangent after the sweep rather than before
 //! (`docs/performance.md`, "Fusion"; `CompileOptions::fuse` switches fusion off).
 
 use crate::error::{Location, OpError};
 use crate::operator::{DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses};
 use crate::ops::binary::{Binary, BinaryKind};
+use crate::ops::reduce::LaneSum;
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use smallvec::SmallVec;
@@ -265,14 +279,24 @@ pub(crate) struct Step {
 /// A fused chain of elementwise operators (see the module docs).
 #[derive(Debug)]
 pub struct Fused {
+    /// Number of loads.
     n_in: usize,
+    /// The instruction input each load reads, and the offset of its first element.
+    loads: Vec<(u32, usize)>,
+    /// Per instruction input: the load whose adjoint lanes are *stored* into the
+    /// input's cotangent (chunk by chunk, at its offset) — the full-size load of highest
+    /// offset when every load of the input is full-size; the others add to elements it
+    /// has already written. `None`: everything accumulates into zeros.
+    writer: Vec<Option<u32>>,
+    /// The loads in the order their adjoints are emitted: writers first.
+    emit_order: Vec<u32>,
     steps: Vec<Step>,
     /// The ids the kernel returns, in output order.
     outputs: Vec<u32>,
     out_shapes: Vec<Shape>,
     /// Elements per value (1 for a scalar kernel).
     numel: usize,
-    /// Input `j` is a one-element operand of a vector kernel (broadcast).
+    /// Load `j` is a one-element operand of a vector kernel (broadcast).
     scalar_in: Vec<bool>,
     /// Operator name and source label of each step (for non-finite tracing).
     members: Vec<(String, Location)>,
@@ -299,6 +323,50 @@ type Regs = Loan<f64>;
 /// The registers of every chunk of a vector kernel, kept by a linearizing pass so that
 /// the reverse sweep does not recompute them.
 struct Chunks(Regs);
+
+/// Working storage of a vector kernel's reverse sweep: the adjoint lanes of every id,
+/// which of them hold a contribution in the current chunk (the first is stored, later
+/// ones added; an id with none has a zero cotangent), and scratch lanes for broadcast
+/// operands.
+struct Sweep {
+    adj: Regs,
+    state: Vec<Adj>,
+    tmp_a: Vec<f64>,
+    tmp_b: Vec<f64>,
+    tmp_g: Vec<f64>,
+}
+
+/// What an id's adjoint is in the chunk being swept.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Adj {
+    /// No contribution yet: zero.
+    Zero,
+    /// Its adjoint lanes.
+    Lanes,
+    /// The same number in every lane, not written out (the cotangent of a full sum, and
+    /// what sums and differences pass on from it).
+    Const(f64),
+}
+
+impl Sweep {
+    /// Adds `c` to every lane of `id`'s adjoint.
+    fn add_const(&mut self, id: usize, c: f64, w: usize, len: usize) {
+        match self.state[id] {
+            Adj::Zero => self.state[id] = Adj::Const(c),
+            Adj::Const(k) => self.state[id] = Adj::Const(k + c),
+            Adj::Lanes => self.adj.data[id * w..id * w + len]
+                .iter_mut()
+                .for_each(|d| *d += c),
+        }
+    }
+}
+
+/// What a linearizing pass of a kernel whose outputs are all full sums keeps:
+/// `grads[k][a]`, the gradient of output `k` with respect to input `a` (for the varying
+/// inputs).
+struct Precomputed {
+    grads: Vec<Vec<Option<Regs>>>,
+}
 
 /// A vector kernel keeps its chunks' registers while they take at most this many values
 /// (128 MB); a larger one recomputes each chunk in the reverse sweep.
@@ -370,10 +438,13 @@ impl<'a> Lane<'a> {
 }
 
 impl Fused {
-    /// A kernel over `n_in` inputs; `numel` elements per value; `scalar_in[j]`: input `j`
-    /// has one element (broadcast) in a vector kernel.
+    /// A kernel whose load `j` reads `loads[j] = (input, offset)` (`arg_numel`: the
+    /// element count of each instruction input); `numel` elements per value;
+    /// `scalar_in[j]`: load `j` has one element (broadcast) in a vector kernel. A scalar
+    /// kernel's loads are its inputs, in order.
     pub(crate) fn new(
-        n_in: usize,
+        loads: Vec<(u32, usize)>,
+        arg_numel: &[usize],
         steps: Vec<Step>,
         outputs: Vec<u32>,
         out_shapes: Vec<Shape>,
@@ -381,8 +452,33 @@ impl Fused {
         scalar_in: Vec<bool>,
         members: Vec<(String, Location)>,
     ) -> Self {
+        let n_in = loads.len();
+        let n_args = arg_numel.len();
+        let mut writer: Vec<Option<u32>> = vec![None; n_args];
+        let mut broadcast = vec![false; n_args];
+        for (j, &(a, off)) in loads.iter().enumerate() {
+            let a = a as usize;
+            if scalar_in[j] || numel == 1 {
+                broadcast[a] = true;
+            } else if writer[a].is_none_or(|w| loads[w as usize].1 < off) {
+                writer[a] = Some(j as u32);
+            }
+        }
+        for (a, w) in writer.iter_mut().enumerate() {
+            if broadcast[a] {
+                *w = None;
+            }
+        }
+        let is_writer = |j: u32| writer[loads[j as usize].0 as usize] == Some(j);
+        let emit_order: Vec<u32> = (0..n_in as u32)
+            .filter(|&j| is_writer(j))
+            .chain((0..n_in as u32).filter(|&j| !is_writer(j)))
+            .collect();
         Fused {
             n_in,
+            loads,
+            writer,
+            emit_order,
             steps,
             outputs,
             out_shapes,
@@ -440,6 +536,37 @@ impl Fused {
     /// Whether every value has one element (the register machine).
     pub(crate) fn is_scalar(&self) -> bool {
         self.scalar()
+    }
+
+    /// Whether some load is not simply instruction input `j` as load `j`.
+    pub(crate) fn has_views(&self) -> bool {
+        self.loads
+            .iter()
+            .enumerate()
+            .any(|(j, &(a, off))| a as usize != j || off != 0)
+            || self.loads.len() != self.n_args()
+    }
+
+    /// The elements each load reads, given the data of each instruction input (a
+    /// broadcast load: one element).
+    fn load_slices<'a>(&self, data: &[&'a [f64]]) -> SmallVec<[&'a [f64]; 8]> {
+        self.loads
+            .iter()
+            .zip(&self.scalar_in)
+            .map(|(&(a, off), &sc)| {
+                let d = data[a as usize];
+                let len = if sc || self.scalar() { 1 } else { self.numel };
+                &d[off..off + len]
+            })
+            .collect()
+    }
+
+    /// The per-load flags of per-input flags.
+    fn per_load(&self, per_input: &[bool]) -> SmallVec<[bool; 8]> {
+        self.loads
+            .iter()
+            .map(|&(a, _)| per_input[a as usize])
+            .collect()
     }
 
     /// Number of registers of a scalar kernel: inputs, then one per step.
@@ -541,14 +668,15 @@ impl Fused {
     }
 
     /// Vector kernel: the forward values of the chunk `[c0, c0 + len)` into `regs`
-    /// (`LANES` per step); full sums accumulate into `sums`.
+    /// (`LANES` per step); full sums accumulate into `sums` (`None`: a derivative sweep
+    /// recomputing the chunk, which does not need them).
     fn chunk_forward(
         &self,
         ins: &[&[f64]],
         c0: usize,
         len: usize,
         regs: &mut [f64],
-        sums: &mut [f64],
+        mut sums: Option<&mut [LaneSum]>,
         w: usize,
     ) {
         for (s, st) in self.steps.iter().enumerate() {
@@ -569,12 +697,12 @@ impl Fused {
             };
             let a = lane(st.a);
             if st.op == ScalarOp::Sum {
-                let mut acc = sums[s];
-                match a {
-                    Lane::S(x) => x.iter().for_each(|&v| acc += v),
-                    Lane::C(c) => (0..len).for_each(|_| acc += c),
+                if let Some(sums) = sums.as_deref_mut() {
+                    match a {
+                        Lane::S(x) => sums[s].add(x),
+                        Lane::C(c) => sums[s].add_copies(c, len),
+                    }
                 }
-                sums[s] = acc;
                 continue;
             }
             if st.op.is_binary() {
@@ -584,6 +712,319 @@ impl Fused {
                 unary_lanes(st.op, x, dst);
             }
         }
+    }
+
+    /// Number of instruction inputs.
+    fn n_args(&self) -> usize {
+        self.writer.len()
+    }
+
+    /// Prepares storage for input `a`'s cotangent: zeroes the elements its writer load
+    /// does not store (all of them when it has none).
+    fn zero_unwritten(&self, a: usize, d: &mut [f64]) {
+        match self.writer[a] {
+            Some(j) => {
+                let off = self.loads[j as usize].1;
+                d[..off].fill(0.0);
+                d[off + self.numel..].fill(0.0);
+            }
+            None => d.fill(0.0),
+        }
+    }
+
+    /// Working storage of a reverse sweep over chunks of `w` lanes.
+    fn sweep(&self, w: usize) -> Sweep {
+        Sweep {
+            adj: self.scratch(self.n_ids() * w),
+            state: vec![Adj::Zero; self.n_ids()],
+            tmp_a: vec![0.0; w],
+            tmp_b: vec![0.0; w],
+            tmp_g: vec![0.0; w],
+        }
+    }
+
+    /// The reverse sweep of one chunk of a vector kernel: `rr` holds the chunk's forward
+    /// registers, `sw` the seeded output adjoints (a full sum's cotangent is
+    /// `sum_cot[step]`); on return it holds the loads' cotangents.
+    #[allow(clippy::too_many_arguments)]
+    fn chunk_reverse(
+        &self,
+        ins: &[&[f64]],
+        c0: usize,
+        len: usize,
+        w: usize,
+        rr: &[f64],
+        sw: &mut Sweep,
+        varies: &[bool],
+        live: &[bool],
+        sum_cot: &[f64],
+    ) {
+        let n_in = self.n_in;
+        for (s, st) in self.steps.iter().enumerate().rev() {
+            let id = n_in + s;
+            let gstate = sw.state[id];
+            if !live[id] || gstate == Adj::Zero {
+                continue;
+            }
+            let (a, b) = (st.a as usize, st.b as usize);
+            if st.op == ScalarOp::Sum {
+                sw.add_const(a, sum_cot[s], w, len);
+                continue;
+            }
+            let val = |id: usize| -> Lane<'_> {
+                if id < n_in {
+                    if self.scalar_in[id] {
+                        Lane::C(ins[id][0])
+                    } else {
+                        Lane::S(&ins[id][c0..c0 + len])
+                    }
+                } else {
+                    let o = (id - n_in) * w;
+                    Lane::S(&rr[o..o + len])
+                }
+            };
+            let y = &rr[s * w..s * w + len];
+            let x = val(a);
+            let bv = val(b);
+            // Derivatives that are constants (of a sum, a difference, a product with a
+            // broadcast operand) pass a constant adjoint on without a pass over the lanes.
+            if let Adj::Const(k) = gstate {
+                let c = match (st.op, x, bv) {
+                    (ScalarOp::Neg, _, _) => Some((-k, 0.0)),
+                    (ScalarOp::Add, _, _) => Some((k, k)),
+                    (ScalarOp::Sub, _, _) => Some((k, -k)),
+                    (ScalarOp::Mul, Lane::C(xa), Lane::C(xb)) => Some((k * xb, k * xa)),
+                    _ => None,
+                };
+                if let Some((ca, cb)) = c {
+                    if varies[a] {
+                        sw.add_const(a, ca, w, len);
+                    }
+                    if st.op.is_binary() && varies[b] {
+                        sw.add_const(b, cb, w, len);
+                    }
+                    continue;
+                }
+            }
+            // Operands have smaller ids than the step: split the adjoints there.
+            let (lo, hi) = sw.adj.data.split_at_mut(id * w);
+            let gy = match gstate {
+                Adj::Const(k) => Lane::C(k),
+                _ => Lane::S(&hi[..len]),
+            };
+            let state = &mut sw.state;
+            // The adjoint lanes of operand `id`, with whether this is their first write
+            // (a constant adjoint is written out first).
+            let mut target = |id: usize, lo: &mut [f64]| -> bool {
+                match state[id] {
+                    Adj::Zero => {
+                        state[id] = Adj::Lanes;
+                        true
+                    }
+                    Adj::Lanes => false,
+                    Adj::Const(k) => {
+                        lo[id * w..id * w + len].fill(k);
+                        state[id] = Adj::Lanes;
+                        false
+                    }
+                }
+            };
+            if !st.op.is_binary() {
+                let first = target(a, lo);
+                adjoint_unary(st.op, x, y, gy, &mut lo[a * w..a * w + len], first);
+                continue;
+            }
+            // Operand `a`'s cotangent, then `b`'s (in that order when a == b).
+            for (second, id) in [(false, a), (true, b)] {
+                if !varies[id] {
+                    continue;
+                }
+                let first = target(id, lo);
+                let (other, acc) = (if second { x } else { bv }, id * w);
+                match (st.op, gy, other) {
+                    // g * (the other operand): a scaled copy.
+                    (ScalarOp::Mul, Lane::S(g), Lane::C(c)) => {
+                        scaled(&mut lo[acc..acc + len], g, c, first)
+                    }
+                    (ScalarOp::Mul, Lane::C(k), Lane::S(o)) => {
+                        scaled(&mut lo[acc..acc + len], o, k, first)
+                    }
+                    _ => {
+                        let g = gy.slice(&mut sw.tmp_g[..len]);
+                        let xs = x.slice(&mut sw.tmp_a[..len]);
+                        let bs = bv.slice(&mut sw.tmp_b[..len]);
+                        let b_scalar = matches!(bv, Lane::C(_));
+                        adjoint_binary(
+                            st.op,
+                            second,
+                            xs,
+                            bs,
+                            y,
+                            g,
+                            &mut lo[acc..acc + len],
+                            b_scalar,
+                            first,
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    /// Stores (a writer load, [`Fused::zero_unwritten`]) or adds (the others) the loads'
+    /// adjoint lanes of the chunk at `c0` into the inputs' cotangents `dst` (`None`: not
+    /// wanted).
+    fn emit(&self, sw: &Sweep, c0: usize, len: usize, w: usize, dst: &mut [Option<&mut [f64]>]) {
+        let g = &sw.adj.data;
+        for &j in &self.emit_order {
+            let j = j as usize;
+            let (a, off) = self.loads[j];
+            let Some(r) = &mut dst[a as usize] else {
+                continue;
+            };
+            let gj = &g[j * w..j * w + len];
+            let state = sw.state[j];
+            if self.scalar_in[j] {
+                match state {
+                    Adj::Zero => {}
+                    Adj::Const(k) => r[off] += k * len as f64,
+                    Adj::Lanes => {
+                        let mut acc = r[off];
+                        for &v in gj {
+                            acc += v;
+                        }
+                        r[off] = acc;
+                    }
+                }
+                continue;
+            }
+            let d = &mut r[off + c0..off + c0 + len];
+            if self.writer[a as usize] == Some(j as u32) {
+                match state {
+                    Adj::Zero => d.fill(0.0),
+                    Adj::Const(k) => d.fill(k),
+                    Adj::Lanes => d.copy_from_slice(gj),
+                }
+            } else {
+                match state {
+                    Adj::Zero => {}
+                    Adj::Const(k) => d.iter_mut().for_each(|d| *d += k),
+                    Adj::Lanes => d.iter_mut().zip(gj).for_each(|(d, &v)| *d += v),
+                }
+            }
+        }
+    }
+
+    /// Whether this is a vector kernel whose every output is a full sum: its derivatives
+    /// are then the gradients of those sums, which a linearizing pass computes in the same
+    /// chunked pass as the values (`Operator::forward_linearize`), so no input is kept
+    /// and nothing is recomputed.
+    fn sums_only(&self) -> bool {
+        !self.scalar()
+            && self
+                .outputs
+                .iter()
+                .all(|&o| self.steps[o as usize - self.n_in].op == ScalarOp::Sum)
+    }
+
+    /// The values and, per output and varying input, the gradient of the output (a full
+    /// sum) with respect to that input, in one pass over the chunks.
+    fn forward_gradients(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        varies_in: &[bool],
+    ) -> Result<Precomputed, OpError> {
+        let data: SmallVec<[&[f64]; 8]> = inputs.iter().map(|t| t.data()).collect();
+        let ins = self.load_slices(&data);
+        if crate::eval::tracing() {
+            // The tracing pass names the step that produced a non-finite value.
+            self.vector_forward(&ins, outputs, true, false)?;
+        }
+        let n = self.numel;
+        let w = LANES.min(n);
+        let varies = self.varying(&self.per_load(varies_in));
+        let varies = &varies.data;
+        let lives: SmallVec<[Loan<bool>; 2]> = (0..self.outputs.len())
+            .map(|k| {
+                let seeded: SmallVec<[bool; 4]> = (0..self.outputs.len()).map(|i| i == k).collect();
+                self.live(varies, &seeded)
+            })
+            .collect();
+        let mut grads: Vec<Vec<Option<Regs>>> = (0..self.outputs.len())
+            .map(|_| {
+                (0..self.n_args())
+                    .map(|a| {
+                        varies_in[a].then(|| {
+                            let mut g = loan(&self.spare, data[a].len(), false);
+                            self.zero_unwritten(a, &mut g.data);
+                            g
+                        })
+                    })
+                    .collect()
+            })
+            .collect();
+        let mut regs = self.scratch(self.steps.len() * w);
+        let mut sums: SmallVec<[LaneSum; 4]> =
+            SmallVec::from_elem(LaneSum::new(), self.steps.len());
+        let mut sweep = self.sweep(w);
+        let mut sum_cot: SmallVec<[f64; 4]> = SmallVec::from_elem(0.0, self.steps.len());
+        let mut c0 = 0;
+        while c0 < n {
+            let len = w.min(n - c0);
+            self.chunk_forward(&ins, c0, len, &mut regs.data, Some(&mut sums), w);
+            for (k, &o) in self.outputs.iter().enumerate() {
+                let s = o as usize - self.n_in;
+                sum_cot.fill(0.0);
+                sum_cot[s] = 1.0;
+                sweep.state.fill(Adj::Zero);
+                sweep.state[o as usize] = Adj::Lanes;
+                let live = &lives[k].data;
+                self.chunk_reverse(
+                    &ins, c0, len, w, &regs.data, &mut sweep, varies, live, &sum_cot,
+                );
+                let mut dst: SmallVec<[Option<&mut [f64]>; 8]> = grads[k]
+                    .iter_mut()
+                    .map(|g| g.as_mut().map(|g| &mut g.data[..]))
+                    .collect();
+                self.emit(&sweep, c0, len, w, &mut dst);
+            }
+            c0 += len;
+        }
+        for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
+            t.data_mut()[0] = sums[o as usize - self.n_in].total();
+        }
+        Ok(Precomputed { grads })
+    }
+
+    /// The input cotangents from precomputed gradients: `sum_k c_k grad_k` (collected into
+    /// fresh storage, which is written once and never zero-filled).
+    fn scale_precomputed(
+        &self,
+        pre: &Precomputed,
+        args: &DerivArgs<'_>,
+        cot: &[Tensor],
+        wanted: &[bool],
+    ) -> Result<InputCotangents, OpError> {
+        (0..self.n_args())
+            .map(|a| {
+                if !wanted[a] {
+                    return Ok(None);
+                }
+                let mut terms = cot
+                    .iter()
+                    .zip(&pre.grads)
+                    .filter_map(|(c, g)| g[a].as_ref().map(|g| (c.data()[0], &g.data)));
+                let Some((c, g)) = terms.next() else {
+                    return Ok(Some(args.zeros(args.input_shape(a))));
+                };
+                let mut d: Vec<f64> = g.iter().map(|&g| c * g).collect();
+                for (c, g) in terms {
+                    d.iter_mut().zip(g).for_each(|(d, &g)| *d += c * g);
+                }
+                Tensor::new(args.input_shape(a).clone(), d).map(Some)
+            })
+            .collect()
     }
 
     /// Elements of the registers of every chunk (what a linearizing pass keeps).
@@ -606,19 +1047,19 @@ impl Fused {
         let keep = save && !trace && self.kept_len() <= KEEP_LIMIT;
         let sw = self.steps.len() * w;
         let mut regs = self.scratch(if keep { self.kept_len() } else { sw });
-        let mut sum_regs = self.scratch(self.steps.len());
-        let sums = &mut sum_regs.data;
-        sums.fill(-0.0);
+        let mut sums: SmallVec<[LaneSum; 4]> =
+            SmallVec::from_elem(LaneSum::new(), self.steps.len());
         let mut c0 = 0;
         while c0 < n {
             let len = w.min(n - c0);
             let at = if keep { (c0 / w) * sw } else { 0 };
             let regs = &mut regs.data[at..at + sw];
-            self.chunk_forward(ins, c0, len, regs, sums, w);
+            self.chunk_forward(ins, c0, len, regs, Some(&mut sums), w);
             if trace {
                 for (s, st) in self.steps.iter().enumerate() {
+                    let total = [sums[s].total()];
                     let vals = if st.op == ScalarOp::Sum {
-                        &sums[s..s + 1]
+                        &total[..]
                     } else {
                         &regs[s * w..s * w + len]
                     };
@@ -638,7 +1079,7 @@ impl Fused {
         for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
             let s = o as usize - self.n_in;
             if self.steps[s].op == ScalarOp::Sum {
-                t.data_mut()[0] = sums[s];
+                t.data_mut()[0] = sums[s].total();
             }
         }
         Ok(keep.then(|| Box::new(Chunks(regs)) as Box<dyn std::any::Any + Send + Sync>))
@@ -724,8 +1165,8 @@ impl Operator for Fused {
         let trace = crate::eval::tracing();
         if self.scalar() {
             let mut r = self.scratch(self.n_ids());
-            for (x, t) in r.data.iter_mut().zip(inputs) {
-                *x = t.data()[0];
+            for (x, &(a, off)) in r.data.iter_mut().zip(&self.loads) {
+                *x = inputs[a as usize].data()[off];
             }
             self.scalar_forward(&mut r.data, trace)?;
             for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
@@ -733,18 +1174,32 @@ impl Operator for Fused {
             }
             return Ok(if save { Some(Box::new(r)) } else { None });
         }
-        let ins: SmallVec<[&[f64]; 8]> = inputs.iter().map(|t| t.data()).collect();
-        self.vector_forward(&ins, outputs, trace, save)
+        let data: SmallVec<[&[f64]; 8]> = inputs.iter().map(|t| t.data()).collect();
+        self.vector_forward(&self.load_slices(&data), outputs, trace, save)
     }
 
     fn uses(&self, _wanted: &[bool]) -> Uses {
-        if self.scalar() {
-            // The saved registers hold every value the sweeps read.
+        if self.scalar() || self.sums_only() {
+            // The saved registers (or the precomputed gradients) hold every value the
+            // sweeps read.
             Uses::NONE
         } else {
             // The sweeps recompute each chunk from the inputs.
             Uses::INPUTS
         }
+    }
+
+    fn forward_linearize(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        varies: &[bool],
+    ) -> Result<Saved, OpError> {
+        if !self.sums_only() {
+            return self.forward(inputs, outputs, true);
+        }
+        let pre = self.forward_gradients(inputs, outputs, varies)?;
+        Ok(Some(Box::new(pre)))
     }
 
     fn vjp(
@@ -753,7 +1208,7 @@ impl Operator for Fused {
         cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<InputCotangents, OpError> {
-        let varies = self.varying(wanted);
+        let varies = self.varying(&self.per_load(wanted));
         let varies = &varies.data;
         let seeded: SmallVec<[bool; 4]> = cot
             .iter()
@@ -770,137 +1225,75 @@ impl Operator for Fused {
                 g[o as usize] += c.data()[0];
             }
             self.scalar_reverse(r, g, varies, live);
-            let out = (0..n_in)
-                .map(|j| {
-                    wanted[j]
-                        .then(|| Tensor::new(args.input_shape(j).clone(), vec![g[j]]))
-                        .transpose()
-                })
-                .collect::<Result<InputCotangents, _>>()?;
+            let mut out: InputCotangents = (0..self.n_args())
+                .map(|a| wanted[a].then(|| args.zeros(args.input_shape(a))))
+                .collect();
+            for (j, &(a, off)) in self.loads.iter().enumerate() {
+                if let Some(t) = &mut out[a as usize] {
+                    t.data_mut()[off] += g[j];
+                }
+            }
             return Ok(out);
         }
-        // Vector kernel: recompute each chunk, then sweep it backwards.
+        if let Ok(pre) = args.saved::<Precomputed>() {
+            return self.scale_precomputed(pre, args, cot, wanted);
+        }
+        // Vector kernel: recompute each chunk (or read the kept one), then sweep it
+        // backwards.
         let n = self.numel;
         let w = LANES.min(n);
-        let ins: SmallVec<[&[f64]; 8]> = (0..n_in)
-            .map(|j| args.input(j).map(|t| t.data()))
+        let data: SmallVec<[&[f64]; 8]> = (0..self.n_args())
+            .map(|a| args.input(a).map(|t| t.data()))
             .collect::<Result<_, _>>()?;
-        // Full-size results are written chunk by chunk; broadcast ones accumulate.
-        let mut res: InputCotangents = (0..n_in)
-            .map(|j| {
-                wanted[j].then(|| {
-                    if self.scalar_in[j] {
-                        args.zeros(args.input_shape(j))
-                    } else {
-                        args.uninit(args.input_shape(j))
-                    }
+        let ins = self.load_slices(&data);
+        let mut res: InputCotangents = (0..self.n_args())
+            .map(|a| {
+                wanted[a].then(|| {
+                    let mut t = args.uninit(args.input_shape(a));
+                    self.zero_unwritten(a, t.data_mut());
+                    t
                 })
             })
             .collect();
         let kept = args.saved::<Chunks>().ok().map(|c| &c.0.data[..]);
         let sw = self.steps.len() * w;
         let mut regs = self.scratch(if kept.is_some() { 0 } else { sw });
-        let mut adj = self.scratch(self.n_ids() * w);
-        let mut sums = vec![-0.0; self.steps.len()];
-        let (mut tmp_a, mut tmp_b) = (vec![0.0; w], vec![0.0; w]);
-        // Whether an id's adjoint lanes hold a contribution in this chunk (the first one
-        // is stored, later ones added; an id with none has a zero cotangent).
-        let mut written = vec![false; self.n_ids()];
+        let mut sweep = self.sweep(w);
+        // A full sum's cotangent is one number, used by the sum's own step alone.
+        let mut sum_cot: SmallVec<[f64; 4]> = SmallVec::from_elem(0.0, self.steps.len());
+        for (c, &o) in cot.iter().zip(&self.outputs) {
+            let s = o as usize - n_in;
+            if self.steps[s].op == ScalarOp::Sum {
+                sum_cot[s] = c.data()[0];
+            }
+        }
         let mut c0 = 0;
         while c0 < n {
             let len = w.min(n - c0);
             let rr: &[f64] = match kept {
                 Some(k) => &k[(c0 / w) * sw..(c0 / w + 1) * sw],
                 None => {
-                    self.chunk_forward(&ins, c0, len, &mut regs.data, &mut sums, w);
+                    self.chunk_forward(&ins, c0, len, &mut regs.data, None, w);
                     &regs.data
                 }
             };
-            let g = &mut adj.data;
-            written.fill(false);
+            sweep.state.fill(Adj::Zero);
             for (k, (c, &o)) in cot.iter().zip(&self.outputs).enumerate() {
                 if !seeded[k] {
                     continue;
                 }
                 let o = o as usize;
-                let dst = &mut g[o * w..o * w + len];
-                if self.steps[o - n_in].op == ScalarOp::Sum {
-                    dst.fill(c.data()[0]);
-                } else {
-                    dst.copy_from_slice(&c.data()[c0..c0 + len]);
+                if self.steps[o - n_in].op != ScalarOp::Sum {
+                    sweep.adj.data[o * w..o * w + len].copy_from_slice(&c.data()[c0..c0 + len]);
                 }
-                written[o] = true;
+                sweep.state[o] = Adj::Lanes;
             }
-            for (s, st) in self.steps.iter().enumerate().rev() {
-                let id = n_in + s;
-                if !live[id] || !written[id] {
-                    continue;
-                }
-                // Operands have smaller ids than the step: split the adjoints there.
-                let (lo, hi) = g.split_at_mut(id * w);
-                let gy = &hi[..len];
-                let val = |id: usize| -> Lane<'_> {
-                    if id < n_in {
-                        if self.scalar_in[id] {
-                            Lane::C(ins[id][0])
-                        } else {
-                            Lane::S(&ins[id][c0..c0 + len])
-                        }
-                    } else {
-                        let o = (id - n_in) * w;
-                        Lane::S(&rr[o..o + len])
-                    }
-                };
-                let (a, b) = (st.a as usize, st.b as usize);
-                let x = val(a);
-                if st.op == ScalarOp::Sum {
-                    let ga = &mut lo[a * w..a * w + len];
-                    if written[a] {
-                        ga.iter_mut().zip(gy).for_each(|(d, &gy)| *d += gy);
-                    } else {
-                        ga.copy_from_slice(gy);
-                    }
-                    written[a] = true;
-                    continue;
-                }
-                let y = &rr[s * w..s * w + len];
-                if st.op.is_binary() {
-                    let bv = val(b);
-                    let b_scalar = matches!(bv, Lane::C(_));
-                    let xs = x.slice(&mut tmp_a[..len]);
-                    let bs = bv.slice(&mut tmp_b[..len]);
-                    // Operand `a`'s cotangent, then `b`'s (in that order when a == b).
-                    for (second, id) in [(false, a), (true, b)] {
-                        if varies[id] {
-                            let acc = &mut lo[id * w..id * w + len];
-                            let first = !written[id];
-                            adjoint_binary(st.op, second, xs, bs, y, gy, acc, b_scalar, first);
-                            written[id] = true;
-                        }
-                    }
-                } else {
-                    let first = !written[a];
-                    adjoint_unary(st.op, x, y, gy, &mut lo[a * w..a * w + len], first);
-                    written[a] = true;
-                }
-            }
-            for (j, r) in res.iter_mut().enumerate() {
-                let Some(r) = r else { continue };
-                let gj = &g[j * w..j * w + len];
-                if self.scalar_in[j] {
-                    if written[j] {
-                        let mut acc = r.data()[0];
-                        for &v in gj {
-                            acc += v;
-                        }
-                        r.data_mut()[0] = acc;
-                    }
-                } else if written[j] {
-                    r.data_mut()[c0..c0 + len].copy_from_slice(gj);
-                } else {
-                    r.data_mut()[c0..c0 + len].fill(0.0);
-                }
-            }
+            self.chunk_reverse(&ins, c0, len, w, rr, &mut sweep, varies, live, &sum_cot);
+            let mut dst: SmallVec<[Option<&mut [f64]>; 8]> = res
+                .iter_mut()
+                .map(|r| r.as_mut().map(|t| t.data_mut()))
+                .collect();
+            self.emit(&sweep, c0, len, w, &mut dst);
             c0 += len;
         }
         Ok(res)
@@ -913,14 +1306,14 @@ impl Operator for Fused {
     ) -> Result<OutputTangents, OpError> {
         let n_in = self.n_in;
         let wanted: SmallVec<[bool; 8]> = tan.iter().map(Option::is_some).collect();
-        let varies = self.varying(&wanted);
+        let varies = self.varying(&self.per_load(&wanted));
         let varies = &varies.data;
         if self.scalar() {
             let r = &args.saved::<Regs>()?.data;
             let mut t = self.regs(self.n_ids());
             let dt = &mut t.data;
-            for (j, tj) in tan.iter().enumerate() {
-                dt[j] = tj.map_or(0.0, |t| t.data()[0]);
+            for (j, &(a, off)) in self.loads.iter().enumerate() {
+                dt[j] = tan[a as usize].map_or(0.0, |t| t.data()[off]);
             }
             for (s, st) in self.steps.iter().enumerate() {
                 let id = n_in + s;
@@ -943,20 +1336,47 @@ impl Operator for Fused {
                 .map(|(&o, sh)| Tensor::new(sh.clone(), vec![dt[o as usize]]))
                 .collect();
         }
+        if let Ok(pre) = args.saved::<Precomputed>() {
+            // d output_k = sum over inputs of grad_k . tangent.
+            return self
+                .outputs
+                .iter()
+                .enumerate()
+                .map(|(k, _)| {
+                    let mut acc = LaneSum::new();
+                    for (a, t) in tan.iter().enumerate() {
+                        if let (Some(t), Some(g)) = (t, &pre.grads[k][a]) {
+                            let prod: Vec<f64> =
+                                g.data.iter().zip(t.data()).map(|(g, t)| g * t).collect();
+                            acc.add(&prod);
+                        }
+                    }
+                    Tensor::new(self.out_shapes[k].clone(), vec![acc.total()])
+                })
+                .collect();
+        }
         let n = self.numel;
         let w = LANES.min(n);
-        let ins: SmallVec<[&[f64]; 8]> = (0..n_in)
-            .map(|j| args.input(j).map(|t| t.data()))
+        let data: SmallVec<[&[f64]; 8]> = (0..self.n_args())
+            .map(|a| args.input(a).map(|t| t.data()))
             .collect::<Result<_, _>>()?;
+        let ins = self.load_slices(&data);
+        let tdata: SmallVec<[&[f64]; 8]> = tan
+            .iter()
+            .zip(&data)
+            .map(|(t, d)| t.map_or(*d, |t| t.data()))
+            .collect();
+        // Each load's tangent (a load of an input without a tangent does not vary).
+        let tins = self.load_slices(&tdata);
         let mut outs: OutputTangents = self.out_shapes.iter().map(|sh| args.zeros(sh)).collect();
         let mut regs = self.scratch(self.steps.len() * w);
         let mut dt = self.scratch(self.steps.len() * w);
-        let mut sums = vec![-0.0; self.steps.len()];
-        let mut tsums = vec![-0.0; self.steps.len()];
+        let mut tsums: SmallVec<[LaneSum; 4]> =
+            SmallVec::from_elem(LaneSum::new(), self.steps.len());
         let mut c0 = 0;
         while c0 < n {
             let len = w.min(n - c0);
-            self.chunk_forward(&ins, c0, len, &mut regs.data, &mut sums, w);
+            self.chunk_forward(&ins, c0, len, &mut regs.data, None, w);
             for (s, st) in self.steps.iter().enumerate() {
                 let id = n_in + s;
                 if !varies[id] {
@@ -968,7 +1388,7 @@ impl Operator for Fused {
                     if !varies[id] {
                         None
                     } else if id < n_in {
-                        let t = tan[id].map(|t| t.data()).unwrap_or(&[]);
+                        let t = tins[id];
                         Some(if self.scalar_in[id] {
                             Lane::C(t[0])
                         } else {
@@ -993,12 +1413,10 @@ impl Operator for Fused {
                 };
                 let (a, b) = (st.a as usize, st.b as usize);
                 if st.op == ScalarOp::Sum {
-                    if let Some(ta) = tl(a) {
-                        let mut acc = tsums[s];
-                        for i in 0..len {
-                            acc += ta.at(i);
-                        }
-                        tsums[s] = acc;
+                    match tl(a) {
+                        Some(Lane::S(t)) => tsums[s].add(t),
+                        Some(Lane::C(c)) => tsums[s].add_copies(c, len),
+                        None => {}
                     }
                     continue;
                 }
@@ -1032,7 +1450,7 @@ impl Operator for Fused {
         for (t, &o) in outs.iter_mut().zip(&self.outputs) {
             let s = o as usize - n_in;
             if varies[o as usize] && self.steps[s].op == ScalarOp::Sum {
-                t.data_mut()[0] = tsums[s];
+                t.data_mut()[0] = tsums[s].total();
             }
         }
         Ok(outs)
@@ -1043,9 +1461,20 @@ impl Operator for Fused {
     }
 }
 
-/// `ga += g f'(x)` (with `first`, `ga = g f'(x)`) over a chunk, one loop per function.
+/// `acc += c g` (with `first`, `acc = c g`) over a chunk.
 #[inline]
-fn adjoint_unary(op: ScalarOp, x: Lane<'_>, y: &[f64], g: &[f64], ga: &mut [f64], first: bool) {
+fn scaled(acc: &mut [f64], g: &[f64], c: f64, first: bool) {
+    if first {
+        acc.iter_mut().zip(g).for_each(|(d, &g)| *d = g * c);
+    } else {
+        acc.iter_mut().zip(g).for_each(|(d, &g)| *d += g * c);
+    }
+}
+
+/// `ga += g f'(x)` (with `first`, `ga = g f'(x)`) over a chunk, one loop per function;
+/// `g` may be one number for every lane.
+#[inline]
+fn adjoint_unary(op: ScalarOp, x: Lane<'_>, y: &[f64], g: Lane<'_>, ga: &mut [f64], first: bool) {
     use ScalarOp::*;
     let Lane::S(x) = x else {
         // A unary step of a vector kernel reads a full-size value.
@@ -1053,13 +1482,26 @@ fn adjoint_unary(op: ScalarOp, x: Lane<'_>, y: &[f64], g: &[f64], ga: &mut [f64]
     };
     macro_rules! each {
         ($f:expr) => {
-            if first {
-                for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
-                    *d = $f(x, y, g);
+            match (g, first) {
+                (Lane::S(g), true) => {
+                    for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
+                        *d = $f(x, y, g);
+                    }
                 }
-            } else {
-                for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
-                    *d += $f(x, y, g);
+                (Lane::S(g), false) => {
+                    for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
+                        *d += $f(x, y, g);
+                    }
+                }
+                (Lane::C(g), true) => {
+                    for ((d, &x), &y) in ga.iter_mut().zip(x).zip(y) {
+                        *d = $f(x, y, g);
+                    }
+                }
+                (Lane::C(g), false) => {
+                    for ((d, &x), &y) in ga.iter_mut().zip(x).zip(y) {
+                        *d += $f(x, y, g);
+                    }
                 }
             }
         };

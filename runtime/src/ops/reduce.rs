@@ -23,6 +23,55 @@ use crate::tensor::Tensor;
 use smallvec::smallvec;
 use std::sync::Arc;
 
+/// A full sum in a fixed order that vectorizes: element `i` goes to accumulator `i mod 8`
+/// (each starting at -0.0, the empty sum), and the eight are added pairwise at the end.
+/// Adding a vector in consecutive pieces that each start at a multiple of 8 — as fused
+/// kernels do, chunk by chunk — gives the same bits as adding it at once, so a fused
+/// `sum` equals the unfused one exactly. (Eight accumulators also round less than one.)
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct LaneSum([f64; 8]);
+
+impl LaneSum {
+    /// The empty sum.
+    pub(crate) const fn new() -> Self {
+        LaneSum([-0.0; 8])
+    }
+
+    /// The sum of `x`.
+    pub(crate) fn of(x: &[f64]) -> f64 {
+        let mut s = LaneSum::new();
+        s.add(x);
+        s.total()
+    }
+
+    /// Adds the next piece (it starts at a multiple of 8 unless it is the last).
+    #[inline]
+    pub(crate) fn add(&mut self, x: &[f64]) {
+        let mut it = x.chunks_exact(8);
+        for c in &mut it {
+            for k in 0..8 {
+                self.0[k] += c[k];
+            }
+        }
+        for (k, &v) in it.remainder().iter().enumerate() {
+            self.0[k] += v;
+        }
+    }
+
+    /// Adds `n` copies of `c` (a piece of a broadcast operand), as [`LaneSum::add`] would.
+    pub(crate) fn add_copies(&mut self, c: f64, n: usize) {
+        for k in 0..n {
+            self.0[k % 8] += c;
+        }
+    }
+
+    /// The sum so far.
+    pub(crate) fn total(&self) -> f64 {
+        let a = &self.0;
+        ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
+    }
+}
+
 /// Which reduction.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ReduceKind {
@@ -192,8 +241,7 @@ impl Operator for Reduce {
         if outputs[0].numel() == 1 && matches!(self.kind, Sum | Mean) {
             // Full reduction: a straight sum (no index map needed).
             let count = x.len().max(1) as f64;
-            outputs[0].data_mut()[0] =
-                x.iter().sum::<f64>() / if self.kind == Mean { count } else { 1.0 };
+            outputs[0].data_mut()[0] = LaneSum::of(x) / if self.kind == Mean { count } else { 1.0 };
             return Ok(None);
         }
         let (bc, n) = self.groups(inputs[0].shape())?;

@@ -116,6 +116,10 @@ impl Operator for Reshape {
         Uses::NONE
     }
 
+    fn flat_view(&self, _input: &Shape) -> Option<usize> {
+        Some(0)
+    }
+
     fn vjp(
         &self,
         args: &DerivArgs<'_>,

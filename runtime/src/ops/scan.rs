@@ -114,7 +114,10 @@ impl ScalarBody {
             return None;
         }
         let ins = &body.instrs[0];
-        let kernel = ins.kernel.clone().filter(|k| k.is_scalar())?;
+        let kernel = ins
+            .kernel
+            .clone()
+            .filter(|k| k.is_scalar() && !k.has_views())?;
         if body.values.iter().any(|v| v.shape.numel() != 1) {
             return None;
         }

@@ -326,6 +326,14 @@ impl Operator for Slice {
         Uses::NONE
     }
 
+    fn flat_view(&self, input: &Shape) -> Option<usize> {
+        let p = self.plan(input).ok()?;
+        // One run of `len` positions per outer index, and the runs adjacent: a unit step
+        // (or a single position) over the whole tensor (one outer index) or the full axis.
+        let unit = p.step == 1 || p.len <= 1;
+        (unit && (p.outer == 1 || (p.first == 0 && p.len == p.n))).then_some(p.first * p.inner)
+    }
+
     fn vjp(
         &self,
         args: &DerivArgs<'_>,

@@ -351,13 +351,7 @@ enum Adj {
 impl Sweep {
     /// Adds `c` to every lane of `id`'s adjoint.
     fn add_const(&mut self, id: usize, c: f64, w: usize, len: usize) {
-        match self.state[id] {
-            Adj::Zero => self.state[id] = Adj::Const(c),
-            Adj::Const(k) => self.state[id] = Adj::Const(k + c),
-            Adj::Lanes => self.adj.data[id * w..id * w + len]
-                .iter_mut()
-                .for_each(|d| *d += c),
-        }
+        add_const(&mut self.state, &mut self.adj.data, id, c, w, len);
     }
 }
 
@@ -682,19 +676,7 @@ impl Fused {
         for (s, st) in self.steps.iter().enumerate() {
             let (lo, hi) = regs.split_at_mut(s * w);
             let dst = &mut hi[..len];
-            let lane = |id: u32| -> Lane<'_> {
-                let id = id as usize;
-                if id < self.n_in {
-                    if self.scalar_in[id] {
-                        Lane::C(ins[id][0])
-                    } else {
-                        Lane::S(&ins[id][c0..c0 + len])
-                    }
-                } else {
-                    let o = (id - self.n_in) * w;
-                    Lane::S(&lo[o..o + len])
-                }
-            };
+            let lane = |id: u32| self.lane(ins, lo, id as usize, c0, len, w);
             let a = lane(st.a);
             if st.op == ScalarOp::Sum {
                 if let Some(sums) = sums.as_deref_mut() {
@@ -771,67 +753,23 @@ impl Fused {
                 sw.add_const(a, sum_cot[s], w, len);
                 continue;
             }
-            let val = |id: usize| -> Lane<'_> {
-                if id < n_in {
-                    if self.scalar_in[id] {
-                        Lane::C(ins[id][0])
-                    } else {
-                        Lane::S(&ins[id][c0..c0 + len])
-                    }
-                } else {
-                    let o = (id - n_in) * w;
-                    Lane::S(&rr[o..o + len])
-                }
-            };
             let y = &rr[s * w..s * w + len];
-            let x = val(a);
-            let bv = val(b);
-            // Derivatives that are constants (of a sum, a difference, a product with a
-            // broadcast operand) pass a constant adjoint on without a pass over the lanes.
-            if let Adj::Const(k) = gstate {
-                let c = match (st.op, x, bv) {
-                    (ScalarOp::Neg, _, _) => Some((-k, 0.0)),
-                    (ScalarOp::Add, _, _) => Some((k, k)),
-                    (ScalarOp::Sub, _, _) => Some((k, -k)),
-                    (ScalarOp::Mul, Lane::C(xa), Lane::C(xb)) => Some((k * xb, k * xa)),
-                    _ => None,
-                };
-                if let Some((ca, cb)) = c {
-                    if varies[a] {
-                        sw.add_const(a, ca, w, len);
-                    }
-                    if st.op.is_binary() && varies[b] {
-                        sw.add_const(b, cb, w, len);
-                    }
-                    continue;
-                }
-            }
+            let x = self.lane(ins, rr, a, c0, len, w);
+            let bv = self.lane(ins, rr, b, c0, len, w);
             // Operands have smaller ids than the step: split the adjoints there.
             let (lo, hi) = sw.adj.data.split_at_mut(id * w);
+            let state = &mut sw.state;
             let gy = match gstate {
                 Adj::Const(k) => Lane::C(k),
                 _ => Lane::S(&hi[..len]),
             };
-            let state = &mut sw.state;
-            // The adjoint lanes of operand `id`, with whether this is their first write
-            // (a constant adjoint is written out first).
-            let mut target = |id: usize, lo: &mut [f64]| -> bool {
-                match state[id] {
-                    Adj::Zero => {
-                        state[id] = Adj::Lanes;
-                        true
-                    }
-                    Adj::Lanes => false,
-                    Adj::Const(k) => {
-                        lo[id * w..id * w + len].fill(k);
-                        state[id] = Adj::Lanes;
-                        false
-                    }
-                }
-            };
             if !st.op.is_binary() {
-                let first = target(a, lo);
-                adjoint_unary(st.op, x, y, gy, &mut lo[a * w..a * w + len], first);
+                if let (ScalarOp::Neg, Lane::C(k)) = (st.op, gy) {
+                    add_const(state, lo, a, -k, w, len);
+                } else {
+                    let first = take_lanes(state, lo, a, w, len);
+                    adjoint_unary(st.op, x, y, gy, &mut lo[a * w..a * w + len], first);
+                }
                 continue;
             }
             // Operand `a`'s cotangent, then `b`'s (in that order when a == b).
@@ -839,32 +777,38 @@ impl Fused {
                 if !varies[id] {
                     continue;
                 }
-                let first = target(id, lo);
-                let (other, acc) = (if second { x } else { bv }, id * w);
+                let other = if second { x } else { bv };
+                let sign = if second && st.op == ScalarOp::Sub {
+                    -1.0
+                } else {
+                    1.0
+                };
+                // A constant partial derivative (of a sum, a difference, a product by a
+                // broadcast operand) passes a constant adjoint on as one number.
                 match (st.op, gy, other) {
-                    // g * (the other operand): a scaled copy.
-                    (ScalarOp::Mul, Lane::S(g), Lane::C(c)) => {
-                        scaled(&mut lo[acc..acc + len], g, c, first)
+                    (ScalarOp::Add | ScalarOp::Sub, Lane::C(k), _) => {
+                        add_const(state, lo, id, sign * k, w, len);
+                        continue;
                     }
-                    (ScalarOp::Mul, Lane::C(k), Lane::S(o)) => {
-                        scaled(&mut lo[acc..acc + len], o, k, first)
+                    (ScalarOp::Mul, Lane::C(k), Lane::C(c)) => {
+                        add_const(state, lo, id, k * c, w, len);
+                        continue;
                     }
+                    _ => {}
+                }
+                let first = take_lanes(state, lo, id, w, len);
+                let acc = &mut lo[id * w..id * w + len];
+                match (st.op, gy, other) {
+                    // The partial derivative is 1, -1 or the other operand: a scaled copy.
+                    (ScalarOp::Add | ScalarOp::Sub, Lane::S(g), _) => scaled(acc, g, sign, first),
+                    (ScalarOp::Mul, Lane::S(g), Lane::C(c)) => scaled(acc, g, c, first),
+                    (ScalarOp::Mul, Lane::C(k), Lane::S(o)) => scaled(acc, o, k, first),
                     _ => {
                         let g = gy.slice(&mut sw.tmp_g[..len]);
                         let xs = x.slice(&mut sw.tmp_a[..len]);
                         let bs = bv.slice(&mut sw.tmp_b[..len]);
                         let b_scalar = matches!(bv, Lane::C(_));
-                        adjoint_binary(
-                            st.op,
-                            second,
-                            xs,
-                            bs,
-                            y,
-                            g,
-                            &mut lo[acc..acc + len],
-                            b_scalar,
-                            first,
-                        );
+                        adjoint_binary(st.op, second, xs, bs, y, g, acc, b_scalar, first);
                     }
                 }
             }
@@ -1018,13 +962,41 @@ impl Fused {
                 let Some((c, g)) = terms.next() else {
                     return Ok(Some(args.zeros(args.input_shape(a))));
                 };
-                let mut d: Vec<f64> = g.iter().map(|&g| c * g).collect();
+                let mut d: Vec<f64> = if c == 1.0 {
+                    g.to_vec()
+                } else {
+                    g.iter().map(|&g| c * g).collect()
+                };
                 for (c, g) in terms {
                     d.iter_mut().zip(g).for_each(|(d, &g)| *d += c * g);
                 }
                 Tensor::new(args.input_shape(a).clone(), d).map(Some)
             })
             .collect()
+    }
+
+    /// The lanes of id `id` in the chunk at `c0`: a load's elements (or its one element,
+    /// broadcast), or a step's registers in `regs`.
+    #[inline(always)]
+    fn lane<'a>(
+        &self,
+        ins: &[&'a [f64]],
+        regs: &'a [f64],
+        id: usize,
+        c0: usize,
+        len: usize,
+        w: usize,
+    ) -> Lane<'a> {
+        if id < self.n_in {
+            if self.scalar_in[id] {
+                Lane::C(ins[id][0])
+            } else {
+                Lane::S(&ins[id][c0..c0 + len])
+            }
+        } else {
+            let o = (id - self.n_in) * w;
+            Lane::S(&regs[o..o + len])
+        }
     }
 
     /// Elements of the registers of every chunk (what a linearizing pass keeps).
@@ -1458,6 +1430,34 @@ impl Operator for Fused {
 
     fn has_jvp(&self) -> bool {
         true
+    }
+}
+
+/// Adds `c` to every lane of `id`'s adjoint (a constant stays one number).
+#[inline]
+fn add_const(state: &mut [Adj], lanes: &mut [f64], id: usize, c: f64, w: usize, len: usize) {
+    match state[id] {
+        Adj::Zero => state[id] = Adj::Const(c),
+        Adj::Const(k) => state[id] = Adj::Const(k + c),
+        Adj::Lanes => lanes[id * w..id * w + len].iter_mut().for_each(|d| *d += c),
+    }
+}
+
+/// Makes `id`'s adjoint lanes hold its value (a constant is written out) and says
+/// whether this is their first write.
+#[inline]
+fn take_lanes(state: &mut [Adj], lanes: &mut [f64], id: usize, w: usize, len: usize) -> bool {
+    match state[id] {
+        Adj::Zero => {
+            state[id] = Adj::Lanes;
+            true
+        }
+        Adj::Lanes => false,
+        Adj::Const(k) => {
+            lanes[id * w..id * w + len].fill(k);
+            state[id] = Adj::Lanes;
+            false
+        }
     }
 }
 

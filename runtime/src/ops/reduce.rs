@@ -23,18 +23,23 @@ use crate::tensor::Tensor;
 use smallvec::smallvec;
 use std::sync::Arc;
 
-/// A full sum in a fixed order that vectorizes: element `i` goes to accumulator `i mod 8`
-/// (each starting at -0.0, the empty sum), and the eight are added pairwise at the end.
-/// Adding a vector in consecutive pieces that each start at a multiple of 8 — as fused
-/// kernels do, chunk by chunk — gives the same bits as adding it at once, so a fused
-/// `sum` equals the unfused one exactly. (Eight accumulators also round less than one.)
+/// Accumulators of a [`LaneSum`]: four vector registers' worth, so that the additions of
+/// consecutive elements do not wait for each other.
+const SUM_LANES: usize = 16;
+
+/// A full sum in a fixed order that vectorizes: element `i` goes to accumulator
+/// `i mod 16` (each starting at -0.0, the empty sum), and the sixteen are added pairwise
+/// at the end. Adding a vector in consecutive pieces that each start at a multiple of 16
+/// — as fused kernels do, chunk by chunk — gives the same bits as adding it at once, so a
+/// fused `sum` equals the unfused one exactly. (Several accumulators also round less
+/// than one.)
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct LaneSum([f64; 8]);
+pub(crate) struct LaneSum([f64; SUM_LANES]);
 
 impl LaneSum {
     /// The empty sum.
     pub(crate) const fn new() -> Self {
-        LaneSum([-0.0; 8])
+        LaneSum([-0.0; SUM_LANES])
     }
 
     /// The sum of `x`.
@@ -44,12 +49,12 @@ impl LaneSum {
         s.total()
     }
 
-    /// Adds the next piece (it starts at a multiple of 8 unless it is the last).
+    /// Adds the next piece (it starts at a multiple of 16 unless it is the last).
     #[inline]
     pub(crate) fn add(&mut self, x: &[f64]) {
-        let mut it = x.chunks_exact(8);
+        let mut it = x.chunks_exact(SUM_LANES);
         for c in &mut it {
-            for k in 0..8 {
+            for k in 0..SUM_LANES {
                 self.0[k] += c[k];
             }
         }
@@ -61,14 +66,21 @@ impl LaneSum {
     /// Adds `n` copies of `c` (a piece of a broadcast operand), as [`LaneSum::add`] would.
     pub(crate) fn add_copies(&mut self, c: f64, n: usize) {
         for k in 0..n {
-            self.0[k % 8] += c;
+            self.0[k % SUM_LANES] += c;
         }
     }
 
     /// The sum so far.
     pub(crate) fn total(&self) -> f64 {
-        let a = &self.0;
-        ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
+        let mut a = self.0;
+        let mut n = SUM_LANES;
+        while n > 1 {
+            n /= 2;
+            for k in 0..n {
+                a[k] = a[2 * k] + a[2 * k + 1];
+            }
+        }
+        a[0]
     }
 }
 

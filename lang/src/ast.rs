@@ -56,6 +56,49 @@ pub enum BinOp {
     Pow,
 }
 
+/// A comparison in an expression.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CmpOp {
+    /// `<`
+    Lt,
+    /// `<=`
+    Le,
+    /// `>`
+    Gt,
+    /// `>=`
+    Ge,
+    /// `==`
+    Eq,
+    /// `!=`
+    Ne,
+}
+
+impl CmpOp {
+    /// The operator as written.
+    pub fn symbol(self) -> &'static str {
+        match self {
+            CmpOp::Lt => "<",
+            CmpOp::Le => "<=",
+            CmpOp::Gt => ">",
+            CmpOp::Ge => ">=",
+            CmpOp::Eq => "==",
+            CmpOp::Ne => "!=",
+        }
+    }
+
+    /// The runtime operator that computes it (`less`, ...).
+    pub fn op_name(self) -> &'static str {
+        match self {
+            CmpOp::Lt => "less",
+            CmpOp::Le => "less_equal",
+            CmpOp::Gt => "greater",
+            CmpOp::Ge => "greater_equal",
+            CmpOp::Eq => "equal",
+            CmpOp::Ne => "not_equal",
+        }
+    }
+}
+
 /// One index position: a single expression or a slice `start:stop:step`.
 // Syntax-tree nodes are built once per file; their size does not matter.
 #[allow(clippy::large_enum_variant)]
@@ -132,10 +175,11 @@ impl Drop for Expr {
             k,
             ExprKind::Bool(false),
         ) {
-            ExprKind::Binary(_, a, b) => {
+            ExprKind::Binary(_, a, b) | ExprKind::Compare(_, a, b) => {
                 stack.push(*a);
                 stack.push(*b);
             }
+            ExprKind::If(c, a, b) => stack.extend([*c, *a, *b]),
             ExprKind::Neg(x) | ExprKind::Field(x, _) => stack.push(*x),
             ExprKind::Call(f, args) => {
                 stack.push(*f);
@@ -158,6 +202,8 @@ impl Drop for Expr {
         if !matches!(
             self.kind,
             ExprKind::Binary(..)
+                | ExprKind::Compare(..)
+                | ExprKind::If(..)
                 | ExprKind::Neg(_)
                 | ExprKind::Field(..)
                 | ExprKind::Call(..)
@@ -196,6 +242,10 @@ pub enum ExprKind {
     Neg(Box<Expr>),
     /// `a op b`
     Binary(BinOp, Box<Expr>, Box<Expr>),
+    /// `a < b` (and the other comparisons): 1 where it holds, 0 elsewhere.
+    Compare(CmpOp, Box<Expr>, Box<Expr>),
+    /// `if cond then a else b`: `a` where `cond` is nonzero, `b` elsewhere.
+    If(Box<Expr>, Box<Expr>, Box<Expr>),
     /// `solve x = x0, ... such that { ... } using method(...)`
     Solve(Box<SolveExpr>),
     /// `scan k in range(n) with x = x0, ... { ... }`

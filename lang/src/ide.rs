@@ -332,10 +332,11 @@ fn children(e: &Expr) -> Vec<&Expr> {
                 }
             }
         }
-        ExprKind::Binary(_, a, b) => {
+        ExprKind::Binary(_, a, b) | ExprKind::Compare(_, a, b) => {
             v.push(&**a);
             v.push(&**b);
         }
+        ExprKind::If(c, a, b) => v.extend([&**c, &**a, &**b]),
         ExprKind::Solve(s) => {
             v.extend(s.states.iter().map(|st| &st.init));
             v.extend(s.lets.iter().map(|b| &b.value));

@@ -118,6 +118,10 @@ fn written_unit(e: &Expr) -> Option<String> {
                 stack.push(b);
                 stack.push(a);
             }
+            ExprKind::If(_, a, b) => {
+                stack.push(b);
+                stack.push(a);
+            }
             _ => {}
         }
     }

@@ -40,6 +40,12 @@ fn rule_name(r: &Rule) -> String {
         Rule::int => "an integer".into(),
         Rule::string => "a string".into(),
         Rule::cmp => "`<=`, `>=` or `==`".into(),
+        Rule::rel => "a comparison (`<`, `<=`, `>`, `>=`, `==`, `!=`)".into(),
+        Rule::cond => "an expression".into(),
+        Rule::if_expr => "an expression".into(),
+        Rule::kw_if => "`if`".into(),
+        Rule::kw_then => "`then`".into(),
+        Rule::kw_else => "`else`".into(),
         Rule::EOI => "end of file".into(),
         Rule::dims => "dimensions like `[3]`".into(),
         Rule::bounds => "`in [lower, upper]`".into(),
@@ -607,6 +613,32 @@ impl Builder<'_> {
             .parse(p.into_inner())
     }
 
+    /// An expression that may be a comparison (`cond`), or a plain `expr`.
+    fn cond(&self, p: Pair<Rule>) -> Expr {
+        if p.as_rule() == Rule::expr {
+            return self.expr(p);
+        }
+        let span = self.span(&p);
+        let mut it = p.into_inner();
+        let lhs = self.expr(it.next().expect("left operand"));
+        let Some(rel) = it.next() else {
+            return lhs;
+        };
+        let op = match rel.as_str() {
+            "<" => CmpOp::Lt,
+            "<=" => CmpOp::Le,
+            ">" => CmpOp::Gt,
+            ">=" => CmpOp::Ge,
+            "==" => CmpOp::Eq,
+            _ => CmpOp::Ne,
+        };
+        let rhs = self.expr(it.next().expect("right operand"));
+        Expr {
+            kind: ExprKind::Compare(op, Box::new(lhs), Box::new(rhs)),
+            span,
+        }
+    }
+
     fn state_init(&self, p: Pair<Rule>) -> StateInit {
         let mut it = p.into_inner();
         let name = self.ident(it.next().expect("state name"));
@@ -644,7 +676,7 @@ impl Builder<'_> {
                     },
                     None => Arg {
                         name: None,
-                        value: self.expr(first),
+                        value: self.cond(first),
                     },
                 }
             })
@@ -655,7 +687,7 @@ impl Builder<'_> {
         let whole = self.span(&p);
         let mut inner = p.into_inner();
         let first = inner.next().expect("primary");
-        let parenthesized = first.as_rule() == Rule::expr;
+        let parenthesized = matches!(first.as_rule(), Rule::expr | Rule::cond);
         let mut e = self.primary(first);
         if parenthesized {
             // `( expr )`: the expression's span covers its parentheses.
@@ -765,6 +797,16 @@ impl Builder<'_> {
             Rule::boolean => ExprKind::Bool(p.as_str() == "true"),
             Rule::ident => ExprKind::Name(self.ident(p)),
             Rule::expr => return self.expr(p),
+            Rule::cond => return self.cond(p),
+            Rule::if_expr => {
+                let mut it = p.into_inner().filter(|q| {
+                    !matches!(q.as_rule(), Rule::kw_if | Rule::kw_then | Rule::kw_else)
+                });
+                let c = self.cond(it.next().expect("condition"));
+                let a = self.expr(it.next().expect("then branch"));
+                let b = self.expr(it.next().expect("else branch"));
+                ExprKind::If(Box::new(c), Box::new(a), Box::new(b))
+            }
             Rule::solve_expr => {
                 let mut e = SolveExpr {
                     states: Vec::new(),

@@ -290,6 +290,46 @@ impl Lowerer<'_> {
                 self.unary_node("neg", tv, e.span).map(Val::T)
             }
             ExprKind::Binary(..) => self.binary_chain(scope, e).map(Val::T),
+            ExprKind::Compare(op, ea, eb) => {
+                let (a, b) = (self.tensor(scope, ea), self.tensor(scope, eb));
+                let (a, b) = (a?, b?);
+                if a.dim != b.dim {
+                    let msg = format!(
+                        "cannot compare (`{}`) quantities of different units",
+                        op.symbol()
+                    );
+                    self.unit_mismatch(ea.span, a.dim, eb.span, b.dim, &msg);
+                    return Err(Reported);
+                }
+                self.node(op.op_name(), &Attrs::new(), &[&a, &b], Dim::NONE, e.span)
+                    .map(Val::T)
+            }
+            ExprKind::If(ec, ea, eb) => {
+                let c = self.tensor(scope, ec);
+                let (a, b) = (self.tensor(scope, ea), self.tensor(scope, eb));
+                let (c, a, b) = (c?, a?, b?);
+                if !c.dim.is_dimensionless() {
+                    self.err(
+                        Diagnostic::error(ec.span, "the condition of `if` must be dimensionless")
+                            .with_label(format!("this is [{}]", crate::units::display_unit(c.dim)))
+                            .with_hint("compare it: `if x > 0 [m] then ...`"),
+                    );
+                    return Err(Reported);
+                }
+                if a.dim != b.dim {
+                    self.unit_mismatch(
+                        ea.span,
+                        a.dim,
+                        eb.span,
+                        b.dim,
+                        "the branches of `if` have different units",
+                    );
+                    return Err(Reported);
+                }
+                let dim = a.dim;
+                self.node("where", &Attrs::new(), &[&c, &a, &b], dim, e.span)
+                    .map(Val::T)
+            }
             ExprKind::Index(base, items) => {
                 if let Some(r) = self.step_index(scope, base, items, e.span) {
                     return r.map(Val::T);

@@ -982,10 +982,11 @@ fn expr_mentions(e: &Expr, var: &str) -> bool {
                     }
                 }
             }
-            ExprKind::Binary(_, a, b) => {
+            ExprKind::Binary(_, a, b) | ExprKind::Compare(_, a, b) => {
                 stack.push(a);
                 stack.push(b);
             }
+            ExprKind::If(c, a, b) => stack.extend([&**c, &**a, &**b]),
             ExprKind::Solve(_) | ExprKind::Scan(_) => {}
         }
     }

@@ -133,7 +133,7 @@ fn tokenize(text: &str) -> Result<(Vec<Token>, Vec<Gap>), Box<Diagnostic>> {
                 Kind::Infix(text.as_bytes()[s])
             }
             Rule::neg | Rule::pos => Kind::Prefix,
-            Rule::cmp => Kind::Cmp,
+            Rule::cmp | Rule::rel => Kind::Cmp,
             Rule::number
             | Rule::int
             | Rule::ident
@@ -161,7 +161,10 @@ fn tokenize(text: &str) -> Result<(Vec<Token>, Vec<Gap>), Box<Diagnostic>> {
             | Rule::kw_in
             | Rule::kw_scale
             | Rule::kw_true
-            | Rule::kw_false => Kind::Word,
+            | Rule::kw_false
+            | Rule::kw_if
+            | Rule::kw_then
+            | Rule::kw_else => Kind::Word,
             _ => continue,
         };
         skip_until = e;

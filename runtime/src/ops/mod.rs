@@ -5,6 +5,7 @@ pub mod binary;
 pub(crate) mod broadcast;
 pub mod call;
 pub mod concat;
+pub mod conditional;
 pub mod cross;
 pub mod cumsum;
 pub mod fill;
@@ -38,6 +39,7 @@ impl Registry {
 pub fn register_primitives(r: &mut Registry) {
     binary::register(r);
     concat::register(r);
+    conditional::register(r);
     cross::register(r);
     cumsum::register(r);
     fill::register(r);

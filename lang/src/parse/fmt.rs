@@ -312,6 +312,9 @@ fn is_keyword(w: &str) -> bool {
             | "using"
             | "such"
             | "that"
+            | "if"
+            | "then"
+            | "else"
     )
 }
 
@@ -684,6 +687,14 @@ mod tests {
         assert_eq!(fmt("# only a comment"), "# only a comment\n");
         assert_eq!(fmt(""), "");
         assert_eq!(fmt("let s = \"a # b\"  # c\n"), "let s = \"a # b\"  # c\n");
+    }
+
+    #[test]
+    fn comparisons_and_conditionals() {
+        assert_eq!(
+            fmt("let y = if x>1 then x^2 else(x!=0)*x\nminimize where(x<1,y,2*y)\n"),
+            "let y = if x > 1 then x^2 else (x != 0) * x\nminimize where(x < 1, y, 2 * y)\n"
+        );
     }
 
     #[test]

@@ -304,6 +304,18 @@ pub struct Fused {
     /// several threads).
     spare: Spares<f64>,
     spare_flags: Spares<bool>,
+    /// The masks of the last reverse sweep, for the next one with the same request.
+    masks: Mutex<Option<Arc<Masks>>>,
+}
+
+/// The masks of a reverse sweep for one request: which loads vary and which outputs are
+/// seeded (the key), which ids carry derivatives and which steps the sweep visits.
+#[derive(Debug)]
+struct Masks {
+    wanted: Vec<bool>,
+    seeded: Vec<bool>,
+    varies: Vec<bool>,
+    live: Vec<bool>,
 }
 
 /// Spare buffers of one element type, shared by the threads that run a kernel.
@@ -481,6 +493,7 @@ impl Fused {
             members,
             spare: Arc::default(),
             spare_flags: Arc::default(),
+            masks: Mutex::new(None),
         }
     }
 
@@ -628,6 +641,31 @@ impl Fused {
             }
         }
         Ok(())
+    }
+
+    /// The masks of a reverse sweep in which loads `wanted` vary and outputs `seeded`
+    /// have nonzero cotangents: computed once per request (a kernel of 10^5 steps would
+    /// otherwise walk its steps twice more per sweep), shared by the threads.
+    fn masks(&self, wanted: &[bool], seeded: &[bool]) -> Arc<Masks> {
+        if let Ok(m) = self.masks.lock()
+            && let Some(m) = m.as_ref()
+            && m.wanted == wanted
+            && m.seeded == seeded
+        {
+            return m.clone();
+        }
+        let varies = std::mem::take(&mut self.varying(wanted).data);
+        let live = std::mem::take(&mut self.live(&varies, seeded).data);
+        let m = Arc::new(Masks {
+            wanted: wanted.to_vec(),
+            seeded: seeded.to_vec(),
+            varies,
+            live,
+        });
+        if let Ok(mut slot) = self.masks.lock() {
+            *slot = Some(m.clone());
+        }
+        m
     }
 
     /// Which ids carry derivatives: the varying inputs and what depends on them.
@@ -1180,14 +1218,12 @@ impl Operator for Fused {
         cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<InputCotangents, OpError> {
-        let varies = self.varying(&self.per_load(wanted));
-        let varies = &varies.data;
         let seeded: SmallVec<[bool; 4]> = cot
             .iter()
             .map(|c| c.data().iter().any(|&x| x != 0.0))
             .collect();
-        let live = self.live(varies, &seeded);
-        let live = &live.data;
+        let masks = self.masks(&self.per_load(wanted), &seeded);
+        let (varies, live) = (&masks.varies[..], &masks.live[..]);
         let n_in = self.n_in;
         if self.scalar() {
             let r = &args.saved::<Regs>()?.data;

@@ -389,11 +389,8 @@ impl Scan {
         for o in outputs[self.n_carry..].iter_mut() {
             o.data_mut().fill(0.0);
         }
-        let mut all = if save {
-            vec![0.0; self.steps * n_ids]
-        } else {
-            Vec::new()
-        };
+        // Every step's registers, appended (written once, never zero-filled).
+        let mut all = Vec::with_capacity(if save { self.steps * n_ids } else { 0 });
         let mut r = vec![0.0; n_ids];
         let mut y = vec![0.0; fast.bout.len()];
         for t in 0..self.steps {
@@ -410,7 +407,7 @@ impl Scan {
             }
             k.run_scalar(&mut r);
             if save {
-                all[t * n_ids..(t + 1) * n_ids].copy_from_slice(&r);
+                all.extend_from_slice(&r);
             }
             for (v, src) in y.iter_mut().zip(&fast.bout) {
                 *v = match *src {

@@ -404,6 +404,8 @@ pub enum Item {
         /// Span.
         span: Span,
     },
+    /// `const`: a compile-time constant, visible in components too.
+    Const(Binding),
     /// `param`.
     Param(Binding),
     /// `design`.

@@ -95,6 +95,8 @@ impl DeclType {
 /// The kind of a declaration.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum DeclKind {
+    /// `const`.
+    Const,
     /// `param`.
     Param,
     /// `design`.
@@ -121,6 +123,7 @@ impl DeclKind {
     /// The keyword or a short description.
     pub fn word(self) -> &'static str {
         match self {
+            DeclKind::Const => "const",
             DeclKind::Param => "param",
             DeclKind::Design => "design",
             DeclKind::Let => "let",
@@ -367,7 +370,7 @@ fn children(e: &Expr) -> Vec<&Expr> {
 fn item_exprs(it: &Item) -> Vec<&Expr> {
     match it {
         Item::Use { .. } => vec![],
-        Item::Param(b) | Item::Let(b) | Item::Output(b) => vec![&b.value],
+        Item::Param(b) | Item::Let(b) | Item::Output(b) | Item::Const(b) => vec![&b.value],
         Item::Design(d) => {
             let mut v = vec![&d.binding.value];
             if let Some((lo, hi)) = &d.bounds {
@@ -432,6 +435,7 @@ fn collect_decls(ast: &FileAst, out: &mut Vec<Decl>) {
                 component: None,
             }),
             Item::Param(b) => out.push(top(&b.name, DeclKind::Param, b.span)),
+            Item::Const(b) => out.push(top(&b.name, DeclKind::Const, b.span)),
             Item::Design(d) => out.push(top(&d.binding.name, DeclKind::Design, d.binding.span)),
             Item::Let(b) => out.push(top(&b.name, DeclKind::Let, b.span)),
             Item::Output(b) => out.push(top(&b.name, DeclKind::Output, b.span)),
@@ -589,7 +593,7 @@ pub enum Target<'a> {
 const KEYWORDS: &[&str] = &[
     "use", "param", "design", "let", "model", "output", "minimize", "maximize", "subject", "to",
     "report", "in", "scale", "true", "false", "solve", "such", "that", "using", "scan", "range",
-    "with", "next", "stack", "sum", "average",
+    "with", "next", "stack", "sum", "average", "if", "then", "else", "const",
 ];
 
 fn is_ident_char(b: u8) -> bool {

@@ -71,6 +71,8 @@ enum Def {
     /// A declaration that failed to compile (already reported): uses fail silently.
     Failed,
     Input(TVal),
+    /// A `const`: a compile-time constant, seen by components too.
+    Const(TVal),
     Let(usize, Binding),
     Model(Arc<ModelDecl>),
     Module(String),
@@ -159,6 +161,9 @@ pub(crate) struct Lowerer<'r> {
     globals: Option<Arc<HashMap<String, Def>>>,
     /// Names defined by declarations with a syntax error (left out of the syntax tree):
     /// their uses are not reported as unknown.
+    /// What each top-level value is ("a design variable", ...), for the hints of
+    /// unknown names in constants and component bodies.
+    top_kinds: HashMap<String, &'static str>,
     broken: std::collections::HashSet<String>,
     /// Reading or parsing the files failed beyond recovery (a used file missing, nesting
     /// too deep): checking would only report the consequences.
@@ -319,6 +324,7 @@ fn collect_files(
                             i,
                             Item::Model(_)
                                 | Item::Let(_)
+                                | Item::Const(_)
                                 | Item::Param(_)
                                 | Item::Design(_)
                                 | Item::Use { .. }
@@ -366,6 +372,7 @@ impl<'r> Lowerer<'r> {
             located: HashMap::new(),
             elements: 0,
             globals: None,
+            top_kinds: HashMap::new(),
             broken: std::collections::HashSet::new(),
             fatal: false,
             recorder: None,
@@ -402,7 +409,7 @@ impl<'r> Lowerer<'r> {
         }
         for (span, name) in spans {
             match scope.defs.get(&name) {
-                Some(Def::Input(tv)) => self.record(span, &Val::T(tv.clone())),
+                Some(Def::Input(tv) | Def::Const(tv)) => self.record(span, &Val::T(tv.clone())),
                 Some(Def::Module(m)) => self.record(span, &Val::Module(m.clone())),
                 Some(Def::Let(k, b)) if b.name.span == span => {
                     if let Some(LetState::Done(v)) = scope.lets.get(k) {
@@ -592,6 +599,28 @@ impl<'r> Lowerer<'r> {
             }
         }
         for it in &items {
+            let (name, kind) = match it {
+                Item::Const(b) => (&b.name.name, "a `const`"),
+                Item::Param(b) => (&b.name.name, "a parameter"),
+                Item::Design(d) => (&d.binding.name.name, "a design variable"),
+                Item::Let(b) => (&b.name.name, "a `let`"),
+                Item::Output(b) => (&b.name.name, "an `output`"),
+                _ => continue,
+            };
+            self.top_kinds.entry(name.clone()).or_insert(kind);
+        }
+        // Constants first, in declaration order: each may use the ones before it, and
+        // parameters, designs and components may use them all.
+        for it in &items {
+            if let Item::Const(b) = it {
+                let def = match self.constant(&mut scope, b) {
+                    Ok(tv) => Def::Const(tv),
+                    Err(Reported) => Def::Failed,
+                };
+                define(&mut self, &mut scope, &b.name, def);
+            }
+        }
+        for it in &items {
             if let Item::Design(d) = it {
                 let def = match self.design(&mut scope, d) {
                     Ok(tv) => Def::Input(tv),
@@ -643,7 +672,7 @@ impl<'r> Lowerer<'r> {
             &scope,
             items.iter().filter_map(|it| match it {
                 Item::Design(d) => Some((d.binding.name.span, d.binding.name.name.clone())),
-                Item::Param(b) | Item::Let(b) | Item::Output(b) => {
+                Item::Param(b) | Item::Let(b) | Item::Output(b) | Item::Const(b) => {
                     Some((b.name.span, b.name.name.clone()))
                 }
                 _ => None,
@@ -786,7 +815,21 @@ impl<'r> Lowerer<'r> {
         let names = self.all_names(scope);
         let mut d = Diagnostic::error(id.span, format!("unknown {what} `{}`", id.name))
             .with_label("not defined");
-        if let Some(s) = closest(&id.name, names.iter().map(|s| s.as_str())) {
+        if let Some(kind) = self.top_kinds.get(&id.name) {
+            d = d.with_hint(if scope.prefix.is_empty() {
+                format!(
+                    "`{}` is {kind} of the top level: a `const` may use only the constants \
+                     declared before it",
+                    id.name
+                )
+            } else {
+                format!(
+                    "`{}` is {kind} of the top level: a component sees the top level's \
+                     components, modules and constants only (pass it as an input)",
+                    id.name
+                )
+            });
+        } else if let Some(s) = closest(&id.name, names.iter().map(|s| s.as_str())) {
             d = d.with_hint(format!("did you mean `{s}`?"));
         }
         self.err(d);
@@ -795,7 +838,7 @@ impl<'r> Lowerer<'r> {
     fn name_value(&mut self, scope: &mut Scope, id: &Ident) -> R<Val> {
         match scope.def(&id.name).cloned() {
             Some(Def::Failed) => Err(Reported),
-            Some(Def::Input(tv)) => Ok(Val::T(tv)),
+            Some(Def::Input(tv) | Def::Const(tv)) => Ok(Val::T(tv)),
             Some(Def::Module(m)) => Ok(Val::Module(m)),
             Some(Def::Model(m)) => {
                 self.err(Diagnostic::error(

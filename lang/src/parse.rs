@@ -56,6 +56,7 @@ fn rule_name(r: &Rule) -> String {
         Rule::add | Rule::sub | Rule::mul | Rule::div | Rule::pow => "an operator".into(),
         Rule::use_decl
         | Rule::param_decl
+        | Rule::const_decl
         | Rule::design_decl
         | Rule::let_decl
         | Rule::model_decl
@@ -68,6 +69,7 @@ fn rule_name(r: &Rule) -> String {
         Rule::pos => "`+`".into(),
         Rule::kw_use => "`use`".into(),
         Rule::kw_param => "`param`".into(),
+        Rule::kw_const => "`const`".into(),
         Rule::kw_design => "`design`".into(),
         Rule::kw_let => "`let`".into(),
         Rule::kw_model => "`model`".into(),
@@ -383,6 +385,10 @@ impl Builder<'_> {
             Rule::param_decl => {
                 inner.next(); // keyword
                 vec![Item::Param(self.binding(span, &mut inner))]
+            }
+            Rule::const_decl => {
+                inner.next(); // keyword
+                vec![Item::Const(self.binding(span, &mut inner))]
             }
             Rule::let_decl => {
                 inner.next();

@@ -363,7 +363,8 @@ impl Lowerer<'_> {
         if failed {
             return Err(Reported);
         }
-        // Components see other components and modules of the top level, not its values.
+        // Components see the top level's components, modules and constants, not its other
+        // values.
         let globals = if outer.prefix.is_empty() {
             match &self.globals {
                 Some(g) => g.clone(),
@@ -372,7 +373,9 @@ impl Lowerer<'_> {
                         outer
                             .defs
                             .iter()
-                            .filter(|(_, d)| matches!(d, Def::Model(_) | Def::Module(_)))
+                            .filter(|(_, d)| {
+                                matches!(d, Def::Model(_) | Def::Module(_) | Def::Const(_))
+                            })
                             .map(|(k, d)| (k.clone(), d.clone()))
                             .collect(),
                     );

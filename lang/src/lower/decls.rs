@@ -237,6 +237,13 @@ impl Lowerer<'_> {
         Ok(tv)
     }
 
+    /// A `const`: its value must be known at compile time.
+    pub(super) fn constant(&mut self, scope: &mut Scope, b: &Binding) -> R<TVal> {
+        let tv = self.tensor(scope, &b.value)?;
+        self.konst_of(&tv, b.value.span, "a `const`")?;
+        Ok(tv)
+    }
+
     pub(super) fn param(&mut self, scope: &mut Scope, p: &Binding) -> R<TVal> {
         let init = self.tensor(scope, &p.value)?;
         let (shape, value) = self.declared_shape(&p.dims, &init, p.value.span, &p.name.name)?;

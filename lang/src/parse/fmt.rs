@@ -164,7 +164,8 @@ fn tokenize(text: &str) -> Result<(Vec<Token>, Vec<Gap>), Box<Diagnostic>> {
             | Rule::kw_false
             | Rule::kw_if
             | Rule::kw_then
-            | Rule::kw_else => Kind::Word,
+            | Rule::kw_else
+            | Rule::kw_const => Kind::Word,
             _ => continue,
         };
         skip_until = e;
@@ -315,6 +316,7 @@ fn is_keyword(w: &str) -> bool {
             | "if"
             | "then"
             | "else"
+            | "const"
     )
 }
 
@@ -469,6 +471,7 @@ fn format_parsed(text: &str) -> Result<String, Box<Diagnostic>> {
             no_assign = !matches!(
                 word,
                 "let"
+                    | "const"
                     | "param"
                     | "design"
                     | "output"

@@ -172,14 +172,14 @@ struct Chunk {
 
 /// Keywords that start a declaration and never appear inside braces.
 const TOP_ONLY: &[&str] = &[
-    "use", "param", "design", "model", "minimize", "maximize", "subject", "report",
+    "use", "const", "param", "design", "model", "minimize", "maximize", "subject", "report",
 ];
 /// Keywords that start a declaration at the top level or in a component body.
 const NESTED: &[&str] = &["let", "output"];
 /// Every keyword (no name can be one).
 const KEYWORDS: &[&str] = &[
     "use", "param", "design", "let", "model", "output", "minimize", "maximize", "subject", "to",
-    "report", "in", "scale", "true", "false",
+    "report", "in", "scale", "true", "false", "if", "then", "else", "const",
 ];
 
 fn is_ident_byte(b: u8) -> bool {

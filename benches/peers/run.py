@@ -6,6 +6,7 @@ Usage (from the repository root, after `cargo build --release --bin eelc`):
     python3 benches/peers/run.py            # all cases, 50 repetitions
     python3 benches/peers/run.py --quick    # 10 repetitions
     python3 benches/peers/run.py --only rosen
+    EELC=/path/to/eelc python3 benches/peers/run.py   # another build of eelc
 
 The script writes each benchmark as a `.eel` model into a temporary directory and times
 it with `eelc bench --json` (evaluation, and values + all derivatives of the objective),

@@ -246,6 +246,21 @@ impl Lowerer<'_> {
 
     pub(super) fn param(&mut self, scope: &mut Scope, p: &Binding) -> R<TVal> {
         let init = self.tensor(scope, &p.value)?;
+        if init.konst.is_none() {
+            let name = &p.name.name;
+            self.err(
+                Diagnostic::error(
+                    p.value.span,
+                    format!("the value of `{name}` must be known at compile time"),
+                )
+                .with_label("this depends on a design variable or parameter")
+                .with_hint(format!(
+                    "a value several declarations share is a `const`; a value that should \
+                     follow others is a `let` (`let {name} = ...`)"
+                )),
+            );
+            return Err(Reported);
+        }
         let (shape, value) = self.declared_shape(&p.dims, &init, p.value.span, &p.name.name)?;
         let tv = self.input_value(
             &p.name.name,

@@ -255,14 +255,16 @@ fn close(cx: &Ctx<'_>, member_of: &[u32], g: Option<Group>, out: &mut Vec<Instr>
     // Small vectors: a kernel's per-call bookkeeping costs more than the memory traffic
     // it saves, except when its outputs are all full sums (one pass computes values and
     // gradients, `Fused::forward_linearize`).
+    // A member's value is a kernel output when something outside the group reads it.
+    let read_outside = |y: u32| {
+        cx.is_output[y as usize]
+            || cx.consumers[y as usize]
+                .iter()
+                .any(|&c| member_of[c as usize] != g.serial)
+    };
     let sums_only = || {
         g.members.iter().all(|&k| {
-            let y = old[k].outputs[0];
-            let read_outside = cx.is_output[y as usize]
-                || cx.consumers[y as usize]
-                    .iter()
-                    .any(|&c| member_of[c as usize] != g.serial);
-            !read_outside || old[k].op.fusable() == Some(ScalarOp::Sum)
+            !read_outside(old[k].outputs[0]) || old[k].op.fusable() == Some(ScalarOp::Sum)
         })
     };
     if g.members.len() < 2 || (g.numel > 1 && g.numel < cx.min_vector && !sums_only()) {
@@ -316,11 +318,7 @@ fn close(cx: &Ctx<'_>, member_of: &[u32], g: Option<Group>, out: &mut Vec<Instr>
         };
         steps.push(Step { op, a, b });
         members.push((ins.op.name().to_string(), ins.location.clone()));
-        let read_outside = cx.is_output[y as usize]
-            || cx.consumers[y as usize]
-                .iter()
-                .any(|&c| member_of[c as usize] != g.serial);
-        if read_outside {
+        if read_outside(y) {
             outputs.push(y);
             out_ids.push(n_in + s as u32);
             out_shapes.push(p.values[y as usize].shape.clone());

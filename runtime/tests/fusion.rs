@@ -114,6 +114,28 @@ fn random_program(rng: &mut Rng, n: usize) -> (Graph, Vec<Tensor>) {
     (g, inputs)
 }
 
+/// The fused program's Jacobians (reverse and forward mode) within 1e-12 (relative to
+/// max(1, |entry|)) of the unfused program's.
+fn assert_jacobians_agree(
+    prog: &Arc<eel_runtime::Program>,
+    plain: &Arc<eel_runtime::Program>,
+    inputs: &[Tensor],
+    wrt: &[usize],
+    of: &[usize],
+    label: &str,
+) {
+    for mode in [Mode::Reverse, Mode::Forward] {
+        let j = prog.evaluator().jacobian(inputs, wrt, of, mode).unwrap();
+        let j0 = plain.evaluator().jacobian(inputs, wrt, of, mode).unwrap();
+        for (a, b) in j.data.iter().zip(&j0.data) {
+            assert!(
+                (a - b).abs() <= 1e-12 * b.abs().max(1.0),
+                "{label} {mode:?}: {a} vs {b}"
+            );
+        }
+    }
+}
+
 fn unfused() -> CompileOptions {
     CompileOptions {
         fuse: false,
@@ -162,21 +184,8 @@ fn fused_programs_agree_with_unfused_ones() {
                 .all(|(a, b)| a.to_bits() == b.to_bits() || (a == b));
             assert!(same, "trial {trial}: forward values differ");
         }
-        for mode in [Mode::Reverse, Mode::Forward] {
-            let wrt = [0, 1, 2];
-            let of = [0, 1, 2];
-            let j = prog.evaluator().jacobian(&inputs, &wrt, &of, mode).unwrap();
-            let j0 = plain
-                .evaluator()
-                .jacobian(&inputs, &wrt, &of, mode)
-                .unwrap();
-            for (a, b) in j.data.iter().zip(&j0.data) {
-                assert!(
-                    (a - b).abs() <= 1e-12 * b.abs().max(1.0),
-                    "trial {trial} {mode:?}: {a} vs {b}"
-                );
-            }
-        }
+        let label = format!("trial {trial}");
+        assert_jacobians_agree(&prog, &plain, &inputs, &[0, 1, 2], &[0, 1, 2], &label);
         if n <= 5 {
             let r = check_program(
                 &prog,
@@ -492,19 +501,8 @@ fn kernels_read_views_in_place_and_agree_with_unfused_programs() {
         // All inputs, and some of them (the kernel's gradients of the others are not
         // computed).
         for wrt in [vec![0, 1, 2, 3], vec![1], vec![0, 2]] {
-            for mode in [Mode::Reverse, Mode::Forward] {
-                let j = prog.evaluator().jacobian(&inputs, &wrt, &of, mode).unwrap();
-                let j0 = plain
-                    .evaluator()
-                    .jacobian(&inputs, &wrt, &of, mode)
-                    .unwrap();
-                for (a, b) in j.data.iter().zip(&j0.data) {
-                    assert!(
-                        (a - b).abs() <= 1e-12 * b.abs().max(1.0),
-                        "trial {trial} {wrt:?} {mode:?}: {a} vs {b}"
-                    );
-                }
-            }
+            let label = format!("trial {trial} {wrt:?}");
+            assert_jacobians_agree(&prog, &plain, &inputs, &wrt, &of, &label);
         }
         if n == 4 {
             let r = check_program(&prog, &inputs, &[0, 1, 2, 3], &of, &CheckOptions::default())

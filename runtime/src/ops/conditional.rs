@@ -19,6 +19,7 @@ use crate::operator::{
     DerivArgs, InputCotangents, InputUse, Operator, OutputTangents, Saved, Uses, expect_arity,
 };
 use crate::ops::broadcast::{Bcast, expand};
+use crate::ops::select::{choose, choose_jvp, choose_vjp};
 use crate::registry::{Arity, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -110,14 +111,6 @@ impl Compare {
     }
 }
 
-fn zeros_like_inputs(args: &DerivArgs<'_>, wanted: &[bool]) -> InputCotangents {
-    wanted
-        .iter()
-        .enumerate()
-        .map(|(j, &w)| w.then(|| args.zeros(args.input_shape(j))))
-        .collect()
-}
-
 impl Operator for Compare {
     fn name(&self) -> &str {
         self.kind.name()
@@ -150,11 +143,12 @@ impl Operator for Compare {
 
     fn vjp(
         &self,
-        args: &DerivArgs<'_>,
+        _args: &DerivArgs<'_>,
         _cot: &mut [Tensor],
-        wanted: &[bool],
+        _wanted: &[bool],
     ) -> Result<InputCotangents, OpError> {
-        Ok(zeros_like_inputs(args, wanted))
+        // Zero cotangents (`None`).
+        Ok(smallvec![None, None])
     }
 
     fn jvp(
@@ -179,10 +173,14 @@ impl Operator for Compare {
 pub struct Where;
 
 impl Where {
-    /// The output shape and the mask expanded to it.
-    fn mask(inputs_shapes: [&Shape; 3], mask: &[f64]) -> Result<(Shape, Vec<f64>), OpError> {
-        let out = where_shape(inputs_shapes)?;
-        Ok((out.clone(), expand(mask, inputs_shapes[0], &out)))
+    /// The output shape and the mask expanded to it, as flags.
+    fn mask(shapes: [&Shape; 3], mask: &[f64]) -> Result<(Shape, Vec<bool>), OpError> {
+        let out = where_shape(shapes)?;
+        let m = expand(mask, shapes[0], &out)
+            .iter()
+            .map(|&v| v != 0.0)
+            .collect();
+        Ok((out, m))
     }
 }
 
@@ -209,11 +207,8 @@ impl Operator for Where {
         _save: bool,
     ) -> Result<Saved, OpError> {
         let (m, a, b) = (inputs[0], inputs[1], inputs[2]);
-        let (out_shape, mask) = Where::mask([m.shape(), a.shape(), b.shape()], m.data())?;
-        let bc = Bcast::new(a.shape(), b.shape(), &out_shape);
-        let (x, y) = (a.data(), b.data());
-        let out = outputs[0].data_mut();
-        bc.for_each(|i, ia, ib| out[i] = if mask[i] != 0.0 { x[ia] } else { y[ib] });
+        let (_, mask) = Where::mask([m.shape(), a.shape(), b.shape()], m.data())?;
+        choose(&mask, a, b, &mut outputs[0]);
         Ok(None)
     }
 
@@ -236,25 +231,10 @@ impl Operator for Where {
             args.input_shape(1),
             args.input_shape(2),
         );
-        let (out, mask) = Where::mask([sm, sa, sb], args.input(0)?.data())?;
-        let bc = Bcast::new(sa, sb, &out);
-        let mut ga = wanted[1].then(|| vec![0.0; sa.numel()]);
-        let mut gb = wanted[2].then(|| vec![0.0; sb.numel()]);
-        let g = cot[0].data();
-        bc.for_each(|i, ia, ib| {
-            if mask[i] != 0.0 {
-                if let Some(ga) = &mut ga {
-                    ga[ia] += g[i];
-                }
-            } else if let Some(gb) = &mut gb {
-                gb[ib] += g[i];
-            }
-        });
-        Ok(smallvec![
-            wanted[0].then(|| args.zeros(sm)),
-            ga.map(|d| Tensor::new(sa.clone(), d)).transpose()?,
-            gb.map(|d| Tensor::new(sb.clone(), d)).transpose()?,
-        ])
+        let (_, mask) = Where::mask([sm, sa, sb], args.input(0)?.data())?;
+        let (ga, gb) = choose_vjp(&mask, sa, sb, &cot[0], [wanted[1], wanted[2]])?;
+        // The mask's cotangent is zero.
+        Ok(smallvec![None, ga, gb])
     }
 
     fn jvp(
@@ -268,17 +248,7 @@ impl Operator for Where {
             args.input_shape(2),
         );
         let (so, mask) = Where::mask([sm, sa, sb], args.input(0)?.data())?;
-        let bc = Bcast::new(sa, sb, &so);
-        let (ta, tb) = (tan[1].map(|t| t.data()), tan[2].map(|t| t.data()));
-        let mut out = vec![0.0; so.numel()];
-        bc.for_each(|i, ia, ib| {
-            out[i] = if mask[i] != 0.0 {
-                ta.map_or(0.0, |t| t[ia])
-            } else {
-                tb.map_or(0.0, |t| t[ib])
-            };
-        });
-        Ok(smallvec![Tensor::new(so, out)?])
+        Ok(smallvec![choose_jvp(&mask, sa, sb, &so, [tan[1], tan[2]])?])
     }
 
     fn has_jvp(&self) -> bool {

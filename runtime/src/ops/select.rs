@@ -20,6 +20,66 @@ use crate::tensor::Tensor;
 use smallvec::smallvec;
 use std::sync::Arc;
 
+/// `out[j] = mask[j] ? a[j_a] : b[j_b]` over `out`'s shape, the broadcast shape of `a`
+/// and `b` (shared with `where`, whose mask is computed).
+pub(crate) fn choose(mask: &[bool], a: &Tensor, b: &Tensor, out: &mut Tensor) {
+    let bc = Bcast::new(a.shape(), b.shape(), out.shape());
+    let (x, y) = (a.data(), b.data());
+    let o = out.data_mut();
+    bc.for_each(|i, ia, ib| o[i] = if mask[i] { x[ia] } else { y[ib] });
+}
+
+/// The cotangents of `a` (shape `sa`) and `b` (shape `sb`) of [`choose`] for the output
+/// cotangent `g`, those `wanted`: `g` where the mask picks the operand, summed over its
+/// broadcast dimensions.
+pub(crate) fn choose_vjp(
+    mask: &[bool],
+    sa: &Shape,
+    sb: &Shape,
+    g: &Tensor,
+    wanted: [bool; 2],
+) -> Result<(Option<Tensor>, Option<Tensor>), OpError> {
+    let bc = Bcast::new(sa, sb, g.shape());
+    let mut ga = wanted[0].then(|| vec![0.0; sa.numel()]);
+    let mut gb = wanted[1].then(|| vec![0.0; sb.numel()]);
+    let g = g.data();
+    bc.for_each(|i, ia, ib| {
+        if mask[i] {
+            if let Some(ga) = &mut ga {
+                ga[ia] += g[i];
+            }
+        } else if let Some(gb) = &mut gb {
+            gb[ib] += g[i];
+        }
+    });
+    Ok((
+        ga.map(|d| Tensor::new(sa.clone(), d)).transpose()?,
+        gb.map(|d| Tensor::new(sb.clone(), d)).transpose()?,
+    ))
+}
+
+/// The tangent of [`choose`] (output shape `so`) for the operands' tangents (`None`:
+/// zero).
+pub(crate) fn choose_jvp(
+    mask: &[bool],
+    sa: &Shape,
+    sb: &Shape,
+    so: &Shape,
+    tan: [Option<&Tensor>; 2],
+) -> Result<Tensor, OpError> {
+    let bc = Bcast::new(sa, sb, so);
+    let (ta, tb) = (tan[0].map(|t| t.data()), tan[1].map(|t| t.data()));
+    let mut out = vec![0.0; so.numel()];
+    bc.for_each(|i, ia, ib| {
+        out[i] = if mask[i] {
+            ta.map_or(0.0, |t| t[ia])
+        } else {
+            tb.map_or(0.0, |t| t[ib])
+        };
+    });
+    Tensor::new(so.clone(), out)
+}
+
 /// `select(a, b; mask)`: `mask ? a : b` elementwise.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Select {
@@ -65,11 +125,7 @@ impl Operator for Select {
         outputs: &mut [Tensor],
         _save: bool,
     ) -> Result<Saved, OpError> {
-        let (a, b) = (inputs[0], inputs[1]);
-        let bc = Bcast::new(a.shape(), b.shape(), outputs[0].shape());
-        let (x, y, m) = (a.data(), b.data(), &self.mask);
-        let out = outputs[0].data_mut();
-        bc.for_each(|i, ia, ib| out[i] = if m[i] { x[ia] } else { y[ib] });
+        choose(&self.mask, inputs[0], inputs[1], &mut outputs[0]);
         Ok(None)
     }
 
@@ -84,23 +140,8 @@ impl Operator for Select {
         wanted: &[bool],
     ) -> Result<InputCotangents, OpError> {
         let (sa, sb) = (args.input_shape(0), args.input_shape(1));
-        let bc = Bcast::new(sa, sb, args.output_shape(0));
-        let mut ga = wanted[0].then(|| vec![0.0; sa.numel()]);
-        let mut gb = wanted[1].then(|| vec![0.0; sb.numel()]);
-        let (g, m) = (cot[0].data(), &self.mask);
-        bc.for_each(|i, ia, ib| {
-            if m[i] {
-                if let Some(ga) = &mut ga {
-                    ga[ia] += g[i];
-                }
-            } else if let Some(gb) = &mut gb {
-                gb[ib] += g[i];
-            }
-        });
-        Ok(smallvec![
-            ga.map(|d| Tensor::new(sa.clone(), d)).transpose()?,
-            gb.map(|d| Tensor::new(sb.clone(), d)).transpose()?,
-        ])
+        let (ga, gb) = choose_vjp(&self.mask, sa, sb, &cot[0], [wanted[0], wanted[1]])?;
+        Ok(smallvec![ga, gb])
     }
 
     fn jvp(
@@ -108,19 +149,9 @@ impl Operator for Select {
         args: &DerivArgs<'_>,
         tan: &[Option<&Tensor>],
     ) -> Result<OutputTangents, OpError> {
-        let so = args.output_shape(0);
-        let bc = Bcast::new(args.input_shape(0), args.input_shape(1), so);
-        let (ta, tb) = (tan[0].map(|t| t.data()), tan[1].map(|t| t.data()));
-        let m = &self.mask;
-        let mut out = vec![0.0; so.numel()];
-        bc.for_each(|i, ia, ib| {
-            out[i] = if m[i] {
-                ta.map_or(0.0, |t| t[ia])
-            } else {
-                tb.map_or(0.0, |t| t[ib])
-            };
-        });
-        Ok(smallvec![Tensor::new(so.clone(), out)?])
+        let (sa, sb) = (args.input_shape(0), args.input_shape(1));
+        let t = choose_jvp(&self.mask, sa, sb, args.output_shape(0), [tan[0], tan[1]])?;
+        Ok(smallvec![t])
     }
 
     fn has_jvp(&self) -> bool {

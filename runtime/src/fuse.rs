@@ -300,27 +300,64 @@ fn close(cx: &Ctx<'_>, member_of: &[u32], g: Option<Group>, out: &mut Vec<Instr>
         }
     }
     let n_in = loads.len() as u32;
-    let mut steps = Vec::with_capacity(g.members.len());
-    let mut members = Vec::with_capacity(g.members.len());
+    let mut steps: Vec<Step> = Vec::with_capacity(g.members.len());
+    let mut members: Vec<Vec<(String, crate::Location)>> = Vec::with_capacity(g.members.len());
     let mut outputs: SmallVec<[u32; 2]> = SmallVec::new();
     let mut out_ids = Vec::new();
     let mut out_shapes = Vec::new();
-    for (s, &k) in g.members.iter().enumerate() {
+    // In a scalar kernel a one-element constant operand of a product, sum or difference
+    // goes into the step (`MulK`, `AddK`, `KSub`), and a product with a constant read
+    // only by a sum with a constant becomes one `Affine` step: the same roundings in the
+    // same order, one step less on the kernel's serial chain.
+    let konst = |v: u32| match p.values[v as usize].def {
+        Def::Const(c) if g.numel == 1 => p.consts[c].data().first().copied(),
+        _ => None,
+    };
+    for &k in &g.members {
         let ins = &old[k];
         let op = ins.op.fusable().expect("members are fusable");
         let y = ins.outputs[0];
-        id_of.insert(y, n_in + s as u32);
-        let a = id_of[&ins.inputs[0]];
-        let b = if op.is_binary() {
-            id_of[&ins.inputs[1]]
+        let member = (ins.op.name().to_string(), ins.location.clone());
+        let (op, x, z) = if op.is_binary() {
+            let (x, z) = (ins.inputs[0], ins.inputs[1]);
+            match (op, konst(x), konst(z)) {
+                (ScalarOp::Mul, None, Some(c)) => (ScalarOp::MulK(c), x, x),
+                (ScalarOp::Mul, Some(c), None) => (ScalarOp::MulK(c), z, z),
+                (ScalarOp::Add, None, Some(c)) => (ScalarOp::AddK(c), x, x),
+                (ScalarOp::Add, Some(c), None) => (ScalarOp::AddK(c), z, z),
+                // a - c is a + (-c) in IEEE arithmetic.
+                (ScalarOp::Sub, None, Some(c)) => (ScalarOp::AddK(-c), x, x),
+                (ScalarOp::Sub, Some(c), None) => (ScalarOp::KSub(c), z, z),
+                _ => (op, x, z),
+            }
         } else {
-            a
+            (op, ins.inputs[0], ins.inputs[0])
         };
-        steps.push(Step { op, a, b });
-        members.push((ins.op.name().to_string(), ins.location.clone()));
+        let (a, b) = (id_of[&x], id_of[&z]);
+        let last = (n_in as usize + steps.len()).checked_sub(1);
+        if let (ScalarOp::AddK(c), Some(last)) = (op, last)
+            && a as usize == last
+            && a >= n_in
+            && let Some(prev) = steps.last_mut()
+            && let ScalarOp::MulK(m) = prev.op
+            && !out_ids.contains(&a)
+            && cx.consumers[x as usize].len() == 1
+            && !cx.is_output[x as usize]
+        {
+            prev.op = ScalarOp::Affine(m, c);
+            if let Some(m) = members.last_mut() {
+                m.push(member);
+            }
+            id_of.insert(y, a);
+        } else {
+            let id = n_in + steps.len() as u32;
+            id_of.insert(y, id);
+            steps.push(Step { op, a, b });
+            members.push(vec![member]);
+        }
         if read_outside(y) {
             outputs.push(y);
-            out_ids.push(n_in + s as u32);
+            out_ids.push(id_of[&y]);
             out_shapes.push(p.values[y as usize].shape.clone());
         }
     }

@@ -36,6 +36,7 @@ fn random_program(rng: &mut Rng, n: usize) -> (Graph, Vec<Tensor>) {
     let p = g.input("p", shape.clone()).unwrap();
     let s = g.input("s", []).unwrap();
     let c = g.scalar(0.7);
+    let c2 = g.scalar(0.25);
     let mut pool = vec![x, p];
     let mut mid = None;
     for step in 0..24 {
@@ -44,7 +45,7 @@ fn random_program(rng: &mut Rng, n: usize) -> (Graph, Vec<Tensor>) {
             |rng: &mut Rng, pool: &[Value]| pool[(rng.next_u64() % pool.len() as u64) as usize];
         let a = pick(rng, &pool);
         let b = pick(rng, &pool);
-        let v = match rng.next_u64() % 16 {
+        let v = match rng.next_u64() % 17 {
             0 => unary(&mut g, UnaryKind::Sin, a),
             1 => unary(&mut g, UnaryKind::Cos, a),
             2 => unary(&mut g, UnaryKind::Tanh, a),
@@ -85,6 +86,16 @@ fn random_program(rng: &mut Rng, n: usize) -> (Graph, Vec<Tensor>) {
             }
             13 => binary(&mut g, BinaryKind::SmoothMax, a, b),
             14 => binary(&mut g, BinaryKind::Atan2, a, b),
+            15 => {
+                // Constants in the steps of a scalar kernel: a product with a constant
+                // read only by a difference with one (one `Affine` step), a constant
+                // minus a value, and a sum with a constant on the left.
+                let m = binary(&mut g, BinaryKind::Mul, c, a);
+                let t = binary(&mut g, BinaryKind::Sub, m, c2);
+                let u = binary(&mut g, BinaryKind::Sub, c, t);
+                let w = binary(&mut g, BinaryKind::Add, c2, b);
+                binary(&mut g, BinaryKind::Mul, u, w)
+            }
             _ => {
                 // A non-fusable instruction between fusable ones: its result is a
                 // one-element operand of later steps.
@@ -277,6 +288,70 @@ fn tracing_names_the_step_inside_a_kernel() {
             other => panic!("unexpected {other:?}"),
         }
         assert!(err.to_string().ends_with("at m.eel:3:5"), "{err}");
+    }
+}
+
+/// `x * k + c` chains in a scalar kernel become one step per link, with the forward
+/// values bit for bit those of the unfused program and the derivatives within 1e-12;
+/// tracing names the product when the product overflows and the sum when only the sum
+/// does.
+#[test]
+fn products_and_sums_with_constants_become_one_step() {
+    let mut g = Graph::new();
+    let x = g.input("x", []).unwrap();
+    let k = g.scalar(1.0000001);
+    let c = g.scalar(1e-9);
+    let mut y = x;
+    for i in 0..50 {
+        g.set_location(Some(format!("m.eel:{}:1", i + 1)));
+        let s = g.sin(y).unwrap();
+        let m = binary(&mut g, BinaryKind::Mul, s, k);
+        y = binary(&mut g, BinaryKind::Add, m, c);
+    }
+    g.output("y", y).unwrap();
+    let prog = g.compile_with(&fused()).unwrap();
+    let plain = g.compile_with(&unfused()).unwrap();
+    assert_eq!(
+        prog.kernel_sizes(),
+        vec![100],
+        "sin and one affine step per link"
+    );
+    let inputs = vec![Tensor::scalar(0.5)];
+    let a = prog.evaluator().eval(&inputs).unwrap();
+    let b = plain.evaluator().eval(&inputs).unwrap();
+    assert_eq!(a[0].data()[0].to_bits(), b[0].data()[0].to_bits());
+    assert_jacobians_agree(&prog, &plain, &inputs, &[0], &[0], "affine chain");
+    let r = check_program(&prog, &inputs, &[0], &[0], &CheckOptions::default()).unwrap();
+    r.verify_both_modes(1e-6, 1e-12).unwrap();
+
+    // Tracing: (x * k) + c with the product or only the sum overflowing.
+    for (k, c, culprit, at) in [
+        (1e300, 1.0, "mul", "t.eel:1:1"),
+        (1.0, 1.7e308, "add", "t.eel:2:1"),
+    ] {
+        let mut g = Graph::new();
+        let x = g.input("x", []).unwrap();
+        let kk = g.scalar(k);
+        let cc = g.scalar(c);
+        g.set_location(Some("t.eel:1:1".into()));
+        let m = binary(&mut g, BinaryKind::Mul, x, kk);
+        g.set_location(Some("t.eel:2:1".into()));
+        let y = binary(&mut g, BinaryKind::Add, m, cc);
+        g.set_location(Some("t.eel:3:1".into()));
+        let z = g.sin(y).unwrap();
+        g.output("z", z).unwrap();
+        let prog = g.compile_with(&fused()).unwrap();
+        assert_eq!(prog.kernel_sizes(), vec![2]);
+        let mut ev = prog.evaluator();
+        ev.options = EvalOptions {
+            trace_nonfinite: true,
+        };
+        let err = ev.eval(&[Tensor::scalar(1.7e308)]).unwrap_err();
+        match &err {
+            EvalError::NonFinite { op, .. } => assert_eq!(op, culprit),
+            other => panic!("unexpected {other:?}"),
+        }
+        assert!(err.to_string().ends_with(&format!("at {at}")), "{err}");
     }
 }
 

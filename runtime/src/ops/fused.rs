@@ -109,6 +109,17 @@ pub enum ScalarOp {
     SmoothMax(f64),
     /// The sum of all elements of the operand (one-element result).
     Sum,
+    /// a * k, k a compile-time constant (the fusion pass's form of a product with a
+    /// constant in a scalar kernel).
+    MulK(f64),
+    /// a + k, k a compile-time constant (also `a - c` as `a + (-c)`, the same number in
+    /// IEEE arithmetic).
+    AddK(f64),
+    /// k - a, k a compile-time constant.
+    KSub(f64),
+    /// a * k + c: a product with a constant whose only reader adds a constant, in one
+    /// step (two roundings, as the two operators round).
+    Affine(f64, f64),
 }
 
 impl ScalarOp {
@@ -166,6 +177,10 @@ impl ScalarOp {
             Mul => a * b,
             Div => a / b,
             Sum => -0.0 + a,
+            MulK(k) => a * k,
+            AddK(k) => a + k,
+            KSub(k) => k - a,
+            Affine(k, c) => a * k + c,
             op => op.binary().value(a, b),
         }
     }
@@ -199,7 +214,39 @@ impl ScalarOp {
                 }
             }
             Square => 2.0 * g * x,
+            MulK(k) | Affine(k, _) => g * k,
+            KSub(_) => -g,
             _ => g,
+        }
+    }
+
+    /// The partial derivatives `(dy/da, dy/db)` at (a, b), y = f(a, b) (`dy/db` is 0 for
+    /// a unary function). The partials are the derivative formulas above with a unit
+    /// cotangent, so a sweep that multiplies them by its cotangents agrees with those
+    /// formulas to rounding. `varies` says whether each operand carries derivatives; it
+    /// is asked only where a partial is costly (`pow`'s), and an unwanted one is 0 —
+    /// the others are computed whether wanted or not, and no sweep reads them then.
+    #[inline(always)]
+    fn partials(self, a: f64, b: f64, y: f64, varies: impl Fn() -> (bool, bool)) -> (f64, f64) {
+        use ScalarOp::*;
+        match self {
+            Add => (1.0, 1.0),
+            Sub => (1.0, -1.0),
+            Mul => (b, a),
+            Div => (1.0 / b, -y / b),
+            Pow => {
+                let (va, vb) = varies();
+                (
+                    if va && b != 0.0 {
+                        b * a.powf(b - 1.0)
+                    } else {
+                        0.0
+                    },
+                    if vb && y != 0.0 { y * a.ln() } else { 0.0 },
+                )
+            }
+            op if op.is_binary() => op.binary().partials(a, b, y),
+            op => (op.unary_times(a, y, 1.0), 0.0),
         }
     }
 
@@ -298,8 +345,11 @@ pub struct Fused {
     numel: usize,
     /// Load `j` is a one-element operand of a vector kernel (broadcast).
     scalar_in: Vec<bool>,
-    /// Operator name and source label of each step (for non-finite tracing).
+    /// Operator name and source label of each fused operator (for non-finite tracing), in
+    /// order; step `s`'s are `members[step_member[s]..step_member[s + 1]]` (two for an
+    /// `Affine` step).
     members: Vec<(String, Location)>,
+    step_member: Vec<u32>,
     /// Spare register files and flag vectors, reused across calls (a kernel may run on
     /// several threads).
     spare: Spares<f64>,
@@ -316,6 +366,9 @@ struct Masks {
     seeded: Vec<bool>,
     varies: Vec<bool>,
     live: Vec<bool>,
+    /// Per step, which of its contributions a scalar reverse sweep stores rather than
+    /// adds ([`Fused::firsts`]).
+    first: Vec<u8>,
 }
 
 /// Spare buffers of one element type, shared by the threads that run a kernel.
@@ -324,13 +377,19 @@ type Spares<T> = Arc<Mutex<Vec<Vec<T>>>>;
 /// A buffer on loan from a kernel's spares, returned when dropped (a linearizing pass
 /// keeps a register file as its saved state). Reusing them keeps large kernels from
 /// asking the allocator for fresh pages on every call.
-struct Loan<T> {
-    data: Vec<T>,
+pub(crate) struct Loan<T> {
+    pub(crate) data: Vec<T>,
     home: Spares<T>,
 }
 
 /// A register file.
-type Regs = Loan<f64>;
+pub(crate) type Regs = Loan<f64>;
+
+/// What a linearizing pass of a scalar kernel keeps: the partial derivatives of every
+/// step with respect to its two operands (`2 s`, `2 s + 1`; zero where an operand does
+/// not vary), so the sweeps are multiply-adds and no derivative formula is evaluated
+/// on their serial chain.
+struct Partials(Regs);
 
 /// The registers of every chunk of a vector kernel, kept by a linearizing pass so that
 /// the reverse sweep does not recompute them.
@@ -456,9 +515,15 @@ impl Fused {
         out_shapes: Vec<Shape>,
         numel: usize,
         scalar_in: Vec<bool>,
-        members: Vec<(String, Location)>,
+        members: Vec<Vec<(String, Location)>>,
     ) -> Self {
         let n_in = loads.len();
+        let mut step_member = Vec::with_capacity(members.len() + 1);
+        step_member.push(0);
+        for m in &members {
+            step_member.push(step_member[step_member.len() - 1] + m.len() as u32);
+        }
+        let members: Vec<(String, Location)> = members.into_iter().flatten().collect();
         let n_args = arg_numel.len();
         let mut writer: Vec<Option<u32>> = vec![None; n_args];
         let mut broadcast = vec![false; n_args];
@@ -491,6 +556,7 @@ impl Fused {
             numel,
             scalar_in,
             members,
+            step_member,
             spare: Arc::default(),
             spare_flags: Arc::default(),
             masks: Mutex::new(None),
@@ -518,7 +584,7 @@ impl Fused {
     }
 
     /// Registers with unspecified contents (every lane is written before it is read).
-    fn scratch(&self, n: usize) -> Regs {
+    pub(crate) fn scratch(&self, n: usize) -> Regs {
         loan(&self.spare, n, false)
     }
 
@@ -530,8 +596,26 @@ impl Fused {
         self.n_in + self.steps.len()
     }
 
+    /// The non-finite error of scalar step `s` whose operand is `x` and value `y`: an
+    /// `Affine` step names its product when the product is what overflowed, else its sum.
+    fn scalar_nonfinite(&self, s: usize, x: f64, y: f64) -> OpError {
+        match self.steps[s].op {
+            ScalarOp::Affine(k, _) if !(x * k).is_finite() => self.nonfinite(s, 0, x * k),
+            ScalarOp::Affine(..) => {
+                let (op, location) = self.members[self.step_member[s] as usize + 1].clone();
+                OpError::NonFinite {
+                    op,
+                    location,
+                    index: 0,
+                    value: y,
+                }
+            }
+            _ => self.nonfinite(s, 0, y),
+        }
+    }
+
     fn nonfinite(&self, s: usize, index: usize, value: f64) -> OpError {
-        let (op, location) = self.members[s].clone();
+        let (op, location) = self.members[self.step_member[s] as usize].clone();
         OpError::NonFinite {
             op,
             location,
@@ -596,37 +680,103 @@ impl Fused {
     }
 
     /// The masks of a reverse sweep of a scalar kernel whose outputs all receive
-    /// cotangents: (varying ids, live ids).
-    pub(crate) fn sweep_masks(&self, wanted: &[bool]) -> (Vec<bool>, Vec<bool>) {
+    /// cotangents: (varying ids, live ids, first contributions).
+    pub(crate) fn sweep_masks(&self, wanted: &[bool]) -> (Vec<bool>, Vec<bool>, Vec<u8>) {
         let varies = std::mem::take(&mut self.varying(wanted).data);
         let seeded = vec![true; self.outputs.len()];
         let live = std::mem::take(&mut self.live(&varies, &seeded).data);
-        (varies, live)
+        let first = self.firsts(&live);
+        (varies, live, first)
     }
 
-    /// The reverse sweep of a scalar kernel over registers `r`: `g` holds the output
-    /// cotangents on entry and the inputs' on return (in `g[..n_in]`).
+    /// Scalar kernel, linearizing: fills `r[n_in..]` from `r[..n_in]` as
+    /// [`Fused::run_scalar`] does and writes every step's partials into `p` (two per step,
+    /// see [`Partials`]) for the ids flagged in `varies`.
     #[inline]
-    pub(crate) fn scalar_reverse(&self, r: &[f64], g: &mut [f64], varies: &[bool], live: &[bool]) {
+    pub(crate) fn scalar_linearize(
+        &self,
+        r: &mut [f64],
+        p: &mut [f64],
+        varies: &[bool],
+        trace: bool,
+    ) -> Result<(), OpError> {
         let n_in = self.n_in;
-        for (s, st) in self.steps.iter().enumerate().rev() {
+        for ((s, st), d) in self.steps.iter().enumerate().zip(p.chunks_exact_mut(2)) {
+            let (a, b) = (st.a as usize, st.b as usize);
+            let (x, z) = (r[a], r[b]);
+            // The value first, on its own: the serial chain from step to step is then
+            // the same as the plain forward pass's; the partials are off it.
+            let y = st.op.value(x, z);
+            r[n_in + s] = y;
+            let (da, db) = st.op.partials(x, z, y, || (varies[a], varies[b]));
+            d[0] = da;
+            d[1] = db;
+            if trace && !y.is_finite() {
+                return Err(self.scalar_nonfinite(s, x, y));
+            }
+        }
+        Ok(())
+    }
+
+    /// The reverse sweep of a scalar kernel over the partials `p` of a linearizing pass:
+    /// `g` holds the output cotangents on entry (loads and outputs zeroed, then seeded;
+    /// the other ids' contents do not matter) and the inputs' on return (in
+    /// `g[..n_in]`). Steps not flagged in `live` are skipped; `first` says which
+    /// contributions are stored ([`Fused::firsts`]). An id that does not vary may receive
+    /// contributions, which nothing that varies reads.
+    #[inline]
+    pub(crate) fn scalar_reverse(&self, p: &[f64], g: &mut [f64], live: &[bool], first: &[u8]) {
+        let n_in = self.n_in;
+        let steps = self.steps.iter().zip(p.chunks_exact(2)).zip(first);
+        for (s, ((st, d), &f)) in steps.enumerate().rev() {
             let id = n_in + s;
             if !live[id] {
                 continue;
             }
-            let (a, b, gy) = (st.a as usize, st.b as usize, g[id]);
+            let gy = g[id];
+            let (a, b) = (st.a as usize, st.b as usize);
+            let ga = gy * d[0];
+            if f & 1 != 0 {
+                g[a] = ga;
+            } else {
+                g[a] += ga;
+            }
             if st.op.is_binary() {
-                let (ga, gb) = st.op.binary_vjp(r[a], r[b], r[id], gy, true);
-                if varies[a] {
-                    g[a] += ga;
-                }
-                if varies[b] {
+                let gb = gy * d[1];
+                if f & 2 != 0 {
+                    g[b] = gb;
+                } else {
                     g[b] += gb;
                 }
-            } else {
-                g[a] += st.op.unary_times(r[a], r[id], gy);
             }
         }
+    }
+
+    /// A scalar kernel's linearizing forward pass: the outputs, and the partials of
+    /// every step for the loads flagged in `wanted`.
+    fn scalar_forward_linearize(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        wanted: &[bool],
+    ) -> Result<Saved, OpError> {
+        let seeded: SmallVec<[bool; 4]> = SmallVec::from_elem(true, self.outputs.len());
+        let masks = self.masks(wanted, &seeded);
+        let mut r = self.scratch(self.n_ids());
+        for (x, &(a, off)) in r.data.iter_mut().zip(&self.loads) {
+            *x = inputs[a as usize].data()[off];
+        }
+        let mut p = self.scratch(2 * self.steps.len());
+        self.scalar_linearize(
+            &mut r.data,
+            &mut p.data,
+            &masks.varies,
+            crate::eval::tracing(),
+        )?;
+        for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
+            t.data_mut()[0] = r.data[o as usize];
+        }
+        Ok(Some(Box::new(Partials(p))))
     }
 
     /// Scalar kernel: fills `r[n_in..]` from the inputs in `r[..n_in]`.
@@ -637,7 +787,7 @@ impl Fused {
             let v = st.op.value(r[st.a as usize], r[st.b as usize]);
             r[n_in + s] = v;
             if trace && !v.is_finite() {
-                return Err(self.nonfinite(s, 0, v));
+                return Err(self.scalar_nonfinite(s, r[st.a as usize], v));
             }
         }
         Ok(())
@@ -656,11 +806,17 @@ impl Fused {
         }
         let varies = std::mem::take(&mut self.varying(wanted).data);
         let live = std::mem::take(&mut self.live(&varies, seeded).data);
+        let first = if self.scalar() {
+            self.firsts(&live)
+        } else {
+            Vec::new()
+        };
         let m = Arc::new(Masks {
             wanted: wanted.to_vec(),
             seeded: seeded.to_vec(),
             varies,
             live,
+            first,
         });
         if let Ok(mut slot) = self.masks.lock() {
             *slot = Some(m.clone());
@@ -697,6 +853,35 @@ impl Fused {
             }
         }
         reached
+    }
+
+    /// Per step of a scalar reverse sweep over the steps flagged in `live`: bit 0 set when
+    /// the step's contribution to its first operand is that operand's first (in reverse
+    /// order), bit 1 likewise for the second. A first contribution is stored, so the
+    /// adjoints need no zeroing and the serial chain of a sweep has no addition; loads and
+    /// outputs are zeroed before the sweep and always accumulate.
+    fn firsts(&self, live: &[bool]) -> Vec<u8> {
+        let mut seen = vec![false; self.n_ids()];
+        seen[..self.n_in].fill(true);
+        for &o in &self.outputs {
+            seen[o as usize] = true;
+        }
+        let mut first = vec![0u8; self.steps.len()];
+        for (s, st) in self.steps.iter().enumerate().rev() {
+            if !live[self.n_in + s] {
+                continue;
+            }
+            let (a, b) = (st.a as usize, st.b as usize);
+            if !seen[a] {
+                first[s] |= 1;
+                seen[a] = true;
+            }
+            if st.op.is_binary() && !seen[b] {
+                first[s] |= 2;
+                seen[b] = true;
+            }
+        }
+        first
     }
 
     /// Vector kernel: the forward values of the chunk `[c0, c0 + len)` into `regs`
@@ -1173,6 +1358,10 @@ impl Operator for Fused {
         save: bool,
     ) -> Result<Saved, OpError> {
         let trace = crate::eval::tracing();
+        if self.scalar() && save {
+            let all: SmallVec<[bool; 8]> = SmallVec::from_elem(true, self.n_in);
+            return self.scalar_forward_linearize(inputs, outputs, &all);
+        }
         if self.scalar() {
             let mut r = self.scratch(self.n_ids());
             for (x, &(a, off)) in r.data.iter_mut().zip(&self.loads) {
@@ -1182,7 +1371,7 @@ impl Operator for Fused {
             for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
                 t.data_mut()[0] = r.data[o as usize];
             }
-            return Ok(if save { Some(Box::new(r)) } else { None });
+            return Ok(None);
         }
         let data: SmallVec<[&[f64]; 8]> = inputs.iter().map(|t| t.data()).collect();
         self.vector_forward(&self.load_slices(&data), outputs, trace, save)
@@ -1205,6 +1394,9 @@ impl Operator for Fused {
         outputs: &mut [Tensor],
         varies: &[bool],
     ) -> Result<Saved, OpError> {
+        if self.scalar() {
+            return self.scalar_forward_linearize(inputs, outputs, &self.per_load(varies));
+        }
         if !self.sums_only() {
             return self.forward(inputs, outputs, true);
         }
@@ -1226,13 +1418,17 @@ impl Operator for Fused {
         let (varies, live) = (&masks.varies[..], &masks.live[..]);
         let n_in = self.n_in;
         if self.scalar() {
-            let r = &args.saved::<Regs>()?.data;
-            let mut adj = self.regs(self.n_ids());
+            let p = &args.saved::<Partials>()?.0.data;
+            let mut adj = self.scratch(self.n_ids());
             let g = &mut adj.data;
+            g[..n_in].fill(0.0);
+            for &o in &self.outputs {
+                g[o as usize] = 0.0;
+            }
             for (c, &o) in cot.iter().zip(&self.outputs) {
                 g[o as usize] += c.data()[0];
             }
-            self.scalar_reverse(r, g, varies, live);
+            self.scalar_reverse(p, g, live, &masks.first);
             let mut out: InputCotangents = (0..self.n_args())
                 .map(|a| wanted[a].then(|| args.zeros(args.input_shape(a))))
                 .collect();
@@ -1317,25 +1513,23 @@ impl Operator for Fused {
         let varies = self.varying(&self.per_load(&wanted));
         let varies = &varies.data;
         if self.scalar() {
-            let r = &args.saved::<Regs>()?.data;
+            let p = &args.saved::<Partials>()?.0.data;
             let mut t = self.regs(self.n_ids());
             let dt = &mut t.data;
             for (j, &(a, off)) in self.loads.iter().enumerate() {
                 dt[j] = tan[a as usize].map_or(0.0, |t| t.data()[off]);
             }
-            for (s, st) in self.steps.iter().enumerate() {
+            for ((s, st), d) in self.steps.iter().enumerate().zip(p.chunks_exact(2)) {
                 let id = n_in + s;
                 if !varies[id] {
                     continue;
                 }
                 let (a, b) = (st.a as usize, st.b as usize);
-                dt[id] = if st.op.is_binary() {
-                    let ta = varies[a].then(|| dt[a]);
-                    let tb = varies[b].then(|| dt[b]);
-                    st.op.binary_jvp(r[a], r[b], r[id], ta, tb)
-                } else {
-                    st.op.unary_times(r[a], r[id], dt[a])
-                };
+                let mut v = if varies[a] { d[0] * dt[a] } else { 0.0 };
+                if st.op.is_binary() && varies[b] {
+                    v += d[1] * dt[b];
+                }
+                dt[id] = v;
             }
             return self
                 .outputs

@@ -28,7 +28,7 @@ use crate::eval::Evaluator;
 use crate::operator::{
     DerivArgs, InputCotangents, InputUse, Operator, OutputTangents, Saved, Uses,
 };
-use crate::ops::fused::Fused;
+use crate::ops::fused::{Fused, Regs};
 use crate::program::{Def, Program};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
@@ -98,13 +98,14 @@ struct ScalarBody {
     bout: Vec<Src>,
 }
 
-/// A scalar body keeps every step's registers for the reverse sweep while they take at
+/// A scalar body keeps every step's partials for the reverse sweep while they take at
 /// most this many values (32 MB); longer loops use the checkpointed evaluator path.
 const FAST_KEEP_LIMIT: usize = 1 << 22;
 
-/// The registers of every step of a loop run by the scalar path.
+/// The partials of every step of a loop run by the scalar path (a buffer on loan from
+/// the body kernel's spares, returned when the linearization is dropped).
 struct ScalarSaved {
-    regs: Vec<f64>,
+    parts: Regs,
 }
 
 impl ScalarBody {
@@ -267,7 +268,7 @@ impl Scan {
 
     /// Whether the loop runs on the scalar path: a body of scalars compiled into one
     /// fused kernel runs as a register machine, without an evaluator per step (a
-    /// linearizing pass keeps every step's registers when they fit in 32 MB).
+    /// linearizing pass keeps every step's partial derivatives when they fit in 32 MB).
     pub fn scalar_path(&self) -> bool {
         self.fast.is_some()
     }
@@ -357,24 +358,40 @@ impl Scan {
 }
 
 impl Scan {
+    /// Which loads of the scalar body's kernel carry derivatives when the scan's inputs
+    /// flagged in `varies` do (`None`: all of them). Carries always do: a later state
+    /// depends on the parameters through them.
+    fn kernel_varies(&self, fast: &ScalarBody, varies: Option<&[bool]>) -> Vec<bool> {
+        let role = |p: usize| match (self.roles[p], varies) {
+            (_, None) | (BodyInput::Carry(_), _) => true,
+            (BodyInput::Step(j), Some(v)) => v[self.n_carry + j],
+            (BodyInput::Param(q), Some(v)) => v[self.n_carry + self.n_xs + q],
+        };
+        fast.kin
+            .iter()
+            .map(|s| matches!(*s, Src::In(p) if role(p)))
+            .collect()
+    }
+
     /// The loop on the scalar path (see [`ScalarBody`]): `None` when it does not apply
-    /// (no scalar form, non-finite tracing on, or too many steps to keep).
+    /// (no scalar form, non-finite tracing on, or too many steps to keep). With `varies`
+    /// (a linearizing pass: which inputs carry derivatives), keeps every step's partials.
     fn forward_scalar(
         &self,
         inputs: &[&Tensor],
         outputs: &mut [Tensor],
-        save: bool,
+        varies: Option<Option<&[bool]>>,
     ) -> Option<Saved> {
         let fast = self.fast.as_ref()?;
         if crate::eval::tracing() {
             return None;
         }
         let k = &fast.kernel;
-        let n_ids = k.n_registers();
-        if save
+        let per = 2 * k.len();
+        if varies.is_some()
             && self
                 .steps
-                .checked_mul(n_ids)
+                .checked_mul(per)
                 .is_none_or(|m| m > FAST_KEEP_LIMIT)
         {
             return None;
@@ -389,25 +406,43 @@ impl Scan {
         for o in outputs[self.n_carry..].iter_mut() {
             o.data_mut().fill(0.0);
         }
-        // Every step's registers, appended (written once, never zero-filled).
-        let mut all = Vec::with_capacity(if save { self.steps * n_ids } else { 0 });
-        let mut r = vec![0.0; n_ids];
+        // Constant and parameter loads are set once; carries and per-step inputs are
+        // loaded at every step.
+        let mut r = vec![0.0; k.n_registers()];
+        let mut moving = Vec::new();
+        for (j, src) in fast.kin.iter().enumerate() {
+            match *src {
+                Src::In(p) if matches!(self.roles[p], BodyInput::Param(_)) => r[j] = bin[p],
+                Src::In(p) => moving.push((j, p)),
+                Src::K(v) => r[j] = v,
+                // Kernel inputs are body inputs or constants (`ScalarBody::of`).
+                Src::Reg(_) => {}
+            }
+        }
+        let varying = varies.map(|v| {
+            let (ids, _, _) = k.sweep_masks(&self.kernel_varies(fast, v));
+            ids
+        });
+        let mut parts = k.scratch(if varying.is_some() {
+            self.steps * per
+        } else {
+            0
+        });
         let mut y = vec![0.0; fast.bout.len()];
         for t in 0..self.steps {
             for (j, &p) in self.xs_pos.iter().enumerate() {
                 bin[p] = inputs[self.n_carry + j].data()[t];
             }
-            for (x, src) in r.iter_mut().zip(&fast.kin) {
-                *x = match *src {
-                    Src::In(p) => bin[p],
-                    Src::K(v) => v,
-                    // Kernel inputs are body inputs or constants (`ScalarBody::of`).
-                    Src::Reg(_) => 0.0,
-                };
+            for &(j, p) in &moving {
+                r[j] = bin[p];
             }
-            k.run_scalar(&mut r);
-            if save {
-                all.extend_from_slice(&r);
+            match &varying {
+                Some(v) => {
+                    let d = &mut parts.data[t * per..(t + 1) * per];
+                    // Tracing is off here, so the linearization cannot fail.
+                    k.scalar_linearize(&mut r, d, v, false).ok()?;
+                }
+                None => k.run_scalar(&mut r),
             }
             for (v, src) in y.iter_mut().zip(&fast.bout) {
                 *v = match *src {
@@ -432,13 +467,12 @@ impl Scan {
             outputs[c].data_mut()[0] = bin[p];
         }
         Some(
-            save.then(|| {
-                Box::new(ScalarSaved { regs: all }) as Box<dyn std::any::Any + Send + Sync>
-            }),
+            varying
+                .map(|_| Box::new(ScalarSaved { parts }) as Box<dyn std::any::Any + Send + Sync>),
         )
     }
 
-    /// The reverse sweep of the scalar path over the registers of every step.
+    /// The reverse sweep of the scalar path over the partials of every step.
     fn vjp_scalar(
         &self,
         fast: &ScalarBody,
@@ -449,17 +483,9 @@ impl Scan {
     ) -> InputCotangents {
         let k = &fast.kernel;
         let n_ids = k.n_registers();
-        let role_wanted = |p: usize| match self.roles[p] {
-            BodyInput::Carry(_) => true,
-            BodyInput::Step(j) => wanted[self.n_carry + j],
-            BodyInput::Param(q) => wanted[self.n_carry + self.n_xs + q],
-        };
-        let kin_wanted: Vec<bool> = fast
-            .kin
-            .iter()
-            .map(|s| matches!(*s, Src::In(p) if role_wanted(p)))
-            .collect();
-        let (varies, live) = k.sweep_masks(&kin_wanted);
+        let per = 2 * k.len();
+        let kin_wanted = self.kernel_varies(fast, Some(wanted));
+        let (_, live, first) = k.sweep_masks(&kin_wanted);
         let mut cbar: Vec<f64> = cot[..self.n_carry].iter().map(|c| c.data()[0]).collect();
         let inv = 1.0 / self.steps as f64;
         let ycot: Vec<&[f64]> = cot[self.n_carry..].iter().map(|c| c.data()).collect();
@@ -470,7 +496,7 @@ impl Scan {
         let mut g = vec![0.0; n_ids];
         let mut binbar = vec![0.0; self.roles.len()];
         for t in (0..self.steps).rev() {
-            let r = &all[t * n_ids..(t + 1) * n_ids];
+            let d = &all[t * per..(t + 1) * per];
             g.fill(0.0);
             binbar.fill(0.0);
             for (o, src) in fast.bout.iter().enumerate() {
@@ -490,7 +516,7 @@ impl Scan {
                     Src::K(_) => {}
                 }
             }
-            k.scalar_reverse(r, &mut g, &varies, &live);
+            k.scalar_reverse(d, &mut g, &live, &first);
             for (i, src) in fast.kin.iter().enumerate() {
                 if let Src::In(p) = *src
                     && kin_wanted[i]
@@ -583,7 +609,7 @@ impl Operator for Scan {
         outputs: &mut [Tensor],
         save: bool,
     ) -> Result<Saved, OpError> {
-        if let Some(saved) = self.forward_scalar(inputs, outputs, save) {
+        if let Some(saved) = self.forward_scalar(inputs, outputs, save.then_some(None)) {
             return Ok(saved);
         }
         let mut ev = {
@@ -626,6 +652,18 @@ impl Operator for Scan {
         }))
     }
 
+    fn forward_linearize(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        varies: &[bool],
+    ) -> Result<Saved, OpError> {
+        if let Some(saved) = self.forward_scalar(inputs, outputs, Some(Some(varies))) {
+            return Ok(saved);
+        }
+        self.forward(inputs, outputs, true)
+    }
+
     fn uses(&self, _wanted: &[bool]) -> Uses {
         // Per-step inputs and parameters are read again by the recomputation.
         Uses {
@@ -644,7 +682,7 @@ impl Operator for Scan {
             .map(|i| args.input(i))
             .collect::<Result<_, _>>()?;
         if let (Some(fast), Ok(saved)) = (&self.fast, args.saved::<ScalarSaved>()) {
-            return Ok(self.vjp_scalar(fast, &saved.regs, &inputs, cot, wanted));
+            return Ok(self.vjp_scalar(fast, &saved.parts.data, &inputs, cot, wanted));
         }
         let s = args.saved::<ScanSaved>()?;
         // Body inputs whose cotangents are needed: every carry, and the wanted others.

@@ -375,9 +375,11 @@ fn a_kernel_runs_on_several_threads_at_once() {
     });
 }
 
-/// A loop body of scalars: two carries (one passed through unchanged into the other), a
-/// per-step input, a parameter, and three per-step outputs.
-fn scalar_body(opts: &CompileOptions) -> Arc<eel_runtime::Program> {
+/// A loop body of scalars: two carries (with `passthrough`, one passed through unchanged
+/// into the other and the per-step input as the mean output: the loop then runs one
+/// iteration at a time; otherwise every output is computed and the loop runs in unrolled
+/// blocks), a per-step input, a parameter, and three per-step outputs.
+fn scalar_body(opts: &CompileOptions, passthrough: bool) -> Arc<eel_runtime::Program> {
     let mut g = Graph::new();
     let y = g.input("y", []).unwrap();
     let z = g.input("z", []).unwrap();
@@ -392,16 +394,32 @@ fn scalar_body(opts: &CompileOptions) -> Arc<eel_runtime::Program> {
     let q = g.square(z).unwrap();
     let w = g.add(q, e).unwrap();
     g.output("y1", y1).unwrap();
-    g.output("z1", y).unwrap();
+    if passthrough {
+        g.output("z1", y).unwrap();
+    } else {
+        let h = g.scalar(0.5);
+        let zy = g.mul(z, y).unwrap();
+        let z1 = g.mul(zy, h).unwrap();
+        g.output("z1", z1).unwrap();
+    }
     g.output("stack", e).unwrap();
     g.output("sum", w).unwrap();
-    g.output("mean", x).unwrap();
+    if passthrough {
+        g.output("mean", x).unwrap();
+    } else {
+        let x2 = g.square(x).unwrap();
+        g.output("mean", x2).unwrap();
+    }
     g.compile_with(opts).unwrap()
 }
 
-fn scan_program(opts: &CompileOptions, steps: usize) -> Arc<eel_runtime::Program> {
+fn scan_program(
+    opts: &CompileOptions,
+    steps: usize,
+    passthrough: bool,
+) -> Arc<eel_runtime::Program> {
     use eel_runtime::ops::scan::{Accumulate, BodyInput, Scan};
-    let body = scalar_body(opts);
+    let body = scalar_body(opts, passthrough);
     let scan = Scan::new(
         "scan",
         body,
@@ -417,6 +435,11 @@ fn scan_program(opts: &CompileOptions, steps: usize) -> Arc<eel_runtime::Program
     )
     .unwrap();
     assert_eq!(scan.scalar_path(), opts.fuse);
+    match (opts.fuse, passthrough) {
+        (false, _) => assert_eq!(scan.unrolled(), 0),
+        (true, true) => assert_eq!(scan.unrolled(), 1),
+        (true, false) => assert!(scan.unrolled() > 1, "{}", scan.unrolled()),
+    }
     let mut g = Graph::new();
     let y0 = g.input("y0", []).unwrap();
     let z0 = g.input("z0", []).unwrap();
@@ -432,9 +455,15 @@ fn scan_program(opts: &CompileOptions, steps: usize) -> Arc<eel_runtime::Program
 
 #[test]
 fn a_scan_over_a_scalar_kernel_runs_the_register_machine_and_agrees() {
-    let steps = 40;
-    let fast = scan_program(&fused(), steps);
-    let slow = scan_program(&unfused(), steps);
+    // One iteration at a time; unrolled blocks with a remainder; fewer steps than a block.
+    for (passthrough, steps) in [(true, 40), (false, 1000), (false, 20)] {
+        scan_agrees(passthrough, steps);
+    }
+}
+
+fn scan_agrees(passthrough: bool, steps: usize) {
+    let fast = scan_program(&fused(), steps, passthrough);
+    let slow = scan_program(&unfused(), steps, passthrough);
     let mut rng = Rng::new(8);
     let inputs = vec![
         Tensor::scalar(0.3),

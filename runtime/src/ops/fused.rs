@@ -665,6 +665,22 @@ impl Fused {
         self.n_ids()
     }
 
+    /// The steps of the kernel (ids as in the module docs).
+    pub(crate) fn steps(&self) -> &[Step] {
+        &self.steps
+    }
+
+    /// Number of loads (the first ids).
+    pub(crate) fn n_loads(&self) -> usize {
+        self.n_in
+    }
+
+    /// The fused operators (name, location) of step `s`.
+    pub(crate) fn step_members(&self, s: usize) -> Vec<(String, Location)> {
+        let (a, b) = (self.step_member[s], self.step_member[s + 1]);
+        self.members[a as usize..b as usize].to_vec()
+    }
+
     /// The register of each output.
     pub(crate) fn output_ids(&self) -> &[u32] {
         &self.outputs

@@ -74,6 +74,8 @@ pub struct Scan {
     spare: Mutex<Option<Evaluator>>,
     /// The register-machine form of a body of scalars that is one fused kernel.
     fast: Option<ScalarBody>,
+    /// The scalar body unrolled into blocks of iterations, when it can be.
+    block: Option<Block>,
 }
 
 /// Where a value of a scalar body comes from.
@@ -96,6 +98,144 @@ struct ScalarBody {
     kin: Vec<Src>,
     /// The source of each body output.
     bout: Vec<Src>,
+}
+
+/// Where a load of a [`Block`] kernel comes from.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum BlockSrc {
+    /// The carried state `c` at the block's first iteration.
+    Carry(usize),
+    /// Per-step input `x` at iteration `u` of the block.
+    Xs(usize, usize),
+    /// Parameter `q`.
+    Param(usize),
+    /// A constant.
+    K(f64),
+}
+
+/// `unroll` iterations of a scalar body as one kernel: each iteration's carried states
+/// are the previous iteration's registers inside it, so the loop's per-iteration
+/// bookkeeping (loading the carries, reading the outputs) is paid once per block and the
+/// serial chain has no copy between iterations. The steps are the body's, iteration after
+/// iteration, so a block's partials are its iterations' partials in order.
+#[derive(Debug)]
+struct Block {
+    kernel: Arc<Fused>,
+    unroll: usize,
+    /// The source of each load of the kernel.
+    src: Vec<BlockSrc>,
+    /// Number of per-step outputs: kernel output `u * n_acc + k` is per-step output `k` at
+    /// iteration `u`, and `unroll * n_acc + c` the next carried state `c`.
+    n_acc: usize,
+}
+
+/// A block unrolls a scalar body to about this many steps.
+const BLOCK_STEPS: usize = 256;
+
+impl Block {
+    /// The block form of a scalar body with these input roles, when every body output is
+    /// a register of the body's kernel (`None` otherwise, or when the body is too long to
+    /// gain from unrolling).
+    fn of(fast: &ScalarBody, roles: &[BodyInput], n_carry: usize) -> Option<Block> {
+        let k = &fast.kernel;
+        let n_steps = k.len();
+        let unroll = BLOCK_STEPS / n_steps.max(1);
+        if unroll < 2 {
+            return None;
+        }
+        let regs: Vec<usize> = fast
+            .bout
+            .iter()
+            .map(|s| match *s {
+                Src::Reg(i) => Some(i),
+                _ => None,
+            })
+            .collect::<Option<_>>()?;
+        let n_in = k.n_loads();
+        // Each body load at each iteration: a block load, or (a carry after the first
+        // iteration) the previous iteration's register of the carry's next value.
+        enum Map {
+            Load(BlockSrc),
+            Prev(usize),
+        }
+        let map = |j: usize, u: usize| -> Map {
+            match fast.kin[j] {
+                Src::In(p) => match roles[p] {
+                    BodyInput::Carry(c) if u > 0 => Map::Prev(regs[c]),
+                    BodyInput::Carry(c) => Map::Load(BlockSrc::Carry(c)),
+                    BodyInput::Step(x) => Map::Load(BlockSrc::Xs(x, u)),
+                    BodyInput::Param(q) => Map::Load(BlockSrc::Param(q)),
+                },
+                Src::K(v) => Map::Load(BlockSrc::K(v)),
+                Src::Reg(_) => Map::Load(BlockSrc::K(0.0)),
+            }
+        };
+        let mut src: Vec<BlockSrc> = Vec::new();
+        let mut load_of = vec![vec![0u32; n_in]; unroll];
+        for (u, ids) in load_of.iter_mut().enumerate() {
+            for (j, id) in ids.iter_mut().enumerate() {
+                if let Map::Load(b) = map(j, u) {
+                    let same = |s: &BlockSrc| match (s, &b) {
+                        (BlockSrc::K(x), BlockSrc::K(y)) => x.to_bits() == y.to_bits(),
+                        (s, b) => s == b,
+                    };
+                    *id = match src.iter().position(same) {
+                        Some(i) => i as u32,
+                        None => {
+                            src.push(b);
+                            src.len() as u32 - 1
+                        }
+                    };
+                }
+            }
+        }
+        let n_loads = src.len();
+        let step_id = |u: usize, i: usize| (n_loads + u * n_steps + (i - n_in)) as u32;
+        let id = |i: u32, u: usize| -> u32 {
+            let i = i as usize;
+            if i >= n_in {
+                return step_id(u, i);
+            }
+            match map(i, u) {
+                Map::Prev(r) => step_id(u - 1, r),
+                Map::Load(_) => load_of[u][i],
+            }
+        };
+        let mut steps = Vec::with_capacity(unroll * n_steps);
+        let mut members = Vec::with_capacity(unroll * n_steps);
+        for u in 0..unroll {
+            for (s, st) in k.steps().iter().enumerate() {
+                let mut st = st.clone();
+                st.a = id(st.a, u);
+                st.b = id(st.b, u);
+                steps.push(st);
+                members.push(k.step_members(s));
+            }
+        }
+        let n_acc = regs.len() - n_carry;
+        let mut outputs = Vec::with_capacity(unroll * n_acc + n_carry);
+        for u in 0..unroll {
+            outputs.extend(regs[n_carry..].iter().map(|&r| step_id(u, r)));
+        }
+        outputs.extend(regs[..n_carry].iter().map(|&r| step_id(unroll - 1, r)));
+        let out_shapes = vec![Shape::scalar(); outputs.len()];
+        let kernel = Fused::new(
+            (0..n_loads as u32).map(|j| (j, 0)).collect(),
+            &vec![1; n_loads],
+            steps,
+            outputs,
+            out_shapes,
+            1,
+            vec![false; n_loads],
+            members,
+        );
+        Some(Block {
+            kernel: Arc::new(kernel),
+            unroll,
+            src,
+            n_acc,
+        })
+    }
 }
 
 /// A scalar body keeps every step's partials for the reverse sweep while they take at
@@ -242,7 +382,8 @@ impl Scan {
         let every = checkpoint_every
             .unwrap_or_else(|| (steps as f64).sqrt().ceil() as usize)
             .clamp(1, steps);
-        let body_ref = body.clone();
+        let fast = ScalarBody::of(&body);
+        let block = fast.as_ref().and_then(|f| Block::of(f, &roles, n_carry));
         Ok(Scan {
             name: name.to_string(),
             n_carry,
@@ -257,7 +398,8 @@ impl Scan {
             xs_pos,
             param_pos,
             spare: Mutex::new(None),
-            fast: ScalarBody::of(&body_ref),
+            fast,
+            block,
         })
     }
 
@@ -271,6 +413,17 @@ impl Scan {
     /// linearizing pass keeps every step's partial derivatives when they fit in 32 MB).
     pub fn scalar_path(&self) -> bool {
         self.fast.is_some()
+    }
+
+    /// How many iterations the scalar path runs as one unrolled kernel ([`Block`]): 1 when
+    /// it runs one iteration at a time (a body output that is a body input or a constant,
+    /// or a body too long to gain), 0 off the scalar path.
+    pub fn unrolled(&self) -> usize {
+        match (&self.fast, &self.block) {
+            (None, _) => 0,
+            (Some(_), None) => 1,
+            (Some(_), Some(b)) => b.unroll,
+        }
     }
 
     /// The checkpoint interval of the reverse sweep.
@@ -428,8 +581,12 @@ impl Scan {
         } else {
             0
         });
+        let mut t0 = 0;
+        if let Some(bk) = &self.block {
+            t0 = self.forward_blocks(bk, inputs, outputs, &mut bin, &mut parts.data, varies);
+        }
         let mut y = vec![0.0; fast.bout.len()];
-        for t in 0..self.steps {
+        for t in t0..self.steps {
             for (j, &p) in self.xs_pos.iter().enumerate() {
                 bin[p] = inputs[self.n_carry + j].data()[t];
             }
@@ -472,6 +629,143 @@ impl Scan {
         )
     }
 
+    /// The whole blocks of the loop on the scalar path (see [`Block`]): runs them from the
+    /// carries in `bin` (left there at the end), accumulating the per-step outputs and,
+    /// with `varies`, writing their partials into `parts`; returns the steps done.
+    fn forward_blocks(
+        &self,
+        bk: &Block,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        bin: &mut [f64],
+        parts: &mut [f64],
+        varies: Option<Option<&[bool]>>,
+    ) -> usize {
+        let k = &bk.kernel;
+        let (u_n, n_acc) = (bk.unroll, bk.n_acc);
+        let blocks = self.steps / u_n;
+        let mut r = vec![0.0; k.n_registers()];
+        for (j, s) in bk.src.iter().enumerate() {
+            match *s {
+                BlockSrc::Param(q) => r[j] = inputs[self.n_carry + self.n_xs + q].data()[0],
+                BlockSrc::K(v) => r[j] = v,
+                _ => {}
+            }
+        }
+        let varying = varies.map(|v| k.sweep_masks(&self.block_varies(bk, v)).0);
+        let per = 2 * k.len();
+        let outs = k.output_ids();
+        for b in 0..blocks {
+            for (j, s) in bk.src.iter().enumerate() {
+                match *s {
+                    BlockSrc::Carry(c) => r[j] = bin[self.carry_pos[c]],
+                    BlockSrc::Xs(x, u) => r[j] = inputs[self.n_carry + x].data()[b * u_n + u],
+                    _ => {}
+                }
+            }
+            match &varying {
+                Some(v) => {
+                    let d = &mut parts[b * per..(b + 1) * per];
+                    // Tracing is off on the scalar path, so this cannot fail.
+                    let _ = k.scalar_linearize(&mut r, d, v, false);
+                }
+                None => k.run_scalar(&mut r),
+            }
+            for u in 0..u_n {
+                let t = b * u_n + u;
+                for (kk, a) in self.acc.iter().enumerate() {
+                    let y = r[outs[u * n_acc + kk] as usize];
+                    let o = outputs[self.n_carry + kk].data_mut();
+                    match a {
+                        Accumulate::Stack => o[t] = y,
+                        _ => o[0] += y,
+                    }
+                }
+            }
+            for (c, &p) in self.carry_pos.iter().enumerate() {
+                bin[p] = r[outs[u_n * n_acc + c] as usize];
+            }
+        }
+        blocks * u_n
+    }
+
+    /// Which loads of a block kernel carry derivatives when the scan's inputs flagged in
+    /// `varies` do (`None`: all); carries always do.
+    fn block_varies(&self, bk: &Block, varies: Option<&[bool]>) -> Vec<bool> {
+        bk.src
+            .iter()
+            .map(|s| match (*s, varies) {
+                (BlockSrc::K(_), _) => false,
+                (_, None) | (BlockSrc::Carry(_), _) => true,
+                (BlockSrc::Xs(x, _), Some(v)) => v[self.n_carry + x],
+                (BlockSrc::Param(q), Some(v)) => v[self.n_carry + self.n_xs + q],
+            })
+            .collect()
+    }
+
+    /// The reverse sweep of the whole blocks (after the remaining steps' sweep): `cbar`
+    /// holds the carries' cotangents after the last block on entry and the initial ones on
+    /// return.
+    #[allow(clippy::too_many_arguments)]
+    fn vjp_blocks(
+        &self,
+        bk: &Block,
+        all: &[f64],
+        cot: &[Tensor],
+        wanted: &[bool],
+        cbar: &mut [f64],
+        xsbar: &mut [Option<Vec<f64>>],
+        pbar: &mut [f64],
+    ) {
+        let k = &bk.kernel;
+        let (u_n, n_acc) = (bk.unroll, bk.n_acc);
+        let blocks = self.steps / u_n;
+        let kin_wanted = self.block_varies(bk, Some(wanted));
+        let (_, live, first) = k.sweep_masks(&kin_wanted);
+        let per = 2 * k.len();
+        let inv = 1.0 / self.steps as f64;
+        let outs = k.output_ids();
+        let n_loads = k.n_loads();
+        let mut g = vec![0.0; k.n_registers()];
+        for b in (0..blocks).rev() {
+            g[..n_loads].fill(0.0);
+            for &o in outs {
+                g[o as usize] = 0.0;
+            }
+            for (pos, &o) in outs.iter().enumerate() {
+                let w = if pos < u_n * n_acc {
+                    let (u, kk) = (pos / n_acc, pos % n_acc);
+                    let c = cot[self.n_carry + kk].data();
+                    match self.acc[kk] {
+                        Accumulate::Stack => c[b * u_n + u],
+                        Accumulate::Sum => c[0],
+                        Accumulate::Mean => c[0] * inv,
+                    }
+                } else {
+                    cbar[pos - u_n * n_acc]
+                };
+                g[o as usize] += w;
+            }
+            k.scalar_reverse(&all[b * per..(b + 1) * per], &mut g, &live, &first);
+            cbar.fill(0.0);
+            for (j, s) in bk.src.iter().enumerate() {
+                if !kin_wanted[j] {
+                    continue;
+                }
+                match *s {
+                    BlockSrc::Carry(c) => cbar[c] += g[j],
+                    BlockSrc::Xs(x, u) => {
+                        if let Some(xb) = xsbar[x].as_mut() {
+                            xb[b * u_n + u] = g[j];
+                        }
+                    }
+                    BlockSrc::Param(q) => pbar[q] += g[j],
+                    BlockSrc::K(_) => {}
+                }
+            }
+        }
+    }
+
     /// The reverse sweep of the scalar path over the partials of every step.
     fn vjp_scalar(
         &self,
@@ -495,7 +789,11 @@ impl Scan {
         let mut pbar = vec![0.0; self.n_params];
         let mut g = vec![0.0; n_ids];
         let mut binbar = vec![0.0; self.roles.len()];
-        for t in (0..self.steps).rev() {
+        let t0 = self
+            .block
+            .as_ref()
+            .map_or(0, |bk| self.steps / bk.unroll * bk.unroll);
+        for t in (t0..self.steps).rev() {
             let d = &all[t * per..(t + 1) * per];
             g.fill(0.0);
             binbar.fill(0.0);
@@ -535,6 +833,9 @@ impl Scan {
             for (q, &p) in self.param_pos.iter().enumerate() {
                 pbar[q] += binbar[p];
             }
+        }
+        if let Some(bk) = &self.block {
+            self.vjp_blocks(bk, all, cot, wanted, &mut cbar, &mut xsbar, &mut pbar);
         }
         let tensor = |i: usize, d: Vec<f64>| Tensor::from_parts(inputs[i].shape().clone(), d);
         let mut out = InputCotangents::new();

@@ -14,7 +14,11 @@
 //! - **Scalar kernels** (every value has one element — the chains of `let`s a model of
 //!   scalars compiles to, and `scan` bodies over scalars) run as a register machine over
 //!   one `f64` per id: no tensor, no buffer and no dynamic dispatch per node. A
-//!   linearizing forward pass keeps the registers (the derivative sweeps read them).
+//!   linearizing forward pass keeps each step's partial derivatives, so the sweeps are
+//!   multiply-adds; a reverse sweep stores each operand's first contribution instead of
+//!   adding it to a zeroed register. One-element compile-time constants of products,
+//!   sums and differences are carried in the steps (`MulK`, `AddK`, `KSub`, and
+//!   `Affine` for `a k + c`, a product read only by a sum: the same two roundings).
 //! - **Vector kernels** (every value has the kernel's shape; inputs may also be one-element
 //!   operands, broadcast) run over chunks of [`LANES`] elements that stay in the first-level
 //!   cache, so a chain of `k` operators reads and writes memory once instead of `k` times.

@@ -22,6 +22,14 @@
 //! Peak memory is `steps / K` checkpoints plus `K` linearized steps, i.e. it grows like
 //! the square root of the step count, at the price of one extra forward pass. Forward
 //! mode recomputes the loop with tangents and stores nothing per step.
+//!
+//! A body of scalars that the fusion pass compiles into one kernel takes the *scalar
+//! path*: the loop runs the kernel's register machine directly (no evaluator per step)
+//! and a linearizing pass keeps every step's partial derivatives (up to 32 MB; a longer
+//! loop takes the checkpointed path). When every body output is computed by the kernel,
+//! the loop runs in *blocks*: one kernel that is the body repeated about `256 / steps of
+//! the body` times, each iteration reading the previous one's registers as its carries
+//! ([`Scan::unrolled`]).
 
 use crate::error::{EvalError, OpError};
 use crate::eval::Evaluator;
@@ -415,7 +423,7 @@ impl Scan {
         self.fast.is_some()
     }
 
-    /// How many iterations the scalar path runs as one unrolled kernel ([`Block`]): 1 when
+    /// How many iterations the scalar path runs as one unrolled kernel (a block, see the module docs): 1 when
     /// it runs one iteration at a time (a body output that is a body input or a constant,
     /// or a body too long to gain), 0 off the scalar path.
     pub fn unrolled(&self) -> usize {

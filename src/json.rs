@@ -493,7 +493,8 @@ pub struct OpJson {
     pub attributes: Vec<AttrJson>,
 }
 
-/// The inputs of [`OpJson`]: `{"names": [...]}` or `{"variadic": true, "min": N}`.
+/// The inputs of [`OpJson`]: `{"names": [...]}`, `{"variadic": true, "min": N}` or
+/// `{"names": [...], "required": N}`.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(untagged)]
 pub enum OpInputsJson {
@@ -508,6 +509,13 @@ pub enum OpInputsJson {
         variadic: bool,
         /// At least this many.
         min: usize,
+    },
+    /// A list whose trailing inputs may be left out.
+    Optional {
+        /// The input names.
+        names: Vec<String>,
+        /// How many of them must be given.
+        required: usize,
     },
 }
 
@@ -535,6 +543,10 @@ impl OpJson {
                 Arity::Variadic(min) => OpInputsJson::Variadic {
                     variadic: true,
                     min: *min,
+                },
+                Arity::Optional { names, required } => OpInputsJson::Optional {
+                    names: names.iter().map(|n| n.to_string()).collect(),
+                    required: *required,
                 },
             },
             attributes: op

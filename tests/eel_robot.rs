@@ -10,7 +10,9 @@
 
 mod robot_common;
 
+use eel::runtime::Tensor;
 use robot_common::{compile, param, report};
+use std::f64::consts::PI;
 
 #[test]
 fn the_calibration_trims_the_baseline_and_the_models_use_it() {
@@ -109,6 +111,66 @@ fn the_thrust_collapses_when_the_back_actuator_leaves_the_wave() {
     );
     // The wave reversed (toward the head) makes less thrust than the wave to the tail.
     assert!(thrust[6] < wave, "reversed wave {} vs {wave}", thrust[6]);
+}
+
+/// `phase_sweep.eel` (the lags as an input of `beam.actuator_loads`, so `eelc sweep`
+/// varies them) gives the same undulation thrust as the seven fixed robots of
+/// `phase_study.eel` at delta = 0 and pi/3, and with the wave reversed (relative 1e-12:
+/// `4 pi / 3 + pi / 3` and `5 pi / 3` round apart by an ulp), and the derivative of the
+/// thrust with respect to delta matches central differences (relative 1e-5).
+#[test]
+fn the_phase_sweep_model_reproduces_the_phase_study() {
+    let study = compile("phase_study.eel");
+    let mut ev = study.program.evaluator();
+    let out = study.evaluate(&mut ev, &[]).unwrap();
+    let fixed = |name: &str| report(&study, &out, &format!("{name}.pressure_force")).data()[0];
+    let mut sweep = compile("phase_sweep.eel");
+    let mut thrust_at = |delta: f64, direction: f64| {
+        sweep.set_param("delta", Tensor::scalar(delta)).unwrap();
+        sweep
+            .set_param("direction", Tensor::scalar(direction))
+            .unwrap();
+        let mut ev = sweep.program.evaluator();
+        let out = sweep.evaluate(&mut ev, &[]).unwrap();
+        report(&sweep, &out, "undulation_thrust").data()[0]
+    };
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * b.abs();
+    let t0 = thrust_at(0.0, 1.0);
+    assert!(close(t0, fixed("d0")), "{t0} vs {}", fixed("d0"));
+    let t1 = thrust_at(PI / 3.0, 1.0);
+    assert!(close(t1, fixed("d1")), "{t1} vs {}", fixed("d1"));
+    let tr = thrust_at(0.0, -1.0);
+    assert!(
+        close(tr, fixed("reversed")),
+        "{tr} vs {}",
+        fixed("reversed")
+    );
+    // d thrust / d delta at delta = pi/3 (the thrust rises again past its minimum).
+    let h = 1e-4;
+    let fd = (thrust_at(PI / 3.0 + h, 1.0) - thrust_at(PI / 3.0 - h, 1.0)) / (2.0 * h);
+    sweep.set_param("delta", Tensor::scalar(PI / 3.0)).unwrap();
+    sweep.set_param("direction", Tensor::scalar(1.0)).unwrap();
+    let i = sweep
+        .program
+        .input_index("delta")
+        .expect("delta is a program input");
+    let of = sweep
+        .reports
+        .iter()
+        .find(|r| r.label == "undulation_thrust")
+        .expect("the thrust is reported")
+        .output;
+    let inputs = sweep.inputs(&[]);
+    let (_, g) = sweep
+        .program
+        .evaluator()
+        .gradient(&inputs, &[i], of)
+        .unwrap();
+    let exact = g[0].data()[0];
+    assert!(
+        (exact - fd).abs() <= 1e-5 * fd.abs(),
+        "adjoint {exact} vs central differences {fd}"
+    );
 }
 
 /// The robot's evaluation and gradient are bit-identical with 1 and 2 threads (the

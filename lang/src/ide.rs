@@ -15,7 +15,7 @@
 use crate::ast::*;
 use crate::diag::{Diagnostic, Severity, SourceMap};
 use crate::units::{Dim, Unit, display_unit};
-use eel_runtime::{Arity, OpInfo, Registry, Shape};
+use eel_runtime::{OpInfo, Registry, Shape};
 use std::collections::HashMap;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
@@ -1146,10 +1146,7 @@ impl Analysis {
 
 /// `name(inputs; attribute = default, ...)`.
 pub fn signature(op: &OpInfo) -> String {
-    let ins = match &op.inputs {
-        Arity::Fixed(n) => n.join(", "),
-        Arity::Variadic(min) => format!("x... (at least {min})"),
-    };
+    let ins = op.inputs.text();
     let attrs: Vec<String> = op
         .attrs
         .iter()

@@ -47,6 +47,63 @@ pub enum Arity {
     Fixed(Vec<&'static str>),
     /// Any number of inputs, at least this many.
     Variadic(usize),
+    /// These named inputs, of which the first `required` must be given and the others
+    /// may be left out from the end (an operator that takes an input in place of an
+    /// attribute's default, say).
+    Optional {
+        /// The input names, in order.
+        names: Vec<&'static str>,
+        /// How many of them must be given.
+        required: usize,
+    },
+}
+
+impl Arity {
+    /// The inputs as a signature shows them: `a, b` (fixed), `x... (at least n)`,
+    /// `a, [b]` (optional ones in brackets).
+    pub fn text(&self) -> String {
+        match self {
+            Arity::Fixed(names) => names.join(", "),
+            Arity::Variadic(min) => format!("x... (at least {min})"),
+            Arity::Optional { names, required } => names
+                .iter()
+                .enumerate()
+                .map(|(i, n)| {
+                    if i < *required {
+                        n.to_string()
+                    } else {
+                        format!("[{n}]")
+                    }
+                })
+                .collect::<Vec<_>>()
+                .join(", "),
+        }
+    }
+
+    /// The name of input `i`, if the inputs are named.
+    pub fn name(&self, i: usize) -> Option<&'static str> {
+        match self {
+            Arity::Fixed(names) | Arity::Optional { names, .. } => names.get(i).copied(),
+            Arity::Variadic(_) => None,
+        }
+    }
+
+    /// The most inputs a call may give (`None`: any number).
+    pub fn max(&self) -> Option<usize> {
+        match self {
+            Arity::Fixed(names) | Arity::Optional { names, .. } => Some(names.len()),
+            Arity::Variadic(_) => None,
+        }
+    }
+
+    /// The fewest inputs a call must give.
+    pub fn min(&self) -> usize {
+        match self {
+            Arity::Fixed(names) => names.len(),
+            Arity::Variadic(min) => *min,
+            Arity::Optional { required, .. } => *required,
+        }
+    }
 }
 
 /// Builds an operator from validated attributes.

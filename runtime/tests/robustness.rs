@@ -124,6 +124,12 @@ fn no_operator_panics_on_any_attribute_or_shape() {
                 vec![names.len(), names.len() + 1, names.len().saturating_sub(1)]
             }
             eel_runtime::Arity::Variadic(_) => vec![0, 1, 2, 3],
+            eel_runtime::Arity::Optional { names, required } => vec![
+                *required,
+                names.len(),
+                names.len() + 1,
+                required.saturating_sub(1),
+            ],
         };
         for attrs in &sets {
             for &n in &arities {

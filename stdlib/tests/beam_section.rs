@@ -212,6 +212,72 @@ fn actuator_phases_set_each_modules_lag() {
     assert!(e.to_string().contains("finite"), "{e}");
 }
 
+/// The lags as the second input: the same loads as the attribute `phases` (bit for bit),
+/// the moment `M_i cos(2π n/steps - φ_i)` at a lag the attributes cannot express per call,
+/// derivatives with respect to amplitudes and lags (central differences within 1e-6,
+/// forward/reverse and dot-product within 1e-11), and the two ways of giving the lags
+/// together refused.
+#[test]
+fn actuator_lags_as_an_input_vary_and_differentiate() {
+    let base = || {
+        Attrs::new()
+            .with("nodes", Attr::Int(7))
+            .with("modules", Attr::Ints(vec![0, 2, 3, 5, 4, 6]))
+            .with("steps", Attr::Int(9))
+    };
+    let amp = Tensor::vector(&[2.0, -3.0, 1.5]);
+    let lags = Tensor::vector(&[0.3, 2.0, 4.4]);
+    let op = build("beam.actuator_loads", &base());
+    let by_input = run(&op, &[amp.clone(), lags.clone()]).unwrap();
+    let by_attr = run(
+        &build(
+            "beam.actuator_loads",
+            &base().with("phases", Attr::Floats(lags.data().to_vec())),
+        ),
+        std::slice::from_ref(&amp),
+    )
+    .unwrap();
+    assert_eq!(by_input[0].data(), by_attr[0].data());
+    for n in 0..9 {
+        let t = 2.0 * PI * n as f64 / 9.0;
+        // Module 2 joins nodes 4 and 6: +m at node 6, -m at node 4 (y-moment).
+        let m = by_input[0].data()[n * 42 + 6 * 6 + 4];
+        assert!((m - 1.5 * (t - 4.4).cos()).abs() < 1e-15, "step {n}");
+    }
+    let r = check_operator(op, &[amp.clone(), lags.clone()], &CheckOptions::default()).unwrap();
+    r.verify_both_modes(FD_TOL, AD_TOL).unwrap();
+    // The lag derivative by hand at one entry: d m_2(n = 1) / d φ_2 = M_2 sin(θ).
+    let h = 1e-6;
+    let mut up = lags.clone();
+    up.data_mut()[2] += h;
+    let mut down = lags.clone();
+    down.data_mut()[2] -= h;
+    let op = build("beam.actuator_loads", &base());
+    let f = |l: &Tensor| run(&op, &[amp.clone(), l.clone()]).unwrap()[0].data()[42 + 6 * 6 + 4];
+    let fd = (f(&up) - f(&down)) / (2.0 * h);
+    let exact = 1.5 * (2.0 * PI / 9.0 - 4.4).sin();
+    assert!((fd - exact).abs() < 1e-8, "{fd} vs {exact}");
+    // Both ways at once, and a wrong shape.
+    let twice = build(
+        "beam.actuator_loads",
+        &base().with("phases", Attr::Floats(vec![0.0, 1.0, 2.0])),
+    );
+    let e = twice
+        .output_shapes(&[&Shape::new(&[3]), &Shape::new(&[3])])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("given twice"), "{e}");
+    let op = build("beam.actuator_loads", &base());
+    let e = op
+        .output_shapes(&[&Shape::new(&[3]), &Shape::new(&[2])])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("lags must have shape [3]"), "{e}");
+    let mut bad = lags.clone();
+    bad.data_mut()[0] = f64::NAN;
+    assert!(run(&op, &[amp, bad]).unwrap_err().contains("lags"));
+}
+
 #[test]
 fn power_is_load_times_velocity_and_has_exact_derivatives() {
     let f = Tensor::from_fn([5, 3, 6], |i| ((i * 13) % 7) as f64 - 3.0);

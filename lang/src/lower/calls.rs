@@ -116,10 +116,7 @@ impl Lowerer<'_> {
             }
         };
         // Positional arguments fill tensor inputs first, then attributes in declared order.
-        let n_inputs = match &info.inputs {
-            Arity::Fixed(names) => Some(names.len()),
-            Arity::Variadic(_) => None,
-        };
+        let n_inputs = info.inputs.max();
         let mut inputs: Vec<(TVal, Span)> = Vec::new();
         let mut attrs = Attrs::new();
         let mut positional_attr = 0;
@@ -183,13 +180,19 @@ impl Lowerer<'_> {
         if failed {
             return Err(Reported);
         }
+        let min = info.inputs.min();
         if let Some(n) = n_inputs
-            && inputs.len() != n
+            && (inputs.len() > n || inputs.len() < min)
         {
+            let takes = if min == n {
+                format!("{n}")
+            } else {
+                format!("{min} to {n}")
+            };
             self.err(
                 Diagnostic::error(
                     span,
-                    format!("`{name}` takes {n} input(s), {} given", inputs.len()),
+                    format!("`{name}` takes {takes} input(s), {} given", inputs.len()),
                 )
                 .with_hint(signature(&info)),
             );
@@ -221,11 +224,11 @@ impl Lowerer<'_> {
             Ok(d) => return Ok(d),
             Err(f) => f,
         };
-        let input_name = match &info.inputs {
-            Arity::Fixed(names) => names.get(fault.input).map(|n| format!("`{n}`")),
-            Arity::Variadic(_) => None,
-        }
-        .unwrap_or_else(|| format!("{}", fault.input + 1));
+        let input_name = info
+            .inputs
+            .name(fault.input)
+            .map(|n| format!("`{n}`"))
+            .unwrap_or_else(|| format!("{}", fault.input + 1));
         let Some((t, s)) = inputs.get(fault.input) else {
             self.err(Diagnostic::error(
                 span,
@@ -241,11 +244,9 @@ impl Lowerer<'_> {
                 } else {
                     format!(
                         "input {input_name} of `{name}` needs the unit of input {}",
-                        match &info.inputs {
-                            Arity::Fixed(names) =>
-                                names.get(k).map_or(format!("{}", k + 1), |n| format!("`{n}`")),
-                            Arity::Variadic(_) => format!("{}", k + 1),
-                        }
+                        info.inputs
+                            .name(k)
+                            .map_or(format!("{}", k + 1), |n| format!("`{n}`"))
                     )
                 };
                 self.unit_mismatch(*s, t.dim, inputs[k].1, inputs[k].0.dim, &what);
@@ -512,8 +513,8 @@ impl Lowerer<'_> {
 
 pub(super) fn signature(info: &eel_runtime::OpInfo) -> String {
     let ins = match &info.inputs {
-        Arity::Fixed(n) => n.join(", "),
         Arity::Variadic(_) => "x...".into(),
+        a => a.text(),
     };
     let attrs: Vec<String> = info
         .attrs

@@ -7,10 +7,7 @@ use eel::runtime::{Arity, OpInfo};
 use std::process::ExitCode;
 
 fn inputs_text(a: &Arity) -> String {
-    match a {
-        Arity::Fixed(names) => names.join(", "),
-        Arity::Variadic(min) => format!("x... (at least {min})"),
-    }
+    a.text()
 }
 
 /// `name(inputs) [attribute: kind = default, ...]` and the summary on the next line.

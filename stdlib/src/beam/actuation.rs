@@ -1,15 +1,18 @@
 //! Actuator loads and input power.
 //!
-//! `beam.actuator_loads(amplitudes [n_mod]) -> loads [steps, nodes, 6]`: module `i`
-//! (attribute `modules`, flat node pairs `[a_0, b_0, a_1, b_1, ...]`) applies equal and
-//! opposite end moments about `axis` (default the height axis `[0, 1, 0]`, bending in the
-//! x-z plane): `+m_i(t) axis` at node `b_i` and `-m_i(t) axis` at node `a_i`, with
-//! `m_i(t_n) = M_i cos(2π n/steps - φ_i)` at `t_n = n T/steps`, with the phase lags
-//! `φ_i = i φ` (attribute `phase`, default `2π/3`: a wave travelling from module 0 to the
-//! last) or the list `phases` (one lag per module, for studies of other wave patterns). The amplitude of a
-//! pressure-driven module is `M_i = 2 p A_half zbar` (from `beam.section`'s `chamber`);
-//! tuning factors multiply it upstream. Linear: the vjp is the transposed sum
-//! `M̄_i = Σ_n cos(2π n/steps - i φ) axis·(F̄[n, b_i] - F̄[n, a_i])` (rotation DOFs).
+//! `beam.actuator_loads(amplitudes [n_mod], [lags [n_mod]]) -> loads [steps, nodes, 6]`:
+//! module `i` (attribute `modules`, flat node pairs `[a_0, b_0, a_1, b_1, ...]`) applies
+//! equal and opposite end moments about `axis` (default the height axis `[0, 1, 0]`,
+//! bending in the x-z plane): `+m_i(t) axis` at node `b_i` and `-m_i(t) axis` at node
+//! `a_i`, with `m_i(t_n) = M_i cos(2π n/steps - φ_i)` at `t_n = n T/steps`, with the
+//! phase lags `φ_i` (rad) given as the second input (so a study can vary them, and take
+//! their derivatives), or else `φ_i = i φ` (attribute `phase`, default `2π/3`: a wave
+//! travelling from module 0 to the last) or the attribute list `phases`. The amplitude of
+//! a pressure-driven module is `M_i = 2 p A_half zbar` (from `beam.section`'s `chamber`);
+//! tuning factors multiply it upstream. Linear in the amplitudes: the vjp is the
+//! transposed sum `M̄_i = Σ_n cos(2π n/steps - φ_i) axis·(F̄[n, b_i] - F̄[n, a_i])`
+//! (rotation DOFs), and with respect to a lag
+//! `φ̄_i = Σ_n M_i sin(2π n/steps - φ_i) axis·(F̄[n, b_i] - F̄[n, a_i])`.
 //!
 //! `beam.power(loads [steps, n, 6], velocity [steps, n, 6])`: the instantaneous input
 //! power `P_n = Σ_j F_nj v_nj` (for actuator loads this is
@@ -38,8 +41,10 @@ pub struct ActuatorLoads {
     pub modules: Vec<[usize; 2]>,
     /// Samples per period.
     pub steps: usize,
-    /// Phase lag of each module (rad).
+    /// Phase lag of each module (rad), unless the lags are the second input.
     pub lags: Vec<f64>,
+    /// Whether the attribute `phases` was given (then the lags cannot also be an input).
+    pub phases_given: bool,
     /// Unit moment axis.
     pub axis: [f64; 3],
 }
@@ -47,7 +52,34 @@ pub struct ActuatorLoads {
 impl ActuatorLoads {
     /// `cos(2π n/steps - φ_i)`.
     pub fn wave(&self, n: usize, i: usize) -> f64 {
-        (2.0 * PI * n as f64 / self.steps as f64 - self.lags[i]).cos()
+        self.wave_at(n, self.lags[i])
+    }
+
+    /// `cos(2π n/steps - φ)`.
+    fn wave_at(&self, n: usize, lag: f64) -> f64 {
+        (2.0 * PI * n as f64 / self.steps as f64 - lag).cos()
+    }
+
+    /// `d/dφ cos(2π n/steps - φ) = sin(2π n/steps - φ)`.
+    fn wave_slope(&self, n: usize, lag: f64) -> f64 {
+        (2.0 * PI * n as f64 / self.steps as f64 - lag).sin()
+    }
+
+    /// The lags of a call: the second input's, or the attributes'.
+    fn lags_of<'a>(&'a self, inputs: &[&'a Tensor]) -> &'a [f64] {
+        match inputs.get(1) {
+            Some(t) => t.data(),
+            None => &self.lags,
+        }
+    }
+
+    /// `Σ_c w axis_c (F̄[n, b, c] - F̄[n, a, c])`: a load cotangent seen by module
+    /// (a, b), weighted by `w`.
+    fn moment_cot(&self, g: &[f64], n: usize, a: usize, b: usize, w: f64) -> f64 {
+        let nd = 6 * self.nodes;
+        (0..3)
+            .map(|c| w * self.axis[c] * (g[n * nd + 6 * b + 3 + c] - g[n * nd + 6 * a + 3 + c]))
+            .sum()
     }
 
     fn build(a: &eel_runtime::Attrs) -> Result<Self, OpError> {
@@ -121,6 +153,7 @@ impl ActuatorLoads {
             modules,
             steps: steps as usize,
             lags,
+            phases_given: !a.floats(LOADS, "phases")?.is_empty(),
             axis: [ax[0] / norm, ax[1] / norm, ax[2] / norm],
         })
     }
@@ -132,16 +165,26 @@ impl Operator for ActuatorLoads {
     }
 
     fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
-        expect_arity(LOADS, inputs, 1)?;
-        if inputs[0].dims() != [self.modules.len()] {
-            return Err(OpError::shape(
+        if inputs.len() == 2 && self.phases_given {
+            return Err(OpError::invalid(
                 LOADS,
-                inputs,
-                format!(
-                    "amplitudes must have shape [{}] (one per module)",
-                    self.modules.len()
-                ),
+                "the lags are given twice: as the input `lags` and as the attribute `phases`",
             ));
+        }
+        if inputs.is_empty() || inputs.len() > 2 {
+            expect_arity(LOADS, inputs, 1)?;
+        }
+        for (k, what) in ["amplitudes", "lags"].iter().enumerate().take(inputs.len()) {
+            if inputs[k].dims() != [self.modules.len()] {
+                return Err(OpError::shape(
+                    LOADS,
+                    inputs,
+                    format!(
+                        "{what} must have shape [{}] (one per module)",
+                        self.modules.len()
+                    ),
+                ));
+            }
         }
         Ok(vec![Shape::new(&[self.steps, self.nodes, 6])])
     }
@@ -153,13 +196,17 @@ impl Operator for ActuatorLoads {
         _save: bool,
     ) -> Result<Saved, OpError> {
         super::check_finite(LOADS, "amplitudes", inputs[0])?;
+        if let Some(l) = inputs.get(1) {
+            super::check_finite(LOADS, "lags", l)?;
+        }
         let amp = inputs[0].data();
+        let lags = self.lags_of(inputs);
         let out = outputs[0].data_mut();
         out.fill(0.0);
         let nd = 6 * self.nodes;
         for n in 0..self.steps {
             for (i, &[a, b]) in self.modules.iter().enumerate() {
-                let m = amp[i] * self.wave(n, i);
+                let m = amp[i] * self.wave_at(n, lags[i]);
                 for c in 0..3 {
                     out[n * nd + 6 * b + 3 + c] += m * self.axis[c];
                     out[n * nd + 6 * a + 3 + c] -= m * self.axis[c];
@@ -169,37 +216,47 @@ impl Operator for ActuatorLoads {
         Ok(None)
     }
 
-    fn uses(&self, _wanted: &[bool]) -> Uses {
-        Uses::NONE
+    fn uses(&self, wanted: &[bool]) -> Uses {
+        if wanted.len() == 2 {
+            // The lags enter nonlinearly: both sweeps read them (and the amplitudes, for
+            // a lag's derivative).
+            Uses::INPUTS
+        } else {
+            Uses::NONE
+        }
     }
 
     fn vjp(
         &self,
-        _args: &DerivArgs<'_>,
+        args: &DerivArgs<'_>,
         cot: &mut [Tensor],
-        _wanted: &[bool],
+        wanted: &[bool],
     ) -> Result<InputCotangents, OpError> {
         let g = cot[0].data();
-        let nd = 6 * self.nodes;
-        let out: Vec<f64> = self
-            .modules
-            .iter()
-            .enumerate()
-            .map(|(i, &[a, b])| {
-                (0..self.steps)
-                    .map(|n| {
-                        let w = self.wave(n, i);
-                        (0..3)
-                            .map(|c| {
-                                w * self.axis[c]
-                                    * (g[n * nd + 6 * b + 3 + c] - g[n * nd + 6 * a + 3 + c])
-                            })
-                            .sum::<f64>()
-                    })
-                    .sum()
-            })
-            .collect();
-        Ok(vec![Some(Tensor::new([self.modules.len()], out)?)].into())
+        let lagged = wanted.len() == 2;
+        let (amp, lags) = if lagged {
+            (args.input(0)?.data(), args.input(1)?.data())
+        } else {
+            (&[][..], &self.lags[..])
+        };
+        let nm = self.modules.len();
+        let mut damp = vec![0.0; nm];
+        let mut dlag = vec![0.0; nm];
+        for (i, &[a, b]) in self.modules.iter().enumerate() {
+            for n in 0..self.steps {
+                damp[i] += self.moment_cot(g, n, a, b, self.wave_at(n, lags[i]));
+                if lagged && wanted[1] {
+                    let w = amp[i] * self.wave_slope(n, lags[i]);
+                    dlag[i] += self.moment_cot(g, n, a, b, w);
+                }
+            }
+        }
+        let mut out: InputCotangents =
+            vec![wanted[0].then(|| Tensor::new([nm], damp)).transpose()?].into();
+        if lagged {
+            out.push(wanted[1].then(|| Tensor::new([nm], dlag)).transpose()?);
+        }
+        Ok(out)
     }
 
     fn jvp(
@@ -208,11 +265,30 @@ impl Operator for ActuatorLoads {
         tan: &[Option<&Tensor>],
     ) -> Result<OutputTangents, OpError> {
         let mut out = args.uninit(args.output_shape(0));
-        match tan[0] {
-            Some(t) => {
-                self.forward(&[t], std::slice::from_mut(&mut out), false)?;
+        let o = out.data_mut();
+        o.fill(0.0);
+        let lagged = tan.len() == 2;
+        let (amp, lags) = if lagged {
+            (args.input(0)?.data(), args.input(1)?.data())
+        } else {
+            (&[][..], &self.lags[..])
+        };
+        let nd = 6 * self.nodes;
+        for n in 0..self.steps {
+            for (i, &[a, b]) in self.modules.iter().enumerate() {
+                // dm = dM cos(θ) + M sin(θ) dφ, θ = 2π n/steps - φ.
+                let mut m = 0.0;
+                if let Some(t) = tan[0] {
+                    m += t.data()[i] * self.wave_at(n, lags[i]);
+                }
+                if let Some(Some(t)) = tan.get(1) {
+                    m += amp[i] * self.wave_slope(n, lags[i]) * t.data()[i];
+                }
+                for c in 0..3 {
+                    o[n * nd + 6 * b + 3 + c] += m * self.axis[c];
+                    o[n * nd + 6 * a + 3 + c] -= m * self.axis[c];
+                }
             }
-            None => out.data_mut().fill(0.0),
         }
         Ok(vec![out].into())
     }
@@ -335,7 +411,10 @@ pub(crate) fn register(r: &mut Registry) -> Result<(), OpError> {
     r.register(OpInfo::new(
         LOADS,
         "equal and opposite sinusoidal end moments of actuator modules, sampled over one period",
-        Arity::Fixed(vec!["amplitudes"]),
+        Arity::Optional {
+            names: vec!["amplitudes", "lags"],
+            required: 1,
+        },
         vec![
             AttrSpec::required("nodes", AttrKind::Int),
             AttrSpec::required("modules", AttrKind::Ints),

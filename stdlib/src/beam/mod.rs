@@ -88,7 +88,10 @@ fn declare_units(r: &mut Registry) -> Result<(), OpError> {
                 &history,
             ),
         ),
-        ("beam.actuator_loads", sig(&[I::Any], &[O::Like(0)])),
+        (
+            "beam.actuator_loads",
+            sig(&[I::Any, I::Is(Dim::NONE)], &[O::Like(0)]),
+        ),
         (
             "beam.power",
             sig(&[I::Any, I::Any], &[O::Is(Dim::WATT), O::Is(Dim::WATT)]),

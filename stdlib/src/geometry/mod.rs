@@ -594,10 +594,7 @@ mod robustness {
                     sets.push(base.clone().with(s.name, c));
                 }
             }
-            let n_in = match &info.inputs {
-                Arity::Fixed(n) => n.len(),
-                Arity::Variadic(_) => 1,
-            };
+            let n_in = info.inputs.max().unwrap_or(1);
             for attrs in &sets {
                 let shapes: Vec<Vec<Shape>> = vec![
                     // The operator's own input shapes (control points, points, widths).

@@ -7,6 +7,8 @@
 //! - `#! objective = v` — the objective at the initial design (relative tolerance 1e-12);
 //! - `#! report N = v1 v2 ...` — report N, elementwise (relative tolerance 1e-12);
 //! - `#! grad NAME = v1 v2 ...` — d objective / d NAME (relative tolerance 1e-10);
+//! - `#! set NAME = v` — before the evaluation, `Model::set_param(NAME, v)` (SI; in the
+//!   order written, so a parameter derived from others is checked as it follows them);
 //! - `#! check` — all derivatives of objective and constraints against central finite
 //!   differences (tolerance 1e-6) and reverse against forward mode (1e-12).
 
@@ -80,7 +82,7 @@ fn run_case(path: &Path) -> Result<(), String> {
         }
         Ok(())
     };
-    let model = match eel::compile_file(path) {
+    let mut model = match eel::compile_file(path) {
         Err(e) => {
             let errs: Vec<eel::Diagnostic> = e
                 .diagnostics
@@ -99,6 +101,15 @@ fn run_case(path: &Path) -> Result<(), String> {
         return Err("compiled, but errors were expected".into());
     }
     matches(&model.warnings, &model.sources, &warnings, "warning")?;
+    for c in &checks {
+        if let Some(rest) = c.strip_prefix("set ") {
+            let (name, v) = rest.split_once(" = ").expect("set NAME = value");
+            let v: f64 = v.trim().parse().map_err(|e| format!("set {name}: {e}"))?;
+            model
+                .set_param(name.trim(), eel::runtime::Tensor::scalar(v))
+                .map_err(|e| e.to_string())?;
+        }
+    }
     let mut ev = model.program.evaluator();
     let design = model.initial_design();
     let values = model
@@ -144,6 +155,8 @@ fn run_case(path: &Path) -> Result<(), String> {
             {
                 return Err(format!("grad {name}: {:?} != {want:?}", got.data()));
             }
+        } else if c.starts_with("set ") {
+            // Applied before the evaluation (above).
         } else if c == "check" {
             let r = model
                 .check_derivatives(&design, &CheckOptions::default())

@@ -11,7 +11,9 @@
 
 use crate::ast::*;
 use crate::diag::{Diagnostic, SourceMap};
-use crate::model::{Constraint, DesignVar, Model, Objective, ParamVar, Report};
+use crate::model::{
+    Constraint, Derivation, DerivedFrom, DesignVar, Model, Objective, ParamVar, Report,
+};
 use crate::units::{Dim, Unit};
 use eel_runtime::registry::closest;
 use eel_runtime::{

@@ -65,6 +65,32 @@ pub struct ParamVar {
     pub written_scale: f64,
     /// Declaration.
     pub span: Span,
+    /// For a parameter whose value is an expression of earlier parameters (`param b =
+    /// 2 * a`): how to recompute it when one of them is set ([`Model::set_param`]).
+    pub derived: Option<Derivation>,
+    /// Whether [`Model::set_param`] set this parameter (a derived one then keeps the value
+    /// it was given).
+    pub set: bool,
+}
+
+/// How a derived parameter's value follows the parameters it is an expression of: a
+/// program of the model's inputs (designs at their initial values, which it does not
+/// depend on, and parameters) computing the value.
+#[derive(Clone, Debug)]
+pub struct Derivation {
+    /// The program (one output).
+    pub program: Arc<Program>,
+    /// The source of each program input.
+    pub inputs: Vec<DerivedFrom>,
+}
+
+/// Where an input of a [`Derivation`] comes from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DerivedFrom {
+    /// Parameter `i` of the model.
+    Param(usize),
+    /// Design variable `i` (its initial value).
+    Design(usize),
 }
 
 /// The objective.
@@ -239,6 +265,32 @@ impl Model {
             });
         }
         p.value = value;
+        p.set = true;
+        self.rederive()
+    }
+
+    /// Recomputes the derived parameters that were not set themselves, in declaration
+    /// order (so one derived from a derived one follows too).
+    fn rederive(&mut self) -> Result<(), ModelError> {
+        for k in 0..self.params.len() {
+            let Some(d) = self.params[k]
+                .derived
+                .as_ref()
+                .filter(|_| !self.params[k].set)
+            else {
+                continue;
+            };
+            let ins: Vec<&Tensor> = d
+                .inputs
+                .iter()
+                .map(|s| match *s {
+                    DerivedFrom::Param(j) => &self.params[j].value,
+                    DerivedFrom::Design(j) => &self.designs[j].initial,
+                })
+                .collect();
+            let out = d.program.evaluator().eval_refs(&ins)?;
+            self.params[k].value = out.into_iter().next().unwrap_or_default();
+        }
         Ok(())
     }
 

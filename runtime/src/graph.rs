@@ -209,6 +209,21 @@ impl Graph {
         Ok(())
     }
 
+    /// A program computing `v` alone from this graph's inputs (the graph's outputs left
+    /// out): for a value derived from inputs that must be evaluated on its own, such as a
+    /// parameter whose value is an expression of other parameters.
+    pub fn program_of(&self, v: Value) -> Result<Arc<Program>, GraphError> {
+        let mut g = Graph {
+            nodes: self.nodes.clone(),
+            values: self.values.clone(),
+            inputs: self.inputs.clone(),
+            outputs: Vec::new(),
+            location: Location::default(),
+        };
+        g.output("value", v)?;
+        g.compile()
+    }
+
     /// Number of nodes.
     pub fn node_count(&self) -> usize {
         self.nodes.len()

@@ -245,21 +245,30 @@ impl Lowerer<'_> {
     }
 
     pub(super) fn param(&mut self, scope: &mut Scope, p: &Binding) -> R<TVal> {
-        let init = self.tensor(scope, &p.value)?;
+        let mut init = self.tensor(scope, &p.value)?;
+        let mut derived = None;
         if init.konst.is_none() {
             let name = &p.name.name;
-            self.err(
-                Diagnostic::error(
-                    p.value.span,
-                    format!("the value of `{name}` must be known at compile time"),
-                )
-                .with_label("this depends on a design variable or parameter")
-                .with_hint(format!(
-                    "a value several declarations share is a `const`; a value that should \
-                     follow others is a `let` (`let {name} = ...`)"
-                )),
-            );
-            return Err(Reported);
+            if init.design_dep || init.level > 0 {
+                self.err(
+                    Diagnostic::error(
+                        p.value.span,
+                        format!("the value of `{name}` cannot depend on a design variable"),
+                    )
+                    .with_label("this depends on a design variable")
+                    .with_hint(format!(
+                        "a parameter may be an expression of constants and earlier \
+                         parameters; a value that follows the design is a `let` \
+                         (`let {name} = ...`)"
+                    )),
+                );
+                return Err(Reported);
+            }
+            // An expression of earlier parameters: evaluated now, and again whenever one
+            // of them is set (`Model::set_param`).
+            let (d, value) = self.derivation(&init, p.value.span)?;
+            init.konst = Some(value);
+            derived = Some(d);
         }
         let (shape, value) = self.declared_shape(&p.dims, &init, p.value.span, &p.name.name)?;
         let tv = self.input_value(
@@ -275,10 +284,56 @@ impl Lowerer<'_> {
             shape,
             value,
             dim: init.dim,
-            written_scale: init.written_scale,
+            written_scale: if derived.is_some() {
+                1.0
+            } else {
+                init.written_scale
+            },
             span: p.span,
+            derived,
+            set: false,
         });
         Ok(tv)
+    }
+
+    /// The derivation of a parameter whose value `init` is an expression of earlier
+    /// parameters, and its value at their current values.
+    fn derivation(&mut self, init: &TVal, span: Span) -> R<(Derivation, Tensor)> {
+        let program = match self.g.program_of(init.v) {
+            Ok(p) => p,
+            Err(e) => {
+                self.graph_err(span, e);
+                return Err(Reported);
+            }
+        };
+        let mut inputs = Vec::new();
+        let mut values = Vec::new();
+        for (name, _) in program.inputs() {
+            if let Some(j) = self.params.iter().position(|q| q.name == name) {
+                inputs.push(DerivedFrom::Param(j));
+                values.push(self.params[j].value.clone());
+            } else if let Some(j) = self.designs.iter().position(|d| d.name == name) {
+                inputs.push(DerivedFrom::Design(j));
+                values.push(self.designs[j].initial.clone());
+            } else {
+                self.err(Diagnostic::error(
+                    span,
+                    format!("this parameter's value reads `{name}`, which is not yet defined"),
+                ));
+                return Err(Reported);
+            }
+        }
+        let value = match program.evaluator().eval(&values) {
+            Ok(mut out) => out.remove(0),
+            Err(e) => {
+                self.err(
+                    Diagnostic::error(span, format!("this parameter's value fails: {e}"))
+                        .with_label("evaluated from the parameters it reads"),
+                );
+                return Err(Reported);
+            }
+        };
+        Ok((Derivation { program, inputs }, value))
     }
 
     pub(super) fn objective_item(

@@ -1150,9 +1150,18 @@ pub fn signature(op: &OpInfo) -> String {
     let attrs: Vec<String> = op
         .attrs
         .iter()
-        .map(|a| match &a.default {
-            Some(d) => format!("{}: {} = {d}", a.name, a.kind),
-            None => format!("{}: {} (required)", a.name, a.kind),
+        .map(|a| {
+            let kind = match a.unit {
+                eel_runtime::AttrUnit::None => a.kind.to_string(),
+                eel_runtime::AttrUnit::Is(d) => {
+                    format!("{} [{}]", a.kind, display_unit(d))
+                }
+                eel_runtime::AttrUnit::Output => format!("{} [any unit]", a.kind),
+            };
+            match &a.default {
+                Some(d) => format!("{}: {kind} = {d}", a.name),
+                None => format!("{}: {kind} (required)", a.name),
+            }
         })
         .collect();
     if attrs.is_empty() {

@@ -46,7 +46,7 @@ pub use eval::{EvalOptions, Evaluator, Jacobian, Mode};
 pub use graph::{Graph, Value};
 pub use operator::{DerivArgs, InputUse, Operator, Saved, Uses};
 pub use program::{CompileOptions, CompileStats, Program};
-pub use registry::{Arity, Attr, AttrKind, AttrSpec, Attrs, OpInfo, Registry};
+pub use registry::{Arity, Attr, AttrKind, AttrSpec, AttrUnit, Attrs, OpInfo, Registry};
 pub use shape::Shape;
 pub use tensor::Tensor;
 pub use units::{Dim, FaultKind, InUnit, OutUnit, UnitFault, UnitRule, UnitSig, Units};

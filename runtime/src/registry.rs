@@ -18,6 +18,24 @@ pub struct AttrSpec {
     pub kind: AttrKind,
     /// Default; `None` makes the attribute required.
     pub default: Option<Attr>,
+    /// The unit a value may be written with ([`AttrUnit`]; default: none).
+    pub unit: AttrUnit,
+}
+
+/// The unit of a numeric attribute, as the language checks it. The operator always
+/// receives SI numbers.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum AttrUnit {
+    /// A plain number (a value with a unit is an error).
+    #[default]
+    None,
+    /// A quantity of this dimension: a value with a unit must have it and is converted to
+    /// SI; a plain number is read as SI.
+    Is(crate::units::Dim),
+    /// Any unit, which the operator's (first) output takes: `full(shape, value = 2 [m])`
+    /// is in metres. All such attributes of a call must agree (a plain number agrees with
+    /// any).
+    Output,
 }
 
 impl AttrSpec {
@@ -27,6 +45,7 @@ impl AttrSpec {
             name,
             kind,
             default: None,
+            unit: AttrUnit::None,
         }
     }
 
@@ -36,7 +55,14 @@ impl AttrSpec {
             name,
             kind,
             default: Some(default),
+            unit: AttrUnit::None,
         }
+    }
+
+    /// The same attribute with a unit ([`AttrUnit`]).
+    pub fn with_unit(mut self, unit: AttrUnit) -> Self {
+        self.unit = unit;
+        self
     }
 }
 

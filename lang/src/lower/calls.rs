@@ -4,24 +4,42 @@
 use super::*;
 
 impl Lowerer<'_> {
-    pub(super) fn attr_of(
+    /// An attribute's value (numbers in SI) and the dimension it was written with, checked
+    /// against the attribute's declared unit ([`eel_runtime::AttrUnit`]).
+    pub(super) fn attr_with_unit(
         &mut self,
         scope: &mut Scope,
         e: &Expr,
         kind: AttrKind,
         name: &str,
-    ) -> R<Attr> {
+        unit: eel_runtime::AttrUnit,
+    ) -> R<(Attr, Dim)> {
+        use eel_runtime::AttrUnit;
         match self.value(scope, e)? {
-            Val::Str(s, file) if kind == AttrKind::Path => Ok(Attr::Str(self.resolve(&s, file))),
-            Val::Str(s, _) => Ok(Attr::Str(s)),
-            Val::Bool(b) => Ok(Attr::Bool(b)),
+            Val::Str(s, file) if kind == AttrKind::Path => {
+                Ok((Attr::Str(self.resolve(&s, file)), Dim::NONE))
+            }
+            Val::Str(s, _) => Ok((Attr::Str(s), Dim::NONE)),
+            Val::Bool(b) => Ok((Attr::Bool(b), Dim::NONE)),
             Val::T(tv) => {
                 let t = self.konst_of(&tv, e.span, &format!("the argument `{name}`"))?;
-                if !tv.dim.is_dimensionless() {
-                    self.err(Diagnostic::error(
-                        e.span,
-                        format!("the configuration argument `{name}` must be dimensionless"),
-                    ));
+                let fits = match unit {
+                    AttrUnit::None => tv.dim.is_dimensionless(),
+                    AttrUnit::Is(d) => tv.dim.is_dimensionless() || tv.dim == d,
+                    AttrUnit::Output => true,
+                };
+                if !fits {
+                    let this = crate::units::display_unit(tv.dim);
+                    let msg = match unit {
+                        AttrUnit::Is(d) => format!(
+                            "the configuration argument `{name}` is in [{}]",
+                            crate::units::display_unit(d)
+                        ),
+                        _ => format!("the configuration argument `{name}` must be dimensionless"),
+                    };
+                    self.err(
+                        Diagnostic::error(e.span, msg).with_label(format!("this is [{this}]")),
+                    );
                     return Err(Reported);
                 }
                 let ints = || {
@@ -29,7 +47,7 @@ impl Lowerer<'_> {
                         .iter()
                         .all(|x| x.fract() == 0.0 && x.abs() < 9.0e15)
                 };
-                Ok(match kind {
+                let attr = match kind {
                     AttrKind::Int | AttrKind::Ints if ints() => {
                         let v: Vec<i64> = t.data().iter().map(|&x| x as i64).collect();
                         if kind == AttrKind::Int && t.shape().is_scalar() {
@@ -47,7 +65,8 @@ impl Lowerer<'_> {
                         ));
                         return Err(Reported);
                     }
-                })
+                };
+                Ok((attr, tv.dim))
             }
             _ => {
                 self.err(Diagnostic::error(
@@ -121,6 +140,8 @@ impl Lowerer<'_> {
         let mut attrs = Attrs::new();
         let mut positional_attr = 0;
         let mut failed = false;
+        // Each attribute's name, declared unit, written dimension and span.
+        let mut attr_dims: Vec<(&str, eel_runtime::AttrUnit, Dim, Span)> = Vec::new();
         for a in args {
             match &a.name {
                 None => {
@@ -142,8 +163,13 @@ impl Lowerer<'_> {
                             continue;
                         };
                         positional_attr += 1;
-                        match self.attr_of(scope, &a.value, spec.kind, spec.name) {
-                            Ok(v) => attrs.set(spec.name, v),
+                        let spec = spec.clone();
+                        match self.attr_with_unit(scope, &a.value, spec.kind, spec.name, spec.unit)
+                        {
+                            Ok((v, d)) => {
+                                attrs.set(spec.name, v);
+                                attr_dims.push((spec.name, spec.unit, d, a.value.span));
+                            }
                             Err(Reported) => failed = true,
                         }
                     }
@@ -170,8 +196,12 @@ impl Lowerer<'_> {
                         failed = true;
                         continue;
                     }
-                    match self.attr_of(scope, &a.value, spec.kind, spec.name) {
-                        Ok(v) => attrs.set(spec.name, v),
+                    let spec = spec.clone();
+                    match self.attr_with_unit(scope, &a.value, spec.kind, spec.name, spec.unit) {
+                        Ok((v, d)) => {
+                            attrs.set(spec.name, v);
+                            attr_dims.push((spec.name, spec.unit, d, a.value.span));
+                        }
                         Err(Reported) => failed = true,
                     }
                 }
@@ -199,7 +229,26 @@ impl Lowerer<'_> {
             return Err(Reported);
         }
         let refs: Vec<&TVal> = inputs.iter().map(|(t, _)| t).collect();
-        let dims = self.call_units(&info, &inputs, &attrs, span)?;
+        let mut dims = self.call_units(&info, &inputs, &attrs, span)?;
+        // Attributes whose unit the output takes (`full(value = 2 [m])`): they agree.
+        let mut out_unit: Option<(&str, Dim, Span)> = None;
+        for &(an, u, d, s) in &attr_dims {
+            if u != eel_runtime::AttrUnit::Output || d.is_dimensionless() {
+                continue;
+            }
+            match out_unit {
+                Some((pn, pd, ps)) if pd != d => {
+                    let what =
+                        format!("the arguments `{pn}` and `{an}` of `{name}` need the same unit");
+                    self.unit_mismatch(s, d, ps, pd, &what);
+                    return Err(Reported);
+                }
+                _ => out_unit = Some((an, d, s)),
+            }
+        }
+        if let (Some((_, d, _)), Some(first)) = (out_unit, dims.first_mut()) {
+            *first = d;
+        }
         if !info.outputs.is_empty() {
             return self.record_node(&name, &info.outputs, &dims, &attrs, &refs, span);
         }

@@ -7,7 +7,7 @@ use crate::graph::{Graph, Value};
 use crate::operator::{
     DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
 };
-use crate::registry::{Arity, Attr, AttrKind, AttrSpec, Attrs, OpInfo, Registry};
+use crate::registry::{Arity, Attr, AttrKind, AttrSpec, AttrUnit, Attrs, OpInfo, Registry};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use smallvec::smallvec;
@@ -177,7 +177,10 @@ pub(crate) fn register(r: &mut Registry) {
             "full",
             "a tensor filled with one value",
             Arity::Fixed(vec![]),
-            vec![shape(), AttrSpec::required("value", AttrKind::Float)],
+            vec![
+                shape(),
+                AttrSpec::required("value", AttrKind::Float).with_unit(AttrUnit::Output),
+            ],
             |a| {
                 Ok(Arc::new(Fill::Full {
                     name: "full",
@@ -204,8 +207,8 @@ pub(crate) fn register(r: &mut Registry) {
             "num evenly spaced points from start to stop inclusive",
             Arity::Fixed(vec![]),
             vec![
-                AttrSpec::required("start", AttrKind::Float),
-                AttrSpec::required("stop", AttrKind::Float),
+                AttrSpec::required("start", AttrKind::Float).with_unit(AttrUnit::Output),
+                AttrSpec::required("stop", AttrKind::Float).with_unit(AttrUnit::Output),
                 AttrSpec::optional("num", AttrKind::Int, Attr::Int(50)),
             ],
             |a| {

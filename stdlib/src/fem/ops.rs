@@ -24,8 +24,8 @@ use super::solid::{Factor, NewtonSettings, Problem, Stats, Support};
 use super::vtk;
 use eel_runtime::operator::{InputCotangents, OutputTangents, expect_arity};
 use eel_runtime::{
-    Arity, Attr, AttrKind, AttrSpec, Attrs, DerivArgs, OpError, OpInfo, Operator, Registry, Saved,
-    Shape, Tensor, Uses,
+    Arity, Attr, AttrKind, AttrSpec, AttrUnit, Attrs, DerivArgs, OpError, OpInfo, Operator,
+    Registry, Saved, Shape, Tensor, Uses,
 };
 use std::borrow::Cow;
 use std::path::Path;
@@ -929,7 +929,8 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         AttrSpec::optional("rtol", AttrKind::Float, Attr::Float(1e-10)),
         AttrSpec::optional("max_cuts", AttrKind::Int, Attr::Int(10)),
         AttrSpec::optional("max_total", AttrKind::Int, Attr::Int(400)),
-        AttrSpec::optional("max_seconds", AttrKind::Float, Attr::Float(50.0)),
+        AttrSpec::optional("max_seconds", AttrKind::Float, Attr::Float(50.0))
+            .with_unit(AttrUnit::Is(Dim::SECOND)),
         AttrSpec::optional("vtk", AttrKind::Str, Attr::Str(String::new())),
         AttrSpec::optional("warm_start", AttrKind::Int, Attr::Int(0)),
         AttrSpec::optional("element", AttrKind::Str, Attr::Str("p1".into())),

@@ -45,8 +45,8 @@ pub type PanelResult<T> = Result<T, PanelError>;
 
 use eel_runtime::operator::{InputCotangents, expect_arity};
 use eel_runtime::{
-    Arity, Attr, AttrKind, AttrSpec, Attrs, DerivArgs, OpError, OpInfo, Operator, Registry, Saved,
-    Shape, Tensor, Uses,
+    Arity, Attr, AttrKind, AttrSpec, AttrUnit, Attrs, DerivArgs, Dim, OpError, OpInfo, Operator,
+    Registry, Saved, Shape, Tensor, Uses,
 };
 use solver::{Config, OutputBars, Problem, Solution};
 use std::sync::Arc;
@@ -55,8 +55,10 @@ use std::sync::Arc;
 fn common_attrs() -> Vec<AttrSpec> {
     vec![
         AttrSpec::optional("lifting", AttrKind::Bool, Attr::Bool(true)),
-        AttrSpec::optional("rho", AttrKind::Float, Attr::Float(1000.0)),
-        AttrSpec::optional("nu", AttrKind::Float, Attr::Float(1.002e-6)),
+        AttrSpec::optional("rho", AttrKind::Float, Attr::Float(1000.0))
+            .with_unit(AttrUnit::Is(Dim::DENSITY)),
+        AttrSpec::optional("nu", AttrKind::Float, Attr::Float(1.002e-6))
+            .with_unit(AttrUnit::Is(Dim::AREA.mul(Dim::HERTZ))),
         AttrSpec::optional("far_field", AttrKind::Float, Attr::Float(6.0)),
         AttrSpec::optional("friction", AttrKind::Bool, Attr::Bool(false)),
         AttrSpec::optional(

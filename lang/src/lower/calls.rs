@@ -142,8 +142,30 @@ impl Lowerer<'_> {
         let mut failed = false;
         // Each attribute's name, declared unit, written dimension and span.
         let mut attr_dims: Vec<(&str, eel_runtime::AttrUnit, Dim, Span)> = Vec::new();
+        // Tensor inputs given by name: (input position, value, name span).
+        let mut named: Vec<(usize, (TVal, Span), Span)> = Vec::new();
         for a in args {
             match &a.name {
+                Some(id)
+                    if (0..n_inputs.unwrap_or(0))
+                        .any(|k| info.inputs.name(k) == Some(&id.name)) =>
+                {
+                    let k = (0..n_inputs.unwrap_or(0))
+                        .position(|k| info.inputs.name(k) == Some(&id.name))
+                        .unwrap_or(0);
+                    if named.iter().any(|(j, _, _)| *j == k) {
+                        self.err(Diagnostic::error(
+                            id.span,
+                            format!("input `{}` is given twice", id.name),
+                        ));
+                        failed = true;
+                        continue;
+                    }
+                    match self.tensor(scope, &a.value) {
+                        Ok(t) => named.push((k, (t, a.value.span), id.span)),
+                        Err(Reported) => failed = true,
+                    }
+                }
                 None => {
                     if n_inputs.is_none_or(|n| inputs.len() < n) {
                         match self.tensor(scope, &a.value) {
@@ -205,6 +227,31 @@ impl Lowerer<'_> {
                         Err(Reported) => failed = true,
                     }
                 }
+            }
+        }
+        // Inputs by name go to their positions, after the positional ones and in order.
+        named.sort_by_key(|(k, _, _)| *k);
+        for (k, t, ns) in named {
+            let n = info.inputs.name(k).unwrap_or("?");
+            if k < inputs.len() {
+                self.err(
+                    Diagnostic::error(
+                        ns,
+                        format!("input `{n}` is given twice: by position and by name"),
+                    )
+                    .with_hint(signature(&info)),
+                );
+                failed = true;
+            } else if k > inputs.len() {
+                let missing = info.inputs.name(inputs.len()).unwrap_or("?");
+                self.err(
+                    Diagnostic::error(ns, format!("input `{missing}` is missing before `{n}`"))
+                        .with_label(format!("`{n}` is input {} of `{name}`", k + 1))
+                        .with_hint(signature(&info)),
+                );
+                failed = true;
+            } else {
+                inputs.push(t);
             }
         }
         if failed {

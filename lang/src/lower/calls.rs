@@ -146,9 +146,12 @@ impl Lowerer<'_> {
         let mut named: Vec<(usize, (TVal, Span), Span)> = Vec::new();
         for a in args {
             match &a.name {
+                // A name that is both an input and an attribute is the attribute (as before
+                // inputs had names: `geometry.fit(points; points = ...)`).
                 Some(id)
                     if (0..n_inputs.unwrap_or(0))
-                        .any(|k| info.inputs.name(k) == Some(&id.name)) =>
+                        .any(|k| info.inputs.name(k) == Some(&id.name))
+                        && !info.attrs.iter().any(|s| s.name == id.name) =>
                 {
                     let k = (0..n_inputs.unwrap_or(0))
                         .position(|k| info.inputs.name(k) == Some(&id.name))

@@ -79,6 +79,9 @@ pub struct Options {
     pub opt_tol: f64,
     /// Feasibility tolerance (largest constraint violation; default 1e-8).
     pub feas_tol: f64,
+    /// Relative precision of the model's values (SQP's line search; default 3.7e-11,
+    /// [`optim::Options::function_precision`]).
+    pub function_precision: f64,
     /// Automatic scaling (default [`AutoScale::Auto`]).
     pub auto_scale: AutoScale,
     /// Starting points: 1 (the default) is the initial design alone; `N > 1` adds `N - 1`
@@ -96,6 +99,7 @@ impl Default for Options {
             max_iter: None,
             opt_tol: 1e-8,
             feas_tol: 1e-8,
+            function_precision: 3.7e-11,
             auto_scale: AutoScale::Auto,
             starts: 1,
             seed: DEFAULT_SEED,
@@ -111,6 +115,7 @@ impl Options {
             max_iterations: self.max_iter,
             optimality_tol: self.opt_tol,
             feasibility_tol: self.feas_tol,
+            function_precision: self.function_precision,
             auto_scale: match self.auto_scale {
                 AutoScale::Auto => !writes_scale(model),
                 AutoScale::On => true,

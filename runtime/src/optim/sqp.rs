@@ -582,7 +582,7 @@ fn solve(
         // terms (‖∇f‖∞ ‖x‖∞ estimates them).
         let gmax = p.grad.iter().fold(0.0f64, |a, v| a.max(v.abs()));
         let xmax = x.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        let roundoff = 1e-15 * merit.abs().max(1.0).max(gmax * xmax);
+        let roundoff = opts.function_precision.max(1e-15) * merit.abs().max(1.0).max(gmax * xmax);
         let negligible = -dir_deriv <= roundoff;
         let mut alpha = 1.0;
         let mut accepted = None;
@@ -610,8 +610,9 @@ fn solve(
         } else {
             tiny_steps = 0;
         }
-        // Backtracking line search.
-        while alpha >= 1e-10 && !negligible {
+        // Backtracking line search, while the decrease it expects at `alpha` is measurable
+        // (the full step is always tried).
+        while alpha >= 1e-10 && !negligible && (alpha == 1.0 || -alpha * dir_deriv > roundoff) {
             let xt = trial(&x, &step.d, alpha, &lb, &ub);
             evaluations += 1;
             match nlp.evaluate(&xt) {

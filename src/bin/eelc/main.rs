@@ -261,6 +261,10 @@ struct SolverArgs {
     /// Feasibility tolerance (largest scaled constraint violation).
     #[arg(long, default_value_t = 1e-8)]
     feas_tol: f64,
+    /// Relative precision of the model's values, the noise floor SQP's line search does
+    /// not try to measure below (SNOPT's default).
+    #[arg(long, default_value_t = 3.7e-11)]
+    function_precision: f64,
     /// Automatic scaling of variables, objective and constraints from the initial
     /// design (`auto`: on unless the model writes a `scale`; `on`; `off`).
     #[arg(long, value_enum, default_value_t = AutoScale::Auto)]
@@ -275,6 +279,7 @@ impl SolverArgs {
             max_iter: self.max_iter,
             opt_tol: self.opt_tol,
             feas_tol: self.feas_tol,
+            function_precision: self.function_precision,
             auto_scale: self.auto_scale.into(),
             starts,
             ..Default::default()

@@ -79,8 +79,8 @@ pub struct Options {
     pub opt_tol: f64,
     /// Feasibility tolerance (largest constraint violation; default 1e-8).
     pub feas_tol: f64,
-    /// Relative precision of the model's values (SQP's line search; default 3.7e-11,
-    /// [`optim::Options::function_precision`]).
+    /// Relative precision of the model's values, at least (SQP's line search; default
+    /// 1e-15, [`optim::Options::function_precision`]).
     pub function_precision: f64,
     /// Automatic scaling (default [`AutoScale::Auto`]).
     pub auto_scale: AutoScale,
@@ -99,7 +99,7 @@ impl Default for Options {
             max_iter: None,
             opt_tol: 1e-8,
             feas_tol: 1e-8,
-            function_precision: 3.7e-11,
+            function_precision: 1e-15,
             auto_scale: AutoScale::Auto,
             starts: 1,
             seed: DEFAULT_SEED,

@@ -127,13 +127,12 @@ pub struct Options {
     /// A feasible iterate whose objective (in the problem's units) is below this is
     /// reported [`Status::Unbounded`] (default -1e20).
     pub unbounded_below: f64,
-    /// Relative precision of the objective and constraint values (default 3.7e-11,
-    /// SNOPT's "function precision"): the noise floor of a simulation's outputs. SQP's line
-    /// search does not try to measure a change of the merit function smaller than this
-    /// times its magnitude: a predicted decrease below it takes the full step unless the
-    /// merit function rises beyond the noise, and backtracking stops once the decrease
-    /// it expects falls below it (rather than accept a step that only the noise made
-    /// look like a decrease, which spoils the quasi-Newton matrix).
+    /// Relative precision of the objective and constraint values, at least (default
+    /// 1e-15, round-off): SQP's line search does not try to measure a change of the merit
+    /// function smaller than this times its magnitude — a predicted decrease below it
+    /// takes the full step unless the merit function rises beyond it. SQP also measures
+    /// the model's noise itself (Moré & Wild's difference table, six evaluations, once)
+    /// when a full step with a small predicted decrease is rejected, and uses the larger.
     pub function_precision: f64,
 }
 
@@ -145,7 +144,7 @@ impl Default for Options {
             feasibility_tol: 1e-8,
             auto_scale: true,
             unbounded_below: -1e20,
-            function_precision: 3.7e-11,
+            function_precision: 1e-15,
         }
     }
 }

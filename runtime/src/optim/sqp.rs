@@ -385,6 +385,49 @@ pub(super) fn restoration_search(
     None
 }
 
+/// The noise of the merit function `φ = f + ν ‖violation‖₁` near `x` along `d`, by the
+/// difference table of Moré & Wild ("Estimating computational noise", SIAM J. Sci.
+/// Comput. 33, 2011): φ at `x + j τ d`, j = 0..6 (`phi0` at j = 0), τ = 1e-2 of the QP
+/// step; the k-th differences of a smooth function over so short a segment are far below
+/// rounding, so they measure the noise, `σ_k² = (k!)² / (2k)! · mean((Δ^k φ)²)`; the
+/// estimate is the larger of k = 3 and 4. `None` when a point fails to evaluate.
+#[allow(clippy::too_many_arguments)]
+fn merit_noise(
+    nlp: &mut dyn Nlp,
+    x: &[f64],
+    d: &[f64],
+    phi0: f64,
+    nu: f64,
+    b: &Bounds<'_>,
+    evaluations: &mut usize,
+    failed: &mut usize,
+) -> Option<f64> {
+    let mut phi = vec![phi0];
+    for j in 1..=6 {
+        let xt = trial(x, d, 1e-2 * j as f64, b.lb, b.ub);
+        *evaluations += 1;
+        match nlp.evaluate(&xt) {
+            Ok(pt) if pt.is_finite() => phi.push(pt.f + nu * l1_violation(&pt.c, b.cl, b.cu)),
+            _ => {
+                *failed += 1;
+                return None;
+            }
+        }
+    }
+    let mut table = phi;
+    let mut sigma = 0.0f64;
+    // (k!)^2 / (2k)!
+    let gamma = [1.0, 0.5, 1.0 / 6.0, 1.0 / 20.0, 1.0 / 70.0];
+    for (k, g) in gamma.iter().enumerate().skip(1) {
+        table = table.windows(2).map(|w| w[1] - w[0]).collect();
+        if k >= 3 {
+            let mean = table.iter().map(|v| v * v).sum::<f64>() / table.len() as f64;
+            sigma = sigma.max((g * mean).sqrt());
+        }
+    }
+    sigma.is_finite().then_some(sigma)
+}
+
 pub(super) fn trial(x: &[f64], d: &[f64], alpha: f64, lb: &[f64], ub: &[f64]) -> Vec<f64> {
     x.iter()
         .zip(d)
@@ -479,6 +522,9 @@ fn solve(
     let mut scaled = false;
     // Step length of the line search that produced the current iterate.
     let mut step_len = 0.0;
+    // The merit function's measured noise relative to its scale (0: not measured yet;
+    // `merit_noise`, once, where a small predicted decrease was rejected).
+    let mut noise_rel = 0.0f64;
     if let Some(w) = warm
         && w.hessian.len() == n * n
     {
@@ -487,6 +533,7 @@ fn solve(
         iteration = w.iteration;
         scaled = w.extra.first().is_none_or(|&v| v != 0.0);
         step_len = w.extra.get(1).copied().unwrap_or(f64::NAN);
+        noise_rel = w.extra.get(2).copied().unwrap_or(0.0);
     }
     // Whether B was reset to the identity at the current iterate (after a failed line
     // search); a second failure there is final.
@@ -543,7 +590,7 @@ fn solve(
                 state: Some(WarmStart {
                     hessian: bmat.clone(),
                     penalty: nu,
-                    extra: vec![f64::from(u8::from(scaled)), step_len],
+                    extra: vec![f64::from(u8::from(scaled)), step_len, noise_rel],
                     scaling: vec![],
                     iteration,
                     evaluations,
@@ -582,7 +629,8 @@ fn solve(
         // terms (‖∇f‖∞ ‖x‖∞ estimates them).
         let gmax = p.grad.iter().fold(0.0f64, |a, v| a.max(v.abs()));
         let xmax = x.iter().fold(0.0f64, |a, v| a.max(v.abs()));
-        let roundoff = opts.function_precision.max(1e-15) * merit.abs().max(1.0).max(gmax * xmax);
+        let scale = merit.abs().max(1.0).max(gmax * xmax);
+        let roundoff = opts.function_precision.max(noise_rel).max(1e-15) * scale;
         let negligible = -dir_deriv <= roundoff;
         let mut alpha = 1.0;
         let mut accepted = None;
@@ -610,9 +658,8 @@ fn solve(
         } else {
             tiny_steps = 0;
         }
-        // Backtracking line search, while the decrease it expects at `alpha` is measurable
-        // (the full step is always tried).
-        while alpha >= 1e-10 && !negligible && (alpha == 1.0 || -alpha * dir_deriv > roundoff) {
+        // Backtracking line search.
+        while alpha >= 1e-10 && !negligible {
             let xt = trial(&x, &step.d, alpha, &lb, &ub);
             evaluations += 1;
             match nlp.evaluate(&xt) {
@@ -623,6 +670,39 @@ fn solve(
                     {
                         accepted = Some((xt, pt));
                         break;
+                    }
+                    // A small predicted decrease rejected by the full step: measure the
+                    // model's noise once. If the prediction is below it, the line search
+                    // cannot measure it — the full step is taken if the merit function
+                    // does not rise beyond the noise, as for a negligible one above.
+                    if alpha == 1.0 && noise_rel == 0.0 && -dir_deriv <= 1e-8 * scale {
+                        let bounds = Bounds {
+                            lb: &lb,
+                            ub: &ub,
+                            cl: &cl,
+                            cu: &cu,
+                        };
+                        let sigma = merit_noise(
+                            nlp,
+                            &x,
+                            &step.d,
+                            merit,
+                            nu,
+                            &bounds,
+                            &mut evaluations,
+                            &mut failed,
+                        );
+                        if let Some(sigma) = sigma {
+                            // Three standard deviations; at least the round-off.
+                            noise_rel = (3.0 * sigma / scale).max(1e-15);
+                            let floor = noise_rel * scale;
+                            if -dir_deriv <= floor {
+                                if mt <= merit + 10.0 * floor {
+                                    accepted = Some((xt, pt));
+                                }
+                                break;
+                            }
+                        }
                     }
                     // Second-order correction (Nocedal & Wright, sec. 18.3): a rejected
                     // full step is often rejected only for the curvature of the

@@ -261,9 +261,9 @@ struct SolverArgs {
     /// Feasibility tolerance (largest scaled constraint violation).
     #[arg(long, default_value_t = 1e-8)]
     feas_tol: f64,
-    /// Relative precision of the model's values, the noise floor SQP's line search does
-    /// not try to measure below (SNOPT's default).
-    #[arg(long, default_value_t = 3.7e-11)]
+    /// Relative precision of the model's values, at least: the noise floor SQP's line
+    /// search does not try to measure below (SQP also measures the noise itself).
+    #[arg(long, default_value_t = 1e-15)]
     function_precision: f64,
     /// Automatic scaling of variables, objective and constraints from the initial
     /// design (`auto`: on unless the model writes a `scale`; `on`; `off`).

@@ -213,3 +213,74 @@ fn a_failing_start_is_a_status() {
         Status::EvaluationFailed
     );
 }
+
+/// A deterministic noise of relative size 1e-8 in the objective, not in the gradient (as
+/// a simulation's round-off noise): the value at `x` is a hash of its bits.
+fn noise(x: &[f64]) -> f64 {
+    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+    for v in x {
+        h ^= v.to_bits();
+        h = h.wrapping_mul(0x0100_0000_01b3);
+        h ^= h >> 29;
+    }
+    ((h >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 2e-8
+}
+
+/// SQP on a function whose values carry noise far above round-off (1e-8 of f, with the
+/// exact gradient): near the optimum the predicted decreases fall below the noise, so
+/// the line search cannot measure them. SQP measures the noise (Moré and Wild's
+/// difference table) and takes the full steps the noise hides, so it converges to the
+/// optimality tolerance in a bounded number of evaluations; without noise the same
+/// problem converges too.
+#[test]
+fn sqp_converges_on_a_noisy_model_by_measuring_its_noise() {
+    for noisy in [true, false] {
+        let f: fn(&[f64]) -> Option<Point> = if noisy {
+            |x| {
+                let (a, b) = (x[0], x[1]);
+                Some(Point {
+                    f: 1.0 + 100.0 * (b - a * a).powi(2) + (1.0 - a).powi(2) + noise(x),
+                    grad: vec![
+                        -400.0 * a * (b - a * a) - 2.0 * (1.0 - a),
+                        200.0 * (b - a * a),
+                    ],
+                    c: vec![],
+                    jac: vec![],
+                })
+            }
+        } else {
+            |x| {
+                let (a, b) = (x[0], x[1]);
+                Some(Point {
+                    f: 1.0 + 100.0 * (b - a * a).powi(2) + (1.0 - a).powi(2),
+                    grad: vec![
+                        -400.0 * a * (b - a * a) - 2.0 * (1.0 - a),
+                        200.0 * (b - a * a),
+                    ],
+                    c: vec![],
+                    jac: vec![],
+                })
+            }
+        };
+        let mut p = Problem {
+            n: 2,
+            lb: vec![-5.0; 2],
+            ub: vec![5.0; 2],
+            cl: vec![],
+            cu: vec![],
+            f,
+        };
+        let r = sqp::minimize(&mut p, &[-1.2, 1.0], &Options::default(), &mut |_| {});
+        assert_eq!(r.status, Status::Converged, "noisy = {noisy}: {r:?}");
+        assert!(
+            (r.x[0] - 1.0).abs() < 1e-5 && (r.x[1] - 1.0).abs() < 1e-5,
+            "noisy = {noisy}: {:?}",
+            r.x
+        );
+        assert!(
+            r.evaluations < 300,
+            "noisy = {noisy}: {} evaluations",
+            r.evaluations
+        );
+    }
+}

@@ -131,7 +131,7 @@ pub struct Options {
     /// 1e-15, round-off): SQP's line search does not try to measure a change of the merit
     /// function smaller than this times its magnitude — a predicted decrease below it
     /// takes the full step unless the merit function rises beyond it. SQP also measures
-    /// the model's noise itself (Moré & Wild's difference table, six evaluations, once)
+    /// the model's noise itself (Moré & Wild's difference table, eight evaluations, once)
     /// when a full step with a small predicted decrease is rejected, and uses the larger.
     pub function_precision: f64,
 }

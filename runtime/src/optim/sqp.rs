@@ -387,7 +387,7 @@ pub(super) fn restoration_search(
 
 /// The noise of the merit function `φ = f + ν ‖violation‖₁` near `x` along `d`, by the
 /// difference table of Moré & Wild ("Estimating computational noise", SIAM J. Sci.
-/// Comput. 33, 2011): φ at `x + j τ d`, j = 0..6 (`phi0` at j = 0), τ = 1e-2 of the QP
+/// Comput. 33, 2011): φ at `x + j τ d`, j = 0..8 (`phi0` at j = 0), τ = 1e-2 of the QP
 /// step; the k-th differences of a smooth function over so short a segment are far below
 /// rounding, so they measure the noise, `σ_k² = (k!)² / (2k)! · mean((Δ^k φ)²)`; the
 /// estimate is the larger of k = 3 and 4. `None` when a point fails to evaluate.
@@ -403,7 +403,7 @@ fn merit_noise(
     failed: &mut usize,
 ) -> Option<f64> {
     let mut phi = vec![phi0];
-    for j in 1..=6 {
+    for j in 1..=8 {
         let xt = trial(x, d, 1e-2 * j as f64, b.lb, b.ub);
         *evaluations += 1;
         match nlp.evaluate(&xt) {
@@ -1006,4 +1006,71 @@ pub fn kkt_residual(nlp: &mut dyn Nlp, x: &[f64]) -> Option<f64> {
     let (d, _) = solve_qp(&eye, &p.grad, &rows, None).ok()?;
     let xnorm = x.iter().fold(1.0f64, |m, v| m.max(v.abs()));
     Some(d.iter().fold(0.0f64, |m, v| m.max(v.abs())) / xnorm)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// f(x) = 1 + x0^2 + 3 x1, plus uniform noise in [-a, a] (a hash of x's bits): the
+    /// standard deviation is a / sqrt(3).
+    struct Noisy(f64);
+
+    impl Nlp for Noisy {
+        fn n(&self) -> usize {
+            2
+        }
+        fn bounds(&self) -> (Vec<f64>, Vec<f64>) {
+            (vec![f64::NEG_INFINITY; 2], vec![f64::INFINITY; 2])
+        }
+        fn constraint_bounds(&self) -> (Vec<f64>, Vec<f64>) {
+            (vec![], vec![])
+        }
+        fn evaluate(&mut self, x: &[f64]) -> Result<Point, String> {
+            let mut h: u64 = 0x9e37_79b9_7f4a_7c15;
+            for v in x {
+                h = (h ^ v.to_bits()).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+                h ^= h >> 31;
+            }
+            let u = (h >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+            Ok(Point {
+                f: 1.0 + x[0] * x[0] + 3.0 * x[1] + self.0 * u,
+                grad: vec![2.0 * x[0], 3.0],
+                c: vec![],
+                jac: vec![],
+            })
+        }
+    }
+
+    /// The difference-table estimate is within a factor 3 of the noise's standard
+    /// deviation for noise of 1e-12 to 1e-6, and at round-off for an exact function.
+    #[test]
+    fn the_merit_noise_estimate_finds_the_noise_level() {
+        let (lb, ub) = (vec![f64::NEG_INFINITY; 2], vec![f64::INFINITY; 2]);
+        let b = Bounds {
+            lb: &lb,
+            ub: &ub,
+            cl: &[],
+            cu: &[],
+        };
+        let x = [0.3, -0.2];
+        let d = [1e-3, 2e-3];
+        for a in [1e-12, 1e-9, 1e-6] {
+            let mut nlp = Noisy(a);
+            let phi0 = nlp.evaluate(&x).unwrap().f;
+            let (mut ev, mut failed) = (0, 0);
+            let s = merit_noise(&mut nlp, &x, &d, phi0, 1.0, &b, &mut ev, &mut failed).unwrap();
+            let std = a / 3f64.sqrt();
+            assert!(
+                s > std / 3.0 && s < 3.0 * std,
+                "noise {a}: estimate {s}, std {std}"
+            );
+            assert_eq!((ev, failed), (8, 0));
+        }
+        let mut exact = Noisy(0.0);
+        let phi0 = exact.evaluate(&x).unwrap().f;
+        let (mut ev, mut failed) = (0, 0);
+        let s = merit_noise(&mut exact, &x, &d, phi0, 1.0, &b, &mut ev, &mut failed).unwrap();
+        assert!(s < 1e-14, "exact function: estimate {s}");
+    }
 }

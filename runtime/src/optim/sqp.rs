@@ -496,6 +496,12 @@ fn solve(
     let (lb, ub) = effective_bounds(&lb, &ub);
     let (cl, cu) = nlp.constraint_bounds();
     let (cl, cu) = effective_bounds(&cl, &cu);
+    let bounds = Bounds {
+        lb: &lb,
+        ub: &ub,
+        cl: &cl,
+        cu: &cu,
+    };
     let limit = opts.iteration_limit(n);
     let mut x: Vec<f64> = x0
         .iter()
@@ -676,12 +682,6 @@ fn solve(
                     // cannot measure it — the full step is taken if the merit function
                     // does not rise beyond the noise, as for a negligible one above.
                     if alpha == 1.0 && noise_rel == 0.0 && -dir_deriv <= 1e-8 * scale {
-                        let bounds = Bounds {
-                            lb: &lb,
-                            ub: &ub,
-                            cl: &cl,
-                            cu: &cu,
-                        };
                         let sigma = merit_noise(
                             nlp,
                             &x,
@@ -758,12 +758,6 @@ fn solve(
                         break;
                     }
                     Some((d, pred)) => {
-                        let bounds = Bounds {
-                            lb: &lb,
-                            ub: &ub,
-                            cl: &cl,
-                            cu: &cu,
-                        };
                         let restored = restoration_search(
                             nlp,
                             &x,

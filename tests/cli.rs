@@ -219,6 +219,28 @@ fn grad_step_and_bench() {
     assert!(out.contains("gradient / evaluation = "), "{out}");
 }
 
+/// `--function-precision` (the least noise floor of SQP's line search) is accepted and a
+/// coarse one still reaches HS071's optimum; a malformed value is refused.
+#[test]
+fn optimize_takes_a_function_precision() {
+    let hs071 = format!("{}/tests/optim/hs071.eel", env!("CARGO_MANIFEST_DIR"));
+    let (code, out, _) = eelc(&[
+        "optimize",
+        &hs071,
+        "--function-precision",
+        "1e-10",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{out}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["status"], "converged");
+    let f = v["objective"]["value"]["value"][0].as_f64().unwrap();
+    assert!((f - 17.014_017_3).abs() < 1e-6 * 17.0, "{f}");
+    let (code, _, err) = eelc(&["optimize", &hs071, "--function-precision", "tiny"]);
+    assert_ne!(code, 0);
+    assert!(err.contains("--function-precision"), "{err}");
+}
+
 #[test]
 fn optimize_solves_a_model_and_refuses_unbounded_designs() {
     let hs071 = format!("{}/tests/optim/hs071.eel", env!("CARGO_MANIFEST_DIR"));

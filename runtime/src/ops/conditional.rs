@@ -182,6 +182,16 @@ impl Where {
             .collect();
         Ok((out, m))
     }
+
+    /// [`Where::mask`] of a derivative call's saved mask and shapes.
+    fn saved_mask(args: &DerivArgs<'_>) -> Result<(Shape, Vec<bool>), OpError> {
+        let shapes = [
+            args.input_shape(0),
+            args.input_shape(1),
+            args.input_shape(2),
+        ];
+        Where::mask(shapes, args.input(0)?.data())
+    }
 }
 
 fn where_shape([m, a, b]: [&Shape; 3]) -> Result<Shape, OpError> {
@@ -226,12 +236,8 @@ impl Operator for Where {
         cot: &mut [Tensor],
         wanted: &[bool],
     ) -> Result<InputCotangents, OpError> {
-        let (sm, sa, sb) = (
-            args.input_shape(0),
-            args.input_shape(1),
-            args.input_shape(2),
-        );
-        let (_, mask) = Where::mask([sm, sa, sb], args.input(0)?.data())?;
+        let (sa, sb) = (args.input_shape(1), args.input_shape(2));
+        let (_, mask) = Where::saved_mask(args)?;
         let (ga, gb) = choose_vjp(&mask, sa, sb, &cot[0], [wanted[1], wanted[2]])?;
         // The mask's cotangent is zero.
         Ok(smallvec![None, ga, gb])
@@ -242,12 +248,8 @@ impl Operator for Where {
         args: &DerivArgs<'_>,
         tan: &[Option<&Tensor>],
     ) -> Result<OutputTangents, OpError> {
-        let (sm, sa, sb) = (
-            args.input_shape(0),
-            args.input_shape(1),
-            args.input_shape(2),
-        );
-        let (so, mask) = Where::mask([sm, sa, sb], args.input(0)?.data())?;
+        let (sa, sb) = (args.input_shape(1), args.input_shape(2));
+        let (so, mask) = Where::saved_mask(args)?;
         Ok(smallvec![choose_jvp(&mask, sa, sb, &so, [tan[1], tan[2]])?])
     }
 

@@ -387,6 +387,16 @@ fn degenerate_and_tangled_meshes_are_refused_at_the_element() {
         e.contains("line 14: degenerate tetrahedron (near-zero volume"),
         "{e}"
     );
+    // A node far out (1e300): its coordinates are refused by name, not reported as a
+    // zero-volume element (lengths cubed overflow to infinity).
+    let far = TET22.replace("4 0 0 1\n", "4 0 0 1e300\n");
+    let e = error_of(&far);
+    assert!(
+        e.contains("line 9: node 4 has a coordinate of magnitude 1.000e300"),
+        "{e}"
+    );
+    let e = error_of(&TET22.replace("4 0 0 1\n", "4 0 nan 1\n"));
+    assert!(e.contains("node 4 has non-finite coordinates"), "{e}");
     // Two tetrahedra sharing a face, the second written with the other orientation.
     let inverted = "$MeshFormat
 2.2 0 8

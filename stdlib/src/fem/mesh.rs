@@ -122,6 +122,23 @@ fn clip(s: &str) -> String {
 /// regular one has 0.118).
 const MIN_SHAPE: f64 = 1e-10;
 
+/// The largest node coordinate magnitude accepted: volumes are cubes of lengths, so
+/// coordinates much beyond this overflow to infinity in the element computations.
+pub const MAX_COORDINATE: f64 = 1e75;
+
+/// Why coordinates `x` cannot be a node's, if they cannot.
+fn bad_coordinates(x: &[f64]) -> Option<String> {
+    if x.iter().any(|v| !v.is_finite()) {
+        return Some("non-finite coordinates".into());
+    }
+    let big = x.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    (big > MAX_COORDINATE).then(|| {
+        format!(
+            "a coordinate of magnitude {big:.3e}, beyond the {MAX_COORDINATE:e} that element volumes can be computed with (lengths cubed overflow)"
+        )
+    })
+}
+
 /// The six edges of a tetrahedron.
 fn edges_of(t: &[usize; 4]) -> [(usize, usize); 6] {
     [
@@ -672,14 +689,8 @@ fn read_nodes4(ls: &mut Lines<'_>, raw: &mut Raw) -> Result<(), MeshError> {
         for k in 0..count {
             let (n, l) = ls.next("node coordinates `x y z`")?;
             let x = nums::<f64>(n, l, 3, "node coordinates `x y z`")?;
-            if x.iter().any(|v| !v.is_finite()) {
-                return err(
-                    n,
-                    format!(
-                        "node {} has non-finite coordinates",
-                        raw.node_tags[start + k]
-                    ),
-                );
+            if let Some(why) = bad_coordinates(&x) {
+                return err(n, format!("node {} has {why}", raw.node_tags[start + k]));
             }
             raw.coords.push([x[0], x[1], x[2]]);
         }
@@ -763,8 +774,8 @@ fn read_nodes2(ls: &mut Lines<'_>, raw: &mut Raw) -> Result<(), MeshError> {
     for _ in 0..count {
         let (n, l) = ls.next("a node `tag x y z`")?;
         let v = nums::<f64>(n, l, 4, "a node `tag x y z`")?;
-        if v[1..4].iter().any(|x| !x.is_finite()) {
-            return err(n, "non-finite node coordinates");
+        if let Some(why) = bad_coordinates(&v[1..4]) {
+            return err(n, format!("node {} has {why}", v[0]));
         }
         if v[0] < 0.0 || v[0].fract() != 0.0 {
             return err(n, format!("expected a node tag, found {}", v[0]));

@@ -508,6 +508,13 @@ impl Evaluator {
     /// Reverse mode: given cotangents of the `of` outputs (in order), returns the
     /// cotangents of the `wrt` inputs, i.e. `sum_j <w_j, d y_j / d x_i>`.
     pub fn vjp(&mut self, cotangents: &[Tensor]) -> Result<Vec<Tensor>, EvalError> {
+        self.vjp_sweep(cotangents, false)
+    }
+
+    /// [`Evaluator::vjp`]; with `last`, the sweep is the last of this linearization
+    /// (operators may consume their saved state, [`DerivArgs::last_sweep`]) and the
+    /// linearization is dropped after it, so a later derivative asks for a new one.
+    fn vjp_sweep(&mut self, cotangents: &[Tensor], last: bool) -> Result<Vec<Tensor>, EvalError> {
         let p = self.current()?;
         let prog = &*self.prog;
         let plan = &self.plans[p];
@@ -529,7 +536,11 @@ impl Evaluator {
             cotangents,
             &mut cot,
             &self.pool,
+            last,
         );
+        if last {
+            self.linearized = None;
+        }
         let mut pool = self.pool.borrow_mut();
         cot.iter_mut()
             .filter_map(Option::take)
@@ -548,6 +559,7 @@ impl Evaluator {
         cotangents: &[Tensor],
         cot: &mut [Option<Tensor>],
         pool: &RefCell<Pool>,
+        last: bool,
     ) -> Result<Vec<Tensor>, EvalError> {
         for (&o, w) in plan.of.iter().zip(cotangents) {
             let (name, v) = &prog.outputs[o];
@@ -586,7 +598,7 @@ impl Evaluator {
             }));
             let wanted: SmallVec<[bool; 4]> =
                 small(ins.inputs.iter().map(|&v| plan.varies[v as usize]));
-            let args = deriv_args(&values, saved, pool, k);
+            let args = deriv_args(&values, saved, pool, k, last);
             let grads = ins
                 .op
                 .vjp(&args, &mut out_cot, &wanted)
@@ -687,7 +699,7 @@ impl Evaluator {
             let outs = {
                 let in_tan: SmallVec<[Option<&Tensor>; 4]> =
                     small(ins.inputs.iter().map(|&v| tan[v as usize].as_ref()));
-                let args = deriv_args(&values, &self.saved, &self.pool, k);
+                let args = deriv_args(&values, &self.saved, &self.pool, k, false);
                 ins.op
                     .jvp(&args, &in_tan)
                     .map_err(|e| op_err(e, &ins.location))?
@@ -747,7 +759,9 @@ impl Evaluator {
     }
 
     /// The full Jacobian of outputs `of` with respect to inputs `wrt` at `inputs`.
-    /// `inputs`: owned tensors (`&[Tensor]`) or references (`&[&Tensor]`).
+    /// `inputs`: owned tensors (`&[Tensor]`) or references (`&[&Tensor]`). In reverse
+    /// mode its last sweep consumes the linearization (operators move buffers out of
+    /// their saved state): call [`Evaluator::linearize`] again before a `vjp` or `jvp`.
     pub fn jacobian<B: Borrow<Tensor>>(
         &mut self,
         inputs: &[B],
@@ -816,7 +830,8 @@ impl Evaluator {
                             .map(|(_, s)| Tensor::zeros(s.clone()))
                             .collect();
                         w[bo].data_mut()[e] = 1.0;
-                        let g = self.vjp(&w)?;
+                        let last = bo + 1 == row_blocks.len() && e + 1 == rs.numel();
+                        let g = self.vjp_sweep(&w, last)?;
                         if rows == 1 && g.len() == 1 {
                             data = g
                                 .into_iter()
@@ -865,7 +880,8 @@ impl Evaluator {
     }
 
     /// The gradient of the scalar output `of` with respect to inputs `wrt` (one reverse
-    /// sweep), with the output's value.
+    /// sweep, which consumes the linearization as [`Evaluator::jacobian`]'s last does),
+    /// with the output's value.
     /// `inputs`: owned tensors (`&[Tensor]`) or references (`&[&Tensor]`).
     pub fn gradient<B: Borrow<Tensor>>(
         &mut self,
@@ -881,7 +897,7 @@ impl Evaluator {
                 out[of].shape()
             ))
         })?;
-        let g = self.vjp(&[Tensor::full(out[of].shape().clone(), 1.0)])?;
+        let g = self.vjp_sweep(&[Tensor::full(out[of].shape().clone(), 1.0)], true)?;
         Ok((y, g))
     }
 }
@@ -918,6 +934,7 @@ fn deriv_args<'a>(
     saved: &'a [Saved],
     pool: &'a RefCell<Pool>,
     k: usize,
+    last_sweep: bool,
 ) -> DerivArgs<'a> {
     let ins = &values.prog.instrs[k];
     DerivArgs {
@@ -929,6 +946,7 @@ fn deriv_args<'a>(
         },
         saved: saved[k].as_deref(),
         pool: Some(pool),
+        last_sweep,
     }
 }
 

@@ -101,6 +101,7 @@ pub struct DerivArgs<'a> {
     pub(crate) source: Source<'a>,
     pub(crate) saved: Option<&'a (dyn Any + Send + Sync)>,
     pub(crate) pool: Option<&'a RefCell<Pool>>,
+    pub(crate) last_sweep: bool,
 }
 
 /// Where a [`DerivArgs`] finds values: explicit slices, or (inside an evaluator) a
@@ -226,7 +227,17 @@ impl<'a> DerivArgs<'a> {
             },
             saved,
             pool: None,
+            last_sweep: false,
         }
+    }
+
+    /// Whether this reverse sweep is the last that reads this linearization's saved
+    /// state (the evaluator asks for no other derivative before linearizing again): an
+    /// operator may then move buffers out of its saved state instead of copying them
+    /// (through interior mutability, as the saved state is shared). False for a sweep
+    /// asked for through [`crate::Evaluator::vjp`], which may be followed by others.
+    pub fn last_sweep(&self) -> bool {
+        self.last_sweep
     }
 
     /// A zero tensor of `shape` for a derivative result (recycled storage when the

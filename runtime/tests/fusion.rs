@@ -249,6 +249,38 @@ fn a_vector_chain_with_slices_and_a_sum_is_one_kernel() {
     for (a, b) in grad[0].data().iter().zip(grad0[0].data()) {
         assert!((a - b).abs() <= 1e-12 * b.abs().max(1.0), "{a} vs {b}");
     }
+    // The gradient is precomputed by the linearizing pass. Sweeps through `vjp` copy it
+    // (any number of them, scaled by the cotangent); the last sweep of a `gradient` or
+    // `jacobian` moves it out and drops the linearization, so a later `vjp` is a clear
+    // request error, and a new linearization computes it again.
+    let mut ev = prog.evaluator();
+    ev.linearize(&xs, &[0], &[0]).unwrap();
+    let twice = ev.vjp(&[Tensor::scalar(2.0)]).unwrap();
+    let once = ev.vjp(&[Tensor::scalar(1.0)]).unwrap();
+    for ((a, b), c) in twice[0]
+        .data()
+        .iter()
+        .zip(once[0].data())
+        .zip(grad[0].data())
+    {
+        assert_eq!(
+            (a.to_bits(), b.to_bits()),
+            ((2.0 * c).to_bits(), c.to_bits())
+        );
+    }
+    for _ in 0..2 {
+        let j = ev.jacobian(&xs, &[0], &[0], Mode::Reverse).unwrap();
+        assert!(
+            j.data
+                .iter()
+                .zip(grad[0].data())
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+        );
+        match ev.vjp(&[Tensor::scalar(1.0)]) {
+            Err(EvalError::Request(m)) => assert!(m.contains("linearize"), "{m}"),
+            other => panic!("a vjp after the consuming sweep must be refused: {other:?}"),
+        }
+    }
 }
 
 #[test]
@@ -661,4 +693,89 @@ fn small_kernels_fuse_by_default_only_when_their_outputs_are_sums() {
     )
     .unwrap();
     r.verify_both_modes(1e-6, 1e-12).unwrap();
+}
+
+/// A vector kernel whose sums, differences and negations pass adjoints on as aliases
+/// (not copied): a first contribution that is +-a later step's adjoint, later written out
+/// by a full sum's constant, by another contribution, or by the emission of a load
+/// (negated or not, into a full-size input and into a broadcast one-element one); a
+/// unary step and a product swept with a negated alias as their adjoint. Against the
+/// unfused program, both modes, tolerances as above, at one chunk and at several with a
+/// partial last one.
+#[test]
+fn aliased_adjoints_agree_with_unfused_programs() {
+    use BinaryKind::{Add, Mul, Sub};
+    for n in [7, 1000] {
+        let mut g = Graph::new();
+        let x = g.input("x", [n]).unwrap();
+        let p = g.input("p", [n]).unwrap();
+        let u = g.input("u", [n]).unwrap();
+        let v = g.input("v", [n]).unwrap();
+        let z = g.input("z", [n]).unwrap();
+        let s = g.input("s", []).unwrap();
+        let s2 = g.input("s2", []).unwrap();
+        let c = g.scalar(0.7);
+        // An early full sum of x: its constant lands on x's alias from the sum below.
+        let sx = g.sum(x, &[], false).unwrap();
+        // Likewise on z's negated alias.
+        let sz = g.sum(z, &[], false).unwrap();
+        let w = binary(&mut g, Add, x, p);
+        let tw = unary(&mut g, UnaryKind::Tanh, w);
+        // An early reader of u: its contribution writes out u's negated alias.
+        let tu = unary(&mut g, UnaryKind::Tanh, u);
+        // A negated alias on a product (both operands varying) and on a unary step.
+        let m = binary(&mut g, Mul, x, p);
+        let k = binary(&mut g, Sub, c, m);
+        let e = unary(&mut g, UnaryKind::Sin, p);
+        let k2 = binary(&mut g, Sub, k, e);
+        // A negation whose contribution writes out k2's alias from `b`.
+        let nk = unary(&mut g, UnaryKind::Neg, k2);
+        let b = binary(&mut g, Add, s, k2);
+        let b2 = binary(&mut g, Sub, b, s2);
+        let q = binary(&mut g, Sub, b2, u);
+        // z's only contribution is a negated alias, emitted as such.
+        let q1 = binary(&mut g, Sub, q, z);
+        let q2 = binary(&mut g, Add, v, q1);
+        let r = binary(&mut g, Add, q2, q2);
+        let t = binary(&mut g, Add, tw, r);
+        let t2 = binary(&mut g, Mul, nk, v);
+        let t3 = binary(&mut g, Add, t, t2);
+        let t4 = binary(&mut g, Add, t3, tu);
+        // A negation of a step with lanes: its operand's first contribution, an alias.
+        let y1 = unary(&mut g, UnaryKind::Sin, x);
+        let ny = unary(&mut g, UnaryKind::Neg, y1);
+        let t5 = binary(&mut g, Mul, ny, v);
+        let t6 = binary(&mut g, Add, t4, t5);
+        // A late reader of p, so that `sin(p)`'s negated alias adds to a contribution.
+        let t7 = binary(&mut g, Mul, p, v);
+        let t8 = binary(&mut g, Add, t6, t7);
+        // z's negated alias from a step with lanes, then the early sum's constant.
+        let zz = binary(&mut g, Sub, p, z);
+        let tz = unary(&mut g, UnaryKind::Tanh, zz);
+        let t8 = binary(&mut g, Add, t8, tz);
+        let f = g.sum(t8, &[], false).unwrap();
+        // One output reading both sums, so that one sweep seeds them together.
+        let fz = binary(&mut g, Add, f, sz);
+        g.output("f", fz).unwrap();
+        g.output("sx", sx).unwrap();
+        g.output("q", q).unwrap();
+        let mut rng = Rng::new(20261218 + n as u64);
+        let mut inputs: Vec<Tensor> = (0..5).map(|_| rng.tensor(vec![n], -1.5, 1.5)).collect();
+        inputs.push(Tensor::scalar(rng.uniform(-1.0, 1.0)));
+        inputs.push(Tensor::scalar(rng.uniform(-1.0, 1.0)));
+        let plain = g.compile_with(&unfused()).unwrap();
+        let prog = g.compile_with(&fused()).unwrap();
+        assert!(!prog.kernel_sizes().is_empty(), "n = {n}: nothing fused");
+        let label = format!("n = {n}");
+        let wrt = [0, 1, 2, 3, 4, 5, 6];
+        assert_jacobians_agree(&prog, &plain, &inputs, &wrt, &[0, 1, 2], &label);
+        // The objective alone (the precomputed-gradient path of a kernel of sums).
+        assert_jacobians_agree(&prog, &plain, &inputs, &wrt, &[0], &label);
+        if n < 10 {
+            let r =
+                check_program(&prog, &inputs, &wrt, &[0, 1, 2], &CheckOptions::default()).unwrap();
+            r.verify_both_modes(1e-6, 1e-12)
+                .unwrap_or_else(|e| panic!("{label}: {e}"));
+        }
+    }
 }

@@ -421,20 +421,38 @@ enum Adj {
     /// The same number in every lane, not written out (the cotangent of a full sum, and
     /// what sums and differences pass on from it).
     Const(f64),
+    /// The adjoint lanes of the later id `src`, negated when `neg`: what a sum or a
+    /// difference (or a negation) passes on to an operand that has no other contribution
+    /// yet, not copied. `src` is a step swept before, whose lanes are final.
+    Alias(u32, bool),
 }
 
 impl Sweep {
-    /// Adds `c` to every lane of `id`'s adjoint.
-    fn add_const(&mut self, id: usize, c: f64, w: usize, len: usize) {
-        add_const(&mut self.state, &mut self.adj.data, id, c, w, len);
+    /// Adds `c` to every lane of `id`'s adjoint, where `base > id` is an id later than
+    /// every alias source.
+    fn add_const(&mut self, base: usize, id: usize, c: f64, w: usize, len: usize) {
+        let (lo, hi) = self.adj.data.split_at_mut(base * w);
+        add_const(&mut self.state, lo, hi, base, id, c, w, len);
     }
 }
 
 /// What a linearizing pass of a kernel whose outputs are all full sums keeps:
 /// `grads[k][a]`, the gradient of output `k` with respect to input `a` (for the varying
-/// inputs).
+/// inputs). The last sweep may move a gradient out (`None` then).
 struct Precomputed {
-    grads: Vec<Vec<Option<Regs>>>,
+    grads: Vec<Vec<Option<GradSlot>>>,
+}
+
+/// One precomputed gradient, until the last sweep moves it out.
+type GradSlot = Mutex<Option<Regs>>;
+
+/// The error of a derivative asked for after the last sweep moved a precomputed
+/// gradient out (the evaluator drops the linearization then, so it is not expected).
+fn moved_out() -> OpError {
+    OpError::NotRetained {
+        op: "fused".into(),
+        what: "the precomputed gradient (moved out by the last sweep)".into(),
+    }
 }
 
 /// A vector kernel keeps its chunks' registers while they take at most this many values
@@ -443,6 +461,10 @@ const KEEP_LIMIT: usize = 1 << 24;
 
 impl<T> Drop for Loan<T> {
     fn drop(&mut self) {
+        // A buffer moved out leaves nothing worth keeping.
+        if self.data.capacity() == 0 {
+            return;
+        }
         if let Ok(mut s) = self.home.lock()
             && s.len() < 8
         {
@@ -993,7 +1015,7 @@ impl Fused {
             }
             let (a, b) = (st.a as usize, st.b as usize);
             if st.op == ScalarOp::Sum {
-                sw.add_const(a, sum_cot[s], w, len);
+                sw.add_const(id, a, sum_cot[s], w, len);
                 continue;
             }
             let y = &rr[s * w..s * w + len];
@@ -1001,23 +1023,40 @@ impl Fused {
             let bv = self.lane(ins, rr, b, c0, len, w);
             // Operands have smaller ids than the step: split the adjoints there.
             let (lo, hi) = sw.adj.data.split_at_mut(id * w);
+            let hi = &*hi;
             let state = &mut sw.state;
-            let gy = match gstate {
-                Adj::Const(k) => Lane::C(k),
-                _ => Lane::S(&hi[..len]),
+            // The step's adjoint: one number, its lanes, or (an alias) a later step's lanes
+            // times `gsign` (+-1, so scaling by it is exact), with the id holding them.
+            let (gy, gsign, gsrc) = match gstate {
+                Adj::Const(k) => (Lane::C(k), 1.0, id),
+                Adj::Alias(src, neg) => {
+                    let o = (src as usize - id) * w;
+                    (
+                        Lane::S(&hi[o..o + len]),
+                        if neg { -1.0 } else { 1.0 },
+                        src as usize,
+                    )
+                }
+                _ => (Lane::S(&hi[..len]), 1.0, id),
             };
             if !st.op.is_binary() {
-                if let (ScalarOp::Neg, Lane::C(k)) = (st.op, gy) {
-                    add_const(state, lo, a, -k, w, len);
-                } else {
-                    let first = take_lanes(state, lo, a, w, len);
-                    adjoint_unary(st.op, x, y, gy, &mut lo[a * w..a * w + len], first);
+                match (st.op, gy) {
+                    (ScalarOp::Neg, Lane::C(k)) => add_const(state, lo, hi, id, a, -k, w, len),
+                    (ScalarOp::Neg, Lane::S(_)) if state[a] == Adj::Zero => {
+                        state[a] = Adj::Alias(gsrc as u32, gsign > 0.0);
+                    }
+                    _ => {
+                        let first = take_lanes(state, lo, hi, id, a, w, len);
+                        let ga = &mut lo[a * w..a * w + len];
+                        adjoint_unary(st.op, x, y, gy, gsign, ga, first);
+                    }
                 }
                 continue;
             }
             // Operand `a`'s cotangent, then `b`'s (in that order when a == b).
-            for (second, id) in [(false, a), (true, b)] {
-                if !varies[id] {
+            let id_s = id;
+            for (second, oid) in [(false, a), (true, b)] {
+                if !varies[oid] {
                     continue;
                 }
                 let other = if second { x } else { bv };
@@ -1030,24 +1069,39 @@ impl Fused {
                 // broadcast operand) passes a constant adjoint on as one number.
                 match (st.op, gy, other) {
                     (ScalarOp::Add | ScalarOp::Sub, Lane::C(k), _) => {
-                        add_const(state, lo, id, sign * k, w, len);
+                        add_const(state, lo, hi, id_s, oid, sign * k, w, len);
                         continue;
                     }
                     (ScalarOp::Mul, Lane::C(k), Lane::C(c)) => {
-                        add_const(state, lo, id, k * c, w, len);
+                        add_const(state, lo, hi, id_s, oid, k * c, w, len);
+                        continue;
+                    }
+                    // The operand's first contribution is +-the step's adjoint: an alias.
+                    (ScalarOp::Add | ScalarOp::Sub, Lane::S(_), _) if state[oid] == Adj::Zero => {
+                        state[oid] = Adj::Alias(gsrc as u32, sign * gsign < 0.0);
                         continue;
                     }
                     _ => {}
                 }
-                let first = take_lanes(state, lo, id, w, len);
-                let acc = &mut lo[id * w..id * w + len];
+                let first = take_lanes(state, lo, hi, id_s, oid, w, len);
+                let acc = &mut lo[oid * w..oid * w + len];
                 match (st.op, gy, other) {
-                    // The partial derivative is 1, -1 or the other operand: a scaled copy.
-                    (ScalarOp::Add | ScalarOp::Sub, Lane::S(g), _) => scaled(acc, g, sign, first),
-                    (ScalarOp::Mul, Lane::S(g), Lane::C(c)) => scaled(acc, g, c, first),
+                    // The partial derivative is 1, -1 or the other operand: a scaled copy
+                    // (`c gsign` is exact: `gsign` is +-1).
+                    (ScalarOp::Add | ScalarOp::Sub, Lane::S(g), _) => {
+                        scaled(acc, g, sign * gsign, first)
+                    }
+                    (ScalarOp::Mul, Lane::S(g), Lane::C(c)) => scaled(acc, g, c * gsign, first),
                     (ScalarOp::Mul, Lane::C(k), Lane::S(o)) => scaled(acc, o, k, first),
                     _ => {
-                        let g = gy.slice(&mut sw.tmp_g[..len]);
+                        let g = match gy {
+                            Lane::S(g) if gsign < 0.0 => {
+                                let t = &mut sw.tmp_g[..len];
+                                t.iter_mut().zip(g).for_each(|(t, &g)| *t = -g);
+                                &*t
+                            }
+                            _ => gy.slice(&mut sw.tmp_g[..len]),
+                        };
                         let xs = x.slice(&mut sw.tmp_a[..len]);
                         let bs = bv.slice(&mut sw.tmp_b[..len]);
                         let b_scalar = matches!(bv, Lane::C(_));
@@ -1069,34 +1123,42 @@ impl Fused {
             let Some(r) = &mut dst[a as usize] else {
                 continue;
             };
-            let gj = &g[j * w..j * w + len];
-            let state = sw.state[j];
+            // An alias reads its source's lanes (negated when `neg`).
+            let (state, gj, neg) = match sw.state[j] {
+                Adj::Alias(src, neg) => {
+                    let o = src as usize * w;
+                    (Adj::Lanes, &g[o..o + len], neg)
+                }
+                st => (st, &g[j * w..j * w + len], false),
+            };
             if self.scalar_in[j] {
                 match state {
-                    Adj::Zero => {}
                     Adj::Const(k) => r[off] += k * len as f64,
                     Adj::Lanes => {
                         let mut acc = r[off];
                         for &v in gj {
-                            acc += v;
+                            acc += if neg { -v } else { v };
                         }
                         r[off] = acc;
                     }
+                    _ => {}
                 }
                 continue;
             }
             let d = &mut r[off + c0..off + c0 + len];
             if self.writer[a as usize] == Some(j as u32) {
                 match state {
-                    Adj::Zero => d.fill(0.0),
                     Adj::Const(k) => d.fill(k),
+                    Adj::Lanes if neg => d.iter_mut().zip(gj).for_each(|(d, &v)| *d = -v),
                     Adj::Lanes => d.copy_from_slice(gj),
+                    _ => d.fill(0.0),
                 }
             } else {
                 match state {
-                    Adj::Zero => {}
                     Adj::Const(k) => d.iter_mut().for_each(|d| *d += k),
+                    Adj::Lanes if neg => d.iter_mut().zip(gj).for_each(|(d, &v)| *d -= v),
                     Adj::Lanes => d.iter_mut().zip(gj).for_each(|(d, &v)| *d += v),
+                    _ => {}
                 }
             }
         }
@@ -1181,11 +1243,21 @@ impl Fused {
         for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
             t.data_mut()[0] = sums[o as usize - self.n_in].total();
         }
+        let grads = grads
+            .into_iter()
+            .map(|row| {
+                row.into_iter()
+                    .map(|g| g.map(|g| Mutex::new(Some(g))))
+                    .collect()
+            })
+            .collect();
         Ok(Precomputed { grads })
     }
 
     /// The input cotangents from precomputed gradients: `sum_k c_k grad_k` (collected into
-    /// fresh storage, which is written once and never zero-filled).
+    /// fresh storage, which is written once and never zero-filled). On the last sweep
+    /// ([`DerivArgs::last_sweep`]) a gradient that is the whole cotangent (one term,
+    /// `c = 1`) is moved out, not copied.
     fn scale_precomputed(
         &self,
         pre: &Precomputed,
@@ -1193,27 +1265,43 @@ impl Fused {
         cot: &[Tensor],
         wanted: &[bool],
     ) -> Result<InputCotangents, OpError> {
+        let gone = moved_out;
         (0..self.n_args())
             .map(|a| {
                 if !wanted[a] {
                     return Ok(None);
                 }
-                let mut terms = cot
+                let present: SmallVec<[(f64, &GradSlot); 4]> = cot
                     .iter()
                     .zip(&pre.grads)
-                    .filter_map(|(c, g)| g[a].as_ref().map(|g| (c.data()[0], &g.data)));
-                let Some((c, g)) = terms.next() else {
-                    return Ok(Some(args.zeros(args.input_shape(a))));
-                };
-                let mut d: Vec<f64> = if c == 1.0 {
-                    g.to_vec()
-                } else {
-                    g.iter().map(|&g| c * g).collect()
-                };
-                for (c, g) in terms {
-                    d.iter_mut().zip(g).for_each(|(d, &g)| *d += c * g);
+                    .filter_map(|(c, g)| g[a].as_ref().map(|g| (c.data()[0], g)))
+                    .collect();
+                let shape = args.input_shape(a).clone();
+                match present[..] {
+                    [] => return Ok(Some(args.zeros(&shape))),
+                    [(c, g)] if c == 1.0 && args.last_sweep() => {
+                        let mut g = g.lock().map_err(|_| gone())?;
+                        let data = g.as_mut().map(|g| std::mem::take(&mut g.data));
+                        *g = None;
+                        return Tensor::new(shape, data.ok_or_else(gone)?).map(Some);
+                    }
+                    _ => {}
                 }
-                Tensor::new(args.input_shape(a).clone(), d).map(Some)
+                let mut d: Vec<f64> = Vec::new();
+                for (k, &(c, g)) in present.iter().enumerate() {
+                    let g = g.lock().map_err(|_| gone())?;
+                    let g = &g.as_ref().ok_or_else(gone)?.data;
+                    if k == 0 {
+                        d = if c == 1.0 {
+                            g.to_vec()
+                        } else {
+                            g.iter().map(|&g| c * g).collect()
+                        };
+                    } else {
+                        d.iter_mut().zip(g).for_each(|(d, &g)| *d += c * g);
+                    }
+                }
+                Tensor::new(shape, d).map(Some)
             })
             .collect()
     }
@@ -1568,8 +1656,10 @@ impl Operator for Fused {
                     let mut acc = LaneSum::new();
                     for (a, t) in tan.iter().enumerate() {
                         if let (Some(t), Some(g)) = (t, &pre.grads[k][a]) {
+                            let g = g.lock().map_err(|_| moved_out())?;
+                            let g = &g.as_ref().ok_or_else(moved_out)?.data;
                             let prod: Vec<f64> =
-                                g.data.iter().zip(t.data()).map(|(g, t)| g * t).collect();
+                                g.iter().zip(t.data()).map(|(g, t)| g * t).collect();
                             acc.add(&prod);
                         }
                     }
@@ -1683,20 +1773,45 @@ impl Operator for Fused {
     }
 }
 
-/// Adds `c` to every lane of `id`'s adjoint (a constant stays one number).
+/// Adds `c` to every lane of `id`'s adjoint (a constant stays one number). `lanes`
+/// holds the adjoint lanes of the ids below `base`, `hi` those from `base` on (where every
+/// alias source is).
+#[allow(clippy::too_many_arguments)]
 #[inline]
-fn add_const(state: &mut [Adj], lanes: &mut [f64], id: usize, c: f64, w: usize, len: usize) {
+fn add_const(
+    state: &mut [Adj],
+    lanes: &mut [f64],
+    hi: &[f64],
+    base: usize,
+    id: usize,
+    c: f64,
+    w: usize,
+    len: usize,
+) {
     match state[id] {
         Adj::Zero => state[id] = Adj::Const(c),
         Adj::Const(k) => state[id] = Adj::Const(k + c),
         Adj::Lanes => lanes[id * w..id * w + len].iter_mut().for_each(|d| *d += c),
+        Adj::Alias(..) => {
+            take_lanes(state, lanes, hi, base, id, w, len);
+            lanes[id * w..id * w + len].iter_mut().for_each(|d| *d += c);
+        }
     }
 }
 
-/// Makes `id`'s adjoint lanes hold its value (a constant is written out) and says
-/// whether this is their first write.
+/// Makes `id`'s adjoint lanes hold its value (a constant or an alias is written out)
+/// and says whether this is their first write; `lanes`, `hi` and `base` as for
+/// [`add_const`].
 #[inline]
-fn take_lanes(state: &mut [Adj], lanes: &mut [f64], id: usize, w: usize, len: usize) -> bool {
+fn take_lanes(
+    state: &mut [Adj],
+    lanes: &mut [f64],
+    hi: &[f64],
+    base: usize,
+    id: usize,
+    w: usize,
+    len: usize,
+) -> bool {
     match state[id] {
         Adj::Zero => {
             state[id] = Adj::Lanes;
@@ -1705,6 +1820,17 @@ fn take_lanes(state: &mut [Adj], lanes: &mut [f64], id: usize, w: usize, len: us
         Adj::Lanes => false,
         Adj::Const(k) => {
             lanes[id * w..id * w + len].fill(k);
+            state[id] = Adj::Lanes;
+            false
+        }
+        Adj::Alias(src, neg) => {
+            let o = (src as usize - base) * w;
+            let (d, g) = (&mut lanes[id * w..id * w + len], &hi[o..o + len]);
+            if neg {
+                d.iter_mut().zip(g).for_each(|(d, &g)| *d = -g);
+            } else {
+                d.copy_from_slice(g);
+            }
             state[id] = Adj::Lanes;
             false
         }
@@ -1724,7 +1850,15 @@ fn scaled(acc: &mut [f64], g: &[f64], c: f64, first: bool) {
 /// `ga += g f'(x)` (with `first`, `ga = g f'(x)`) over a chunk, one loop per function;
 /// `g` may be one number for every lane.
 #[inline]
-fn adjoint_unary(op: ScalarOp, x: Lane<'_>, y: &[f64], g: Lane<'_>, ga: &mut [f64], first: bool) {
+fn adjoint_unary(
+    op: ScalarOp,
+    x: Lane<'_>,
+    y: &[f64],
+    g: Lane<'_>,
+    gsign: f64,
+    ga: &mut [f64],
+    first: bool,
+) {
     use ScalarOp::*;
     let Lane::S(x) = x else {
         // A unary step of a vector kernel reads a full-size value.
@@ -1733,6 +1867,16 @@ fn adjoint_unary(op: ScalarOp, x: Lane<'_>, y: &[f64], g: Lane<'_>, ga: &mut [f6
     macro_rules! each {
         ($f:expr) => {
             match (g, first) {
+                (Lane::S(g), true) if gsign < 0.0 => {
+                    for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
+                        *d = $f(x, y, -g);
+                    }
+                }
+                (Lane::S(g), false) if gsign < 0.0 => {
+                    for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
+                        *d += $f(x, y, -g);
+                    }
+                }
                 (Lane::S(g), true) => {
                     for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
                         *d = $f(x, y, g);

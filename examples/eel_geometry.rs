@@ -7,8 +7,8 @@
 //! ```
 
 use eel::stdlib::geometry::export::{
-    Outline, section_outline, svg_sections, vtk_control_grid, vtk_polyline, vtk_quad_grids,
-    vtk_quads, vtk_volume_surface,
+    Outline, section_outline, vtk_control_grid, vtk_polyline, vtk_quad_grids, vtk_quads,
+    vtk_volume_surface,
 };
 use eel::stdlib::geometry::mesh::{
     BEAM_STATIONS, PanelMeshOptions, beam_params, panel_params, section_params,
@@ -37,16 +37,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
 
     // (label, color, widths, height)
     let designs = [
-        ("baseline", "#888888", [0.0; 4], h0),
+        ("baseline", [0x88, 0x88, 0x88], [0.0; 4], h0),
         (
             "static method (Table 2)",
-            "#1f5fbf",
+            [0x1f, 0x5f, 0xbf],
             [0.65, 0.62, -0.30, 0.98],
             0.077,
         ),
         (
             "dynamic method (Table 2)",
-            "#c8102e",
+            [0xc8, 0x10, 0x2e],
             [0.86, -0.40, -0.40, -0.34],
             0.040,
         ),
@@ -119,13 +119,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 w[2] * 100.0,
                 w[3] * 100.0
             ),
-            color: color.to_string(),
+            color: *color,
             points: section_outline(&v.evaluate_many(&ts)?, nv, nw),
         });
     }
     std::fs::write(
         out.join("cross_sections.svg"),
-        svg_sections("Cross-sections at x = 0 (module 3)", &outlines),
+        eel::plot::sections("Cross-sections at x = 0 (module 3)", &outlines)?,
     )?;
     println!(
         "wrote VTK files and cross_sections.svg to {}",

@@ -1,8 +1,16 @@
 //! Every plot eel draws, as SVG text, with the `plotters` crate (its SVG backend: text is
 //! written as SVG `<text>`, so no font files are needed to build or to draw): line plots
-//! with ticked, labelled axes (linear or log10), the two-panel convergence plot of an
-//! optimization history, and heat maps with a colour bar. Values that are not finite (or
-//! not positive on a log axis) are left out of a line, never drawn.
+//! with ticked, labelled axes (linear or log10), alone or as side-by-side [`panels`], the
+//! two-panel convergence plot of an optimization history, heat maps with a colour bar,
+//! the cross-section overlay of [`sections`] (millimetre axes at equal aspect) and a
+//! beam's [`centerline`] over a period. Values that are not finite (or not positive on a
+//! log axis) are left out of a line, never drawn.
+//!
+//! The building blocks are public for pictures drawn elsewhere (the robot example's top
+//! and side views): [`aspect_chart`] (a chart whose ranges are widened so one unit spans
+//! the same pixels on both axes, or a stated multiple), [`axes`] (ticked, labelled axes
+//! in the common style), [`legend`] (rows of coloured lines and labels), [`colour_bar`],
+//! and the colour maps [`viridis`] and [`blue_white_red`].
 //!
 //! ```
 //! use eel::plot::{Series, line_plot};
@@ -11,7 +19,10 @@
 //! assert!(svg.contains("squares") && svg.contains("<text"));
 //! ```
 
+use eel_stdlib::geometry::export::Outline;
 use plotters::coord::Shift;
+use plotters::coord::cartesian::Cartesian2d;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 
 /// The size of every plot (pixels).
@@ -344,34 +355,425 @@ pub fn heat_map(
             }
         }
         chart.draw_series(cells).map_err(err)?;
-        // The colour bar: 64 bands from z0 to z1 with its own ticked axis.
-        let mut cb = ChartBuilder::on(&bar)
-            .margin_top(40)
-            .margin_bottom(56)
-            .margin_right(8)
-            .y_label_area_size(70)
-            .build_cartesian_2d(0.0..1.0, z0..z1)
-            .map_err(err)?;
-        cb.configure_mesh()
-            .disable_mesh()
-            .disable_x_axis()
-            .y_desc(z_label)
-            .y_label_formatter(&|v| tick_label(snap(*v, z1 - z0)))
-            .label_style(("sans-serif", 12))
-            .axis_desc_style(("sans-serif", 14))
-            .draw()
-            .map_err(err)?;
-        let n = 64;
-        cb.draw_series((0..n).map(|k| {
-            let a = z0 + (z1 - z0) * k as f64 / n as f64;
-            let b = z0 + (z1 - z0) * (k + 1) as f64 / n as f64;
-            Rectangle::new(
-                [(0.0, a), (1.0, b)],
-                viridis((k as f64 + 0.5) / n as f64).filled(),
-            )
-        }))
-        .map_err(err)?;
+        colour_bar(&bar, z0, z1, z_label, viridis)?;
         root.present().map_err(err)?;
     }
     Ok(out)
+}
+
+/// Draws a vertical colour bar filling `area`: `map(t)` for `t` from 0 (at `lo`) to 1 (at
+/// `hi`) in 64 bands, with a ticked axis labelled `label` on its left.
+pub fn colour_bar(
+    area: &DrawingArea<SVGBackend<'_>, Shift>,
+    lo: f64,
+    hi: f64,
+    label: &str,
+    map: impl Fn(f64) -> RGBColor,
+) -> Result<(), PlotError> {
+    let (lo, hi) = if lo.is_finite() && hi.is_finite() && hi > lo {
+        (lo, hi)
+    } else {
+        (0.0, 1.0)
+    };
+    let mut cb = ChartBuilder::on(area)
+        .margin_top(40)
+        .margin_bottom(56)
+        .margin_right(8)
+        .y_label_area_size(70)
+        .build_cartesian_2d(0.0..1.0, lo..hi)
+        .map_err(err)?;
+    cb.configure_mesh()
+        .disable_mesh()
+        .disable_x_axis()
+        .y_desc(label)
+        .y_label_formatter(&|v| tick_label(snap(*v, hi - lo)))
+        .label_style(("sans-serif", 12))
+        .axis_desc_style(("sans-serif", 14))
+        .draw()
+        .map_err(err)?;
+    let n = 64;
+    cb.draw_series((0..n).map(|k| {
+        let a = lo + (hi - lo) * k as f64 / n as f64;
+        let b = lo + (hi - lo) * (k + 1) as f64 / n as f64;
+        Rectangle::new(
+            [(0.0, a), (1.0, b)],
+            map((k as f64 + 0.5) / n as f64).filled(),
+        )
+    }))
+    .map_err(err)?;
+    Ok(())
+}
+
+/// A diverging colour map at `t` in [0, 1]: blue at 0, white at 1/2, red at 1.
+pub fn blue_white_red(t: f64) -> RGBColor {
+    let t = if t.is_finite() {
+        2.0 * t.clamp(0.0, 1.0) - 1.0
+    } else {
+        0.0
+    };
+    let c = |v: f64| (255.0 * v).round() as u8;
+    if t < 0.0 {
+        RGBColor(c(1.0 + t), c(1.0 + t), 255)
+    } else {
+        RGBColor(255, c(1.0 - t), c(1.0 - t))
+    }
+}
+
+/// A chart of [`aspect_chart`]: `f64` coordinates on both axes.
+pub type Chart<'a, 'b> =
+    ChartContext<'a, SVGBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// The margins, caption and label areas of every chart of [`aspect_chart`].
+fn aspect_builder<'a, 'b>(
+    area: &'a DrawingArea<SVGBackend<'b>, Shift>,
+    title: &str,
+) -> ChartBuilder<'a, 'b, SVGBackend<'b>> {
+    let mut b = ChartBuilder::on(area);
+    b.margin(12).x_label_area_size(44).y_label_area_size(64);
+    if !title.is_empty() {
+        b.caption(title, ("sans-serif", 16));
+    }
+    b
+}
+
+/// A chart on `area` (caption `title`, none when empty) whose ranges contain `x` and `y`,
+/// each widened about its centre so that a unit of y spans `y_scale` times the pixels of
+/// a unit of x: `y_scale = 1` is equal aspect (a circle is drawn round). An axis runs
+/// right to left (or top to bottom) when its range is given reversed, `x.0 > x.1`.
+/// Draw its axes with [`axes`].
+pub fn aspect_chart<'a, 'b>(
+    area: &'a DrawingArea<SVGBackend<'b>, Shift>,
+    title: &str,
+    x: (f64, f64),
+    y: (f64, f64),
+    y_scale: f64,
+) -> Result<Chart<'a, 'b>, PlotError> {
+    // The plotting area's pixels, from the same layout on a scratch drawing.
+    let (pw, ph) = {
+        let mut scratch = String::new();
+        let a = SVGBackend::with_string(&mut scratch, area.dim_in_pixel()).into_drawing_area();
+        let c = aspect_builder(&a, title)
+            .build_cartesian_2d(0.0..1.0, 0.0..1.0)
+            .map_err(err)?;
+        let (w, h) = c.plotting_area().dim_in_pixel();
+        (f64::from(w.max(1)), f64::from(h.max(1)))
+    };
+    let y_scale = if y_scale.is_finite() && y_scale > 0.0 {
+        y_scale
+    } else {
+        1.0
+    };
+    let fix = |(a, b): (f64, f64)| -> (f64, f64) {
+        if !(a.is_finite() && b.is_finite()) {
+            (0.0, 1.0)
+        } else if a == b {
+            let pad = if a == 0.0 { 1.0 } else { 0.05 * a.abs() };
+            (a - pad, b + pad)
+        } else {
+            (a, b)
+        }
+    };
+    let (x, y) = (fix(x), fix(y));
+    let (dx, dy) = ((x.1 - x.0).abs(), (y.1 - y.0).abs());
+    // Pixels per unit of x, the largest at which both ranges fit.
+    let k = (pw / dx).min(ph / (dy * y_scale));
+    let widen = |(a, b): (f64, f64), span: f64| {
+        let (c, h) = (0.5 * (a + b), 0.5 * span);
+        if a <= b {
+            (c - h, c + h)
+        } else {
+            (c + h, c - h)
+        }
+    };
+    let (x0, x1) = widen(x, pw / k);
+    let (y0, y1) = widen(y, ph / (k * y_scale));
+    aspect_builder(area, title)
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(err)
+}
+
+/// Draws the ticked, labelled axes and a light grid of `chart` in the style of every plot.
+pub fn axes(chart: &mut Chart<'_, '_>, x_label: &str, y_label: &str) -> Result<(), PlotError> {
+    let (xr, yr) = (chart.x_range(), chart.y_range());
+    let (sx, sy) = (xr.end - xr.start, yr.end - yr.start);
+    chart
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .x_label_formatter(&|v| tick_label(snap(*v, sx)))
+        .y_label_formatter(&|v| tick_label(snap(*v, sy)))
+        .label_style(("sans-serif", 13))
+        .axis_desc_style(("sans-serif", 15))
+        .light_line_style(RGBColor(240, 240, 240))
+        .bold_line_style(RGBColor(220, 220, 220))
+        .draw()
+        .map_err(err)
+}
+
+/// Draws a legend into `area`, from its top left: one row (20 pixels) per
+/// `(label, colour, dashed)`, a short line of the colour (dashed when asked) and the label.
+pub fn legend(
+    area: &DrawingArea<SVGBackend<'_>, Shift>,
+    rows: &[(String, RGBColor, bool)],
+) -> Result<(), PlotError> {
+    for (i, (label, color, dashed)) in rows.iter().enumerate() {
+        let y = 12 + 20 * i as i32;
+        if *dashed {
+            for k in 0..3 {
+                area.draw(&PathElement::new(
+                    vec![(76 + 10 * k, y), (82 + 10 * k, y)],
+                    color.stroke_width(3),
+                ))
+                .map_err(err)?;
+            }
+        } else {
+            area.draw(&PathElement::new(
+                vec![(76, y), (102, y)],
+                color.stroke_width(3),
+            ))
+            .map_err(err)?;
+        }
+        area.draw(&Text::new(
+            label.clone(),
+            (110, y - 7),
+            ("sans-serif", 13).into_font(),
+        ))
+        .map_err(err)?;
+    }
+    Ok(())
+}
+
+/// The cross-sections `outlines` (closed loops of `(z, y)` points in metres) overlaid on
+/// one chart in millimetres: z (width) to the right, y (height) up, at equal aspect (a
+/// millimetre is as long across as up), symmetric about the origin, with each outline's
+/// label and colour in a legend below.
+pub fn sections(title: &str, outlines: &[Outline]) -> Result<String, PlotError> {
+    let ext = outlines
+        .iter()
+        .flat_map(|o| o.points.iter())
+        .filter(|p| p[0].is_finite() && p[1].is_finite())
+        .fold(0.0f64, |m, p| m.max(p[0].abs()).max(p[1].abs()))
+        * 1e3;
+    // A symmetric square extent, rounded up to 10 mm.
+    let ext = ((ext / 10.0).ceil() * 10.0).max(10.0);
+    let size = (620, 600 + 20 * outlines.len() as u32 + 16);
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, size).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let (top, bottom) = root.split_vertically(600);
+        let mut chart = aspect_chart(&top, title, (-ext, ext), (-ext, ext), 1.0)?;
+        axes(&mut chart, "z (width) [mm]", "y (height) [mm]")?;
+        let mut rows = Vec::new();
+        for o in outlines {
+            let color = RGBColor(o.color[0], o.color[1], o.color[2]);
+            let mut pts: Vec<(f64, f64)> = o
+                .points
+                .iter()
+                .filter(|p| p[0].is_finite() && p[1].is_finite())
+                .map(|p| (p[0] * 1e3, p[1] * 1e3))
+                .collect();
+            if let Some(&first) = pts.first() {
+                pts.push(first);
+            }
+            chart
+                .draw_series(LineSeries::new(pts, color.stroke_width(2)))
+                .map_err(err)?;
+            rows.push((o.label.clone(), color, false));
+        }
+        legend(&bottom, &rows)?;
+        root.present().map_err(err)?;
+    }
+    Ok(out)
+}
+
+/// A beam's center-line in the x-z plane (its plane of bending) at equal aspect, the head
+/// (+x) on the left: the `undeformed` line dashed grey, and the `deformed` line
+/// `X + scale u` at each sample of a period coloured by time (viridis, with a colour bar
+/// of `t / T`). `scale` is the factor the displacements were multiplied by, stated in
+/// the z axis' label. Points are `(x, z)` in metres.
+pub fn centerline(
+    title: &str,
+    undeformed: &[(f64, f64)],
+    deformed: &[Vec<(f64, f64)>],
+    scale: f64,
+) -> Result<String, PlotError> {
+    let all = || undeformed.iter().chain(deformed.iter().flatten());
+    let (x0, x1) = range(all().map(|p| p.0), false);
+    let (z0, z1) = range(all().map(|p| p.1), false);
+    let keep = |p: &&(f64, f64)| p.0.is_finite() && p.1.is_finite();
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, SIZE).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let (main, bar) = root.split_horizontally(SIZE.0 - 130);
+        let (plot, key) = main.split_vertically(SIZE.1 - 36);
+        let mut chart = aspect_chart(&plot, title, (x1, x0), (z0, z1), 1.0)?;
+        let z_label = if scale == 1.0 {
+            "z [m]".to_string()
+        } else {
+            format!("z [m] (displacement x{})", tick_label(scale))
+        };
+        axes(&mut chart, "x [m] (head on the left)", &z_label)?;
+        let n = deformed.len().max(1) as f64;
+        for (k, line) in deformed.iter().enumerate() {
+            chart
+                .draw_series(LineSeries::new(
+                    line.iter().filter(keep).copied(),
+                    viridis(k as f64 / n).stroke_width(2),
+                ))
+                .map_err(err)?;
+        }
+        let grey = RGBColor(130, 130, 130);
+        chart
+            .draw_series(DashedLineSeries::new(
+                undeformed.iter().filter(keep).copied(),
+                6,
+                4,
+                grey.stroke_width(2),
+            ))
+            .map_err(err)?;
+        legend(&key, &[("undeformed".to_string(), grey, true)])?;
+        colour_bar(&bar, 0.0, 1.0, "time t / T", viridis)?;
+        root.present().map_err(err)?;
+    }
+    Ok(out)
+}
+
+/// One panel of [`panels`]: a line plot with its own title, labels and scales.
+#[derive(Clone, Debug)]
+pub struct Panel {
+    /// The panel's title.
+    pub title: String,
+    /// The x axis' label.
+    pub x_label: String,
+    /// The y axis' label.
+    pub y_label: String,
+    /// Its lines.
+    pub series: Vec<Series>,
+    /// A log10 y axis.
+    pub log_y: bool,
+}
+
+/// Line plots side by side under one `title`, each panel with its own axes and scales
+/// (480 pixels wide each).
+pub fn panels(title: &str, panels: &[Panel]) -> Result<String, PlotError> {
+    let n = panels.len().max(1);
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, (480 * n as u32, 480)).into_drawing_area();
+        root.fill(&WHITE).map_err(err)?;
+        let root = root.titled(title, ("sans-serif", 18)).map_err(err)?;
+        for (p, area) in panels.iter().zip(root.split_evenly((1, n))) {
+            draw_lines(&area, &p.title, &p.x_label, &p.y_label, &p.series, p.log_y)?;
+        }
+        root.present().map_err(err)?;
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn square(a: f64) -> Vec<[f64; 2]> {
+        vec![[-a, -a], [a, -a], [a, a], [-a, a]]
+    }
+
+    #[test]
+    fn sections_have_axes_legend_and_one_line_per_outline() {
+        let s = sections(
+            "sections <x = 0>",
+            &[
+                Outline {
+                    label: "baseline".into(),
+                    color: [0x88, 0x88, 0x88],
+                    points: square(0.02),
+                },
+                Outline {
+                    label: "design & co".into(),
+                    color: [0xc8, 0x10, 0x2e],
+                    points: square(0.03),
+                },
+            ],
+        )
+        .unwrap();
+        assert!(s.starts_with("<svg") && s.trim_end().ends_with("</svg>"));
+        assert!(s.contains("sections &lt;x = 0&gt;") && s.contains("design &amp; co"));
+        assert!(s.contains("z (width) [mm]") && s.contains("y (height) [mm]"));
+        assert!(
+            s.contains(">\n-20\n</text>") || s.contains(">-20</text>"),
+            "{s}"
+        );
+        // One line per outline and one legend line each.
+        assert_eq!(s.matches(r##"stroke="#C8102E""##).count(), 2, "{s}");
+        assert_eq!(s.matches(r##"stroke="#888888""##).count(), 2, "{s}");
+    }
+
+    #[test]
+    fn aspect_chart_has_equal_scales() {
+        let mut out = String::new();
+        {
+            let root = SVGBackend::with_string(&mut out, (700, 300)).into_drawing_area();
+            for y_scale in [1.0, 2.0] {
+                let c = aspect_chart(&root, "t", (0.0, 1.0), (-1.0, 1.0), y_scale).unwrap();
+                let (w, h) = c.plotting_area().dim_in_pixel();
+                let (xr, yr) = (c.x_range(), c.y_range());
+                let kx = f64::from(w) / (xr.end - xr.start);
+                let ky = f64::from(h) / (yr.end - yr.start);
+                assert!((ky / kx - y_scale).abs() < 1e-9, "{kx} {ky}");
+                assert!(yr.start <= -1.0 && yr.end >= 1.0 && xr.start <= 0.0 && xr.end >= 1.0);
+            }
+            // Reversed x stays reversed.
+            let c = aspect_chart(&root, "", (1.0, 0.0), (0.0, 0.1), 1.0).unwrap();
+            assert!(c.x_range().start > c.x_range().end);
+        }
+    }
+
+    #[test]
+    fn centerline_draws_every_sample() {
+        let base = vec![(0.0, 0.0), (-0.5, 0.0), (-1.0, 0.0)];
+        let deformed: Vec<Vec<(f64, f64)>> = (0..3)
+            .map(|k| {
+                base.iter()
+                    .map(|p| (p.0, 0.1 * k as f64 * p.0 * p.0))
+                    .collect()
+            })
+            .collect();
+        let s = centerline("beam <1>", &base, &deformed, 10.0).unwrap();
+        assert!(s.contains("beam &lt;1&gt;") && s.contains("time t / T"));
+        assert!(s.contains("x [m] (head on the left)") && s.contains("z [m] (displacement x10)"));
+        assert!(s.contains("undeformed") && s.contains("-0.5"));
+        for k in 0..3 {
+            let c = viridis(k as f64 / 3.0);
+            let stroke = format!(r##"stroke="#{:02X}{:02X}{:02X}""##, c.0, c.1, c.2);
+            assert_eq!(s.matches(&stroke).count(), 1, "{stroke}");
+        }
+    }
+
+    #[test]
+    fn panels_draw_each_panel() {
+        let p = |t: &str, k: f64| Panel {
+            title: t.into(),
+            x_label: "f [Hz]".into(),
+            y_label: format!("{t} [J/m]"),
+            series: vec![Series::new(
+                t,
+                (0..4).map(|i| (i as f64, k * i as f64)).collect(),
+            )],
+            log_y: false,
+        };
+        let s = panels("two panels", &[p("left", 1.0), p("right", 100.0)]).unwrap();
+        assert!(s.contains("two panels") && s.contains("left [J/m]") && s.contains("right [J/m]"));
+        assert!(s.contains("f [Hz]") && s.contains("300"));
+        assert_eq!(s.matches(r##"stroke="#1F77B4""##).count(), 4, "{s}");
+    }
+
+    #[test]
+    fn colour_maps_end_points() {
+        assert_eq!(blue_white_red(0.0), RGBColor(0, 0, 255));
+        assert_eq!(blue_white_red(0.5), RGBColor(255, 255, 255));
+        assert_eq!(blue_white_red(1.0), RGBColor(255, 0, 0));
+        assert_eq!(viridis(0.0), RGBColor(68, 1, 84));
+    }
 }

@@ -1,12 +1,13 @@
 //! The geometry stdlib end to end: `models/geometry/eel_body.eel` compiles, runs, meets
 //! its targets and passes the model derivative check; the zero design reproduces the
 //! baseline volume; every mesh coordinate's derivative with respect to the width and
-//! height variables matches central differences; the VTK and SVG exports parse back.
+//! height variables matches central differences; the VTK exports parse back and the
+//! cross-section overlay (`eel::plot::sections`) draws each outline.
 
 use eel::runtime::{CheckOptions, Tensor, check_program};
 use eel::stdlib::geometry::export::{
-    Outline, parse_vtk, section_outline, svg_sections, vtk_control_grid, vtk_polyline,
-    vtk_quad_grids, vtk_quads, vtk_volume_surface,
+    Outline, parse_vtk, section_outline, vtk_control_grid, vtk_polyline, vtk_quad_grids, vtk_quads,
+    vtk_volume_surface,
 };
 use eel::stdlib::geometry::mesh::{
     BEAM_STATIONS, PanelMeshOptions, beam_params, panel_params, section_params,
@@ -212,18 +213,24 @@ fn exports_parse_back() {
         );
     }
     let t = section_params(&body, &[0.0], 12, 6);
-    let outlines: Vec<Outline> = [(&body as &BSpline, "#888888"), (&design, "crimson")]
-        .iter()
-        .map(|(v, c)| Outline {
-            label: c.to_string(),
-            color: c.to_string(),
-            points: section_outline(&eval(v, &t), 12, 6),
-        })
-        .collect();
+    let outlines: Vec<Outline> = [
+        (&body as &BSpline, "baseline", [0x88, 0x88, 0x88]),
+        (&design, "design", [0xdc, 0x14, 0x3c]),
+    ]
+    .iter()
+    .map(|(v, label, color)| Outline {
+        label: label.to_string(),
+        color: *color,
+        points: section_outline(&eval(v, &t), 12, 6),
+    })
+    .collect();
     assert_eq!(outlines[0].points.len(), 2 * (12 + 6));
-    let svg = svg_sections("x = 0", &outlines);
+    let svg = eel::plot::sections("x = 0", &outlines).unwrap();
     std::fs::write(dir.join("sections.svg"), &svg).unwrap();
-    assert!(svg.starts_with("<svg ") && svg.trim_end().ends_with("</svg>"));
-    assert_eq!(svg.matches("<polygon ").count(), 2);
+    assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+    assert!(svg.contains("baseline") && svg.contains("design") && svg.contains("z (width) [mm]"));
+    // Each outline is one closed line, plus its legend line.
+    assert_eq!(svg.matches(r##"stroke="#DC143C""##).count(), 2);
+    assert_eq!(svg.matches(r##"stroke="#888888""##).count(), 2);
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -1,6 +1,6 @@
 //! Text exports of beam results (Rust API; the caller writes the files): node histories
-//! as CSV or JSON, and the deformed center-line over a period as an SVG (the x-z plane,
-//! the robot's plane of bending).
+//! as CSV or JSON, and the deformed center-line over a period as point lists in the x-z
+//! plane (the robot's plane of bending) for the plot `eel::plot::centerline`.
 //!
 //! A history is a `[steps, n, 6]` tensor (`beam.periodic`'s outputs): per time sample and
 //! node the DOFs `[u_x, u_y, u_z, θ_x, θ_y, θ_z]`.
@@ -54,9 +54,13 @@ pub fn history_json(h: &Tensor, dt: f64) -> BeamResult<String> {
     serde_json::to_string(&v).map_err(|e| BeamError::invalid(e.to_string()))
 }
 
-/// An SVG of the center-line in the x-z plane: the undeformed line (gray) and the
-/// deformed one `X + scale u` at every sample (colored by time), `nodes [n, 3]`.
-pub fn centerline_svg(nodes: &Tensor, h: &Tensor, scale: f64) -> BeamResult<String> {
+/// A center-line in the x-z plane: `(x, z)` points, one per node.
+pub type Line = Vec<(f64, f64)>;
+
+/// The center-line in the x-z plane: the undeformed line `X` of `nodes [n, 3]` and the
+/// deformed one `X + scale u` at every sample of the history `h [steps, n, 6]`, as
+/// `(x, z)` points (for `eel::plot::centerline`).
+pub fn centerline_xz(nodes: &Tensor, h: &Tensor, scale: f64) -> BeamResult<(Line, Vec<Line>)> {
     let (s, n) = dims(h)?;
     if nodes.dims() != [n, 3] {
         return Err(BeamError::invalid(format!(
@@ -66,7 +70,7 @@ pub fn centerline_svg(nodes: &Tensor, h: &Tensor, scale: f64) -> BeamResult<Stri
     }
     let x = |i: usize| nodes.data()[3 * i];
     let z = |i: usize| nodes.data()[3 * i + 2];
-    let lines: Vec<Vec<(f64, f64)>> = (0..s)
+    let deformed = (0..s)
         .map(|k| {
             (0..n)
                 .map(|i| {
@@ -78,57 +82,7 @@ pub fn centerline_svg(nodes: &Tensor, h: &Tensor, scale: f64) -> BeamResult<Stri
                 .collect()
         })
         .collect();
-    let all = lines
-        .iter()
-        .flatten()
-        .copied()
-        .chain((0..n).map(|i| (x(i), z(i))));
-    let (mut x0, mut x1, mut z0, mut z1) = (
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-        f64::INFINITY,
-        f64::NEG_INFINITY,
-    );
-    for (a, b) in all {
-        x0 = x0.min(a);
-        x1 = x1.max(a);
-        z0 = z0.min(b);
-        z1 = z1.max(b);
-    }
-    if !(x0.is_finite() && x1.is_finite() && z0.is_finite() && z1.is_finite()) {
-        return Err(BeamError::invalid(
-            "the center-line has non-finite coordinates",
-        ));
-    }
-    let (w, hgt, pad) = (800.0, 400.0, 20.0);
-    // Equal scales on both axes (exaggerate deflections with `scale`).
-    let f = ((w - 2.0 * pad) / (x1 - x0).max(1e-12)).min((hgt - 2.0 * pad) / (z1 - z0).max(1e-12));
-    let px = |a: f64| pad + (x1 - a) * f; // head (+x) on the left
-    let pz = |b: f64| hgt / 2.0 - (b - 0.5 * (z0 + z1)) * f;
-    let mut out = format!(
-        "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{w}\" height=\"{hgt}\" viewBox=\"0 0 {w} {hgt}\">\n"
-    );
-    let poly = |pts: &[(f64, f64)], style: &str| -> String {
-        let p: Vec<String> = pts
-            .iter()
-            .map(|&(a, b)| format!("{:.2},{:.2}", px(a), pz(b)))
-            .collect();
-        format!(
-            "<polyline fill=\"none\" {style} points=\"{}\"/>\n",
-            p.join(" ")
-        )
-    };
-    let base: Vec<(f64, f64)> = (0..n).map(|i| (x(i), z(i))).collect();
-    out += &poly(&base, "stroke=\"#999\" stroke-dasharray=\"4 3\"");
-    for (k, l) in lines.iter().enumerate() {
-        let hue = 360.0 * k as f64 / s as f64;
-        out += &poly(
-            l,
-            &format!("stroke=\"hsl({hue:.0},70%,45%)\" stroke-width=\"1.5\""),
-        );
-    }
-    out += "</svg>\n";
-    Ok(out)
+    Ok(((0..n).map(|i| (x(i), z(i))).collect(), deformed))
 }
 
 #[cfg(test)]
@@ -144,8 +98,13 @@ mod tests {
         let j: serde_json::Value = serde_json::from_str(&history_json(&h, 0.1).unwrap()).unwrap();
         assert_eq!(j["data"][2][1][5].as_f64().unwrap(), h.data()[35]);
         let nodes = Tensor::new([2, 3], vec![0.0, 0.0, 0.0, -1.0, 0.0, 0.0]).unwrap();
-        let svg = centerline_svg(&nodes, &h, 1.0).unwrap();
-        assert_eq!(svg.matches("<polyline").count(), 4);
+        let (base, lines) = centerline_xz(&nodes, &h, 2.0).unwrap();
+        assert_eq!(base, vec![(0.0, 0.0), (-1.0, 0.0)]);
+        assert_eq!(lines.len(), 3);
+        // Sample 2, node 1: x = -1 + 2 u_x, z = 0 + 2 u_z.
+        let u = |d: usize| h.data()[(2 * 2 + 1) * 6 + d];
+        assert_eq!(lines[2][1], (-1.0 + 2.0 * u(0), 2.0 * u(2)));
+        assert!(centerline_xz(&Tensor::zeros([3, 3]), &h, 1.0).is_err());
         assert!(
             history_csv(&Tensor::zeros([3, 2]), 0.1)
                 .unwrap_err()

@@ -1,7 +1,7 @@
 //! Output for inspection: legacy ASCII VTK files (ParaView, VisIt) of volumes, FFD blocks,
-//! panel meshes, beam lines and section grids, and an SVG overlay of cross-sections (a
-//! baseline against designs, like the paper's Fig. 7). The writers return the file
-//! contents; writing them is the caller's business.
+//! panel meshes, beam lines and section grids, and the cross-section outlines that
+//! `eel::plot::sections` overlays (a baseline against designs, like the paper's Fig. 7).
+//! The writers return the file contents; writing them is the caller's business.
 //!
 //! VTK layouts: a volume or block is a `STRUCTURED_GRID` whose points are the control
 //! points in their row-major order (`DIMENSIONS n_w n_v n_u`: VTK's first index runs
@@ -128,13 +128,13 @@ pub fn vtk_volume_surface(title: &str, v: &BSpline, n: [usize; 3]) -> String {
     vtk_quad_grids(title, &grids)
 }
 
-/// One cross-section outline for [`svg_sections`].
+/// One cross-section outline, for the overlay `eel::plot::sections`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Outline {
     /// Legend text.
     pub label: String,
-    /// An SVG color (`#888888`, `crimson`).
-    pub color: String,
+    /// The line's colour, RGB (`[0x88, 0x88, 0x88]` is grey).
+    pub color: [u8; 3],
     /// The closed outline as `(z, y)` points (width, height), metres.
     pub points: Vec<[f64; 2]>,
 }
@@ -160,121 +160,6 @@ pub fn section_outline(grid: &[f64], nv: usize, nw: usize) -> Vec<[f64; 2]> {
     for i in (1..=nv).rev() {
         out.push(at(i, 0));
     }
-    out
-}
-
-fn esc(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
-}
-
-/// An SVG drawing of cross-sections overlaid at one scale (z to the right, y up), with
-/// millimetre axes and a legend.
-pub fn svg_sections(title: &str, outlines: &[Outline]) -> String {
-    let (mut zmin, mut zmax, mut ymin, mut ymax) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
-    for o in outlines {
-        for p in &o.points {
-            zmin = zmin.min(p[0]);
-            zmax = zmax.max(p[0]);
-            ymin = ymin.min(p[1]);
-            ymax = ymax.max(p[1]);
-        }
-    }
-    // Symmetric square extent in mm, rounded up to 10 mm.
-    let ext = zmin.abs().max(zmax.abs()).max(ymin.abs()).max(ymax.abs()) * 1e3;
-    let ext = ((ext / 10.0).ceil() * 10.0).max(10.0);
-    let (w, h, m) = (520.0f64, 560.0f64, 50.0f64);
-    let plot = (w - 2.0 * m).min(h - 2.0 * m - 60.0);
-    let s = plot / (2.0 * ext); // px per mm
-    let cx = m + plot / 2.0;
-    let cy = m + 20.0 + plot / 2.0;
-    let px = |z: f64| cx + z * 1e3 * s;
-    let py = |y: f64| cy - y * 1e3 * s;
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = writeln!(out, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
-    let _ = writeln!(
-        out,
-        r#"<text x="{}" y="24" text-anchor="middle" font-size="15">{}</text>"#,
-        w / 2.0,
-        esc(title)
-    );
-    // Grid and ticks every 10 mm.
-    let n = (ext / 10.0) as i64;
-    for i in -n..=n {
-        let v = i as f64 * 10.0;
-        let (x, y) = (cx + v * s, cy - v * s);
-        let _ = writeln!(
-            out,
-            r##"<line x1="{x:.2}" y1="{:.2}" x2="{x:.2}" y2="{:.2}" stroke="#e4e4e4"/>"##,
-            cy - ext * s,
-            cy + ext * s
-        );
-        let _ = writeln!(
-            out,
-            r##"<line x1="{:.2}" y1="{y:.2}" x2="{:.2}" y2="{y:.2}" stroke="#e4e4e4"/>"##,
-            cx - ext * s,
-            cx + ext * s
-        );
-        let _ = writeln!(
-            out,
-            r#"<text x="{x:.2}" y="{:.2}" text-anchor="middle" font-size="10">{v}</text>"#,
-            cy + ext * s + 14.0
-        );
-        let _ = writeln!(
-            out,
-            r#"<text x="{:.2}" y="{:.2}" text-anchor="end" font-size="10">{v}</text>"#,
-            cx - ext * s - 4.0,
-            y + 3.0
-        );
-    }
-    let _ = writeln!(
-        out,
-        r#"<text x="{cx:.2}" y="{:.2}" text-anchor="middle">z (width), mm</text>"#,
-        cy + ext * s + 32.0
-    );
-    let _ = writeln!(
-        out,
-        r#"<text x="{:.2}" y="{cy:.2}" text-anchor="middle" transform="rotate(-90 {:.2} {cy:.2})">y (height), mm</text>"#,
-        m - 28.0,
-        m - 28.0
-    );
-    for o in outlines {
-        let pts: Vec<String> = o
-            .points
-            .iter()
-            .map(|p| format!("{:.2},{:.2}", px(p[0]), py(p[1])))
-            .collect();
-        let _ = writeln!(
-            out,
-            r#"<polygon points="{}" fill="none" stroke="{}" stroke-width="2"/>"#,
-            pts.join(" "),
-            esc(&o.color)
-        );
-    }
-    for (i, o) in outlines.iter().enumerate() {
-        let y = h - 16.0 - 18.0 * (outlines.len() - 1 - i) as f64;
-        let _ = writeln!(
-            out,
-            r#"<line x1="{m}" y1="{:.1}" x2="{}" y2="{:.1}" stroke="{}" stroke-width="3"/>"#,
-            y - 4.0,
-            m + 24.0,
-            y - 4.0,
-            esc(&o.color)
-        );
-        let _ = writeln!(
-            out,
-            r#"<text x="{}" y="{y:.1}">{}</text>"#,
-            m + 30.0,
-            esc(&o.label)
-        );
-    }
-    out.push_str("</svg>\n");
     out
 }
 
@@ -408,32 +293,5 @@ mod tests {
             )
             .is_err()
         );
-    }
-
-    #[test]
-    fn svg_overlay_is_well_formed() {
-        let square = |a: f64| vec![[-a, -a], [a, -a], [a, a], [-a, a]];
-        let s = svg_sections(
-            "sections <x = 0>",
-            &[
-                Outline {
-                    label: "baseline".into(),
-                    color: "#888888".into(),
-                    points: square(0.02),
-                },
-                Outline {
-                    label: "design & co".into(),
-                    color: "crimson".into(),
-                    points: square(0.03),
-                },
-            ],
-        );
-        assert!(s.starts_with("<svg ") && s.trim_end().ends_with("</svg>"));
-        assert_eq!(s.matches("<polygon ").count(), 2);
-        assert!(s.contains("sections &lt;x = 0&gt;") && s.contains("design &amp; co"));
-        // Every element is closed.
-        let opened = s.matches('<').count();
-        let closed = s.matches("/>").count() + 2 * s.matches("</").count();
-        assert_eq!(opened, closed, "{s}");
     }
 }

@@ -492,7 +492,8 @@ pub fn aspect_chart<'a, 'b>(
         .map_err(err)
 }
 
-/// Draws the ticked, labelled axes and a light grid of `chart` in the style of every plot.
+/// Draws the ticked, labelled axes and a light grid of `chart` in the style of every plot
+/// (a grid line at each tick and one between).
 pub fn axes(chart: &mut Chart<'_, '_>, x_label: &str, y_label: &str) -> Result<(), PlotError> {
     let (xr, yr) = (chart.x_range(), chart.y_range());
     let (sx, sy) = (xr.end - xr.start, yr.end - yr.start);
@@ -506,6 +507,7 @@ pub fn axes(chart: &mut Chart<'_, '_>, x_label: &str, y_label: &str) -> Result<(
         .axis_desc_style(("sans-serif", 15))
         .light_line_style(RGBColor(240, 240, 240))
         .bold_line_style(RGBColor(220, 220, 220))
+        .max_light_lines(2)
         .draw()
         .map_err(err)
 }

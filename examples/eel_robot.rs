@@ -14,12 +14,12 @@
 //! per-panel pressure coefficients and the wake.
 
 use eel::runtime::Tensor;
-use eel::stdlib::geometry::export::{Outline, section_outline, svg_sections};
+use eel::stdlib::geometry::export::{Outline, section_outline};
 use eel::stdlib::geometry::mesh::section_params;
 use eel::stdlib::geometry::{BSpline, load_volume};
 use eel::stdlib::panel::solver::{self, Config, Problem, Solution};
 use eel::stdlib::panel::vtk;
-use std::fmt::Write as _;
+use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
 /// A design and control: frequency (Hz), pressure (kPa), widths, height (cm), speed (m/s).
@@ -150,108 +150,162 @@ fn panels(s: &Snapshot, d: &Design, friction_scale: f64) -> Result<Solution, Str
     solver::solve(&cfg, &p, true, false).map_err(|e| e.to_string())
 }
 
-/// Blue (-1) - white (0) - red (+1).
-fn color(cp: f64) -> String {
-    let t = cp.clamp(-1.0, 1.0);
-    let (r, g, b) = if t < 0.0 {
-        (255.0 * (1.0 + t), 255.0 * (1.0 + t), 255.0)
-    } else {
-        (255.0, 255.0 * (1.0 - t), 255.0 * (1.0 - t))
-    };
-    format!("rgb({:.0},{:.0},{:.0})", r, g, b)
+/// Draws `text` lines at the top left of `area` (a title and its notes).
+fn heading(area: &Area<'_>, lines: &[&str]) -> Result<(), Box<dyn std::error::Error>> {
+    for (k, l) in lines.iter().enumerate() {
+        let size = if k == 0 { 16 } else { 13 };
+        area.draw(&Text::new(
+            l.to_string(),
+            (20, 10 + 22 * k as i32),
+            ("sans-serif", size).into_font(),
+        ))?;
+    }
+    Ok(())
 }
 
+/// A drawing area of the SVG backend.
+type Area<'a> = DrawingArea<SVGBackend<'a>, plotters::coord::Shift>;
+
 /// Top view of the mid-height outline at four instants of the second period with the
-/// wake's mid-height trace, and a side view of the z > 0 flank colored by Cp.
-fn svg_motion(title: &str, s: &Snapshot, sol: &Solution, speed: f64) -> String {
-    let (w, h) = (900.0f64, 860.0f64);
-    let sx = 1500.0; // px per m
-    let x0 = 60.0 + 0.30 * sx; // x = 0.30 m at the left margin (head at +x on the left)
-    let px = |x: f64| x0 - x * sx;
-    let mut o = String::new();
-    let _ = writeln!(
-        o,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="13">"#
-    );
-    let _ = writeln!(o, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = writeln!(o, r#"<text x="20" y="24" font-size="15">{title}</text>"#);
-    let _ = writeln!(
-        o,
-        r#"<text x="20" y="46">Top view (x-z, lateral scale x2), mid-height outline at t = 0, T/4, T/2, 3T/4 of the second period; wake trace in grey</text>"#
-    );
+/// wake's mid-height trace (lateral scale x2), and a side view of the z > 0 flank
+/// coloured by Cp at equal aspect, on metre axes, the head (+x) on the left.
+fn svg_motion(
+    title: &str,
+    s: &Snapshot,
+    sol: &Solution,
+    speed: f64,
+) -> Result<String, Box<dyn std::error::Error>> {
     let stride = (NI + 1) * NJ * 3;
     let jm = NJ / 2;
     let n0 = s.steps; // first step of the second period
-    for (k, q) in [0usize, s.steps / 4, s.steps / 2, 3 * s.steps / 4]
-        .iter()
-        .enumerate()
-    {
-        let n = n0 + q;
-        let base = 130.0 + 125.0 * k as f64;
-        let pz = |z: f64| base - 2.0 * z * sx;
+    let instants = [0usize, s.steps / 4, s.steps / 2, 3 * s.steps / 4];
+    let outline = |n: usize| -> Vec<(f64, f64)> {
         let x = &s.nodes[(n % s.steps) * stride..(n % s.steps + 1) * stride];
-        let mut path = String::new();
-        for a in 0..=NI {
-            let p = &x[(a * NJ + jm) * 3..(a * NJ + jm) * 3 + 3];
-            let _ = write!(path, "{:.1},{:.1} ", px(p[0]), pz(p[2]));
-        }
-        let _ = writeln!(
-            o,
-            r##"<polygon points="{path}" fill="#dde6f0" stroke="black" stroke-width="1"/>"##
-        );
-        if let Some((lines, _)) = sol.wake.get(n) {
-            let mut wpath = String::new();
-            for l in lines.iter().take(2 * s.steps) {
-                let p = l[jm];
-                if px(p[0]) > w - 10.0 {
-                    break;
-                }
-                let _ = write!(wpath, "{:.1},{:.1} ", px(p[0]), pz(p[2]));
-            }
-            let _ = writeln!(
-                o,
-                r##"<polyline points="{wpath}" fill="none" stroke="#888" stroke-width="1.5"/>"##
-            );
-        }
-        let label = ["t = 0", "t = T/4", "t = T/2", "t = 3T/4"][k];
-        let _ = writeln!(o, r#"<text x="20" y="{:.0}">{label}</text>"#, base + 4.0);
-    }
-    // Side view of the z > 0 flank (panels a = NI/2 .. NI) at t = 0 of the second period.
-    let n = n0;
-    let x = &s.nodes[0..stride];
-    let cp = &sol.cp[n];
-    let yb = 720.0;
-    let py = |y: f64| yb - y * sx * 1.5;
-    let _ = writeln!(
-        o,
-        r#"<text x="20" y="{:.0}">Side view (x-y, z &gt; 0 flank) at t = 0, pressure coefficient: blue -1 .. white 0 .. red +1</text>"#,
-        yb - 90.0
+        (0..=NI)
+            .map(|a| {
+                let p = &x[(a * NJ + jm) * 3..(a * NJ + jm) * 3 + 3];
+                (p[0], p[2])
+            })
+            .collect()
+    };
+    // The window: the body over the period, and 6 cm of wake behind it.
+    let (mut xlo, mut xhi, mut zmax, mut ylo, mut yhi) = (
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        0.0f64,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
     );
-    for a in NI / 2..NI {
-        for j in 0..NJ - 1 {
-            let id = |i: usize, jj: usize| (i * NJ + jj) * 3;
-            let pts = [id(a, j), id(a + 1, j), id(a + 1, j + 1), id(a, j + 1)];
-            let mut path = String::new();
-            for &p in &pts {
-                let _ = write!(path, "{:.1},{:.1} ", px(x[p]), py(x[p + 1]));
-            }
+    for q in instants {
+        for (x, z) in outline(n0 + q) {
+            (xlo, xhi, zmax) = (xlo.min(x), xhi.max(x), zmax.max(z.abs()));
+        }
+    }
+    for p in s.nodes[..stride].chunks_exact(3) {
+        (ylo, yhi) = (ylo.min(p[1]), yhi.max(p[1]));
+    }
+    let (xlo, xhi) = (xlo - 0.06, xhi + 0.02);
+    let wake = |n: usize| -> Vec<(f64, f64)> {
+        sol.wake.get(n).map_or(Vec::new(), |(lines, _)| {
+            lines
+                .iter()
+                .take(2 * s.steps)
+                .map(|l| (l[jm][0], l[jm][2]))
+                .take_while(|p| p.0 >= xlo)
+                .collect()
+        })
+    };
+    for q in instants {
+        for (_, z) in wake(n0 + q) {
+            zmax = zmax.max(z.abs());
+        }
+    }
+    let zmax = 1.1 * zmax;
+    // Pixel sizes: the charts are 760 pixels wide (the colour bar beside them), about 670
+    // of them plotting, so x has about 670 / (xhi - xlo) pixels per metre; each panel is
+    // as tall as its data at that scale.
+    let (w, chart_w) = (900u32, 770u32);
+    let kx = (chart_w as f64 - 24.0 - 64.0) / (xhi - xlo);
+    let top_h = (2.0 * zmax * 2.0 * kx) as u32 + 44 + 24 + 28;
+    let side_h = ((yhi - ylo) * 1.1 * kx) as u32 + 44 + 24 + 28;
+    let head = 70;
+    let h = head + 4 * top_h + side_h;
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, (w, h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (top, rest) = root.split_vertically(head);
+        heading(
+            &top,
+            &[
+                title,
+                &format!(
+                    "Mid-height outline at t = 0, T/4, T/2, 3T/4 of the second period, wake trace in grey; head (+x) on the left; swim speed {speed:.2} m/s; {} steps per period",
+                    s.steps
+                ),
+            ],
+        )?;
+        let (charts, bar) = rest.split_horizontally(chart_w);
+        let (views, side) = charts.split_vertically(4 * top_h);
+        let fill = RGBColor(0xdd, 0xe6, 0xf0);
+        let label = ["t = 0", "t = T/4", "t = T/2", "t = 3T/4"];
+        for (k, area) in views.split_evenly((4, 1)).iter().enumerate() {
+            let n = n0 + instants[k];
+            let mut chart = eel::plot::aspect_chart(
+                area,
+                &format!("top view (x-z), {}", label[k]),
+                (xhi, xlo),
+                (-zmax, zmax),
+                2.0,
+            )?;
+            eel::plot::axes(&mut chart, "x [m]", "z [m] (lateral scale x2)")?;
+            let body = outline(n);
+            chart.draw_series([Polygon::new(body.clone(), fill.filled())])?;
+            let mut closed = body;
+            closed.push(closed[0]);
+            chart.draw_series(LineSeries::new(closed, BLACK.stroke_width(1)))?;
+            chart.draw_series(LineSeries::new(
+                wake(n),
+                RGBColor(0x88, 0x88, 0x88).stroke_width(2),
+            ))?;
+        }
+        // Side view of the z > 0 flank (panels a = NI/2 .. NI) at t = 0 of the second
+        // period, at equal aspect.
+        let x = &s.nodes[0..stride];
+        let cp = &sol.cp[n0];
+        let mut chart = eel::plot::aspect_chart(
+            &side,
+            "side view (x-y) of the z > 0 flank at t = 0: pressure coefficient",
+            (xhi, xlo),
+            (ylo, yhi),
+            1.0,
+        )?;
+        eel::plot::axes(&mut chart, "x [m]", "y [m]")?;
+        let id = |i: usize, jj: usize| (i * NJ + jj) * 3;
+        let cells = (NI / 2..NI).flat_map(|a| (0..NJ - 1).map(move |j| (a, j)));
+        let quad = |a: usize, j: usize| -> Vec<(f64, f64)> {
+            [id(a, j), id(a + 1, j), id(a + 1, j + 1), id(a, j + 1)]
+                .iter()
+                .map(|&p| (x[p], x[p + 1]))
+                .collect()
+        };
+        chart.draw_series(cells.clone().map(|(a, j)| {
             let c = cp[a * (NJ - 1) + j];
-            let _ = writeln!(
-                o,
-                r##"<polygon points="{path}" fill="{}" stroke="#444" stroke-width="0.5"/>"##,
-                color(c)
-            );
-        }
+            Polygon::new(
+                quad(a, j),
+                eel::plot::blue_white_red(0.5 * (c + 1.0)).filled(),
+            )
+        }))?;
+        chart.draw_series(cells.map(|(a, j)| {
+            let mut q = quad(a, j);
+            q.push(q[0]);
+            PathElement::new(q, RGBColor(0x44, 0x44, 0x44).mix(0.5).stroke_width(1))
+        }))?;
+        let (_, bar) = bar.split_vertically(4 * top_h);
+        eel::plot::colour_bar(&bar, -1.0, 1.0, "Cp", eel::plot::blue_white_red)?;
+        root.present()?;
     }
-    let _ = writeln!(
-        o,
-        r#"<text x="20" y="{:.0}">head (+x) on the left; swim speed {:.2} m/s; {} steps per period</text>"#,
-        yb + 110.0,
-        speed,
-        s.steps
-    );
-    let _ = writeln!(o, "</svg>");
-    o
+    Ok(out)
 }
 
 /// The cross-section at x = 0 of a snapshot's body, labelled with its design.
@@ -259,7 +313,7 @@ fn outline(
     body: &BSpline,
     cut: &[f64],
     label: &str,
-    color: &str,
+    color: [u8; 3],
     d: &Design,
     s: &Snapshot,
 ) -> Result<Outline, Box<dyn std::error::Error>> {
@@ -273,15 +327,19 @@ fn outline(
             d.w[2] * 100.0,
             d.w[3] * 100.0
         ),
-        color: color.to_string(),
+        color,
         points: section_outline(&v.evaluate_many(cut)?, 16, 8),
     })
 }
 
 /// Top view (x-z) of the FEM module's nodes, undeformed (grey) and at peak pressure
-/// (blue), the displacement drawn to scale.
-fn svg_module(x: &[f64], u: &[f64], angle: f64, d: &Design) -> String {
-    let (w, h) = (900.0f64, 520.0f64);
+/// (blue), the displacement drawn to scale, at equal aspect on metre axes.
+fn svg_module(
+    x: &[f64],
+    u: &[f64],
+    angle: f64,
+    d: &Design,
+) -> Result<String, Box<dyn std::error::Error>> {
     let n = x.len() / 3;
     let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
     for i in 0..n {
@@ -290,40 +348,56 @@ fn svg_module(x: &[f64], u: &[f64], angle: f64, d: &Design) -> String {
             hi[k] = hi[k].max(x[3 * i + c] + u[3 * i + c].max(0.0));
         }
     }
-    let sc = ((w - 80.0) / (hi[0] - lo[0])).min((h - 120.0) / (hi[1] - lo[1]));
-    let px = |xv: f64| 40.0 + (hi[0] - xv) * sc;
-    let pz = |zv: f64| 90.0 + (hi[1] - zv) * sc;
-    let mut o = String::new();
-    let _ = writeln!(
-        o,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="13">"#
-    );
-    let _ = writeln!(o, r#"<rect width="100%" height="100%" fill="white"/>"#);
-    let _ = writeln!(
-        o,
-        r#"<text x="20" y="24" font-size="15">FEM module at {} kPa (widths {:?}, height {} cm): bending angle {:.2} deg</text>"#,
-        d.p,
-        d.w,
-        d.h,
-        angle.to_degrees()
-    );
-    let _ = writeln!(
-        o,
-        r#"<text x="20" y="46">Top view (x to the left, z up), every fourth node: grey undeformed, blue deformed (displacement to scale)</text>"#
-    );
-    for (off, color) in [(0.0, "#bbbbbb"), (1.0, "#1f5fbf")] {
-        // Every fourth node (the picture stays small; the mesh has 10,907).
-        for i in (0..n).step_by(4) {
-            let _ = writeln!(
-                o,
-                r#"<circle cx="{:.1}" cy="{:.1}" r="0.8" fill="{color}"/>"#,
-                px(x[3 * i] + off * u[3 * i]),
-                pz(x[3 * i + 2] + off * u[3 * i + 2])
-            );
+    let pad = 0.03 * (hi[0] - lo[0]).max(hi[1] - lo[1]);
+    let (w, h) = (900u32, 620u32);
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, (w, h)).into_drawing_area();
+        root.fill(&WHITE)?;
+        let (top, rest) = root.split_vertically(60);
+        heading(
+            &top,
+            &[
+                &format!(
+                    "FEM module at {} kPa (widths {:?}, height {} cm): bending angle {:.2} deg",
+                    d.p,
+                    d.w,
+                    d.h,
+                    angle.to_degrees()
+                ),
+                "Top view (x-z, head (+x) on the left), every sixth node; displacement to scale",
+            ],
+        )?;
+        let (plot, key) = rest.split_vertically(h - 60 - 56);
+        let mut chart = eel::plot::aspect_chart(
+            &plot,
+            "",
+            (hi[0] + pad, lo[0] - pad),
+            (lo[1] - pad, hi[1] + pad),
+            1.0,
+        )?;
+        eel::plot::axes(&mut chart, "x [m]", "z [m]")?;
+        let (grey, blue) = (RGBColor(0xbb, 0xbb, 0xbb), RGBColor(0x1f, 0x5f, 0xbf));
+        for (off, color) in [(0.0, grey), (1.0, blue)] {
+            // Every sixth node (the picture stays small; the mesh has 10,907).
+            chart.draw_series((0..n).step_by(6).map(|i| {
+                Circle::new(
+                    (x[3 * i] + off * u[3 * i], x[3 * i + 2] + off * u[3 * i + 2]),
+                    1,
+                    color.filled(),
+                )
+            }))?;
         }
+        eel::plot::legend(
+            &key,
+            &[
+                ("undeformed".to_string(), grey, false),
+                (format!("deformed at {} kPa", d.p), blue, false),
+            ],
+        )?;
+        root.present()?;
     }
-    o.push_str("</svg>\n");
-    o
+    Ok(out)
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -356,9 +430,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cut = section_params(&body, &[0.0], 16, 8);
     let mut outlines = Vec::new();
     for (label, color, d) in [
-        ("baseline", "#888888", BASELINE),
-        ("paper, dynamic method", "crimson", PAPER),
-        ("eel, dynamic method", "#1f5fbf", ours),
+        ("baseline", [0x88, 0x88, 0x88], BASELINE),
+        ("paper, dynamic method", [0xdc, 0x14, 0x3c], PAPER),
+        ("eel, dynamic method", [0x1f, 0x5f, 0xbf], ours),
     ] {
         let s = snapshot(&mut model, &d)?;
         outlines.push(outline(&body, &cut, label, color, &d, &s)?);
@@ -380,7 +454,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 &s,
                 &sol,
                 d.u,
-            ),
+            )?,
         )?;
         let nodes: Vec<f64> = s.nodes.iter().chain(&s.nodes).copied().collect();
         let prefix = out.join(format!("{tag}_panels"));
@@ -391,8 +465,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // and the deformed FEM module.
     let mut stat = eel::compile_file(root.join("models/eel/static_snapshot.eel"))?;
     for (label, color, d, own) in [
-        ("paper, static method", "#2ca02c", PAPER_STATIC, false),
-        ("eel, static method", "#ff7f0e", OURS_STATIC, true),
+        (
+            "paper, static method",
+            [0x2c, 0xa0, 0x2c],
+            PAPER_STATIC,
+            false,
+        ),
+        ("eel, static method", [0xff, 0x7f, 0x0e], OURS_STATIC, true),
     ] {
         let s = snapshot(if own { &mut stat } else { &mut model }, &d)?;
         outlines.push(outline(&body, &cut, label, color, &d, &s)?);
@@ -414,7 +493,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 &s,
                 &sol,
                 d.u,
-            ),
+            )?,
         )?;
         let nodes: Vec<f64> = s.nodes.iter().chain(&s.nodes).copied().collect();
         vtk::write(
@@ -427,12 +506,12 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let r = &s.reports;
         std::fs::write(
             out.join("eel_static_module.svg"),
-            svg_module(r[6].data(), r[7].data(), r[8].data()[0], &d),
+            svg_module(r[6].data(), r[7].data(), r[8].data()[0], &d)?,
         )?;
     }
     std::fs::write(
         out.join("cross_sections.svg"),
-        svg_sections("Cross-sections at x = 0 (module 3)", &outlines),
+        eel::plot::sections("Cross-sections at x = 0 (module 3)", &outlines)?,
     )?;
     println!(
         "wrote cross_sections.svg, *_motion.svg and VTK files to {}",

@@ -226,3 +226,39 @@ fn collapsed_and_device_volumes_name_their_file() {
     assert!(e.contains("`/dev/zero`: it is not a regular file"), "{e}");
     std::fs::remove_dir_all(&d).unwrap();
 }
+
+/// An implicit `solve` that cannot converge ends with its residual history: at its
+/// iteration cap, and at its wall-clock budget (`max_seconds`) when the cap is far away
+/// (a fixed-point iteration that oscillates between 0 and 1 for ever).
+#[test]
+fn implicit_solves_stop_at_their_caps_with_the_residual_history() {
+    let d = scratch("implicit_budget");
+    let cap = "design p = 1 in [0, 2]\n\
+               let s = solve x = 0 such that { x == 1 - x + 0 * p } using gauss_seidel(max_iter = 20)\n\
+               minimize s\n";
+    let (code, _, err) = eelc_on(&d, "cap.eel", cap.as_bytes(), &["run"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(err.contains("cap.eel:2:"), "{err}");
+    assert!(
+        err.contains("gauss_seidel did not converge: after 20 iteration(s)")
+            && err.contains("residual norm per iteration: (9 earlier omitted) 9: 1.000e0"),
+        "{err}"
+    );
+    let budget = cap.replace("max_iter = 20", "max_iter = 100000000, max_seconds = 0.5");
+    let t = std::time::Instant::now();
+    let (code, _, err) = eelc_on(&d, "budget.eel", budget.as_bytes(), &["run"]);
+    assert_eq!(code, 1, "{err}");
+    assert!(
+        err.contains("past its budget of 0.5 s, max_seconds"),
+        "{err}"
+    );
+    assert!(t.elapsed().as_secs_f64() < 30.0, "{:?}", t.elapsed());
+    let bad = cap.replace("max_iter = 20", "max_seconds = 0");
+    let (code, _, err) = eelc_on(&d, "bad.eel", bad.as_bytes(), &["check"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("`max_seconds` must be a positive number of seconds"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&d).unwrap();
+}

@@ -45,9 +45,9 @@ pub(super) struct Frame {
 }
 
 /// Names of the options each method accepts.
-const NEWTON_OPTS: &[&str] = &["tol", "rtol", "max_iter", "line_search"];
-const GS_OPTS: &[&str] = &["tol", "rtol", "max_iter", "relax"];
-const BRACKET_OPTS: &[&str] = &["lo", "hi", "xtol", "tol", "max_iter"];
+const NEWTON_OPTS: &[&str] = &["tol", "rtol", "max_iter", "line_search", "max_seconds"];
+const GS_OPTS: &[&str] = &["tol", "rtol", "max_iter", "relax", "max_seconds"];
+const BRACKET_OPTS: &[&str] = &["lo", "hi", "xtol", "tol", "max_iter", "max_seconds"];
 const METHODS: &[&str] = &["newton", "gauss_seidel", "bracket"];
 
 impl Lowerer<'_> {
@@ -380,6 +380,21 @@ impl Lowerer<'_> {
         }
     }
 
+    /// The `max_seconds` option: a positive number of seconds.
+    fn seconds_opt(&mut self, opts: &BTreeMap<String, (f64, Span)>, default: f64) -> R<f64> {
+        match opts.get("max_seconds") {
+            None => Ok(default),
+            Some(&(v, _)) if v > 0.0 => Ok(v),
+            Some(&(v, span)) => {
+                self.err(Diagnostic::error(
+                    span,
+                    format!("`max_seconds` must be a positive number of seconds, got {v}"),
+                ));
+                Err(Reported)
+            }
+        }
+    }
+
     fn method(&mut self, scope: &mut Scope, u: Option<&Using>, n_states: usize) -> R<Method> {
         let Some(u) = u else {
             return Ok(Method::Newton(NewtonOptions::default()));
@@ -393,6 +408,7 @@ impl Lowerer<'_> {
                     rtol: self.positive_opt(&o, "rtol", d.rtol)?,
                     max_iter: self.count_opt(&o, "max_iter", d.max_iter)?,
                     line_search: o.get("line_search").is_none_or(|v| v.0 != 0.0),
+                    max_seconds: self.seconds_opt(&o, d.max_seconds)?,
                 }))
             }
             "gauss_seidel" => {
@@ -403,6 +419,7 @@ impl Lowerer<'_> {
                     rtol: self.positive_opt(&o, "rtol", d.rtol)?,
                     max_iter: self.count_opt(&o, "max_iter", d.max_iter)?,
                     relax: self.positive_opt(&o, "relax", d.relax)?,
+                    max_seconds: self.seconds_opt(&o, d.max_seconds)?,
                 }))
             }
             "bracket" => {
@@ -428,6 +445,7 @@ impl Lowerer<'_> {
                     xtol: self.positive_opt(&o, "xtol", d.xtol)?,
                     atol: self.positive_opt(&o, "tol", d.atol)?,
                     max_iter: self.count_opt(&o, "max_iter", d.max_iter)?,
+                    max_seconds: self.seconds_opt(&o, d.max_seconds)?,
                 }))
             }
             other => {

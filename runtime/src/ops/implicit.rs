@@ -36,6 +36,68 @@ use faer::sparse::linalg::solvers::Lu as SparseLu;
 use faer::sparse::{SparseColMat, Triplet};
 use std::sync::{Arc, Mutex};
 
+/// The residual norms of a solve's last [`History::KEEP`] iterations (bounded memory
+/// however many it takes).
+#[derive(Default)]
+struct History {
+    last: std::collections::VecDeque<f64>,
+    total: usize,
+}
+
+impl History {
+    const KEEP: usize = 12;
+
+    fn push(&mut self, r: f64) {
+        if self.last.len() == Self::KEEP {
+            self.last.pop_front();
+        }
+        self.last.push_back(r);
+        self.total += 1;
+    }
+
+    /// "; residual norm per iteration: ..." (empty when nothing was recorded).
+    fn describe(&self) -> String {
+        if self.total == 0 {
+            return String::new();
+        }
+        let skip = self.total - self.last.len();
+        let mut out = String::from("; residual norm per iteration:");
+        if skip > 0 {
+            out.push_str(&format!(" ({skip} earlier omitted)"));
+        }
+        for (k, h) in self.last.iter().enumerate() {
+            out.push_str(&format!(" {}: {h:.3e}", skip + k));
+        }
+        out
+    }
+}
+
+/// A solve's wall-clock budget.
+struct Budget {
+    start: std::time::Instant,
+    seconds: f64,
+}
+
+impl Budget {
+    fn start(seconds: f64) -> Self {
+        Budget {
+            start: std::time::Instant::now(),
+            seconds,
+        }
+    }
+
+    /// Why the solve stops, once more than the budget has passed.
+    fn spent(&self) -> Option<String> {
+        let t = self.start.elapsed().as_secs_f64();
+        (t > self.seconds).then(|| {
+            format!(
+                " (past its budget of {} s, max_seconds, after {t:.1} s)",
+                self.seconds
+            )
+        })
+    }
+}
+
 /// Options of Newton's method.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NewtonOptions {
@@ -47,6 +109,9 @@ pub struct NewtonOptions {
     pub max_iter: usize,
     /// Backtracking line search on `|R|_2` (halving, at most 30 times).
     pub line_search: bool,
+    /// Wall-clock budget of one solve in seconds (infinite: none); a solve past it
+    /// fails with its residual history.
+    pub max_seconds: f64,
 }
 
 impl Default for NewtonOptions {
@@ -56,6 +121,7 @@ impl Default for NewtonOptions {
             rtol: 0.0,
             max_iter: 50,
             line_search: true,
+            max_seconds: f64::INFINITY,
         }
     }
 }
@@ -71,6 +137,8 @@ pub struct FixedPointOptions {
     pub max_iter: usize,
     /// Relaxation factor `omega` in `x_i <- (1 - omega) x_i + omega g_i(x)`.
     pub relax: f64,
+    /// Wall-clock budget of one solve in seconds (see [`NewtonOptions::max_seconds`]).
+    pub max_seconds: f64,
 }
 
 impl Default for FixedPointOptions {
@@ -80,6 +148,7 @@ impl Default for FixedPointOptions {
             rtol: 0.0,
             max_iter: 200,
             relax: 1.0,
+            max_seconds: f64::INFINITY,
         }
     }
 }
@@ -97,6 +166,8 @@ pub struct BracketOptions {
     pub atol: f64,
     /// Iteration limit.
     pub max_iter: usize,
+    /// Wall-clock budget of one solve in seconds (see [`NewtonOptions::max_seconds`]).
+    pub max_seconds: f64,
 }
 
 impl Default for BracketOptions {
@@ -107,6 +178,7 @@ impl Default for BracketOptions {
             xtol: 1e-14,
             atol: 1e-12,
             max_iter: 200,
+            max_seconds: f64::INFINITY,
         }
     }
 }
@@ -391,10 +463,23 @@ impl Implicit {
     }
 
     fn not_converged(&self, iters: usize, r0: f64, r: f64, why: &str) -> OpError {
+        self.not_converged_after(iters, r0, r, why, &History::default())
+    }
+
+    /// [`Self::not_converged`] with the residual norms of the last iterations.
+    fn not_converged_after(
+        &self,
+        iters: usize,
+        r0: f64,
+        r: f64,
+        why: &str,
+        history: &History,
+    ) -> OpError {
+        let shown = history.describe();
         OpError::numerical(
             &self.name,
             format!(
-                "{} did not converge{why}: after {iters} iteration(s) the residual norm is {r:.3e} (initially {r0:.3e})",
+                "{} did not converge{why}: after {iters} iteration(s) the residual norm is {r:.3e} (initially {r0:.3e}){shown}",
                 self.method.label()
             ),
         )
@@ -416,14 +501,20 @@ impl Implicit {
             ));
         }
         let tol = o.atol + o.rtol * r0;
+        let clock = Budget::start(o.max_seconds);
+        let mut history = History::default();
         let mut k = 0;
         loop {
             let rn = inf_norm(&r);
+            history.push(rn);
             if rn <= tol {
                 return Ok(x);
             }
             if k >= o.max_iter {
-                return Err(self.not_converged(k, r0, rn, ""));
+                return Err(self.not_converged_after(k, r0, rn, "", &history));
+            }
+            if let Some(why) = clock.spent() {
+                return Err(self.not_converged_after(k, r0, rn, &why, &history));
             }
             k += 1;
             let f = self.jacobian(&mut w.res, ins, &x)?;
@@ -458,11 +549,12 @@ impl Implicit {
                 None => {
                     // The Newton direction does not decrease |R| (a singular or badly
                     // scaled problem, or a residual already at round-off above `atol`).
-                    return Err(self.not_converged(
+                    return Err(self.not_converged_after(
                         k,
                         r0,
                         rn,
                         " (the line search found no decrease)",
+                        &history,
                     ));
                 }
             }
@@ -486,17 +578,29 @@ impl Implicit {
             ));
         }
         let tol = o.atol + o.rtol * r0;
+        let clock = Budget::start(o.max_seconds);
+        let mut history = History::default();
         let mut k = 0;
         loop {
             let rn = inf_norm(&r);
+            history.push(rn);
             if rn <= tol {
                 return Ok(x);
             }
             if !rn.is_finite() {
-                return Err(self.not_converged(k, r0, rn, " (the iteration diverged)"));
+                return Err(self.not_converged_after(
+                    k,
+                    r0,
+                    rn,
+                    " (the iteration diverged)",
+                    &history,
+                ));
             }
             if k >= o.max_iter {
-                return Err(self.not_converged(k, r0, rn, ""));
+                return Err(self.not_converged_after(k, r0, rn, "", &history));
+            }
+            if let Some(why) = clock.spent() {
+                return Err(self.not_converged_after(k, r0, rn, &why, &history));
             }
             k += 1;
             let mut off = 0;
@@ -550,7 +654,11 @@ impl Implicit {
         let (mut c, mut fc) = (a, fa);
         let mut d = b - a;
         let mut e = d;
-        for _ in 0..o.max_iter {
+        let clock = Budget::start(o.max_seconds);
+        for k in 0..o.max_iter {
+            if let Some(why) = clock.spent() {
+                return Err(self.not_converged(k, fa.abs().max(fc.abs()), fb.abs(), &why));
+            }
             if fb.signum() == fc.signum() {
                 c = a;
                 fc = fa;

@@ -6,6 +6,7 @@ Usage (from the repository root, after `cargo build --release --bin eelc`):
     python3 benches/peers/run.py            # all cases, 50 repetitions
     python3 benches/peers/run.py --quick    # 10 repetitions
     python3 benches/peers/run.py --only rosen
+    python3 benches/peers/run.py --pin 1    # every system on core 1 alone
     EELC=/path/to/eelc python3 benches/peers/run.py   # another build of eelc
 
 The script writes each benchmark as a `.eel` model into a temporary directory and times
@@ -15,6 +16,12 @@ the scalar chains, MX for the vector cases) when those are installed
 (`pip install "jax[cpu]" casadi`); a peer that is missing is skipped. Times are medians
 in milliseconds; the last column is eel's gradient time over the best peer's. The
 project's tests do not depend on this script or on the peers.
+
+`--pin CPU` runs the whole comparison on that one core (this process, the eelc it starts
+and the peers' thread pools, which are sized by the affinity): every system is then
+measured single-threaded, and no process is moved between cores while it is timed. By
+default the peers may use every core (XLA spreads some loops over them) while eel's
+kernels here are single-threaded.
 """
 
 import argparse
@@ -187,7 +194,11 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="10 repetitions instead of 50")
     ap.add_argument("--only", default="", help="only cases whose name contains this")
+    ap.add_argument("--pin", type=int, default=None, metavar="CPU",
+                    help="run everything on this one core (before the peers start their threads)")
     args = ap.parse_args()
+    if args.pin is not None:
+        os.sched_setaffinity(0, {args.pin})
     reps = 10 if args.quick else 50
     if not os.path.exists(EELC):
         sys.exit(f"{EELC} not found: run `cargo build --release --bin eelc` first")
@@ -197,7 +208,8 @@ def main():
         if p is None:
             print(f"({name} is not installed: skipped)")
     load = os.getloadavg()[0]
-    print(f"load average at start: {load:.2f} on {os.cpu_count()} cores; times in ms (median of {reps})")
+    pinned = f"; pinned to core {args.pin}" if args.pin is not None else ""
+    print(f"load average at start: {load:.2f} on {os.cpu_count()} cores{pinned}; times in ms (median of {reps})")
     head = ["benchmark", "eel f", "eel grad", "eel grad/f"]
     for name, p in peers.items():
         if p is not None:

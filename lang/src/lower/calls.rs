@@ -145,30 +145,30 @@ impl Lowerer<'_> {
         // Tensor inputs given by name: (input position, value, name span).
         let mut named: Vec<(usize, (TVal, Span), Span)> = Vec::new();
         for a in args {
-            match &a.name {
-                // A name that is both an input and an attribute is the attribute (as before
-                // inputs had names: `geometry.fit(points; points = ...)`).
-                Some(id)
-                    if (0..n_inputs.unwrap_or(0))
-                        .any(|k| info.inputs.name(k) == Some(&id.name))
-                        && !info.attrs.iter().any(|s| s.name == id.name) =>
-                {
-                    let k = (0..n_inputs.unwrap_or(0))
-                        .position(|k| info.inputs.name(k) == Some(&id.name))
-                        .unwrap_or(0);
-                    if named.iter().any(|(j, _, _)| *j == k) {
-                        self.err(Diagnostic::error(
-                            id.span,
-                            format!("input `{}` is given twice", id.name),
-                        ));
-                        failed = true;
-                        continue;
-                    }
-                    match self.tensor(scope, &a.value) {
-                        Ok(t) => named.push((k, (t, a.value.span), id.span)),
-                        Err(Reported) => failed = true,
-                    }
+            // A name that is both an input and an attribute is the attribute (as before
+            // inputs had names: `geometry.fit(points; points = ...)`).
+            let input_named = a.name.as_ref().and_then(|id| {
+                let attr = info.attrs.iter().any(|s| s.name == id.name);
+                let k =
+                    (0..n_inputs.unwrap_or(0)).position(|k| info.inputs.name(k) == Some(&id.name));
+                k.filter(|_| !attr).map(|k| (k, id))
+            });
+            if let Some((k, id)) = input_named {
+                if named.iter().any(|(j, _, _)| *j == k) {
+                    self.err(Diagnostic::error(
+                        id.span,
+                        format!("input `{}` is given twice", id.name),
+                    ));
+                    failed = true;
+                    continue;
                 }
+                match self.tensor(scope, &a.value) {
+                    Ok(t) => named.push((k, (t, a.value.span), id.span)),
+                    Err(Reported) => failed = true,
+                }
+                continue;
+            }
+            match &a.name {
                 None => {
                     if n_inputs.is_none_or(|n| inputs.len() < n) {
                         match self.tensor(scope, &a.value) {

@@ -1054,7 +1054,6 @@ impl Fused {
                 continue;
             }
             // Operand `a`'s cotangent, then `b`'s (in that order when a == b).
-            let id_s = id;
             for (second, oid) in [(false, a), (true, b)] {
                 if !varies[oid] {
                     continue;
@@ -1069,11 +1068,11 @@ impl Fused {
                 // broadcast operand) passes a constant adjoint on as one number.
                 match (st.op, gy, other) {
                     (ScalarOp::Add | ScalarOp::Sub, Lane::C(k), _) => {
-                        add_const(state, lo, hi, id_s, oid, sign * k, w, len);
+                        add_const(state, lo, hi, id, oid, sign * k, w, len);
                         continue;
                     }
                     (ScalarOp::Mul, Lane::C(k), Lane::C(c)) => {
-                        add_const(state, lo, hi, id_s, oid, k * c, w, len);
+                        add_const(state, lo, hi, id, oid, k * c, w, len);
                         continue;
                     }
                     // The operand's first contribution is +-the step's adjoint: an alias.
@@ -1083,7 +1082,7 @@ impl Fused {
                     }
                     _ => {}
                 }
-                let first = take_lanes(state, lo, hi, id_s, oid, w, len);
+                let first = take_lanes(state, lo, hi, id, oid, w, len);
                 let acc = &mut lo[oid * w..oid * w + len];
                 match (st.op, gy, other) {
                     // The partial derivative is 1, -1 or the other operand: a scaled copy
@@ -1265,7 +1264,6 @@ impl Fused {
         cot: &[Tensor],
         wanted: &[bool],
     ) -> Result<InputCotangents, OpError> {
-        let gone = moved_out;
         (0..self.n_args())
             .map(|a| {
                 if !wanted[a] {
@@ -1280,17 +1278,17 @@ impl Fused {
                 match present[..] {
                     [] => return Ok(Some(args.zeros(&shape))),
                     [(c, g)] if c == 1.0 && args.last_sweep() => {
-                        let mut g = g.lock().map_err(|_| gone())?;
+                        let mut g = g.lock().map_err(|_| moved_out())?;
                         let data = g.as_mut().map(|g| std::mem::take(&mut g.data));
                         *g = None;
-                        return Tensor::new(shape, data.ok_or_else(gone)?).map(Some);
+                        return Tensor::new(shape, data.ok_or_else(moved_out)?).map(Some);
                     }
                     _ => {}
                 }
                 let mut d: Vec<f64> = Vec::new();
                 for (k, &(c, g)) in present.iter().enumerate() {
-                    let g = g.lock().map_err(|_| gone())?;
-                    let g = &g.as_ref().ok_or_else(gone)?.data;
+                    let g = g.lock().map_err(|_| moved_out())?;
+                    let g = &g.as_ref().ok_or_else(moved_out)?.data;
                     if k == 0 {
                         d = if c == 1.0 {
                             g.to_vec()
@@ -1848,7 +1846,8 @@ fn scaled(acc: &mut [f64], g: &[f64], c: f64, first: bool) {
 }
 
 /// `ga += g f'(x)` (with `first`, `ga = g f'(x)`) over a chunk, one loop per function;
-/// `g` may be one number for every lane.
+/// `g` may be one number for every lane; lanes of `g` are read times `gsign` (+-1, an
+/// alias's sign).
 #[inline]
 fn adjoint_unary(
     op: ScalarOp,
@@ -1867,24 +1866,15 @@ fn adjoint_unary(
     macro_rules! each {
         ($f:expr) => {
             match (g, first) {
-                (Lane::S(g), true) if gsign < 0.0 => {
-                    for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
-                        *d = $f(x, y, -g);
-                    }
-                }
-                (Lane::S(g), false) if gsign < 0.0 => {
-                    for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
-                        *d += $f(x, y, -g);
-                    }
-                }
+                // `g gsign` is exact (`gsign` is +-1).
                 (Lane::S(g), true) => {
                     for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
-                        *d = $f(x, y, g);
+                        *d = $f(x, y, g * gsign);
                     }
                 }
                 (Lane::S(g), false) => {
                     for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
-                        *d += $f(x, y, g);
+                        *d += $f(x, y, g * gsign);
                     }
                 }
                 (Lane::C(g), true) => {

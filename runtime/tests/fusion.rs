@@ -779,3 +779,94 @@ fn aliased_adjoints_agree_with_unfused_programs() {
         }
     }
 }
+
+/// Everything a program's derivatives give at `inputs`, as bits: the values, the
+/// gradient of output 0, the input cotangents of a random cotangent of all outputs, and
+/// the output tangents of a random tangent of all inputs.
+fn derivative_bits(prog: &Arc<eel_runtime::Program>, inputs: &[Tensor], seed: u64) -> Vec<u64> {
+    let mut rng = Rng::new(seed);
+    let mut ev = prog.evaluator();
+    let all: Vec<usize> = (0..inputs.len()).collect();
+    let mut bits = Vec::new();
+    let mut push = |ts: &[Tensor]| {
+        for t in ts {
+            bits.extend(t.data().iter().map(|v| v.to_bits()));
+        }
+    };
+    let (f, g) = ev.gradient(inputs, &all, 0).unwrap();
+    push(&[Tensor::scalar(f)]);
+    push(&g);
+    let of: Vec<usize> = (0..ev.eval(inputs).unwrap().len()).collect();
+    let out = ev.linearize(inputs, &all, &of).unwrap();
+    push(&out);
+    let cot: Vec<Tensor> = out
+        .iter()
+        .map(|o| rng.tensor(o.shape().clone(), -1.0, 1.0))
+        .collect();
+    push(&ev.vjp(&cot).unwrap());
+    let tan: Vec<Tensor> = inputs
+        .iter()
+        .map(|x| rng.tensor(x.shape().clone(), -1.0, 1.0))
+        .collect();
+    push(&ev.jvp(&tan).unwrap());
+    bits
+}
+
+#[test]
+fn a_large_kernel_gives_the_same_bits_on_any_number_of_threads() {
+    // Kernels of more than two blocks (`SUM_BLOCK` = 16384 elements) split their chunk
+    // loops over the rayon pool they run on; the blocks' sums and the parts' cotangent
+    // contributions are merged in a fixed order, so one thread, two and three give the
+    // same bits. Both kinds of kernel: outputs all full sums (gradients computed in the
+    // linearizing pass) and, with `chained`, a full value too (kept chunks swept
+    // backwards). The views at offsets 0, 1, 2 of `x` make a part add into the range of
+    // the part before it; `x[3]` and `s` are broadcast operands.
+    let n = 3 * 16384 + 777;
+    let mut rng = Rng::new(4242);
+    for chained in [false, true] {
+        let (g, inputs) = view_program(&mut rng, n, chained);
+        let prog = g.compile_with(&fused()).unwrap();
+        let plain = g.compile_with(&unfused()).unwrap();
+        assert!(!prog.kernel_sizes().is_empty());
+        // On the calling thread (not a pool's): one part.
+        let before = eel_runtime::ops::fused::split_loops();
+        let one = derivative_bits(&prog, &inputs, 9);
+        assert_eq!(eel_runtime::ops::fused::split_loops(), before);
+        for threads in [2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            let before = eel_runtime::ops::fused::split_loops();
+            let many = pool.install(|| derivative_bits(&prog, &inputs, 9));
+            assert!(
+                eel_runtime::ops::fused::split_loops() > before,
+                "{threads} threads: no loop was split"
+            );
+            assert!(
+                one == many,
+                "chained {chained}, {threads} threads: the bits differ from one thread's"
+            );
+        }
+        // And the values are the unfused program's, bit for bit (a full sum adds in the
+        // same blocked order in both); the derivatives within 1e-12.
+        let out = prog.evaluator().eval(&inputs).unwrap();
+        let out0 = plain.evaluator().eval(&inputs).unwrap();
+        for (x, y) in out.iter().zip(&out0) {
+            for (a, b) in x.data().iter().zip(y.data()) {
+                assert_eq!(a.to_bits(), b.to_bits(), "chained {chained}: values differ");
+            }
+        }
+        let all: Vec<usize> = (0..inputs.len()).collect();
+        let (_, g1) = prog.evaluator().gradient(&inputs, &all, 0).unwrap();
+        let (_, g0) = plain.evaluator().gradient(&inputs, &all, 0).unwrap();
+        for (x, y) in g1.iter().zip(&g0) {
+            for (a, b) in x.data().iter().zip(y.data()) {
+                assert!(
+                    (a - b).abs() <= 1e-12 * b.abs().max(1.0),
+                    "chained {chained}: gradient {a} vs {b}"
+                );
+            }
+        }
+    }
+}

@@ -29,6 +29,18 @@
 //!   the cache ([`Operator::forward_linearize`]); the reverse sweep then scales them by the
 //!   sums' cotangents, and nothing else is kept.
 //!
+//! A vector kernel of more than one block of `SUM_BLOCK` (16384) elements, run on a
+//! thread of a rayon pool, splits its chunk loops into one part of whole blocks per
+//! thread of the pool (forward, linearizing and reverse; the forward-mode sweep stays on
+//! one thread). The results are the same bits on any number of threads: a full sum adds
+//! each block on its own and the blocks in order (`LaneSum` in `reduce.rs`), a broadcast
+//! operand's cotangent is summed block by block and the block sums added in order, and a
+//! part stores and adds only in its own range of each input's cotangent (from its first
+//! element of the writer load's range), keeping what it adds below that range — a view
+//! at a smaller offset reaching into the part before — for a merge in the order one
+//! thread would have added it. Outside a rayon pool a kernel runs on the calling thread
+//! alone (`eelc` runs its commands on the global pool's threads).
+//!
 //! In a reverse sweep an adjoint that is one number in every lane — a full sum's
 //! cotangent, and what additions, subtractions and products by a broadcast operand pass
 //! on from it — stays one number until a step needs its lanes.
@@ -44,7 +56,7 @@
 use crate::error::{Location, OpError};
 use crate::operator::{DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses};
 use crate::ops::binary::{Binary, BinaryKind};
-use crate::ops::reduce::LaneSum;
+use crate::ops::reduce::{LaneSum, SUM_BLOCK};
 use crate::shape::Shape;
 use crate::tensor::Tensor;
 use smallvec::SmallVec;
@@ -455,6 +467,67 @@ fn moved_out() -> OpError {
     }
 }
 
+/// Where one part of a vector kernel's reverse sweep (a range of whole blocks, run on
+/// its own thread) puts the inputs' cotangents.
+struct PartDst<'a> {
+    /// Per input: the part's own range of its cotangent, `(first index, elements)`
+    /// (`None`: not wanted).
+    own: SmallVec<[Own<'a>; 8]>,
+    /// What the part adds after it.
+    out: PartOut,
+}
+
+/// A part's own range of one input's cotangent: `(first index, elements)`.
+type Own<'a> = Option<(usize, &'a mut [f64])>;
+
+/// A part's piece of a buffer (`None`: nothing to write there).
+type Piece<'a> = Option<&'a mut [f64]>;
+
+/// What a part of a reverse sweep leaves for the merge ([`Fused::merge_parts`]).
+#[derive(Default)]
+struct PartOut {
+    /// Additions below an input's own range (into an earlier part's), in the order made:
+    /// `(input, first index, values)`.
+    stash: Vec<(u32, usize, Vec<f64>)>,
+    /// Per block, per load: a broadcast load's cotangent, summed over the block.
+    bsums: Vec<SmallVec<[f64; 8]>>,
+}
+
+/// `s` cut at `starts` (non-decreasing, the first 0): piece `p` is
+/// `[starts[p], starts[p + 1])`, the last to the end.
+fn cut<'a>(mut s: &'a mut [f64], starts: &[usize]) -> Vec<&'a mut [f64]> {
+    let mut out = Vec::with_capacity(starts.len());
+    let total = s.len();
+    for p in 0..starts.len() {
+        let end = starts.get(p + 1).copied().unwrap_or(total).min(total);
+        let (a, b) = std::mem::take(&mut s).split_at_mut(end - starts[p].min(end));
+        out.push(a);
+        s = b;
+    }
+    out
+}
+
+/// Chunk loops run in several parts so far, in this process.
+static SPLIT_LOOPS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// How many of the vector kernels' chunk loops ran in several parts on a rayon pool's
+/// threads so far, in this process (for tests and benchmarks that want to know whether
+/// the split happened).
+pub fn split_loops() -> u64 {
+    SPLIT_LOOPS.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+/// Runs `f` on every item, on the worker threads when there are several.
+fn on_parts<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync + Send) -> Vec<R> {
+    use rayon::prelude::*;
+    if items.len() < 2 {
+        items.into_iter().map(f).collect()
+    } else {
+        SPLIT_LOOPS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        items.into_par_iter().map(f).collect()
+    }
+}
+
 /// A vector kernel keeps its chunks' registers while they take at most this many values
 /// (128 MB); a larger one recomputes each chunk in the reverse sweep.
 const KEEP_LIMIT: usize = 1 << 24;
@@ -476,7 +549,7 @@ impl<T> Drop for Loan<T> {
 /// A buffer of `n` elements from `spares`: all `T::default()` with `zeroed`, otherwise
 /// with unspecified contents (for buffers whose every element is written before it is
 /// read).
-fn loan<T: Clone + Default>(spares: &Spares<T>, n: usize, zeroed: bool) -> Loan<T> {
+fn loan<T: Clone + Default + Send>(spares: &Spares<T>, n: usize, zeroed: bool) -> Loan<T> {
     let mut data = spares
         .lock()
         .ok()
@@ -487,6 +560,15 @@ fn loan<T: Clone + Default>(spares: &Spares<T>, n: usize, zeroed: bool) -> Loan<
     }
     if data.len() >= n {
         data.truncate(n);
+    } else if n - data.len() >= 2 * SUM_BLOCK
+        && rayon::current_thread_index().is_some()
+        && rayon::current_num_threads() > 1
+    {
+        // A large fresh buffer is zeroed by the pool's threads (each then holds the
+        // first-level lines of its share).
+        use rayon::prelude::*;
+        let m = n - data.len();
+        data.par_extend(rayon::iter::repeat_n(T::default(), m));
     } else {
         data.resize(n, T::default());
     }
@@ -1112,16 +1194,17 @@ impl Fused {
     }
 
     /// Stores (a writer load, [`Fused::zero_unwritten`]) or adds (the others) the loads'
-    /// adjoint lanes of the chunk at `c0` into the inputs' cotangents `dst` (`None`: not
-    /// wanted).
-    fn emit(&self, sw: &Sweep, c0: usize, len: usize, w: usize, dst: &mut [Option<&mut [f64]>]) {
+    /// adjoint lanes of the chunk at `c0` into the part's cotangents `dst` (a broadcast
+    /// load into its block sum; an addition below the part's own range into its stash).
+    fn emit(&self, sw: &Sweep, c0: usize, len: usize, w: usize, dst: &mut PartDst<'_>) {
         let g = &sw.adj.data;
         for &j in &self.emit_order {
             let j = j as usize;
             let (a, off) = self.loads[j];
-            let Some(r) = &mut dst[a as usize] else {
+            let Some((base, r)) = &mut dst.own[a as usize] else {
                 continue;
             };
+            let base = *base;
             // An alias reads its source's lanes (negated when `neg`).
             let (state, gj, neg) = match sw.state[j] {
                 Adj::Alias(src, neg) => {
@@ -1131,33 +1214,142 @@ impl Fused {
                 st => (st, &g[j * w..j * w + len], false),
             };
             if self.scalar_in[j] {
+                let Some(acc) = dst.out.bsums.last_mut().map(|b| &mut b[j]) else {
+                    continue;
+                };
                 match state {
-                    Adj::Const(k) => r[off] += k * len as f64,
+                    Adj::Const(k) => *acc += k * len as f64,
                     Adj::Lanes => {
-                        let mut acc = r[off];
+                        let mut s = *acc;
                         for &v in gj {
-                            acc += if neg { -v } else { v };
+                            s += if neg { -v } else { v };
                         }
-                        r[off] = acc;
+                        *acc = s;
                     }
                     _ => {}
                 }
                 continue;
             }
-            let d = &mut r[off + c0..off + c0 + len];
+            let at = off + c0;
             if self.writer[a as usize] == Some(j as u32) {
+                // A writer's range is always in its part's own range.
+                let d = &mut r[at - base..at - base + len];
                 match state {
                     Adj::Const(k) => d.fill(k),
                     Adj::Lanes if neg => d.iter_mut().zip(gj).for_each(|(d, &v)| *d = -v),
                     Adj::Lanes => d.copy_from_slice(gj),
                     _ => d.fill(0.0),
                 }
-            } else {
-                match state {
-                    Adj::Const(k) => d.iter_mut().for_each(|d| *d += k),
-                    Adj::Lanes if neg => d.iter_mut().zip(gj).for_each(|(d, &v)| *d -= v),
-                    Adj::Lanes => d.iter_mut().zip(gj).for_each(|(d, &v)| *d += v),
-                    _ => {}
+                continue;
+            }
+            if matches!(state, Adj::Zero) {
+                continue;
+            }
+            // The elements below the own range belong to an earlier part: stashed.
+            let below = base.saturating_sub(at).min(len);
+            if below > 0 {
+                let vals: Vec<f64> = match state {
+                    Adj::Const(k) => vec![k; below],
+                    _ if neg => gj[..below].iter().map(|&v| -v).collect(),
+                    _ => gj[..below].to_vec(),
+                };
+                dst.out.stash.push((a, at, vals));
+                if below == len {
+                    continue;
+                }
+            }
+            let d = &mut r[at + below - base..at + len - base];
+            let gj = &gj[below..];
+            match state {
+                Adj::Const(k) => d.iter_mut().for_each(|d| *d += k),
+                Adj::Lanes if neg => d.iter_mut().zip(gj).for_each(|(d, &v)| *d -= v),
+                Adj::Lanes => d.iter_mut().zip(gj).for_each(|(d, &v)| *d += v),
+                _ => {}
+            }
+        }
+    }
+
+    /// The element ranges `[start, end)` of a chunk loop's parts: whole blocks of
+    /// [`SUM_BLOCK`] elements, one part per thread of the rayon pool the kernel runs on.
+    /// A kernel of fewer than two blocks, or evaluated outside a rayon pool (where
+    /// handing work to the pool would put the calling thread to sleep and wake it), is
+    /// one part, run on the calling thread. On a pool's thread the parts are joined
+    /// (`rayon`'s work stealing): a part that no idle thread takes runs on the calling
+    /// thread after its own, so a busy pool costs nothing but the bookkeeping.
+    fn parts(&self) -> SmallVec<[(usize, usize); 8]> {
+        let n = self.numel;
+        let blocks = n.div_ceil(SUM_BLOCK);
+        let p = if blocks < 2 || rayon::current_thread_index().is_none() {
+            1
+        } else {
+            rayon::current_num_threads().clamp(1, blocks)
+        };
+        (0..p)
+            .map(|i| {
+                (
+                    (i * blocks / p * SUM_BLOCK).min(n),
+                    ((i + 1) * blocks / p * SUM_BLOCK).min(n),
+                )
+            })
+            .collect()
+    }
+
+    /// Input `a`'s cotangent buffer `d` cut into the parts' own ranges: from each part's
+    /// first element of the writer load's range (the first part from 0), so that no part
+    /// stores into another's range; an input without a writer belongs to the first part.
+    fn own_ranges<'a>(
+        &self,
+        a: usize,
+        d: &'a mut [f64],
+        parts: &[(usize, usize)],
+    ) -> Vec<(usize, &'a mut [f64])> {
+        let len = d.len();
+        let starts: SmallVec<[usize; 8]> = (0..parts.len())
+            .map(|p| match (p, self.writer[a]) {
+                (0, _) => 0,
+                (_, Some(j)) => self.loads[j as usize].1 + parts[p].0,
+                (_, None) => len,
+            })
+            .collect();
+        let pieces = cut(d, &starts);
+        starts.into_iter().zip(pieces).collect()
+    }
+
+    /// A part's destinations with nothing in them yet.
+    fn part_dst<'a>(&self) -> PartDst<'a> {
+        PartDst {
+            own: (0..self.n_args()).map(|_| None).collect(),
+            out: PartOut::default(),
+        }
+    }
+
+    /// Merges the full sums of the next block into `sums`.
+    fn absorb_sums(&self, sums: &mut [LaneSum], block: &[LaneSum]) {
+        for ((s, st), b) in sums.iter_mut().zip(&self.steps).zip(block) {
+            if st.op == ScalarOp::Sum {
+                s.absorb(b);
+            }
+        }
+    }
+
+    /// Adds the parts' stashed contributions, then the broadcast loads' block sums, into
+    /// the inputs' cotangents `res`, part after part and block after block: the order of
+    /// a loop on one thread (elementwise contributions first, then the sums), whatever the
+    /// number of parts.
+    fn merge_parts(&self, outs: &[PartOut], res: &mut [Option<&mut [f64]>]) {
+        for (a, at, vals) in outs.iter().flat_map(|p| &p.stash) {
+            if let Some(r) = &mut res[*a as usize] {
+                r[*at..*at + vals.len()]
+                    .iter_mut()
+                    .zip(vals)
+                    .for_each(|(d, &v)| *d += v);
+            }
+        }
+        for b in outs.iter().flat_map(|p| &p.bsums) {
+            for &j in &self.emit_order {
+                let (a, off) = self.loads[j as usize];
+                if let (true, Some(r)) = (self.scalar_in[j as usize], &mut res[a as usize]) {
+                    r[off] += b[j as usize];
                 }
             }
         }
@@ -1212,32 +1404,79 @@ impl Fused {
                     .collect()
             })
             .collect();
-        let mut regs = self.scratch(self.steps.len() * w);
+        let parts = self.parts();
+        // Each part's cotangent destinations, one per output.
+        let mut items: Vec<((usize, usize), Vec<PartDst<'_>>)> = parts
+            .iter()
+            .map(|&r| {
+                (
+                    r,
+                    (0..self.outputs.len()).map(|_| self.part_dst()).collect(),
+                )
+            })
+            .collect();
+        for (k, row) in grads.iter_mut().enumerate() {
+            for (a, g) in row.iter_mut().enumerate() {
+                if let Some(g) = g {
+                    for (item, own) in items
+                        .iter_mut()
+                        .zip(self.own_ranges(a, &mut g.data, &parts))
+                    {
+                        item.1[k].own[a] = Some(own);
+                    }
+                }
+            }
+        }
+        let results = on_parts(items, |((start, end), mut dsts)| {
+            let mut regs = self.scratch(self.steps.len() * w);
+            let mut sweep = self.sweep(w);
+            let mut sum_cot: SmallVec<[f64; 4]> = SmallVec::from_elem(0.0, self.steps.len());
+            let mut blocks: Vec<SmallVec<[LaneSum; 4]>> = Vec::new();
+            let mut c0 = start;
+            while c0 < end {
+                let len = w.min(end - c0);
+                if c0 % SUM_BLOCK == 0 {
+                    blocks.push(SmallVec::from_elem(LaneSum::new(), self.steps.len()));
+                    for d in &mut dsts {
+                        d.out.bsums.push(SmallVec::from_elem(0.0, self.n_in));
+                    }
+                }
+                let sums = blocks.last_mut().map(|b| &mut b[..]);
+                self.chunk_forward(&ins, c0, len, &mut regs.data, sums, w);
+                for (k, &o) in self.outputs.iter().enumerate() {
+                    let s = o as usize - self.n_in;
+                    sum_cot.fill(0.0);
+                    sum_cot[s] = 1.0;
+                    sweep.state.fill(Adj::Zero);
+                    sweep.state[o as usize] = Adj::Lanes;
+                    let live = &lives[k].data;
+                    self.chunk_reverse(
+                        &ins, c0, len, w, &regs.data, &mut sweep, varies, live, &sum_cot,
+                    );
+                    self.emit(&sweep, c0, len, w, &mut dsts[k]);
+                }
+                c0 += len;
+            }
+            let outs: Vec<PartOut> = dsts.into_iter().map(|d| d.out).collect();
+            (blocks, outs)
+        });
         let mut sums: SmallVec<[LaneSum; 4]> =
             SmallVec::from_elem(LaneSum::new(), self.steps.len());
-        let mut sweep = self.sweep(w);
-        let mut sum_cot: SmallVec<[f64; 4]> = SmallVec::from_elem(0.0, self.steps.len());
-        let mut c0 = 0;
-        while c0 < n {
-            let len = w.min(n - c0);
-            self.chunk_forward(&ins, c0, len, &mut regs.data, Some(&mut sums), w);
-            for (k, &o) in self.outputs.iter().enumerate() {
-                let s = o as usize - self.n_in;
-                sum_cot.fill(0.0);
-                sum_cot[s] = 1.0;
-                sweep.state.fill(Adj::Zero);
-                sweep.state[o as usize] = Adj::Lanes;
-                let live = &lives[k].data;
-                self.chunk_reverse(
-                    &ins, c0, len, w, &regs.data, &mut sweep, varies, live, &sum_cot,
-                );
-                let mut dst: SmallVec<[Option<&mut [f64]>; 8]> = grads[k]
-                    .iter_mut()
-                    .map(|g| g.as_mut().map(|g| &mut g.data[..]))
-                    .collect();
-                self.emit(&sweep, c0, len, w, &mut dst);
+        let mut outs: Vec<Vec<PartOut>> = (0..self.outputs.len()).map(|_| Vec::new()).collect();
+        for (blocks, part) in results {
+            for b in &blocks {
+                self.absorb_sums(&mut sums, b);
             }
-            c0 += len;
+            for (k, o) in part.into_iter().enumerate() {
+                outs[k].push(o);
+            }
+        }
+        for (k, row) in grads.iter_mut().enumerate() {
+            let mut res: SmallVec<[Option<&mut [f64]>; 8]> = row
+                .iter_mut()
+                .map(|g| g.as_mut().map(|g| &mut g.data[..]))
+                .collect();
+            self.merge_parts(&outs[k], &mut res);
         }
         for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
             t.data_mut()[0] = sums[o as usize - self.n_in].total();
@@ -1341,41 +1580,67 @@ impl Fused {
         trace: bool,
         save: bool,
     ) -> Result<Saved, OpError> {
+        if trace {
+            return self.traced_forward(ins, outputs).map(|()| None);
+        }
         let n = self.numel;
-        // Tracing checks each step's values in order, over the whole tensor (one chunk),
-        // so the first step that produces a non-finite value is the one reported.
-        let w = if trace { n } else { LANES.min(n) };
-        let keep = save && !trace && self.kept_len() <= KEEP_LIMIT;
+        let w = LANES.min(n);
+        let keep = save && self.kept_len() <= KEEP_LIMIT;
         let sw = self.steps.len() * w;
-        let mut regs = self.scratch(if keep { self.kept_len() } else { sw });
-        let mut sums: SmallVec<[LaneSum; 4]> =
-            SmallVec::from_elem(LaneSum::new(), self.steps.len());
-        let mut c0 = 0;
-        while c0 < n {
-            let len = w.min(n - c0);
-            let at = if keep { (c0 / w) * sw } else { 0 };
-            let regs = &mut regs.data[at..at + sw];
-            self.chunk_forward(ins, c0, len, regs, Some(&mut sums), w);
-            if trace {
-                for (s, st) in self.steps.iter().enumerate() {
-                    let total = [sums[s].total()];
-                    let vals = if st.op == ScalarOp::Sum {
-                        &total[..]
-                    } else {
-                        &regs[s * w..s * w + len]
-                    };
-                    if let Some((i, &v)) = vals.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-                        return Err(self.nonfinite(s, i, v));
+        let parts = self.parts();
+        let starts: SmallVec<[usize; 8]> = parts.iter().map(|p| p.0).collect();
+        let mut kept = keep.then(|| self.scratch(self.kept_len()));
+        // Each part's piece of the kept registers and of the outputs (`None`: a full sum).
+        let mut items: Vec<((usize, usize), Piece<'_>, Vec<Piece<'_>>)> = match &mut kept {
+            Some(k) => {
+                let at: SmallVec<[usize; 8]> = starts.iter().map(|&s| s / w * sw).collect();
+                parts
+                    .iter()
+                    .zip(cut(&mut k.data, &at))
+                    .map(|(&r, k)| (r, Some(k), Vec::new()))
+                    .collect()
+            }
+            None => parts.iter().map(|&r| (r, None, Vec::new())).collect(),
+        };
+        for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
+            if self.steps[o as usize - self.n_in].op == ScalarOp::Sum {
+                items.iter_mut().for_each(|it| it.2.push(None));
+            } else {
+                for (it, piece) in items.iter_mut().zip(cut(t.data_mut(), &starts)) {
+                    it.2.push(Some(piece));
+                }
+            }
+        }
+        let has_sums = self.steps.iter().any(|st| st.op == ScalarOp::Sum);
+        let results = on_parts(items, |((start, end), mut kept, mut outs)| {
+            let mut scratch = self.scratch(if kept.is_some() { 0 } else { sw });
+            let mut blocks: Vec<SmallVec<[LaneSum; 4]>> = Vec::new();
+            let mut c0 = start;
+            while c0 < end {
+                let len = w.min(end - c0);
+                if has_sums && c0 % SUM_BLOCK == 0 {
+                    blocks.push(SmallVec::from_elem(LaneSum::new(), self.steps.len()));
+                }
+                let regs = match &mut kept {
+                    Some(k) => &mut k[(c0 - start) / w * sw..][..sw],
+                    None => &mut scratch.data[..],
+                };
+                self.chunk_forward(ins, c0, len, regs, blocks.last_mut().map(|b| &mut b[..]), w);
+                for (piece, &o) in outs.iter_mut().zip(&self.outputs) {
+                    if let Some(piece) = piece {
+                        let s = o as usize - self.n_in;
+                        piece[c0 - start..c0 - start + len]
+                            .copy_from_slice(&regs[s * w..s * w + len]);
                     }
                 }
+                c0 += len;
             }
-            for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
-                let s = o as usize - self.n_in;
-                if self.steps[s].op != ScalarOp::Sum {
-                    t.data_mut()[c0..c0 + len].copy_from_slice(&regs[s * w..s * w + len]);
-                }
-            }
-            c0 += len;
+            blocks
+        });
+        let mut sums: SmallVec<[LaneSum; 4]> =
+            SmallVec::from_elem(LaneSum::new(), self.steps.len());
+        for b in results.iter().flatten() {
+            self.absorb_sums(&mut sums, b);
         }
         for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
             let s = o as usize - self.n_in;
@@ -1383,7 +1648,38 @@ impl Fused {
                 t.data_mut()[0] = sums[s].total();
             }
         }
-        Ok(keep.then(|| Box::new(Chunks(regs)) as Box<dyn std::any::Any + Send + Sync>))
+        Ok(kept.map(|k| Box::new(Chunks(k)) as Box<dyn std::any::Any + Send + Sync>))
+    }
+
+    /// The forward values in one chunk over the whole tensor, checking each step's
+    /// values in order, so that the first step that produces a non-finite value is the
+    /// one reported (`--trace-nan`).
+    fn traced_forward(&self, ins: &[&[f64]], outputs: &mut [Tensor]) -> Result<(), OpError> {
+        let n = self.numel;
+        let mut regs = self.scratch(self.steps.len() * n);
+        let mut sums: SmallVec<[LaneSum; 4]> =
+            SmallVec::from_elem(LaneSum::new(), self.steps.len());
+        self.chunk_forward(ins, 0, n, &mut regs.data, Some(&mut sums), n);
+        for (s, st) in self.steps.iter().enumerate() {
+            let total = [sums[s].total()];
+            let vals = if st.op == ScalarOp::Sum {
+                &total[..]
+            } else {
+                &regs.data[s * n..(s + 1) * n]
+            };
+            if let Some((i, &v)) = vals.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(self.nonfinite(s, i, v));
+            }
+        }
+        for (t, &o) in outputs.iter_mut().zip(&self.outputs) {
+            let s = o as usize - self.n_in;
+            if self.steps[s].op == ScalarOp::Sum {
+                t.data_mut()[0] = sums[s].total();
+            } else {
+                t.data_mut().copy_from_slice(&regs.data[s * n..(s + 1) * n]);
+            }
+        }
+        Ok(())
     }
 }
 
@@ -1567,8 +1863,6 @@ impl Operator for Fused {
             .collect();
         let kept = args.saved::<Chunks>().ok().map(|c| &c.0.data[..]);
         let sw = self.steps.len() * w;
-        let mut regs = self.scratch(if kept.is_some() { 0 } else { sw });
-        let mut sweep = self.sweep(w);
         // A full sum's cotangent is one number, used by the sum's own step alone.
         let mut sum_cot: SmallVec<[f64; 4]> = SmallVec::from_elem(0.0, self.steps.len());
         for (c, &o) in cot.iter().zip(&self.outputs) {
@@ -1577,34 +1871,59 @@ impl Operator for Fused {
                 sum_cot[s] = c.data()[0];
             }
         }
-        let mut c0 = 0;
-        while c0 < n {
-            let len = w.min(n - c0);
-            let rr: &[f64] = match kept {
-                Some(k) => &k[(c0 / w) * sw..(c0 / w + 1) * sw],
-                None => {
-                    self.chunk_forward(&ins, c0, len, &mut regs.data, None, w);
-                    &regs.data
+        let parts = self.parts();
+        let mut items: Vec<((usize, usize), PartDst<'_>)> =
+            parts.iter().map(|&r| (r, self.part_dst())).collect();
+        for (a, r) in res.iter_mut().enumerate() {
+            if let Some(t) = r {
+                for (item, own) in items
+                    .iter_mut()
+                    .zip(self.own_ranges(a, t.data_mut(), &parts))
+                {
+                    item.1.own[a] = Some(own);
                 }
-            };
-            sweep.state.fill(Adj::Zero);
-            for (k, (c, &o)) in cot.iter().zip(&self.outputs).enumerate() {
-                if !seeded[k] {
-                    continue;
-                }
-                let o = o as usize;
-                if self.steps[o - n_in].op != ScalarOp::Sum {
-                    sweep.adj.data[o * w..o * w + len].copy_from_slice(&c.data()[c0..c0 + len]);
-                }
-                sweep.state[o] = Adj::Lanes;
             }
-            self.chunk_reverse(&ins, c0, len, w, rr, &mut sweep, varies, live, &sum_cot);
+        }
+        let cot = &*cot;
+        let outs = on_parts(items, |((start, end), mut dst)| {
+            let mut regs = self.scratch(if kept.is_some() { 0 } else { sw });
+            let mut sweep = self.sweep(w);
+            let mut c0 = start;
+            while c0 < end {
+                let len = w.min(end - c0);
+                if c0 % SUM_BLOCK == 0 {
+                    dst.out.bsums.push(SmallVec::from_elem(0.0, n_in));
+                }
+                let rr: &[f64] = match kept {
+                    Some(k) => &k[(c0 / w) * sw..(c0 / w + 1) * sw],
+                    None => {
+                        self.chunk_forward(&ins, c0, len, &mut regs.data, None, w);
+                        &regs.data
+                    }
+                };
+                sweep.state.fill(Adj::Zero);
+                for (k, (c, &o)) in cot.iter().zip(&self.outputs).enumerate() {
+                    if !seeded[k] {
+                        continue;
+                    }
+                    let o = o as usize;
+                    if self.steps[o - n_in].op != ScalarOp::Sum {
+                        sweep.adj.data[o * w..o * w + len].copy_from_slice(&c.data()[c0..c0 + len]);
+                    }
+                    sweep.state[o] = Adj::Lanes;
+                }
+                self.chunk_reverse(&ins, c0, len, w, rr, &mut sweep, varies, live, &sum_cot);
+                self.emit(&sweep, c0, len, w, &mut dst);
+                c0 += len;
+            }
+            dst.out
+        });
+        {
             let mut dst: SmallVec<[Option<&mut [f64]>; 8]> = res
                 .iter_mut()
                 .map(|r| r.as_mut().map(|t| t.data_mut()))
                 .collect();
-            self.emit(&sweep, c0, len, w, &mut dst);
-            c0 += len;
+            self.merge_parts(&outs, &mut dst);
         }
         Ok(res)
     }

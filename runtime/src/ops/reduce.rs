@@ -27,19 +27,40 @@ use std::sync::Arc;
 /// consecutive elements do not wait for each other.
 const SUM_LANES: usize = 16;
 
-/// A full sum in a fixed order that vectorizes: element `i` goes to accumulator
-/// `i mod 16` (each starting at -0.0, the empty sum), and the sixteen are added pairwise
-/// at the end. Adding a vector in consecutive pieces that each start at a multiple of 16
-/// — as fused kernels do, chunk by chunk — gives the same bits as adding it at once, so a
-/// fused `sum` equals the unfused one exactly. (Several accumulators also round less
-/// than one.)
+/// Elements per block of a [`LaneSum`]: a full sum adds each block of this many
+/// consecutive elements on its own, then the blocks' accumulators in order, so that the
+/// blocks of a long vector can be summed on several threads with the same result
+/// (fused kernels do, [`crate::ops::fused`]). A multiple of the fused kernels' chunk.
+pub(crate) const SUM_BLOCK: usize = 1 << 14;
+
+/// A full sum in a fixed order that vectorizes and that several threads can share: in
+/// each block of [`SUM_BLOCK`] elements, element `i` goes to accumulator `i mod 16` (each
+/// starting at -0.0, the empty sum); each block's sixteen accumulators are added, lane by
+/// lane and block after block, into sixteen totals, which are added pairwise at the end.
+/// Adding a vector in consecutive pieces that each start at a multiple of 16 — as fused
+/// kernels do, chunk by chunk — gives the same bits as adding it at once, and so does
+/// summing its blocks apart and merging them in order ([`LaneSum::absorb`]), so a fused
+/// `sum` equals the unfused one exactly, on any number of threads. (Several accumulators
+/// also round less than one.) A vector of at most [`SUM_BLOCK`] elements is summed as
+/// one block.
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct LaneSum([f64; SUM_LANES]);
+pub(crate) struct LaneSum {
+    /// The current block's accumulators.
+    cur: [f64; SUM_LANES],
+    /// The totals of the blocks closed so far.
+    done: [f64; SUM_LANES],
+    /// Elements added so far.
+    n: usize,
+}
 
 impl LaneSum {
     /// The empty sum.
     pub(crate) const fn new() -> Self {
-        LaneSum([-0.0; SUM_LANES])
+        LaneSum {
+            cur: [-0.0; SUM_LANES],
+            done: [-0.0; SUM_LANES],
+            n: 0,
+        }
     }
 
     /// The sum of `x`.
@@ -49,30 +70,78 @@ impl LaneSum {
         s.total()
     }
 
+    /// Closes the current block when it is full.
+    #[inline]
+    fn close_full(&mut self) {
+        if self.n > 0 && self.n % SUM_BLOCK == 0 {
+            for k in 0..SUM_LANES {
+                self.done[k] += self.cur[k];
+            }
+            self.cur = [-0.0; SUM_LANES];
+        }
+    }
+
+    /// Elements that fit in the current block.
+    #[inline]
+    fn room(&self) -> usize {
+        SUM_BLOCK - self.n % SUM_BLOCK
+    }
+
     /// Adds the next piece (it starts at a multiple of 16 unless it is the last).
     #[inline]
-    pub(crate) fn add(&mut self, x: &[f64]) {
-        let mut it = x.chunks_exact(SUM_LANES);
-        for c in &mut it {
-            for k in 0..SUM_LANES {
-                self.0[k] += c[k];
+    pub(crate) fn add(&mut self, mut x: &[f64]) {
+        while !x.is_empty() {
+            let (head, rest) = x.split_at(self.room().min(x.len()));
+            let mut it = head.chunks_exact(SUM_LANES);
+            for c in &mut it {
+                for k in 0..SUM_LANES {
+                    self.cur[k] += c[k];
+                }
             }
-        }
-        for (k, &v) in it.remainder().iter().enumerate() {
-            self.0[k] += v;
+            for (k, &v) in it.remainder().iter().enumerate() {
+                self.cur[k] += v;
+            }
+            self.n += head.len();
+            self.close_full();
+            x = rest;
         }
     }
 
     /// Adds `n` copies of `c` (a piece of a broadcast operand), as [`LaneSum::add`] would.
-    pub(crate) fn add_copies(&mut self, c: f64, n: usize) {
-        for k in 0..n {
-            self.0[k % SUM_LANES] += c;
+    pub(crate) fn add_copies(&mut self, c: f64, mut n: usize) {
+        while n > 0 {
+            let m = self.room().min(n);
+            for k in 0..m {
+                self.cur[k % SUM_LANES] += c;
+            }
+            self.n += m;
+            self.close_full();
+            n -= m;
         }
+    }
+
+    /// Merges the sum of the next block (or blocks' worth of elements: `other` must start
+    /// where this sum ends, at a multiple of [`SUM_BLOCK`], and hold at most one block
+    /// unless this sum is empty), exactly as adding its elements here would.
+    pub(crate) fn absorb(&mut self, other: &LaneSum) {
+        if self.n == 0 {
+            *self = *other;
+            return;
+        }
+        debug_assert!(self.n % SUM_BLOCK == 0 && other.n <= SUM_BLOCK);
+        for k in 0..SUM_LANES {
+            // A block of `other` is in `cur`, or (when it is full) in `done`, the other -0.0.
+            self.done[k] += other.done[k] + other.cur[k];
+        }
+        self.n += other.n;
     }
 
     /// The sum so far.
     pub(crate) fn total(&self) -> f64 {
-        let mut a = self.0;
+        let mut a = [0.0; SUM_LANES];
+        for k in 0..SUM_LANES {
+            a[k] = self.done[k] + self.cur[k];
+        }
         let mut n = SUM_LANES;
         while n > 1 {
             n /= 2;
@@ -528,6 +597,72 @@ mod tests {
 
     fn run(op: &Reduce, x: &Tensor) -> Tensor {
         crate::ops::tests::forward(op, &[x])
+    }
+
+    /// The sum's order: sixteen lanes per block of `SUM_BLOCK`, the blocks' lanes added in
+    /// order, the lanes pairwise. Written out plainly, as the reference.
+    fn blocked_reference(x: &[f64]) -> f64 {
+        let mut done = [-0.0; SUM_LANES];
+        for block in x.chunks(SUM_BLOCK) {
+            let mut cur = [-0.0; SUM_LANES];
+            for (i, &v) in block.iter().enumerate() {
+                cur[i % SUM_LANES] += v;
+            }
+            for k in 0..SUM_LANES {
+                done[k] += cur[k];
+            }
+        }
+        let mut n = SUM_LANES;
+        while n > 1 {
+            n /= 2;
+            for k in 0..n {
+                done[k] = done[2 * k] + done[2 * k + 1];
+            }
+        }
+        done[0]
+    }
+
+    #[test]
+    fn a_full_sum_has_the_same_bits_however_it_is_cut() {
+        let mut rng = Rng::new(41);
+        for n in [
+            0,
+            1,
+            15,
+            17,
+            256,
+            SUM_BLOCK - 3,
+            SUM_BLOCK,
+            3 * SUM_BLOCK + 700,
+        ] {
+            // Values of mixed magnitudes, so that the order of additions shows in the bits.
+            let x: Vec<f64> = (0..n)
+                .map(|i| rng.uniform(-1.0, 1.0) * if i % 7 == 0 { 1e8 } else { 1.0 })
+                .collect();
+            let want = blocked_reference(&x);
+            let at_once = LaneSum::of(&x);
+            assert_eq!(at_once.to_bits(), want.to_bits(), "n = {n}: at once");
+            // Chunk by chunk, as a fused kernel adds.
+            let mut s = LaneSum::new();
+            x.chunks(256).for_each(|c| s.add(c));
+            assert_eq!(s.total().to_bits(), want.to_bits(), "n = {n}: by chunks");
+            // Block by block apart, merged in order, as a kernel's parts do.
+            let mut m = LaneSum::new();
+            for b in x.chunks(SUM_BLOCK) {
+                let mut t = LaneSum::new();
+                b.chunks(256).for_each(|c| t.add(c));
+                m.absorb(&t);
+            }
+            assert_eq!(m.total().to_bits(), want.to_bits(), "n = {n}: by blocks");
+            // Copies of one number, as a broadcast operand adds.
+            let mut c = LaneSum::new();
+            c.add_copies(0.1, n);
+            assert_eq!(
+                c.total().to_bits(),
+                blocked_reference(&vec![0.1; n]).to_bits(),
+                "n = {n}: copies"
+            );
+        }
     }
 
     #[test]

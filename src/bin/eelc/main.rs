@@ -363,6 +363,13 @@ fn set_threads(threads: Option<u64>) {
     }
 }
 
+/// Runs a command on a thread of the global rayon pool (the caller waits), so that the
+/// runtime's large elementwise kernels can split their loops over the pool: they run on
+/// the calling thread alone when it is not one of the pool's.
+fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    rayon::scope(|_| f())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     eel::lang::set_max_elements(cli.max_elements);
@@ -375,7 +382,7 @@ fn main() -> ExitCode {
             set,
             json,
             trace_nan,
-        } => run::run(&file, &set, json, trace_nan),
+        } => on_pool(|| run::run(&file, &set, json, trace_nan)),
         Command::Grad {
             file,
             set,
@@ -383,13 +390,13 @@ fn main() -> ExitCode {
             tol,
             step,
             json,
-        } => grad::grad(&file, &set, check, tol, step, json),
+        } => on_pool(|| grad::grad(&file, &set, check, tol, step, json)),
         Command::Bench {
             file,
             set,
             repeat,
             json,
-        } => bench::bench(&file, &set, repeat, json),
+        } => on_pool(|| bench::bench(&file, &set, repeat, json)),
         Command::Optimize {
             file,
             set,
@@ -413,16 +420,18 @@ fn main() -> ExitCode {
             if starts > 1 {
                 optimize::multistart(&file, &set, &opts, json, record.as_deref())
             } else {
-                optimize::optimize(
-                    &file,
-                    &set,
-                    &opts,
-                    progress.progress(),
-                    json,
-                    record.as_deref(),
-                    resume.as_deref(),
-                    run,
-                )
+                on_pool(|| {
+                    optimize::optimize(
+                        &file,
+                        &set,
+                        &opts,
+                        progress.progress(),
+                        json,
+                        record.as_deref(),
+                        resume.as_deref(),
+                        run,
+                    )
+                })
             }
         }
         Command::History {

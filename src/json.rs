@@ -466,6 +466,8 @@ pub struct BenchJson {
     pub threads: usize,
     /// Timed repetitions.
     pub repeat: usize,
+    /// Untimed warm-up evaluation-and-gradient pairs before them.
+    pub warmups: usize,
     /// Compile time.
     pub compile_seconds: f64,
     /// Median evaluation time.

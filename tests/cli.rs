@@ -207,6 +207,7 @@ fn grad_step_and_bench() {
     assert_eq!(code, 0, "{out}{err}");
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(v["repeat"], 2);
+    assert!(v["warmups"].as_u64().unwrap() >= 1, "{out}");
     assert_eq!(v["evaluations"].as_array().unwrap().len(), 2);
     let (e, g) = (
         v["evaluation_seconds"].as_f64().unwrap(),
@@ -214,9 +215,16 @@ fn grad_step_and_bench() {
     );
     assert!(e > 0.0 && g > 0.0);
     assert!((v["ratio"].as_f64().unwrap() - g / e).abs() <= 1e-12 * (g / e));
-    let (code, out, _) = eelc(&["bench", &tie, "--repeat", "1"]);
+    let (code, out, _) = eelc(&["bench", &tie, "--repeat", "1", "--warmup", "0"]);
     assert_eq!(code, 0);
     assert!(out.contains("gradient / evaluation = "), "{out}");
+    assert!(out.contains("1 repetitions after 1 untimed"), "{out}");
+    let (code, _, err) = eelc(&["bench", &tie, "--warmup", "inf"]);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("`--warmup` must be a number of seconds >= 0"),
+        "{err}"
+    );
 }
 
 /// `--function-precision` (the least noise floor of SQP's line search) is accepted and a

@@ -20,8 +20,10 @@ project's tests do not depend on this script or on the peers.
 `--pin CPU` runs the whole comparison on that one core (this process, the eelc it starts
 and the peers' thread pools, which are sized by the affinity): every system is then
 measured single-threaded, and no process is moved between cores while it is timed. By
-default the peers may use every core (XLA spreads some loops over them) while eel's
-kernels here are single-threaded.
+default every system may use every core: XLA spreads some loops over them, and eel's
+elementwise kernels of more than 16384 elements split theirs over its thread pool
+(Rosenbrock here; `eelc bench` warms up for 0.5 s first, as the pool's threads need a
+moment to be spread over the cores).
 """
 
 import argparse

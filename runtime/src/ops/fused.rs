@@ -1269,20 +1269,24 @@ impl Fused {
         }
     }
 
-    /// The element ranges `[start, end)` of a chunk loop's parts: whole blocks of
-    /// [`SUM_BLOCK`] elements, one part per thread of the rayon pool the kernel runs on.
-    /// A kernel of fewer than two blocks, or evaluated outside a rayon pool (where
-    /// handing work to the pool would put the calling thread to sleep and wake it), is
-    /// one part, run on the calling thread. On a pool's thread the parts are joined
-    /// (`rayon`'s work stealing): a part that no idle thread takes runs on the calling
-    /// thread after its own, so a busy pool costs nothing but the bookkeeping.
+    /// The element ranges `[start, end)` of a chunk loop's parts: one per block of
+    /// [`SUM_BLOCK`] elements, on a rayon pool of several threads. A kernel of one
+    /// block, or evaluated outside a rayon pool (where handing work to the pool would put
+    /// the calling thread to sleep and wake it), or on a pool of one thread, is one part,
+    /// run on the calling thread. On a pool's thread the parts are joined (`rayon`'s
+    /// work stealing): parts that no idle thread takes run on the calling thread, so a
+    /// busy pool costs nothing but the bookkeeping, and a thread that comes late still
+    /// finds blocks to take. (One part per thread measured the same on 2 cores.)
     fn parts(&self) -> SmallVec<[(usize, usize); 8]> {
         let n = self.numel;
         let blocks = n.div_ceil(SUM_BLOCK);
-        let p = if blocks < 2 || rayon::current_thread_index().is_none() {
+        let p = if blocks < 2
+            || rayon::current_thread_index().is_none()
+            || rayon::current_num_threads() < 2
+        {
             1
         } else {
-            rayon::current_num_threads().clamp(1, blocks)
+            blocks
         };
         (0..p)
             .map(|i| {

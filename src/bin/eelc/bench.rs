@@ -1,6 +1,7 @@
 //! `eelc bench FILE`: time one evaluation and one gradient (values and every derivative
-//! of the objective and constraints) at the initial design, in this process; print the
-//! medians and their ratio, as text or JSON (`eel::json::BenchJson`).
+//! of the objective and constraints) at the initial design, in this process, after an
+//! untimed warm-up (`--warmup SECONDS`, at least one pair); print the medians and their
+//! ratio, as text or JSON (`eel::json::BenchJson`).
 
 use crate::common::{eval_failed, load, out};
 use eel::runtime::Mode;
@@ -21,7 +22,11 @@ fn median(mut t: Vec<f64>) -> f64 {
 }
 
 /// Runs `eelc bench`.
-pub fn bench(file: &Path, sets: &[String], repeat: usize, json_out: bool) -> ExitCode {
+pub fn bench(file: &Path, sets: &[String], repeat: usize, warmup: f64, json_out: bool) -> ExitCode {
+    if !(warmup.is_finite() && warmup >= 0.0) {
+        eprintln!("error: `--warmup` must be a number of seconds >= 0, got {warmup}");
+        return ExitCode::from(2);
+    }
     let started = std::time::Instant::now();
     let Some(model) = load(file, sets) else {
         return ExitCode::from(2);
@@ -32,7 +37,20 @@ pub fn bench(file: &Path, sets: &[String], repeat: usize, json_out: bool) -> Exi
     let repeat = repeat.max(1);
     let mut evals = Vec::with_capacity(repeat);
     let mut grads = Vec::with_capacity(repeat);
-    for k in 0..=repeat {
+    // Warm-up pairs (untimed) until `warmup` seconds have passed, at least one.
+    let warm = std::time::Instant::now();
+    let mut warmups = 0;
+    while warmups == 0 || warm.elapsed().as_secs_f64() < warmup {
+        if let Err(err) = model
+            .evaluate(&mut ev, &design)
+            .and_then(|_| model.gradients(&mut ev, &design, Mode::Auto))
+        {
+            eval_failed(&model, &err);
+            return ExitCode::from(1);
+        }
+        warmups += 1;
+    }
+    for _ in 0..repeat {
         let t = std::time::Instant::now();
         if let Err(err) = model.evaluate(&mut ev, &design) {
             eval_failed(&model, &err);
@@ -45,10 +63,8 @@ pub fn bench(file: &Path, sets: &[String], repeat: usize, json_out: bool) -> Exi
             return ExitCode::from(1);
         }
         let g = t.elapsed().as_secs_f64();
-        if k > 0 {
-            evals.push(e);
-            grads.push(g);
-        }
+        evals.push(e);
+        grads.push(g);
     }
     let (e, g) = (median(evals.clone()), median(grads.clone()));
     let threads = rayon::current_num_threads();
@@ -57,6 +73,7 @@ pub fn bench(file: &Path, sets: &[String], repeat: usize, json_out: bool) -> Exi
             model: file.display().to_string(),
             threads,
             repeat,
+            warmups,
             compile_seconds: compile,
             evaluation_seconds: e,
             gradient_seconds: g,
@@ -67,7 +84,7 @@ pub fn bench(file: &Path, sets: &[String], repeat: usize, json_out: bool) -> Exi
         out!("{}", eel::json::to_string_pretty(&doc));
     } else {
         out!(
-            "{}: {threads} threads, {repeat} repetitions (medians)",
+            "{}: {threads} threads, {repeat} repetitions after {warmups} untimed (medians)",
             file.display()
         );
         out!("  compile      {compile:.3} s");

@@ -107,9 +107,15 @@ enum Command {
         /// Override a parameter or a design start: `NAME=VALUE`.
         #[arg(long = "set", value_name = "NAME=VALUE")]
         set: Vec<String>,
-        /// Timed repetitions of each (after one untimed warm-up of each).
+        /// Timed repetitions of each (after the untimed warm-up).
         #[arg(long, default_value_t = 5)]
         repeat: usize,
+        /// Untimed warm-up: evaluation-and-gradient pairs until this many seconds have
+        /// passed (at least one pair), so that the first-call costs and the thread pool's
+        /// start (its threads are spread over the cores by the system's scheduler after a
+        /// while) stay out of the timings.
+        #[arg(long, default_value_t = 0.5, value_name = "SECONDS")]
+        warmup: f64,
         /// Machine-readable output.
         #[arg(long)]
         json: bool,
@@ -395,8 +401,9 @@ fn main() -> ExitCode {
             file,
             set,
             repeat,
+            warmup,
             json,
-        } => on_pool(|| bench::bench(&file, &set, repeat, json)),
+        } => on_pool(|| bench::bench(&file, &set, repeat, warmup, json)),
         Command::Optimize {
             file,
             set,

@@ -1,7 +1,9 @@
 //! Runtime benchmarks (issue #2): per-node overhead on a chain of 10^5 scalar nodes, and
 //! gradient-time / function-time ratios for vectorized Rosenbrock (n = 10^5), a two-layer
 //! tanh network with 500x500 matrices, and an unrolled explicit integration of a 10-state
-//! linear system over 1000 steps.
+//! linear system over 1000 steps. Every case runs on the calling thread alone except
+//! "rosenbrock on the pool", the same Rosenbrock on a thread of rayon's global pool
+//! (where its kernel splits its loops over the pool).
 //!
 //! Run with `cargo bench --bench runtime` (add `-- --quick` for fewer repetitions, or a
 //! key such as `-- euler` to run only the cases whose key contains it). Each
@@ -193,6 +195,21 @@ fn measure(c: &Case, reps: usize) -> [f64; 5] {
     ]
 }
 
+/// [`measure`] on a thread of the global rayon pool, where vector kernels of more than
+/// one 16384-element block split their loops over the pool's threads, after half a
+/// second of untimed evaluations and gradients (the system's scheduler spreads a fresh
+/// pool's threads over the cores only after a while).
+fn on_the_pool(c: &Case, reps: usize) -> [f64; 5] {
+    rayon::scope(|_| {
+        let mut ev: Evaluator = c.prog.evaluator();
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_millis(500) {
+            std::hint::black_box(ev.gradient(&c.inputs, &c.wrt, 0).unwrap());
+        }
+        measure(c, reps)
+    })
+}
+
 fn us(seconds: f64) -> f64 {
     seconds * 1e6
 }
@@ -211,6 +228,7 @@ fn main() {
     let cases: Vec<(&str, Builder)> = vec![
         ("chain", Box::new(|| chain(100_000))),
         ("rosenbrock", Box::new(|| rosenbrock(100_000))),
+        ("rosenbrock on the pool", Box::new(|| rosenbrock(100_000))),
         ("mlp dx", Box::new(|| mlp(500, false))),
         ("mlp dw", Box::new(|| mlp(500, true))),
         ("euler dx0", Box::new(|| integration(10, 1000, false))),
@@ -222,10 +240,24 @@ fn main() {
             continue;
         }
         let c = build();
-        let [f, g, _, gr, jr] = measure(&c, reps);
+        let on_pool = key.ends_with("on the pool");
+        let [f, g, _, gr, jr] = if on_pool {
+            on_the_pool(&c, reps)
+        } else {
+            measure(&c, reps)
+        };
+        let name = if on_pool {
+            format!(
+                "{}, on the rayon pool ({} threads)",
+                c.name,
+                rayon::current_num_threads()
+            )
+        } else {
+            c.name.to_string()
+        };
         println!(
             "| {} | {} | {:.1} ms | {:.1} µs | {:.1} µs | {:.2} | {:.2} |",
-            c.name,
+            name,
             c.prog.stats().instructions,
             c.compile.as_secs_f64() * 1e3,
             us(f),

@@ -335,7 +335,27 @@ fn close(cx: &Ctx<'_>, member_of: &[u32], g: Option<Group>, out: &mut Vec<Instr>
         };
         let (a, b) = (id_of[&x], id_of[&z]);
         let last = (n_in as usize + steps.len()).checked_sub(1);
-        if let (ScalarOp::AddK(c), Some(last)) = (op, last)
+        // In a vector kernel the square of a difference read by nothing else is one
+        // `SqDiff` step: one pass over the chunk less, the same roundings.
+        let squares_last_difference = || {
+            op == ScalarOp::Square
+                && g.numel > 1
+                && last == Some(a as usize)
+                && a >= n_in
+                && steps.last().is_some_and(|p| p.op == ScalarOp::Sub)
+                && !out_ids.contains(&a)
+                && cx.consumers[x as usize].len() == 1
+                && !cx.is_output[x as usize]
+        };
+        if squares_last_difference() {
+            if let Some(prev) = steps.last_mut() {
+                prev.op = ScalarOp::SqDiff;
+            }
+            if let Some(m) = members.last_mut() {
+                m.push(member);
+            }
+            id_of.insert(y, a);
+        } else if let (ScalarOp::AddK(c), Some(last)) = (op, last)
             && a as usize == last
             && a >= n_in
             && let Some(prev) = steps.last_mut()

@@ -403,8 +403,10 @@ impl Program {
         names
     }
 
-    /// The number of operators in each fused kernel, in execution order (empty when
-    /// nothing was fused).
+    /// The number of steps of each fused kernel, in execution order (empty when nothing
+    /// was fused): one per operator, except the pairs that become one step (`Affine`, a
+    /// product with a constant and a sum with one in a scalar kernel; `SqDiff`, the square
+    /// of a difference in a vector kernel).
     pub fn kernel_sizes(&self) -> Vec<usize> {
         self.instrs
             .iter()

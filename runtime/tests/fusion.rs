@@ -233,9 +233,10 @@ fn a_vector_chain_with_slices_and_a_sum_is_one_kernel() {
     let f = g.sum(t, &[], false).unwrap();
     g.output("f", f).unwrap();
     let prog = g.compile_with(&fused()).unwrap();
+    // Eight operators in six steps: each square of a difference is one `SqDiff` step.
     assert_eq!(
         prog.kernel_sizes(),
-        vec![8],
+        vec![6],
         "{:?}",
         prog.instruction_names()
     );
@@ -672,9 +673,10 @@ fn small_kernels_fuse_by_default_only_when_their_outputs_are_sums() {
     let f = g.sum(q, &[], false).unwrap();
     g.output("f", f).unwrap();
     let prog = g.compile_with(&CompileOptions::default()).unwrap();
+    // sub and square are one `SqDiff` step, then the sum.
     assert_eq!(
         prog.kernel_sizes(),
-        vec![3],
+        vec![2],
         "{:?}",
         prog.instruction_names()
     );
@@ -868,5 +870,154 @@ fn a_large_kernel_gives_the_same_bits_on_any_number_of_threads() {
                 );
             }
         }
+    }
+}
+
+#[test]
+fn the_square_of_a_difference_is_one_step_and_agrees_with_unfused_programs() {
+    // (a - b)^2 read by nothing else is one `SqDiff` step of a vector kernel. Its adjoint
+    // comes as one number (from a sum), as lanes (from sin, from a product) and as an
+    // alias of a sum's or a difference's lanes (+ and -); its operands are two vectors, a
+    // vector and a constant, a constant and a vector. Where the difference is read
+    // elsewhere nothing merges.
+    type Build = fn(&mut Graph, Value, Value, Value) -> Value;
+    let cases: [(&str, Build, usize); 7] = [
+        (
+            "sum((x - y)^2)",
+            |g, x, y, _| {
+                let d = g.sub(x, y).unwrap();
+                g.square(d).unwrap()
+            },
+            1,
+        ),
+        (
+            "sum(sin((x - 0.3)^2))",
+            |g, x, _, _| {
+                let c = g.scalar(0.3);
+                let d = g.sub(x, c).unwrap();
+                let q = g.square(d).unwrap();
+                g.sin(q).unwrap()
+            },
+            1,
+        ),
+        (
+            "sum((0.3 - x)^2 * y)",
+            |g, x, y, _| {
+                let c = g.scalar(0.3);
+                let d = g.sub(c, x).unwrap();
+                let q = g.square(d).unwrap();
+                g.mul(q, y).unwrap()
+            },
+            1,
+        ),
+        (
+            "sum(tanh((x - y)^2 + z))",
+            |g, x, y, z| {
+                let d = g.sub(x, y).unwrap();
+                let q = g.square(d).unwrap();
+                let u = g.add(q, z).unwrap();
+                g.tanh(u).unwrap()
+            },
+            1,
+        ),
+        (
+            "sum(tanh(z - (x - y)^2))",
+            |g, x, y, z| {
+                let d = g.sub(x, y).unwrap();
+                let q = g.square(d).unwrap();
+                let u = g.sub(z, q).unwrap();
+                g.tanh(u).unwrap()
+            },
+            1,
+        ),
+        (
+            "sum((x - y)^2 * (x - y))",
+            |g, x, y, _| {
+                let d = g.sub(x, y).unwrap();
+                let q = g.square(d).unwrap();
+                g.mul(q, d).unwrap()
+            },
+            0,
+        ),
+        // Two equal subtractions are one value (read twice): nothing merges.
+        (
+            "sum(sin(x - y) + (x - y)^2), the difference written twice",
+            |g, x, y, _| {
+                let d = g.sub(x, y).unwrap();
+                let s = g.sin(d).unwrap();
+                let e = g.sub(x, y).unwrap();
+                let q = g.square(e).unwrap();
+                g.add(s, q).unwrap()
+            },
+            0,
+        ),
+    ];
+    let mut rng = Rng::new(77);
+    for (label, build, merged) in cases {
+        for n in [5, 700] {
+            let mut g = Graph::new();
+            let x = g.input("x", [n]).unwrap();
+            let y = g.input("y", [n]).unwrap();
+            let z = g.input("z", [n]).unwrap();
+            let v = build(&mut g, x, y, z);
+            let f = g.sum(v, &[], false).unwrap();
+            g.output("f", f).unwrap();
+            let prog = g.compile_with(&fused()).unwrap();
+            let plain = g.compile_with(&unfused()).unwrap();
+            let operators = plain.instruction_names().len();
+            let steps: usize = prog.kernel_sizes().iter().sum();
+            assert_eq!(prog.kernel_sizes().len(), 1, "{label}");
+            assert_eq!(
+                operators - steps,
+                merged,
+                "{label}: {:?}",
+                prog.kernel_sizes()
+            );
+            let inputs: Vec<Tensor> = (0..3).map(|_| rng.tensor([n], -1.5, 1.5)).collect();
+            let a = prog.evaluator().eval(&inputs).unwrap();
+            let b = plain.evaluator().eval(&inputs).unwrap();
+            assert_eq!(
+                a[0].data()[0].to_bits(),
+                b[0].data()[0].to_bits(),
+                "{label}"
+            );
+            assert_jacobians_agree(&prog, &plain, &inputs, &[0, 1, 2], &[0], label);
+            if n == 5 {
+                let r = check_program(&prog, &inputs, &[0, 1, 2], &[0], &CheckOptions::default())
+                    .unwrap();
+                r.verify_both_modes(1e-6, 1e-12)
+                    .unwrap_or_else(|e| panic!("{label}: {e}"));
+            }
+        }
+    }
+    // Tracing names the difference when it overflows, the square when only it does.
+    let big = 1.7e308;
+    for (xs, k, culprit, at) in [
+        ([-big, big, -big, -big], -big, "sub", "q.eel:1:1"),
+        ([0.0, 1e200, 0.0, 0.0], -1.0, "square", "q.eel:2:1"),
+    ] {
+        let mut g = Graph::new();
+        let x = g.input("x", [4]).unwrap();
+        let c = g.scalar(k);
+        g.set_location(Some("q.eel:1:1".into()));
+        let d = g.sub(x, c).unwrap();
+        g.set_location(Some("q.eel:2:1".into()));
+        let q = g.square(d).unwrap();
+        g.set_location(Some("q.eel:3:1".into()));
+        let f = g.sum(q, &[], false).unwrap();
+        g.output("f", f).unwrap();
+        let prog = g.compile_with(&fused()).unwrap();
+        assert_eq!(prog.kernel_sizes(), vec![2]);
+        let mut ev = prog.evaluator();
+        ev.options = EvalOptions {
+            trace_nonfinite: true,
+        };
+        let x = Tensor::new([4], xs.to_vec()).unwrap();
+        let err = ev.eval(&[x]).unwrap_err();
+        match &err {
+            EvalError::NonFinite { op, .. } => assert_eq!(op, culprit, "{err}"),
+            other => panic!("unexpected {other:?}"),
+        }
+        assert!(err.to_string().ends_with(&format!("at {at}")), "{err}");
     }
 }

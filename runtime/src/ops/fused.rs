@@ -22,6 +22,9 @@
 //! - **Vector kernels** (every value has the kernel's shape; inputs may also be one-element
 //!   operands, broadcast) run over chunks of [`LANES`] elements that stay in the first-level
 //!   cache, so a chain of `k` operators reads and writes memory once instead of `k` times.
+//!   The square of a difference that nothing else reads, `(a - b)^2`, is one step
+//!   (`SqDiff`: one pass over the chunk instead of two, the same roundings; its reverse
+//!   writes the difference's adjoint `2 g (a - b)` and passes it on as a difference).
 //!   A linearizing pass keeps every chunk's registers (up to 2^24 values; a
 //!   larger kernel keeps its inputs and the sweeps recompute each chunk). A kernel whose
 //!   outputs are all full sums — an objective `sum(f(x))` — computes the sums' gradients
@@ -136,6 +139,10 @@ pub enum ScalarOp {
     /// a * k + c: a product with a constant whose only reader adds a constant, in one
     /// step (two roundings, as the two operators round).
     Affine(f64, f64),
+    /// (a - b)^2: a difference whose only reader squares it, in one step of a vector
+    /// kernel (the same two roundings; the reverse sweep writes `2 g (a - b)` as the
+    /// difference's adjoint and passes it on as the difference would).
+    SqDiff,
 }
 
 impl ScalarOp {
@@ -144,7 +151,7 @@ impl ScalarOp {
         use ScalarOp::*;
         matches!(
             self,
-            Add | Sub | Mul | Div | Pow | Atan2 | Min | Max | SmoothMin(_) | SmoothMax(_)
+            Add | Sub | Mul | Div | Pow | Atan2 | Min | Max | SmoothMin(_) | SmoothMax(_) | SqDiff
         )
     }
 
@@ -197,6 +204,10 @@ impl ScalarOp {
             AddK(k) => a + k,
             KSub(k) => k - a,
             Affine(k, c) => a * k + c,
+            SqDiff => {
+                let d = a - b;
+                d * d
+            }
             op => op.binary().value(a, b),
         }
     }
@@ -248,6 +259,10 @@ impl ScalarOp {
         match self {
             Add => (1.0, 1.0),
             Sub => (1.0, -1.0),
+            SqDiff => {
+                let t = 2.0 * (a - b);
+                (t, -t)
+            }
             Mul => (b, a),
             Div => (1.0 / b, -y / b),
             Pow => {
@@ -274,6 +289,10 @@ impl ScalarOp {
         match self {
             Add => (g, g),
             Sub => (g, -g),
+            SqDiff => {
+                let t = 2.0 * g * (a - b);
+                (t, -t)
+            }
             Mul => (g * b, g * a),
             Div if b_scalar => (g * (1.0 / b), -(g * y) / b),
             Div => (g / b, -(g * y / b)),
@@ -299,6 +318,7 @@ impl ScalarOp {
         match self {
             Add => ta.unwrap_or(0.0) + tb.unwrap_or(0.0),
             Sub => ta.unwrap_or(0.0) + -tb.unwrap_or(0.0),
+            SqDiff => 2.0 * (ta.unwrap_or(0.0) + -tb.unwrap_or(0.0)) * (a - b),
             Mul => {
                 let mut v = 0.0;
                 if let Some(t) = ta {
@@ -1103,6 +1123,30 @@ impl Fused {
             let y = &rr[s * w..s * w + len];
             let x = self.lane(ins, rr, a, c0, len, w);
             let bv = self.lane(ins, rr, b, c0, len, w);
+            let mut op = st.op;
+            let mut gstate = gstate;
+            if op == ScalarOp::SqDiff {
+                // The difference's adjoint, 2 g (a - b) (the square's formula), into the
+                // step's own lanes; then the step passes it on as the difference.
+                let (own, rest) = sw.adj.data[id * w..].split_at_mut(w);
+                let g = match gstate {
+                    Adj::Const(k) => Some(Lane::C(k)),
+                    Adj::Alias(src, _) => {
+                        let o = (src as usize - id - 1) * w;
+                        Some(Lane::S(&rest[o..o + len]))
+                    }
+                    // Its own lanes: scaled in place.
+                    _ => None,
+                };
+                let sign = match gstate {
+                    Adj::Alias(_, true) => -1.0,
+                    _ => 1.0,
+                };
+                sqdiff_adjoint(x, bv, g, sign, &mut own[..len]);
+                sw.state[id] = Adj::Lanes;
+                gstate = Adj::Lanes;
+                op = ScalarOp::Sub;
+            }
             // Operands have smaller ids than the step: split the adjoints there.
             let (lo, hi) = sw.adj.data.split_at_mut(id * w);
             let hi = &*hi;
@@ -1121,8 +1165,8 @@ impl Fused {
                 }
                 _ => (Lane::S(&hi[..len]), 1.0, id),
             };
-            if !st.op.is_binary() {
-                match (st.op, gy) {
+            if !op.is_binary() {
+                match (op, gy) {
                     (ScalarOp::Neg, Lane::C(k)) => add_const(state, lo, hi, id, a, -k, w, len),
                     (ScalarOp::Neg, Lane::S(_)) if state[a] == Adj::Zero => {
                         state[a] = Adj::Alias(gsrc as u32, gsign > 0.0);
@@ -1130,7 +1174,7 @@ impl Fused {
                     _ => {
                         let first = take_lanes(state, lo, hi, id, a, w, len);
                         let ga = &mut lo[a * w..a * w + len];
-                        adjoint_unary(st.op, x, y, gy, gsign, ga, first);
+                        adjoint_unary(op, x, y, gy, gsign, ga, first);
                     }
                 }
                 continue;
@@ -1141,14 +1185,14 @@ impl Fused {
                     continue;
                 }
                 let other = if second { x } else { bv };
-                let sign = if second && st.op == ScalarOp::Sub {
+                let sign = if second && op == ScalarOp::Sub {
                     -1.0
                 } else {
                     1.0
                 };
                 // A constant partial derivative (of a sum, a difference, a product by a
                 // broadcast operand) passes a constant adjoint on as one number.
-                match (st.op, gy, other) {
+                match (op, gy, other) {
                     (ScalarOp::Add | ScalarOp::Sub, Lane::C(k), _) => {
                         add_const(state, lo, hi, id, oid, sign * k, w, len);
                         continue;
@@ -1166,7 +1210,7 @@ impl Fused {
                 }
                 let first = take_lanes(state, lo, hi, id, oid, w, len);
                 let acc = &mut lo[oid * w..oid * w + len];
-                match (st.op, gy, other) {
+                match (op, gy, other) {
                     // The partial derivative is 1, -1 or the other operand: a scaled copy
                     // (`c gsign` is exact: `gsign` is +-1).
                     (ScalarOp::Add | ScalarOp::Sub, Lane::S(g), _) => {
@@ -1186,7 +1230,7 @@ impl Fused {
                         let xs = x.slice(&mut sw.tmp_a[..len]);
                         let bs = bv.slice(&mut sw.tmp_b[..len]);
                         let b_scalar = matches!(bv, Lane::C(_));
-                        adjoint_binary(st.op, second, xs, bs, y, g, acc, b_scalar, first);
+                        adjoint_binary(op, second, xs, bs, y, g, acc, b_scalar, first);
                     }
                 }
             }
@@ -1672,6 +1716,21 @@ impl Fused {
                 &regs.data[s * n..(s + 1) * n]
             };
             if let Some((i, &v)) = vals.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                if st.op == ScalarOp::SqDiff {
+                    // The difference, or (when it is finite) its square, failed.
+                    let lane = |id: u32| self.lane(ins, &regs.data, id as usize, 0, n, n).at(i);
+                    let d = lane(st.a) - lane(st.b);
+                    if d.is_finite() {
+                        let (op, location) = self.members[self.step_member[s] as usize + 1].clone();
+                        return Err(OpError::NonFinite {
+                            op,
+                            location,
+                            index: i,
+                            value: v,
+                        });
+                    }
+                    return Err(self.nonfinite(s, i, d));
+                }
                 return Err(self.nonfinite(s, i, v));
             }
         }
@@ -1744,6 +1803,10 @@ fn binary_lanes(op: ScalarOp, a: Lane<'_>, b: Lane<'_>, dst: &mut [f64]) {
         Sub => zip!(|x: f64, y: f64| x - y),
         Mul => zip!(|x: f64, y: f64| x * y),
         Div => zip!(|x: f64, y: f64| x / y),
+        SqDiff => zip!(|x: f64, y: f64| {
+            let d = x - y;
+            d * d
+        }),
         op => zip!(|x: f64, y: f64| op.value(x, y)),
     }
 }
@@ -2155,6 +2218,49 @@ fn take_lanes(
             state[id] = Adj::Lanes;
             false
         }
+    }
+}
+
+/// The adjoint of the difference inside a `SqDiff` step, `2 g (a - b)` (the square's
+/// formula, `2 g x`, with x = a - b rounded as the difference rounds it), into `own`;
+/// `g`: one number, another step's lanes (times `sign`, +-1), or `None`: `own` itself.
+fn sqdiff_adjoint(a: Lane<'_>, b: Lane<'_>, g: Option<Lane<'_>>, sign: f64, own: &mut [f64]) {
+    // `$g(i, own[i])`: the step's adjoint at lane i.
+    macro_rules! each {
+        ($g:expr) => {
+            match (a, b) {
+                (Lane::S(a), Lane::S(b)) => {
+                    for (i, (&x, &y)) in a.iter().zip(b).enumerate() {
+                        let g = $g(i, own[i]);
+                        own[i] = 2.0 * g * (x - y);
+                    }
+                }
+                (Lane::S(a), Lane::C(y)) => {
+                    for (i, &x) in a.iter().enumerate() {
+                        let g = $g(i, own[i]);
+                        own[i] = 2.0 * g * (x - y);
+                    }
+                }
+                (Lane::C(x), Lane::S(b)) => {
+                    for (i, &y) in b.iter().enumerate() {
+                        let g = $g(i, own[i]);
+                        own[i] = 2.0 * g * (x - y);
+                    }
+                }
+                (Lane::C(x), Lane::C(y)) => {
+                    for i in 0..own.len() {
+                        let g = $g(i, own[i]);
+                        own[i] = 2.0 * g * (x - y);
+                    }
+                }
+            }
+        };
+    }
+    match g {
+        Some(Lane::C(k)) => each!(|_, _| k),
+        Some(Lane::S(g)) if sign < 0.0 => each!(|i: usize, _| -g[i]),
+        Some(Lane::S(g)) => each!(|i: usize, _| g[i]),
+        None => each!(|_, o: f64| o),
     }
 }
 

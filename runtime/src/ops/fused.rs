@@ -1171,10 +1171,21 @@ impl Fused {
                     (ScalarOp::Neg, Lane::S(_)) if state[a] == Adj::Zero => {
                         state[a] = Adj::Alias(gsrc as u32, gsign > 0.0);
                     }
+                    // An operand whose adjoint is an alias gets the alias's lanes plus
+                    // this contribution in one pass (the same additions as writing the
+                    // alias out first).
+                    _ if let Adj::Alias(src, neg) = state[a] => {
+                        state[a] = Adj::Lanes;
+                        let o = (src as usize - id) * w;
+                        let base = (&hi[o..o + len], if neg { -1.0 } else { 1.0 });
+                        let ga = &mut lo[a * w..a * w + len];
+                        adjoint_unary(op, x, y, gy, gsign, ga, Acc::From(base.0, base.1));
+                    }
                     _ => {
                         let first = take_lanes(state, lo, hi, id, a, w, len);
                         let ga = &mut lo[a * w..a * w + len];
-                        adjoint_unary(op, x, y, gy, gsign, ga, first);
+                        let acc = if first { Acc::Store } else { Acc::Add };
+                        adjoint_unary(op, x, y, gy, gsign, ga, acc);
                     }
                 }
                 continue;
@@ -2274,7 +2285,17 @@ fn scaled(acc: &mut [f64], g: &[f64], c: f64, first: bool) {
     }
 }
 
-/// `ga += g f'(x)` (with `first`, `ga = g f'(x)`) over a chunk, one loop per function;
+/// How an accumulation writes an operand's adjoint lanes: stores its contribution (the
+/// first), adds it, or stores `base s + contribution` (an alias's lanes `base`, times its
+/// sign `s`, written out and added to in one pass).
+#[derive(Clone, Copy)]
+enum Acc<'a> {
+    Store,
+    Add,
+    From(&'a [f64], f64),
+}
+
+/// `ga += g f'(x)` (or `=`, or from an alias's lanes: `acc`) over a chunk, one loop per function;
 /// `g` may be one number for every lane; lanes of `g` are read times `gsign` (+-1, an
 /// alias's sign).
 #[inline]
@@ -2285,7 +2306,7 @@ fn adjoint_unary(
     g: Lane<'_>,
     gsign: f64,
     ga: &mut [f64],
-    first: bool,
+    acc: Acc<'_>,
 ) {
     use ScalarOp::*;
     let Lane::S(x) = x else {
@@ -2294,26 +2315,36 @@ fn adjoint_unary(
     };
     macro_rules! each {
         ($f:expr) => {
-            match (g, first) {
-                // `g gsign` is exact (`gsign` is +-1).
-                (Lane::S(g), true) => {
+            match (g, acc) {
+                // `g gsign` and `v s` are exact (`gsign` and `s` are +-1).
+                (Lane::S(g), Acc::Store) => {
                     for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
                         *d = $f(x, y, g * gsign);
                     }
                 }
-                (Lane::S(g), false) => {
+                (Lane::S(g), Acc::Add) => {
                     for (((d, &x), &y), &g) in ga.iter_mut().zip(x).zip(y).zip(g) {
                         *d += $f(x, y, g * gsign);
                     }
                 }
-                (Lane::C(g), true) => {
+                (Lane::S(g), Acc::From(base, s)) => {
+                    for ((((d, &x), &y), &g), &v) in ga.iter_mut().zip(x).zip(y).zip(g).zip(base) {
+                        *d = v * s + $f(x, y, g * gsign);
+                    }
+                }
+                (Lane::C(g), Acc::Store) => {
                     for ((d, &x), &y) in ga.iter_mut().zip(x).zip(y) {
                         *d = $f(x, y, g);
                     }
                 }
-                (Lane::C(g), false) => {
+                (Lane::C(g), Acc::Add) => {
                     for ((d, &x), &y) in ga.iter_mut().zip(x).zip(y) {
                         *d += $f(x, y, g);
+                    }
+                }
+                (Lane::C(g), Acc::From(base, s)) => {
+                    for (((d, &x), &y), &v) in ga.iter_mut().zip(x).zip(y).zip(base) {
+                        *d = v * s + $f(x, y, g);
                     }
                 }
             }

@@ -189,6 +189,34 @@ impl Binary {
                     }
                 }
             }
+            Add | Sub if (same_a && sb.numel() == 1) || (same_b && sa.numel() == 1) => {
+                // A full-size operand and a one-element one (`x + 0.01`): the full-size
+                // side's cotangent is +-g itself, the other's the sum of +-g (in order,
+                // as the broadcasting loop adds it).
+                let big = if same_a && sb.numel() == 1 { 0 } else { 1 };
+                let small = 1 - big;
+                let sign = |i: usize| {
+                    if self.kind == Sub && i == 1 {
+                        -1.0
+                    } else {
+                        1.0
+                    }
+                };
+                let mut g = std::mem::take(&mut cot[0]);
+                let mut out: InputCotangents = smallvec![None, None];
+                if wanted[small] {
+                    let s = sign(small);
+                    let v = g.data().iter().fold(0.0, |acc, &v| acc + s * v);
+                    out[small] = Some(Tensor::new(args.input_shape(small).clone(), vec![v])?);
+                }
+                if wanted[big] {
+                    if sign(big) < 0.0 {
+                        g.scale(-1.0);
+                    }
+                    out[big] = Some(g);
+                }
+                out
+            }
             Mul if same_a && same_b => {
                 // Only the partner of a wanted input is retained (see `uses`).
                 let g = std::mem::take(&mut cot[0]);

@@ -11,8 +11,10 @@ Usage (from the repository root, after `cargo build --release --bin eelc`):
 
 The script writes each benchmark as a `.eel` model into a temporary directory and times
 it with `eelc bench --json` (evaluation, and values + all derivatives of the objective),
-then times the same function and its gradient in JAX (`jax.jit`, CPU) and CasADi (SX for
-the scalar chains, MX for the vector cases) when those are installed
+then times the same function and its value and gradient (`--grad-only`: the gradient
+alone, which a peer may compute without the value: CasADi's gradient function of a
+linear function skips it, JAX folds it to a constant) in JAX (`jax.jit`, CPU) and
+CasADi (SX for the scalar chains, MX for the vector cases) when those are installed
 (`pip install "jax[cpu]" casadi`); a peer that is missing is skipped. Times are medians
 in milliseconds; the last column is eel's gradient time over the best peer's. The
 project's tests do not depend on this script or on the peers.
@@ -42,6 +44,7 @@ CHAIN = 100_000  # links of the scalar chain y <- sin(y) * 1.0000001 + 1e-9
 ROSEN = 100_000  # Rosenbrock dimension
 MLP = 500        # tanh network width
 REC_N, REC_T = 10, 1000  # linear recurrence: states, steps
+GRAD_ONLY = False  # --grad-only: the peers' gradient without the value
 
 
 def eel_models():
@@ -130,8 +133,9 @@ def jax_cases():
         return jnp.sum(x)
 
     def case(f, x):
-        fj, gj = jax.jit(f), jax.jit(jax.grad(f))
-        return (lambda: fj(x).block_until_ready(), lambda: gj(x).block_until_ready())
+        g = jax.grad(f) if GRAD_ONLY else jax.value_and_grad(f)
+        fj, gj = jax.jit(f), jax.jit(g)
+        return (lambda: fj(x).block_until_ready(), lambda: jax.block_until_ready(gj(x)))
 
     return {
         "chain (unrolled lets)": case(chain, jnp.float64(0.5)),
@@ -153,7 +157,8 @@ def casadi_cases():
     def fn(sym, n, body):
         x = sym.sym("x", n)
         f = body(x)
-        return ca.Function("f", [x], [f]), ca.Function("g", [x], [ca.gradient(f, x)])
+        outs = [ca.gradient(f, x)] if GRAD_ONLY else [f, ca.gradient(f, x)]
+        return ca.Function("f", [x], [f]), ca.Function("g", [x], outs)
 
     def chain(x):
         y = x[0]
@@ -198,7 +203,11 @@ def main():
     ap.add_argument("--only", default="", help="only cases whose name contains this")
     ap.add_argument("--pin", type=int, default=None, metavar="CPU",
                     help="run everything on this one core (before the peers start their threads)")
+    ap.add_argument("--grad-only", action="store_true",
+                    help="time the peers' gradient alone (by default value and gradient, as eel's)")
     args = ap.parse_args()
+    global GRAD_ONLY
+    GRAD_ONLY = args.grad_only
     if args.pin is not None:
         os.sched_setaffinity(0, {args.pin})
     reps = 10 if args.quick else 50

@@ -21,8 +21,14 @@
 //! `index` of a leading axis, a reshape ([`Operator::flat_view`](crate::Operator)) — in
 //! place, at its offset; a view instruction that nothing else reads then disappears.
 //! Instruction order stays topological; surviving values are renumbered in order.
+//!
+//! Before the walk, a product read by nothing but a sum with a one-element value or a
+//! value of its shape, `matmul(A, x) + b`, becomes one `matmul_add` instruction (an
+//! affine map; half the instructions of a chain of them, the same values and
+//! derivatives).
 
 use crate::ops::fused::{Fused, ScalarOp, Step};
+use crate::ops::matmul::MatmulAdd;
 use crate::program::{Def, Instr, Program};
 use smallvec::SmallVec;
 use std::sync::Arc;
@@ -45,6 +51,7 @@ struct Group {
 /// Fuses `p`'s elementwise chains in place (see the module docs); returns how many
 /// instructions went into kernels.
 pub(crate) fn fuse(p: &mut Program, min_vector: usize) -> usize {
+    fold_affine(p);
     let old = std::mem::take(&mut p.instrs);
     let nv = p.values.len();
     // Which group defines each value (u32::MAX: none).
@@ -167,6 +174,77 @@ pub(crate) fn fuse(p: &mut Program, min_vector: usize) -> usize {
     drop_unread(p);
     compact(p);
     fused
+}
+
+/// Rewrites `add(matmul(a, b), c)` — a product read by nothing but a sum with a
+/// one-element value or a value of the product's shape — as one [`MatmulAdd`]
+/// instruction (an affine map `A x + b`: one instruction where there were two, the same
+/// values and derivatives); returns how many. The product's instruction goes, its value
+/// with it.
+fn fold_affine(p: &mut Program) -> usize {
+    let nv = p.values.len();
+    let mut readers = vec![0u32; nv];
+    for &(_, v) in &p.outputs {
+        readers[v as usize] += 1;
+    }
+    let mut def_of = vec![usize::MAX; nv];
+    for (k, ins) in p.instrs.iter().enumerate() {
+        for &v in &ins.inputs {
+            readers[v as usize] += 1;
+        }
+        for &o in &ins.outputs {
+            def_of[o as usize] = k;
+        }
+    }
+    let mut gone = vec![false; p.instrs.len()];
+    let mut folded = 0;
+    for k in 0..p.instrs.len() {
+        let ins = &p.instrs[k];
+        if ins.op.fusable() != Some(ScalarOp::Add)
+            || ins.inputs.len() != 2
+            || ins.outputs.len() != 1
+        {
+            continue;
+        }
+        let so = &p.values[ins.outputs[0] as usize].shape;
+        for j in 0..2 {
+            let (t, c) = (ins.inputs[j], ins.inputs[1 - j]);
+            let m = def_of[t as usize];
+            if t == c || m == usize::MAX || gone[m] || readers[t as usize] != 1 {
+                continue;
+            }
+            let mi = &p.instrs[m];
+            let sc = &p.values[c as usize].shape;
+            if mi.op.name() != "matmul"
+                || mi.inputs.len() != 2
+                || mi.outputs.len() != 1
+                || &p.values[t as usize].shape != so
+                || !(sc.numel() == 1 || sc == so)
+            {
+                continue;
+            }
+            let fused = Instr {
+                op: Arc::new(MatmulAdd),
+                inputs: smallvec::smallvec![mi.inputs[0], mi.inputs[1], c],
+                outputs: ins.outputs.clone(),
+                location: ins.location.clone(),
+                kernel: None,
+            };
+            p.instrs[k] = fused;
+            gone[m] = true;
+            folded += 1;
+            break;
+        }
+    }
+    if folded > 0 {
+        let mut k = 0;
+        p.instrs.retain(|_| {
+            k += 1;
+            !gone[k - 1]
+        });
+        compact(p);
+    }
+    folded
 }
 
 /// Drops the values that fusion made internal to a kernel and renumbers the rest (in

@@ -1021,3 +1021,108 @@ fn the_square_of_a_difference_is_one_step_and_agrees_with_unfused_programs() {
         assert!(err.to_string().ends_with(&format!("at {at}")), "{err}");
     }
 }
+
+#[test]
+fn a_product_read_only_by_a_sum_becomes_one_affine_instruction() {
+    // x <- A x + 0.01 (and 0.01 + A x, and A x + b with b a vector input) over 12 steps:
+    // each product and its sum are one `matmul_add` instruction when fusion is on. A
+    // product read elsewhere too, or a sum that broadcasts a row over a matrix product,
+    // stays as it was. Values bit for bit the unfused program's; Jacobians within 1e-12;
+    // finite differences within 1e-6 (`check_program`).
+    let mut rng = Rng::new(808);
+    for variant in 0..5 {
+        let mut g = Graph::new();
+        let a = g.input("A", [6, 6]).unwrap();
+        let x0 = g.input("x0", [6]).unwrap();
+        let bias = g.input("b", [6]).unwrap();
+        let m = g.input("M", [6, 3]).unwrap();
+        let row = g.input("row", [3]).unwrap();
+        let c = g.scalar(0.01);
+        let mut x = x0;
+        let mut extra = None;
+        for _ in 0..12 {
+            let ax = g.matmul(a, x).unwrap();
+            x = match variant {
+                0 => g.add(ax, c).unwrap(),
+                1 => g.add(c, ax).unwrap(),
+                2 => g.add(ax, bias).unwrap(),
+                3 => {
+                    // The product is read again (the last step's is summed into f): no
+                    // fold there.
+                    let s = g.add(ax, c).unwrap();
+                    extra = Some(g.sum(ax, &[], false).unwrap());
+                    s
+                }
+                _ => g.add(ax, c).unwrap(),
+            };
+        }
+        let mut f = g.sum(x, &[], false).unwrap();
+        if let Some(e) = extra {
+            f = g.add(f, e).unwrap();
+        }
+        if variant == 4 {
+            // A matrix product plus a row: broadcast, not folded.
+            let p = g.matmul(a, m).unwrap();
+            let q = g.add(p, row).unwrap();
+            let s = g.sum(q, &[], false).unwrap();
+            f = g.add(f, s).unwrap();
+        }
+        g.output("f", f).unwrap();
+        let prog = g.compile_with(&fused()).unwrap();
+        let plain = g.compile_with(&unfused()).unwrap();
+        let folded = prog
+            .instruction_names()
+            .iter()
+            .filter(|n| **n == "matmul_add")
+            .count();
+        let want = match variant {
+            3 => 11,
+            _ => 12,
+        };
+        assert_eq!(
+            folded,
+            want,
+            "variant {variant}: {:?}",
+            prog.instruction_names()
+        );
+        assert!(!plain.instruction_names().contains(&"matmul_add"));
+        let inputs = vec![
+            Tensor::new(
+                [6, 6],
+                (0..36)
+                    .map(|i| {
+                        if i % 7 == 0 {
+                            0.8
+                        } else {
+                            rng.uniform(-0.1, 0.1)
+                        }
+                    })
+                    .collect(),
+            )
+            .unwrap(),
+            rng.tensor([6], -1.0, 1.0),
+            rng.tensor([6], -0.1, 0.1),
+            rng.tensor([6, 3], -1.0, 1.0),
+            rng.tensor([3], -1.0, 1.0),
+        ];
+        let y = prog.evaluator().eval(&inputs).unwrap();
+        let y0 = plain.evaluator().eval(&inputs).unwrap();
+        assert_eq!(
+            y[0].data()[0].to_bits(),
+            y0[0].data()[0].to_bits(),
+            "variant {variant}"
+        );
+        let label = format!("variant {variant}");
+        assert_jacobians_agree(&prog, &plain, &inputs, &[0, 1, 2, 3, 4], &[0], &label);
+        let r = check_program(
+            &prog,
+            &inputs,
+            &[0, 1, 2, 3, 4],
+            &[0],
+            &CheckOptions::default(),
+        )
+        .unwrap();
+        r.verify_both_modes(1e-6, 1e-12)
+            .unwrap_or_else(|e| panic!("{label}: {e}"));
+    }
+}

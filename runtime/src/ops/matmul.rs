@@ -275,6 +275,100 @@ impl Operator for Matmul {
     }
 }
 
+/// `matmul(a, b) + c` as one instruction: the compiler's form of a product whose only
+/// reader adds a one-element value or a value of the product's shape to it (an affine
+/// map `A x + b`), so that a chain of such maps is half as many instructions. The
+/// values are the two operators' (the product, then the sum in the same rounding); the
+/// derivatives are theirs: gA = G B^T, gB = A^T G, gc = G (or, for one element, the sum
+/// of G in order, as `add`'s broadcast rule adds it).
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct MatmulAdd;
+
+impl MatmulAdd {
+    /// Adds `c` (one element, or one per output element) to the product in `out`.
+    fn add_c(c: &[f64], out: &mut [f64]) {
+        if let [c] = c {
+            out.iter_mut().for_each(|o| *o += c);
+        } else {
+            out.iter_mut().zip(c).for_each(|(o, &c)| *o += c);
+        }
+    }
+}
+
+impl Operator for MatmulAdd {
+    fn name(&self) -> &str {
+        "matmul_add"
+    }
+
+    fn output_shapes(&self, inputs: &[&Shape]) -> Result<Vec<Shape>, OpError> {
+        expect_arity("matmul_add", inputs, 3)?;
+        let so = dims(inputs[0], inputs[1])?.3;
+        if inputs[2].numel() != 1 && inputs[2] != &so {
+            return Err(OpError::shape(
+                "matmul_add",
+                inputs,
+                "the added value must have one element or the product's shape",
+            ));
+        }
+        Ok(vec![so])
+    }
+
+    fn forward(
+        &self,
+        inputs: &[&Tensor],
+        outputs: &mut [Tensor],
+        save: bool,
+    ) -> Result<Saved, OpError> {
+        Matmul.forward(&inputs[..2], outputs, save)?;
+        Self::add_c(inputs[2].data(), outputs[0].data_mut());
+        Ok(None)
+    }
+
+    fn uses(&self, wanted: &[bool]) -> Uses {
+        // The product's partners; `c` is never read.
+        Uses::partners(&wanted[..2])
+    }
+
+    fn vjp(
+        &self,
+        args: &DerivArgs<'_>,
+        cot: &mut [Tensor],
+        wanted: &[bool],
+    ) -> Result<InputCotangents, OpError> {
+        let gc = if wanted[2] {
+            let g = cot[0].data();
+            let sc = args.input_shape(2);
+            Some(if sc.numel() == 1 {
+                let v = g.iter().fold(0.0, |acc, &v| acc + v);
+                Tensor::new(sc.clone(), vec![v])?
+            } else {
+                args.copy(&cot[0])
+            })
+        } else {
+            None
+        };
+        let mut g = Matmul.vjp(args, cot, &wanted[..2])?;
+        g.push(gc);
+        Ok(g)
+    }
+
+    fn jvp(
+        &self,
+        args: &DerivArgs<'_>,
+        tan: &[Option<&Tensor>],
+    ) -> Result<OutputTangents, OpError> {
+        let mut t = Matmul.jvp(args, &tan[..2])?;
+        if let Some(tc) = tan[2] {
+            Self::add_c(tc.data(), t[0].data_mut());
+        }
+        Ok(t)
+    }
+
+    fn has_jvp(&self) -> bool {
+        true
+    }
+}
+
 /// Inner product of two vectors of equal length.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct Dot;
@@ -558,6 +652,44 @@ mod tests {
             Arc::new(Outer),
             &[rng.tensor([3], -1.0, 1.0), rng.tensor([4], -1.0, 1.0)],
             "outer",
+        );
+    }
+
+    #[test]
+    fn a_product_plus_a_value_passes_the_derivative_check() {
+        // FD tolerance 1e-6, forward/reverse and dot-product agreement 1e-12 (`check_op`).
+        let mut rng = Rng::new(6);
+        let cases: [(&[usize], &[usize], &[usize]); 6] = [
+            (&[3, 4], &[4], &[]),
+            (&[3, 4], &[4], &[3]),
+            (&[3, 4], &[4, 2], &[3, 2]),
+            (&[3, 4], &[4, 2], &[1]),
+            (&[4], &[4, 2], &[2]),
+            (&[40, 35], &[35, 33], &[40, 33]),
+        ];
+        for (sa, sb, sc) in cases {
+            let (a, b, c) = (
+                rng.tensor(sa, -1.0, 1.0),
+                rng.tensor(sb, -1.0, 1.0),
+                rng.tensor(sc, -1.0, 1.0),
+            );
+            check_op(
+                Arc::new(MatmulAdd),
+                &[a, b, c],
+                &format!("matmul_add {sa:?} {sb:?} {sc:?}"),
+            );
+        }
+        // The added value must have one element or the product's shape.
+        let e = MatmulAdd
+            .output_shapes(&[
+                &Shape::new(&[3, 4]),
+                &Shape::new(&[4, 2]),
+                &Shape::new(&[2]),
+            ])
+            .unwrap_err();
+        assert!(
+            e.to_string().contains("one element or the product's shape"),
+            "{e}"
         );
     }
 

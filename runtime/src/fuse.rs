@@ -223,8 +223,12 @@ fn fold_affine(p: &mut Program) -> usize {
             {
                 continue;
             }
+            let members = [
+                (mi.op.name().to_string(), mi.location.clone()),
+                (ins.op.name().to_string(), ins.location.clone()),
+            ];
             let fused = Instr {
-                op: Arc::new(MatmulAdd),
+                op: Arc::new(MatmulAdd { members }),
                 inputs: smallvec::smallvec![mi.inputs[0], mi.inputs[1], c],
                 outputs: ins.outputs.clone(),
                 location: ins.location.clone(),

@@ -1126,3 +1126,40 @@ fn a_product_read_only_by_a_sum_becomes_one_affine_instruction() {
             .unwrap_or_else(|e| panic!("{label}: {e}"));
     }
 }
+
+#[test]
+fn tracing_names_the_product_or_the_sum_of_an_affine_instruction() {
+    // A x overflows (1e300 * 1e10), or only A x + 1e308 does (1.5e308 + 1e308).
+    for (a00, x0, culprit, at) in [
+        (1e300, 1e10, "matmul", "m.eel:1:1"),
+        (1.5e308, 1.0, "add", "m.eel:2:1"),
+    ] {
+        let mut g = Graph::new();
+        let a = g.input("A", [2, 2]).unwrap();
+        let x = g.input("x", [2]).unwrap();
+        let c = g.scalar(1e308);
+        g.set_location(Some("m.eel:1:1".into()));
+        let ax = g.matmul(a, x).unwrap();
+        g.set_location(Some("m.eel:2:1".into()));
+        let y = g.add(ax, c).unwrap();
+        g.set_location(Some("m.eel:3:1".into()));
+        let f = g.sum(y, &[], false).unwrap();
+        g.output("f", f).unwrap();
+        let prog = g.compile_with(&fused()).unwrap();
+        assert!(prog.instruction_names().contains(&"matmul_add"));
+        let mut ev = prog.evaluator();
+        ev.options = EvalOptions {
+            trace_nonfinite: true,
+        };
+        let inputs = [
+            Tensor::new([2, 2], vec![a00, 0.0, 0.0, 1.0]).unwrap(),
+            Tensor::new([2], vec![x0, 1.0]).unwrap(),
+        ];
+        let err = ev.eval(&inputs).unwrap_err();
+        match &err {
+            EvalError::NonFinite { op, .. } => assert_eq!(op, culprit, "{err}"),
+            other => panic!("unexpected {other:?}"),
+        }
+        assert!(err.to_string().ends_with(&format!("at {at}")), "{err}");
+    }
+}

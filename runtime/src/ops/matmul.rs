@@ -7,7 +7,7 @@
 //! dropped from the result. Large products go through `faer`'s GEMM (sequential, so the
 //! result does not depend on the thread count); small ones use a plain loop.
 
-use crate::error::{GraphError, OpError};
+use crate::error::{GraphError, Location, OpError};
 use crate::graph::{Graph, Value};
 use crate::operator::{
     DerivArgs, InputCotangents, Operator, OutputTangents, Saved, Uses, expect_arity,
@@ -281,10 +281,29 @@ impl Operator for Matmul {
 /// values are the two operators' (the product, then the sum in the same rounding); the
 /// derivatives are theirs: gA = G B^T, gB = A^T G, gc = G (or, for one element, the sum
 /// of G in order, as `add`'s broadcast rule adds it).
+///
+/// With `--trace-nan` ([`crate::eval::tracing`]) a non-finite value is reported as the
+/// product's or the sum's, at its source location (`members`).
 #[derive(Clone, Debug, PartialEq, Default)]
-pub struct MatmulAdd;
+pub struct MatmulAdd {
+    /// The two operators it stands for, `[product, sum]`: name and source location.
+    pub members: [(String, Location); 2],
+}
 
 impl MatmulAdd {
+    /// The error of a non-finite element of member `m`'s value, if there is one.
+    fn check(&self, m: usize, v: &[f64]) -> Result<(), OpError> {
+        match v.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            Some((index, &value)) => Err(OpError::NonFinite {
+                op: self.members[m].0.clone(),
+                location: self.members[m].1.clone(),
+                index,
+                value,
+            }),
+            None => Ok(()),
+        }
+    }
+
     /// Adds `c` (one element, or one per output element) to the product in `out`.
     fn add_c(c: &[f64], out: &mut [f64]) {
         if let [c] = c {
@@ -320,7 +339,14 @@ impl Operator for MatmulAdd {
         save: bool,
     ) -> Result<Saved, OpError> {
         Matmul.forward(&inputs[..2], outputs, save)?;
+        let trace = crate::eval::tracing();
+        if trace {
+            self.check(0, outputs[0].data())?;
+        }
         Self::add_c(inputs[2].data(), outputs[0].data_mut());
+        if trace {
+            self.check(1, outputs[0].data())?;
+        }
         Ok(None)
     }
 
@@ -674,13 +700,13 @@ mod tests {
                 rng.tensor(sc, -1.0, 1.0),
             );
             check_op(
-                Arc::new(MatmulAdd),
+                Arc::new(MatmulAdd::default()),
                 &[a, b, c],
                 &format!("matmul_add {sa:?} {sb:?} {sc:?}"),
             );
         }
         // The added value must have one element or the product's shape.
-        let e = MatmulAdd
+        let e = MatmulAdd::default()
             .output_shapes(&[
                 &Shape::new(&[3, 4]),
                 &Shape::new(&[4, 2]),

@@ -165,9 +165,9 @@ fn value_ref<'a, B: Borrow<Tensor>>(
     }
 }
 
-fn first_nonfinite(t: &Tensor) -> Option<(usize, f64)> {
-    t.data()
-        .iter()
+/// The first non-finite element of `x` and its index.
+pub(crate) fn first_nonfinite(x: &[f64]) -> Option<(usize, f64)> {
+    x.iter()
         .enumerate()
         .find(|(_, x)| !x.is_finite())
         .map(|(i, &x)| (i, x))
@@ -262,7 +262,7 @@ impl Evaluator {
                     got: t.shape().clone(),
                 });
             }
-            if trace && let Some((index, value)) = first_nonfinite(t) {
+            if trace && let Some((index, value)) = first_nonfinite(t.data()) {
                 return Err(EvalError::NonFiniteInput {
                     name: name.clone(),
                     value,
@@ -309,7 +309,7 @@ impl Evaluator {
             let saved = result.map_err(|e| op_err(e, &ins.location))?;
             if trace {
                 for (j, t) in outs.iter().enumerate() {
-                    if let Some((index, value)) = first_nonfinite(t) {
+                    if let Some((index, value)) = first_nonfinite(t.data()) {
                         return Err(EvalError::NonFinite {
                             op: ins.op.name().to_string(),
                             location: ins.location.clone(),
@@ -633,7 +633,7 @@ impl Evaluator {
                     &prog.values[v].shape,
                     &ins.location,
                 )?;
-                if trace && let Some((index, value)) = first_nonfinite(&g) {
+                if trace && let Some((index, value)) = first_nonfinite(g.data()) {
                     return Err(EvalError::NonFinite {
                         op: format!("{} (reverse derivative)", ins.op.name()),
                         location: ins.location.clone(),
@@ -727,7 +727,7 @@ impl Evaluator {
                     &prog.values[o].shape,
                     &ins.location,
                 )?;
-                if trace && let Some((index, value)) = first_nonfinite(&t) {
+                if trace && let Some((index, value)) = first_nonfinite(t.data()) {
                     return Err(EvalError::NonFinite {
                         op: format!("{} (forward derivative)", ins.op.name()),
                         location: ins.location.clone(),

@@ -33,9 +33,9 @@
 //!   sums' cotangents, and nothing else is kept.
 //!
 //! A vector kernel of more than one block of `SUM_BLOCK` (16384) elements, run on a
-//! thread of a rayon pool, splits its chunk loops into one part of whole blocks per
-//! thread of the pool (forward, linearizing and reverse; the forward-mode sweep stays on
-//! one thread). The results are the same bits on any number of threads: a full sum adds
+//! thread of a rayon pool of several threads, splits its chunk loops into one part per
+//! block, which the pool's threads take (forward, linearizing and reverse; the
+//! forward-mode sweep stays on one thread). The results are the same bits on any number of threads: a full sum adds
 //! each block on its own and the blocks in order (`LaneSum` in `reduce.rs`), a broadcast
 //! operand's cotangent is summed block by block and the block sums added in order, and a
 //! part stores and adds only in its own range of each input's cotangent (from its first
@@ -584,8 +584,8 @@ fn loan<T: Clone + Default + Send>(spares: &Spares<T>, n: usize, zeroed: bool) -
         && rayon::current_thread_index().is_some()
         && rayon::current_num_threads() > 1
     {
-        // A large fresh buffer is zeroed by the pool's threads (each then holds the
-        // first-level lines of its share).
+        // A large fresh buffer is zeroed by the pool's threads (each then has its share
+        // in its own cache, where the kernel's parts mostly write it again).
         use rayon::prelude::*;
         let m = n - data.len();
         data.par_extend(rayon::iter::repeat_n(T::default(), m));
@@ -728,22 +728,16 @@ impl Fused {
     /// `Affine` step names its product when the product is what overflowed, else its sum.
     fn scalar_nonfinite(&self, s: usize, x: f64, y: f64) -> OpError {
         match self.steps[s].op {
-            ScalarOp::Affine(k, _) if !(x * k).is_finite() => self.nonfinite(s, 0, x * k),
-            ScalarOp::Affine(..) => {
-                let (op, location) = self.members[self.step_member[s] as usize + 1].clone();
-                OpError::NonFinite {
-                    op,
-                    location,
-                    index: 0,
-                    value: y,
-                }
-            }
-            _ => self.nonfinite(s, 0, y),
+            ScalarOp::Affine(k, _) if !(x * k).is_finite() => self.nonfinite(s, 0, 0, x * k),
+            ScalarOp::Affine(..) => self.nonfinite(s, 1, 0, y),
+            _ => self.nonfinite(s, 0, 0, y),
         }
     }
 
-    fn nonfinite(&self, s: usize, index: usize, value: f64) -> OpError {
-        let (op, location) = self.members[self.step_member[s] as usize].clone();
+    /// The non-finite error of member `m` of step `s` (the second of a merged pair is
+    /// `m = 1`) at element `index`.
+    fn nonfinite(&self, s: usize, m: usize, index: usize, value: f64) -> OpError {
+        let (op, location) = self.members[self.step_member[s] as usize + m].clone();
         OpError::NonFinite {
             op,
             location,
@@ -1129,18 +1123,17 @@ impl Fused {
                 // The difference's adjoint, 2 g (a - b) (the square's formula), into the
                 // step's own lanes; then the step passes it on as the difference.
                 let (own, rest) = sw.adj.data[id * w..].split_at_mut(w);
-                let g = match gstate {
-                    Adj::Const(k) => Some(Lane::C(k)),
-                    Adj::Alias(src, _) => {
+                let (g, sign) = match gstate {
+                    Adj::Const(k) => (Some(Lane::C(k)), 1.0),
+                    Adj::Alias(src, neg) => {
                         let o = (src as usize - id - 1) * w;
-                        Some(Lane::S(&rest[o..o + len]))
+                        (
+                            Some(Lane::S(&rest[o..o + len])),
+                            if neg { -1.0 } else { 1.0 },
+                        )
                     }
                     // Its own lanes: scaled in place.
-                    _ => None,
-                };
-                let sign = match gstate {
-                    Adj::Alias(_, true) => -1.0,
-                    _ => 1.0,
+                    _ => (None, 1.0),
                 };
                 sqdiff_adjoint(x, bv, g, sign, &mut own[..len]);
                 sw.state[id] = Adj::Lanes;
@@ -1177,9 +1170,9 @@ impl Fused {
                     _ if let Adj::Alias(src, neg) = state[a] => {
                         state[a] = Adj::Lanes;
                         let o = (src as usize - id) * w;
-                        let base = (&hi[o..o + len], if neg { -1.0 } else { 1.0 });
+                        let from = Acc::From(&hi[o..o + len], if neg { -1.0 } else { 1.0 });
                         let ga = &mut lo[a * w..a * w + len];
-                        adjoint_unary(op, x, y, gy, gsign, ga, Acc::From(base.0, base.1));
+                        adjoint_unary(op, x, y, gy, gsign, ga, from);
                     }
                     _ => {
                         let first = take_lanes(state, lo, hi, id, a, w, len);
@@ -1334,22 +1327,15 @@ impl Fused {
     /// finds blocks to take. (One part per thread measured the same on 2 cores.)
     fn parts(&self) -> SmallVec<[(usize, usize); 8]> {
         let n = self.numel;
-        let blocks = n.div_ceil(SUM_BLOCK);
-        let p = if blocks < 2
+        if n <= SUM_BLOCK
             || rayon::current_thread_index().is_none()
             || rayon::current_num_threads() < 2
         {
-            1
-        } else {
-            blocks
-        };
-        (0..p)
-            .map(|i| {
-                (
-                    (i * blocks / p * SUM_BLOCK).min(n),
-                    ((i + 1) * blocks / p * SUM_BLOCK).min(n),
-                )
-            })
+            return smallvec::smallvec![(0, n)];
+        }
+        (0..n)
+            .step_by(SUM_BLOCK)
+            .map(|s| (s, (s + SUM_BLOCK).min(n)))
             .collect()
     }
 
@@ -1726,23 +1712,17 @@ impl Fused {
             } else {
                 &regs.data[s * n..(s + 1) * n]
             };
-            if let Some((i, &v)) = vals.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+            if let Some((i, v)) = crate::eval::first_nonfinite(vals) {
                 if st.op == ScalarOp::SqDiff {
                     // The difference, or (when it is finite) its square, failed.
                     let lane = |id: u32| self.lane(ins, &regs.data, id as usize, 0, n, n).at(i);
                     let d = lane(st.a) - lane(st.b);
                     if d.is_finite() {
-                        let (op, location) = self.members[self.step_member[s] as usize + 1].clone();
-                        return Err(OpError::NonFinite {
-                            op,
-                            location,
-                            index: i,
-                            value: v,
-                        });
+                        return Err(self.nonfinite(s, 1, i, v));
                     }
-                    return Err(self.nonfinite(s, i, d));
+                    return Err(self.nonfinite(s, 0, i, d));
                 }
-                return Err(self.nonfinite(s, i, v));
+                return Err(self.nonfinite(s, 0, i, v));
             }
         }
         for (t, &o) in outputs.iter_mut().zip(&self.outputs) {

@@ -293,8 +293,8 @@ pub struct MatmulAdd {
 impl MatmulAdd {
     /// The error of a non-finite element of member `m`'s value, if there is one.
     fn check(&self, m: usize, v: &[f64]) -> Result<(), OpError> {
-        match v.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            Some((index, &value)) => Err(OpError::NonFinite {
+        match crate::eval::first_nonfinite(v) {
+            Some((index, value)) => Err(OpError::NonFinite {
                 op: self.members[m].0.clone(),
                 location: self.members[m].1.clone(),
                 index,

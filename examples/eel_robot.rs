@@ -93,7 +93,7 @@ const NJ: usize = 9;
 
 fn snapshot(model: &mut eel::Model, d: &Design) -> Result<Snapshot, Box<dyn std::error::Error>> {
     model.set_param("frequency", Tensor::scalar(d.f))?;
-    model.set_param("pressure", Tensor::scalar(d.p))?;
+    model.set_param("pressure", Tensor::scalar(d.p * 1e3))?;
     model.set_param(
         "width",
         Tensor::new(eel::runtime::Shape::new(&[4]), d.w.to_vec())?,

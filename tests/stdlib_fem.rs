@@ -151,3 +151,47 @@ fn a_failed_fem_solve_points_at_its_call() {
     );
     assert_eq!(m.sources.line_col(d.span.file, d.span.start), (line, 11));
 }
+
+/// A mesh Gmsh wrote (second order, format 2.2, binary; `stdlib/tests/data/gmsh/make.py`):
+/// the 100 x 20 x 20 mm bar clamped at x = 0 under a uniform pressure on its top face,
+/// `fem.solve` with quadratic tetrahedra against Timoshenko's tip deflection
+/// `q L^4 / (8 E I) + q L^2 / (2 k G A)` (q = p b, Cowper's k = 10 (1 + nu) / (12 + 11 nu)).
+/// The fully clamped end (no Poisson contraction there) makes the solid slightly stiffer:
+/// measured -2.0 %; tolerance 5 %. Linear tetrahedra lock on the same mesh (stiffer still).
+#[test]
+fn a_gmsh_cantilever_bends_as_timoshenko_says() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mesh = root.join("stdlib/tests/data/gmsh/bar_o2_v22_bin.msh");
+    let (e, nu, p, l, b, h): (f64, f64, f64, f64, f64, f64) = (1e6, 0.3, 1.0, 0.1, 0.02, 0.02);
+    let tip = |element: &str| -> f64 {
+        let text = format!(
+            "use fem\n\
+             let mesh = \"{}\"\n\
+             let X = fem.nodes(mesh = mesh)\n\
+             let sol = fem.solve(X, [{}], [{}], {p}, mesh = mesh, plus = [12], fix_tags = [11],\n\
+                                 element = \"{element}\")\n\
+             report min_reduce(sol.displacement[:, 2])\n",
+            mesh.display(),
+            e / (2.0 * (1.0 + nu)),
+            e * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)),
+        );
+        let m = eel::compile_str("cantilever.eel", &text).unwrap_or_else(|e| panic!("{e}"));
+        let mut ev = m.program.evaluator();
+        let out = m.evaluate(&mut ev, &[]).unwrap_or_else(|e| panic!("{e:?}"));
+        -out.reports[0].data()[0]
+    };
+    let (q, i, a) = (p * b, b * h * h * h / 12.0, b * h);
+    let k = 10.0 * (1.0 + nu) / (12.0 + 11.0 * nu);
+    let g = e / (2.0 * (1.0 + nu));
+    let want = q * l.powi(4) / (8.0 * e * i) + q * l * l / (2.0 * k * g * a);
+    let (p2, p1) = (tip("p2"), tip("p1"));
+    eprintln!(
+        "tip deflection: p2 {p2:.5e} m, p1 {p1:.5e} m, Timoshenko {want:.5e} m ({:+.2} %)",
+        100.0 * (p2 / want - 1.0)
+    );
+    assert!(
+        (p2 / want - 1.0).abs() <= 0.05,
+        "p2 {p2:e} against {want:e}"
+    );
+    assert!(p1 < p2, "linear tetrahedra lock: {p1:e} < {p2:e}");
+}

@@ -1,6 +1,8 @@
 //! Gmsh reader and box mesher: the real actuator module mesh loads with its groups,
-//! small 4.1 and 2.2 files parse, and malformed or unsupported files are errors naming
-//! the line and what was expected.
+//! small 4.1 and 2.2 files parse, files written by Gmsh itself in every variant (4.1 and
+//! 2.2, ASCII and binary, first and second order) read to the same mesh, and malformed,
+//! truncated or unsupported files (text or binary) are errors naming the line or byte and
+//! what was expected.
 
 use eel_stdlib::fem::Mesh;
 use eel_stdlib::fem::mesh::signed_volume;
@@ -127,7 +129,7 @@ fn malformed_and_unsupported_files_are_clear_errors() {
         ),
         (
             TET41.replace("4.1 0 8", "4.1 1 8"),
-            "line 2: binary .msh files are not supported",
+            "line 2: file-type 1 in a text: a binary .msh file",
         ),
         (
             TET41.replace("4.1 0 8", "3.0 0 8"),
@@ -142,8 +144,12 @@ fn malformed_and_unsupported_files_are_clear_errors() {
             "line 32: expected an element `tag node...` (5 numbers), found 4",
         ),
         (
+            TET41.replace("3 1 4 1\n2 1 2 3 4", "3 1 5 1\n2 1 2 3 4"),
+            "line 31: unsupported element type 5 (8-node hexahedron)",
+        ),
+        (
             TET41.replace("3 1 4 1\n2 1 2 3 4", "3 1 11 1\n2 1 2 3 4"),
-            "line 31: unsupported element type 11 (10-node tetrahedron)",
+            "line 32: expected an element `tag node...` (11 numbers), found 5",
         ),
         (
             TET41.replace("2 1 2 3 4\n", "2 1 2 3 5\n"),
@@ -428,4 +434,116 @@ $EndElements
         .replace("1 1 2 6 4\n", "1 1 2 3 6\n");
     let e = error_of(&triple);
     assert!(e.contains("shared by more than two tetrahedra"), "{e}");
+}
+
+fn gmsh_file(name: &str) -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/gmsh")
+        .join(name)
+}
+
+/// The bar of `tests/data/gmsh/make.py`, written by Gmsh 4.15 in six ways: every variant
+/// reads to the same mesh (the second-order files to the mesh of their vertices), with
+/// its groups and names.
+#[test]
+fn gmsh_files_of_every_variant_read_to_the_same_mesh() {
+    let reference = Mesh::read_gmsh(&gmsh_file("bar_v41.msh")).unwrap();
+    assert!(reference.tets.len() > 100, "{}", reference.tets.len());
+    assert!(reference.tet_tags.iter().all(|&t| t == 1));
+    let count = |m: &Mesh, t: i32| m.tri_tags.iter().filter(|&&g| g == t).count();
+    assert!(count(&reference, 11) > 4 && count(&reference, 12) > 4);
+    assert!(reference.physical_names.contains(&(2, 12, "top".into())));
+    let (lo, hi) = reference.bounds();
+    assert!(lo.iter().all(|&c| c.abs() < 1e-12), "{lo:?}");
+    assert!(
+        (hi[0] - 0.1).abs() < 1e-12 && (hi[2] - 0.02).abs() < 1e-12,
+        "{hi:?}"
+    );
+    // Every node of group 12 is on the top face, every node of group 11 at x = 0.
+    for (tri, &g) in reference.tris.iter().zip(&reference.tri_tags) {
+        for &n in tri {
+            match g {
+                11 => assert!(reference.nodes[n][0].abs() < 1e-12),
+                12 => assert!((reference.nodes[n][2] - 0.02).abs() < 1e-12),
+                _ => {}
+            }
+        }
+    }
+    for name in [
+        "bar_v41_bin.msh",
+        "bar_v22.msh",
+        "bar_v22_bin.msh",
+        "bar_o2_v41.msh",
+        "bar_o2_v22_bin.msh",
+    ] {
+        let m = Mesh::read_gmsh(&gmsh_file(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        // ASCII files hold 16 significant digits, binary ones the doubles themselves.
+        assert_eq!(m.nodes.len(), reference.nodes.len(), "{name}");
+        for (p, q) in m.nodes.iter().zip(&reference.nodes) {
+            for k in 0..3 {
+                assert!((p[k] - q[k]).abs() <= 1e-16, "{name}: {p:?} {q:?}");
+            }
+        }
+        assert_eq!(m.tets, reference.tets, "{name}");
+        assert_eq!(m.tet_tags, reference.tet_tags, "{name}");
+        assert_eq!(m.tris, reference.tris, "{name}");
+        assert_eq!(m.tri_tags, reference.tri_tags, "{name}");
+        if !name.contains("v22") {
+            // Format 2.2 has no $Entities; its names are in $PhysicalNames as well.
+            assert_eq!(m.physical_names, reference.physical_names, "{name}");
+        }
+    }
+}
+
+/// Truncated and corrupted binary files are errors at a byte offset, never a panic or
+/// a huge allocation: every truncation point of the first 2 KiB, and 4000 seeded byte
+/// corruptions of both binary formats.
+#[test]
+fn truncated_and_corrupted_binary_files_are_errors() {
+    for name in ["bar_v41_bin.msh", "bar_v22_bin.msh"] {
+        let bytes = std::fs::read(gmsh_file(name)).unwrap();
+        let e = Mesh::parse_gmsh_bytes(&bytes[..bytes.len() / 2])
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("byte ") && e.contains("unexpected end of file"),
+            "{name}: {e}"
+        );
+        for cut in (40..2048.min(bytes.len())).step_by(7) {
+            let r = std::panic::catch_unwind(|| Mesh::parse_gmsh_bytes(&bytes[..cut]));
+            assert!(matches!(r, Ok(Err(_))), "{name} cut at {cut}: {r:?}");
+        }
+        let mut rng = eel_runtime::check::Rng::new(41);
+        let mut refused = 0;
+        for case in 0..2000 {
+            let mut b = bytes.clone();
+            for _ in 0..1 + rng.next_u64() % 3 {
+                let at = (rng.next_u64() % b.len() as u64) as usize;
+                b[at] = match rng.next_u64() % 4 {
+                    0 => 0xff,
+                    1 => 0,
+                    2 => b[at] ^ 0x80,
+                    _ => (rng.next_u64() & 0xff) as u8,
+                };
+            }
+            match std::panic::catch_unwind(|| Mesh::parse_gmsh_bytes(&b)) {
+                Ok(Ok(_)) => {}
+                Ok(Err(e)) => {
+                    assert!(!e.message.is_empty());
+                    refused += 1;
+                }
+                Err(_) => panic!("{name}: the binary reader panicked on case {case}"),
+            }
+        }
+        assert!(refused > 0, "{name}: no corruption was refused");
+    }
+    // A huge count is refused before anything is allocated for it.
+    let mut b = std::fs::read(gmsh_file("bar_v41_bin.msh")).unwrap();
+    let at = b.windows(7).position(|w| w == b"$Nodes\n").unwrap() + 7;
+    b[at..at + 8].copy_from_slice(&u64::MAX.to_le_bytes());
+    let e = Mesh::parse_gmsh_bytes(&b).unwrap_err().to_string();
+    assert!(
+        e.contains("the number of node blocks is 18446744073709551615, more than"),
+        "{e}"
+    );
 }

@@ -1,15 +1,18 @@
-//! Tetrahedral meshes: a reader for Gmsh `.msh` files (format 4.1 and 2.2, ASCII) with
-//! physical groups, and a structured box mesher for tests.
+//! Tetrahedral meshes: a reader for Gmsh `.msh` files (formats 4.1 and 2.2, ASCII or
+//! binary) with physical groups, and a structured box mesher for tests.
 //!
 //! A [`Mesh`] holds node coordinates, linear tetrahedra (positively oriented: the reader
 //! swaps two nodes of a tetrahedron with negative volume), the physical tag of each
 //! tetrahedron, and the triangles of the physical surface groups with their tags. Only
 //! nodes used by a tetrahedron are kept (in file order), so every node carries stiffness.
 //!
-//! Supported element types: 15 (point) and 1 (line) are skipped, 2 (3-node triangle) and
-//! 4 (4-node tetrahedron) are read; anything else (quadratic elements, hexahedra, quads)
-//! is an error naming the type and the line. Binary files and partitioned meshes are
-//! errors too.
+//! Supported element types: points (15) and lines (1, 8) are skipped; triangles (2, and
+//! the 6-node 9) and tetrahedra (4, and the 10-node 11) are read by their corner nodes,
+//! which Gmsh writes first, so a second-order mesh gives the linear mesh of its vertices
+//! (its edge nodes are dropped; `fem.solve`'s `element = "p2"` rebuilds straight-edged
+//! quadratic elements on it). Anything else (hexahedra, prisms, pyramids, quads,
+//! higher orders) is an error naming the type and the line. Partitioned meshes are errors
+//! too. Binary files go through `mesh_binary` into the same checks.
 
 use std::collections::HashMap;
 use std::fmt;
@@ -110,7 +113,7 @@ impl<'a> Lines<'a> {
     }
 }
 
-fn clip(s: &str) -> String {
+pub(crate) fn clip(s: &str) -> String {
     if s.chars().count() > 40 {
         format!("{}...", s.chars().take(40).collect::<String>())
     } else {
@@ -127,7 +130,7 @@ const MIN_SHAPE: f64 = 1e-10;
 pub const MAX_COORDINATE: f64 = 1e75;
 
 /// Why coordinates `x` cannot be a node's, if they cannot.
-fn bad_coordinates(x: &[f64]) -> Option<String> {
+pub(crate) fn bad_coordinates(x: &[f64]) -> Option<String> {
     if x.iter().any(|v| !v.is_finite()) {
         return Some("non-finite coordinates".into());
     }
@@ -218,29 +221,137 @@ fn element_name(t: i64) -> &'static str {
     }
 }
 
-/// Raw mesh before node compaction: node tags, tets and tris by node tag.
+/// Raw mesh before node compaction: node tags, tets and tris by node tag (each with its
+/// physical tag and the line, or for a binary file the byte offset, it was read at).
 #[derive(Default)]
-struct Raw {
-    node_tags: Vec<usize>,
-    coords: Vec<[f64; 3]>,
-    tets: Vec<([usize; 4], i32, usize)>,
-    tris: Vec<([usize; 3], i32, usize)>,
-    names: Vec<(usize, i32, String)>,
+pub(crate) struct Raw {
+    pub(crate) node_tags: Vec<usize>,
+    pub(crate) coords: Vec<[f64; 3]>,
+    pub(crate) tets: Vec<([usize; 4], i32, usize)>,
+    pub(crate) tris: Vec<([usize; 3], i32, usize)>,
+    pub(crate) names: Vec<(usize, i32, String)>,
+}
+
+/// What the reader does with one element type.
+#[derive(Clone, Copy)]
+pub(crate) struct Kind {
+    /// The number of nodes an element of the type lists.
+    pub(crate) nodes: usize,
+    /// 3 for a triangle, 4 for a tetrahedron (their corners are the first nodes), 0 for
+    /// a skipped point or line.
+    corners: usize,
+}
+
+impl Kind {
+    /// Records one element with nodes `v` (node tags) and the physical tags of its
+    /// entity: a tetrahedron with the first tag (0 without one), a triangle once per tag.
+    pub(crate) fn push(self, raw: &mut Raw, v: &[usize], tags: &[i32], line: usize) {
+        match self.corners {
+            4 => raw.tets.push((
+                [v[0], v[1], v[2], v[3]],
+                tags.first().copied().unwrap_or(0),
+                line,
+            )),
+            3 => {
+                let t = [v[0], v[1], v[2]];
+                if tags.is_empty() {
+                    raw.tris.push((t, 0, line));
+                }
+                for &g in tags {
+                    raw.tris.push((t, g, line));
+                }
+            }
+            _ => {}
+        }
+    }
+}
+
+/// How the reader treats Gmsh element type `t`, or why it cannot.
+pub(crate) fn element_kind(t: i64) -> Result<Kind, String> {
+    let (nodes, corners) = match t {
+        15 => (1, 0),
+        1 => (2, 0),
+        8 => (3, 0),
+        2 => (3, 3),
+        9 => (6, 3),
+        4 => (4, 4),
+        11 => (10, 4),
+        t => {
+            return Err(format!(
+                "unsupported element type {t} ({}); only points, lines, triangles and tetrahedra of order 1 or 2 are read",
+                element_name(t)
+            ));
+        }
+    };
+    Ok(Kind { nodes, corners })
 }
 
 impl Mesh {
-    /// Reads a Gmsh `.msh` file (4.1 or 2.2 ASCII).
+    /// Reads a Gmsh `.msh` file (4.1 or 2.2, ASCII or binary).
     pub fn read_gmsh(path: &Path) -> Result<Mesh, MeshError> {
         let bytes = crate::io::read_bytes(path, crate::io::MAX_FILE_BYTES)
             .map_err(|message| MeshError { line: 0, message })?;
-        let text = String::from_utf8(bytes).map_err(|_| MeshError {
-            line: 0,
-            message: format!(
-                "`{}` is not a text file (binary .msh files are not supported; save as ASCII)",
-                path.display()
+        Mesh::parse_gmsh_bytes(&bytes).map_err(|e| {
+            if e.line == 0 && e.message.starts_with("not a .msh file") {
+                MeshError {
+                    line: 0,
+                    message: format!("`{}` is {}", path.display(), e.message),
+                }
+            } else {
+                e
+            }
+        })
+    }
+
+    /// Parses the bytes of a Gmsh `.msh` file: ASCII (as [`Mesh::parse_gmsh`]) or binary
+    /// (file-type 1 on the format line; errors then name byte offsets instead of lines).
+    pub fn parse_gmsh_bytes(bytes: &[u8]) -> Result<Mesh, MeshError> {
+        // The first two lines are ASCII in both variants: `$MeshFormat`, `4.1 1 8`.
+        let mut lines = bytes.splitn(3, |&b| b == b'\n');
+        let first = lines.next().unwrap_or_default();
+        let second = lines.next().unwrap_or_default();
+        let head = std::str::from_utf8(second).unwrap_or("");
+        let f: Vec<&str> = head.split_whitespace().collect();
+        let binary = std::str::from_utf8(first).is_ok_and(|l| l.trim() == "$MeshFormat")
+            && f.len() >= 3
+            && f[1] == "1";
+        if binary {
+            let v4 = match f[0] {
+                "4.1" => true,
+                "2.2" | "2.1" | "2" => false,
+                v => {
+                    return err(
+                        2,
+                        format!("unsupported .msh version {v} (supported: 4.1 and 2.2)"),
+                    );
+                }
+            };
+            let Ok(size_t) = f[2].parse::<usize>() else {
+                return err(2, format!("expected the data-size, found `{}`", clip(f[2])));
+            };
+            let pos = first.len() + second.len() + 2;
+            let raw = crate::fem::mesh_binary::parse(bytes, pos, v4, size_t)?;
+            return Mesh::from_raw(raw).map_err(|e| {
+                if e.line > 0 {
+                    MeshError {
+                        line: 0,
+                        message: format!("byte {}: {}", e.line, e.message),
+                    }
+                } else {
+                    e
+                }
+            });
+        }
+        match std::str::from_utf8(bytes) {
+            Ok(text) => Mesh::parse_gmsh(text),
+            Err(e) => err(
+                0,
+                format!(
+                    "not a .msh file: invalid UTF-8 at byte {} and no binary format line `4.1 1 8`",
+                    e.valid_up_to()
+                ),
             ),
-        })?;
-        Mesh::parse_gmsh(&text)
+        }
     }
 
     /// Parses the text of a Gmsh `.msh` file (4.1 or 2.2 ASCII).
@@ -261,7 +372,10 @@ impl Mesh {
         if f[1] != "0" {
             return err(
                 n,
-                "binary .msh files are not supported (file-type 1); save as ASCII",
+                format!(
+                    "file-type {} in a text: a binary .msh file (file-type 1) must be read as bytes (Mesh::parse_gmsh_bytes)",
+                    clip(f[1])
+                ),
             );
         }
         let v4 = match f[0] {
@@ -270,7 +384,7 @@ impl Mesh {
             v => {
                 return err(
                     n,
-                    format!("unsupported .msh version {v} (supported: 4.1 and 2.2 ASCII)"),
+                    format!("unsupported .msh version {v} (supported: 4.1 and 2.2)"),
                 );
             }
         };
@@ -553,6 +667,13 @@ impl Mesh {
         };
         tags.sort_unstable();
         tags.dedup();
+        if tags.iter().all(|&t| t == 0) {
+            let kind = if dim == 2 { "Surface" } else { "Volume" };
+            return format!(
+                "none: no physical {} group is defined (in Gmsh, name the faces with `Physical {kind}`; elements outside every group get tag 0)",
+                if dim == 2 { "surface" } else { "volume" }
+            );
+        }
         tags.iter()
             .map(|t| {
                 match self
@@ -722,40 +843,11 @@ fn read_elements4(
         let b = nums::<i64>(n, l, 4, "an element block header `dim tag type count`")?;
         let (dim, etag, ty, count) = (b[0] as usize, b[1], b[2], b[3].max(0) as usize);
         let tags = phys.get(&(dim, etag)).cloned().unwrap_or_default();
-        let nn = match ty {
-            15 => 1,
-            1 => 2,
-            2 => 3,
-            4 => 4,
-            t => {
-                return err(
-                    n,
-                    format!(
-                        "unsupported element type {t} ({}); only points, lines, 3-node triangles and 4-node tetrahedra are read",
-                        element_name(t)
-                    ),
-                );
-            }
-        };
+        let kind = element_kind(ty).or_else(|m| err(n, m))?;
         for _ in 0..count {
             let (n, l) = ls.next("an element `tag node...`")?;
-            let v = nums::<usize>(n, l, nn + 1, "an element `tag node...`")?;
-            match ty {
-                4 => {
-                    let t = [v[1], v[2], v[3], v[4]];
-                    raw.tets.push((t, tags.first().copied().unwrap_or(0), n));
-                }
-                2 => {
-                    let t = [v[1], v[2], v[3]];
-                    if tags.is_empty() {
-                        raw.tris.push((t, 0, n));
-                    }
-                    for &g in &tags {
-                        raw.tris.push((t, g, n));
-                    }
-                }
-                _ => {}
-            }
+            let v = nums::<usize>(n, l, kind.nodes + 1, "an element `tag node...`")?;
+            kind.push(raw, &v[1..], &tags, n);
         }
         seen += count;
     }
@@ -793,21 +885,8 @@ fn read_elements2(ls: &mut Lines<'_>, raw: &mut Raw) -> Result<(), MeshError> {
         let (n, l) = ls.next("an element `tag type ntags tags... nodes...`")?;
         let v = nums::<i64>(n, l, 3, "an element `tag type ntags tags... nodes...`")?;
         let (ty, ntags) = (v[1], v[2].max(0) as usize);
-        let nn = match ty {
-            15 => 1,
-            1 => 2,
-            2 => 3,
-            4 => 4,
-            t => {
-                return err(
-                    n,
-                    format!(
-                        "unsupported element type {t} ({}); only points, lines, 3-node triangles and 4-node tetrahedra are read",
-                        element_name(t)
-                    ),
-                );
-            }
-        };
+        let kind = element_kind(ty).or_else(|m| err(n, m))?;
+        let nn = kind.nodes;
         if ntags > v.len() || v.len() < 3 + ntags + nn {
             return err(
                 n,
@@ -822,15 +901,9 @@ fn read_elements2(ls: &mut Lines<'_>, raw: &mut Raw) -> Result<(), MeshError> {
         let phys = if ntags > 0 { v[3] as i32 } else { 0 };
         let nodes: Vec<usize> = v[3 + ntags..3 + ntags + nn]
             .iter()
-            .map(|&x| x as usize)
+            .map(|&x| x.max(0) as usize)
             .collect();
-        match ty {
-            4 => raw
-                .tets
-                .push(([nodes[0], nodes[1], nodes[2], nodes[3]], phys, n)),
-            2 => raw.tris.push(([nodes[0], nodes[1], nodes[2]], phys, n)),
-            _ => {}
-        }
+        kind.push(raw, &nodes, &[phys], n);
     }
     ls.expect("$EndElements")
 }

@@ -23,6 +23,7 @@
 
 pub mod kernel;
 pub mod mesh;
+mod mesh_binary;
 pub mod ops;
 pub mod p2;
 pub mod solid;

@@ -316,16 +316,7 @@ impl Mesh {
             && f.len() >= 3
             && f[1] == "1";
         if binary {
-            let v4 = match f[0] {
-                "4.1" => true,
-                "2.2" | "2.1" | "2" => false,
-                v => {
-                    return err(
-                        2,
-                        format!("unsupported .msh version {v} (supported: 4.1 and 2.2)"),
-                    );
-                }
-            };
+            let v4 = version_4(f[0]).or_else(|m| err(2, m))?;
             let Ok(size_t) = f[2].parse::<usize>() else {
                 return err(2, format!("expected the data-size, found `{}`", clip(f[2])));
             };
@@ -378,16 +369,7 @@ impl Mesh {
                 ),
             );
         }
-        let v4 = match f[0] {
-            "4.1" => true,
-            "2.2" | "2.1" | "2" => false,
-            v => {
-                return err(
-                    n,
-                    format!("unsupported .msh version {v} (supported: 4.1 and 2.2)"),
-                );
-            }
-        };
+        let v4 = version_4(f[0]).or_else(|m| err(n, m))?;
         ls.expect("$EndMeshFormat")?;
         let mut raw = Raw::default();
         // Physical tags of entities (4.1): (dim, entity tag) -> physical tags.
@@ -732,27 +714,39 @@ pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     ]
 }
 
+/// One line `dim tag "name"` of `$PhysicalNames`.
+pub(crate) fn physical_name(l: &str) -> Result<(usize, i32, String), String> {
+    let mut it = l.splitn(3, char::is_whitespace);
+    let dim = it.next().and_then(|s| s.parse::<usize>().ok());
+    let tag = it.next().and_then(|s| s.trim().parse::<i32>().ok());
+    let name = it.next().map(|s| s.trim().trim_matches('"').to_string());
+    match (dim, tag, name) {
+        (Some(d), Some(t), Some(s)) => Ok((d, t, s)),
+        _ => Err(format!(
+            "expected a physical name `dim tag \"name\"`, found `{}`",
+            clip(l)
+        )),
+    }
+}
+
+/// Whether a format line's version is 4.1 (true) or 2.x (false), or why it is neither.
+fn version_4(v: &str) -> Result<bool, String> {
+    match v {
+        "4.1" => Ok(true),
+        "2.2" | "2.1" | "2" => Ok(false),
+        v => Err(format!(
+            "unsupported .msh version {} (supported: 4.1 and 2.2)",
+            clip(v)
+        )),
+    }
+}
+
 fn read_names(ls: &mut Lines<'_>, raw: &mut Raw) -> Result<(), MeshError> {
     let (n, l) = ls.next("the number of physical names")?;
     let count = nums::<usize>(n, l, 1, "the number of physical names")?[0];
     for _ in 0..count {
         let (n, l) = ls.next("a physical name `dim tag \"name\"`")?;
-        let mut it = l.splitn(3, char::is_whitespace);
-        let dim = it.next().and_then(|s| s.parse::<usize>().ok());
-        let tag = it.next().and_then(|s| s.trim().parse::<i32>().ok());
-        let name = it.next().map(|s| s.trim().trim_matches('"').to_string());
-        match (dim, tag, name) {
-            (Some(d), Some(t), Some(s)) => raw.names.push((d, t, s)),
-            _ => {
-                return err(
-                    n,
-                    format!(
-                        "expected a physical name `dim tag \"name\"`, found `{}`",
-                        clip(l)
-                    ),
-                );
-            }
-        }
+        raw.names.push(physical_name(l).or_else(|m| err(n, m))?);
     }
     ls.expect("$EndPhysicalNames")
 }

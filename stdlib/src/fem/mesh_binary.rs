@@ -5,7 +5,7 @@
 //! markers stay ASCII lines. The result is the same [`Raw`] mesh the ASCII reader builds,
 //! so both go through the same checks; errors name the byte offset of the field.
 
-use super::mesh::{MeshError, Raw, bad_coordinates, element_kind};
+use super::mesh::{MeshError, Raw, bad_coordinates, element_kind, physical_name};
 use std::collections::HashMap;
 
 /// Reads the fields of a binary `.msh` file in its byte order.
@@ -95,6 +95,19 @@ impl<'a> Cursor<'a> {
         }
     }
 
+    /// A count written as an ASCII line (format 2.2's node and element counts, the
+    /// number of physical names).
+    fn ascii_count(&mut self, what: &str) -> Result<usize, MeshError> {
+        let p = self.pos;
+        let l = self.line(what)?;
+        l.parse::<usize>().or_else(|_| {
+            at(
+                p,
+                format!("expected {what}, found `{}`", super::mesh::clip(l)),
+            )
+        })
+    }
+
     fn expect(&mut self, tag: &str) -> Result<(), MeshError> {
         let pos = self.pos;
         let l = self.line(tag)?;
@@ -136,36 +149,11 @@ pub(crate) fn parse(bytes: &[u8], pos: usize, v4: bool, size_t: usize) -> Result
         let Ok(l) = c.line("a section") else { break };
         match l {
             "$PhysicalNames" => {
-                let count_at = c.pos;
-                let n = c.line("the number of physical names")?;
-                let Ok(count) = n.parse::<usize>() else {
-                    return at(
-                        count_at,
-                        format!(
-                            "expected the number of physical names, found `{}`",
-                            super::mesh::clip(n)
-                        ),
-                    );
-                };
+                let count = c.ascii_count("the number of physical names")?;
                 for _ in 0..count {
                     let p = c.pos;
                     let l = c.line("a physical name `dim tag \"name\"`")?;
-                    let mut it = l.splitn(3, char::is_whitespace);
-                    let dim = it.next().and_then(|s| s.parse::<usize>().ok());
-                    let tag = it.next().and_then(|s| s.trim().parse::<i32>().ok());
-                    let name = it.next().map(|s| s.trim().trim_matches('"').to_string());
-                    match (dim, tag, name) {
-                        (Some(d), Some(t), Some(s)) => raw.names.push((d, t, s)),
-                        _ => {
-                            return at(
-                                p,
-                                format!(
-                                    "expected a physical name `dim tag \"name\"`, found `{}`",
-                                    super::mesh::clip(l)
-                                ),
-                            );
-                        }
-                    }
+                    raw.names.push(physical_name(l).or_else(|m| at(p, m))?);
                 }
                 c.expect("$EndPhysicalNames")?;
             }
@@ -337,16 +325,7 @@ fn elements4(
 
 fn nodes2(c: &mut Cursor<'_>, raw: &mut Raw) -> Result<(), MeshError> {
     let p = c.pos;
-    let l = c.line("the number of nodes")?;
-    let Ok(count) = l.parse::<usize>() else {
-        return at(
-            p,
-            format!(
-                "expected the number of nodes, found `{}`",
-                super::mesh::clip(l)
-            ),
-        );
-    };
+    let count = c.ascii_count("the number of nodes")?;
     if count.saturating_mul(28) > c.bytes.len() - c.pos {
         return at(
             p,
@@ -374,17 +353,7 @@ fn nodes2(c: &mut Cursor<'_>, raw: &mut Raw) -> Result<(), MeshError> {
 }
 
 fn elements2(c: &mut Cursor<'_>, raw: &mut Raw) -> Result<(), MeshError> {
-    let p = c.pos;
-    let l = c.line("the number of elements")?;
-    let Ok(total) = l.parse::<usize>() else {
-        return at(
-            p,
-            format!(
-                "expected the number of elements, found `{}`",
-                super::mesh::clip(l)
-            ),
-        );
-    };
+    let total = c.ascii_count("the number of elements")?;
     let mut seen = 0usize;
     while seen < total {
         let ty_at = c.pos;

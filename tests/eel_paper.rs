@@ -96,16 +96,17 @@ fn table_2_in_paper_mode() {
 
 /// The paper-mode optimization model (head and coupler rods, module and tail sections,
 /// moment factors, the nose-marched kinematic friction): its adjoint gradient at the
-/// start matches central differences (the check of `eelc grad --check --step 1e-4`,
+/// start matches central differences (the check of `eelc grad --check --step 3e-5`,
 /// tolerance 1e-5). The differences are noise-limited at small steps (the start's 226 kPa
-/// swings the tail 4 cm): measured worst errors 1.6e-4 with step 6e-6, 6.1e-5 with 2e-5,
-/// 7.0e-6 with 1e-4.
+/// swings the tail 4 cm) and truncation-limited at large ones: with the trim written as
+/// the thrust/friction ratio, measured worst errors 1.8e-4 with step 6e-6 (1.03e-5 after
+/// the CLI's step study), 9.1e-6 with 3e-5, 1.8e-5 with 1e-4 (the height column).
 #[test]
 fn the_paper_mode_gradient_matches_finite_differences() {
     let model = compile("paper/dynamic.eel");
     let design = model.initial_design();
     let opts = CheckOptions {
-        step: 1e-4,
+        step: 3e-5,
         ..Default::default()
     };
     let rep = model

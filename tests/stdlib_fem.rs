@@ -195,3 +195,118 @@ fn a_gmsh_cantilever_bends_as_timoshenko_says() {
     );
     assert!(p1 < p2, "linear tetrahedra lock: {p1:e} < {p2:e}");
 }
+
+/// Lamé's thick-walled tube under internal pressure, in plane strain: a quarter of the
+/// tube (Gmsh mesh `stdlib/tests/data/gmsh/quarter_tube.msh`, a = 50 mm, b = 100 mm),
+/// symmetry planes x = 0 and y = 0 and both end faces on rollers (`roller_tags`: each
+/// plane holds its normal component only), pressure p on the inner face. Radial
+/// displacement `u(r) = (1 + nu) p a^2 / (E (b^2 - a^2)) ((1 - 2 nu) r + b^2 / r)` at
+/// every node of the inner and outer faces: P2 within 1 % (measured 0.29 %; the faceted
+/// circle of the linear mesh's vertices limits it), and the ends held only axially (the
+/// nodes there move radially as in the middle).
+#[test]
+fn a_thick_tube_on_rollers_expands_as_lame_says() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mesh = root.join("stdlib/tests/data/gmsh/quarter_tube.msh");
+    let (e, nu, p, a, b): (f64, f64, f64, f64, f64) = (1e6, 0.3, 10.0, 0.05, 0.1);
+    let text = format!(
+        "use fem\n\
+         let mesh = \"{}\"\n\
+         let X = fem.nodes(mesh = mesh)\n\
+         let sol = fem.solve(X, [{}], [{}], {p}, mesh = mesh, plus = [21],\n\
+                             roller_tags = [23, 24, 25, 26], element = \"p2\")\n\
+         report X, sol.displacement\n",
+        mesh.display(),
+        e / (2.0 * (1.0 + nu)),
+        e * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)),
+    );
+    let m = eel::compile_str("tube.eel", &text).unwrap_or_else(|e| panic!("{e}"));
+    let mut ev = m.program.evaluator();
+    let out = m.evaluate(&mut ev, &[]).unwrap_or_else(|e| panic!("{e:?}"));
+    let (x, u) = (out.reports[0].data(), out.reports[1].data());
+    let exact = |r: f64| {
+        (1.0 + nu) * p * a * a / (e * (b * b - a * a)) * ((1.0 - 2.0 * nu) * r + b * b / r)
+    };
+    let (mut worst, mut checked, mut worst_z) = (0.0f64, 0, 0.0f64);
+    for (xi, ui) in x.chunks(3).zip(u.chunks(3)) {
+        let r = xi[0].hypot(xi[1]);
+        worst_z = worst_z.max(ui[2].abs());
+        if (r - a).abs() < 1e-9 || (r - b).abs() < 1e-9 {
+            let ur = (ui[0] * xi[0] + ui[1] * xi[1]) / r;
+            worst = worst.max((ur / exact(r) - 1.0).abs());
+            checked += 1;
+        }
+    }
+    eprintln!(
+        "Lamé tube: {checked} nodes on the faces, worst radial error {:.3} %, largest axial displacement {worst_z:.2e} m (u(a) = {:.4e} m)",
+        100.0 * worst,
+        exact(a)
+    );
+    assert!(checked > 50, "{checked}");
+    assert!(worst <= 0.01, "radial displacement off by {worst:e}");
+    // Plane strain: the rollers on both ends keep the axial displacement near zero
+    // everywhere; it is not exactly zero because the facets of the curved inner face
+    // are not all parallel to the axis (measured 2.8e-4 of u(a)).
+    assert!(worst_z <= 1e-3 * exact(a), "axial displacement {worst_z:e}");
+}
+
+/// Roller supports that cannot be: a curved group, a box without its direction.
+#[test]
+fn bad_rollers_are_errors_naming_the_attribute() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mesh = root.join("stdlib/tests/data/gmsh/quarter_tube.msh");
+    for (attrs, want) in [
+        (
+            "roller_tags = [21, 23]",
+            "`roller_tags`: surface group 21 is not a plane perpendicular to x, y or z",
+        ),
+        (
+            "roller_box = [-1, 1, -1, 1, -0.001, 0.001]",
+            "`roller_dirs` takes one component (0 = x, 1 = y, 2 = z) per `roller_box` box: 1 box(es), got []",
+        ),
+        (
+            "roller_box = [-1, 1, -1, 1, -0.001, 0.001], roller_dirs = [3]",
+            "got [3]",
+        ),
+        ("roller_tags = [99]", "the mesh has no surface group 99"),
+    ] {
+        let text = format!(
+            "use fem\nlet mesh = \"{}\"\nlet sol = fem.solve(fem.nodes(mesh = mesh), [1e5], [1e5], 1, mesh = mesh, plus = [21], {attrs})\nreport sol.angle\n",
+            mesh.display()
+        );
+        let msg = match eel::compile_str("rollers.eel", &text) {
+            Err(e) => e.to_string(),
+            Ok(m) => {
+                let mut ev = m.program.evaluator();
+                format!("{:?}", m.evaluate(&mut ev, &[]).err())
+            }
+        };
+        assert!(msg.contains(want), "{attrs}: {msg}");
+    }
+}
+
+/// The adjoint of `fem.solve` with roller supports only (a box on three symmetry
+/// planes, pushed on the fourth face) against central differences: with respect to
+/// Young's modulus, the pressure and a stretch of the nodes (shape derivatives).
+/// Tolerance 1e-6 (the solve's tolerance 1e-10 over the step).
+#[test]
+fn fem_derivatives_on_rollers_match_central_differences() {
+    let text = "use fem\n\
+        design E = 2e5 in [1e5, 1e6] scale 1e-5\n\
+        design p = 3e3 in [1e3, 1e4] scale 1e-3\n\
+        design s = 1.0 in [0.5, 2]\n\
+        param nu = 0.3\n\
+        let X = fem.nodes(box = [0.04, 0.01, 0.01], cells = [4, 2, 2]) * stack(s, 1, 1)\n\
+        let sol = fem.solve(X, stack(E / (2 * (1 + nu))), stack(E * nu / ((1 + nu) * (1 - 2 * nu))), p,\n\
+                            box = [0.04, 0.01, 0.01], cells = [4, 2, 2], plus = [2],\n\
+                            roller_tags = [1, 3, 5], rtol = 1e-12)\n\
+        minimize sol.work * 1e6\n\
+        subject to sum(sol.displacement[:, 0]) * 1e4 <= 1 [m]\n";
+    let m = eel::compile_str("rollers_grad.eel", text).unwrap_or_else(|e| panic!("{e}"));
+    let rep = m
+        .check_derivatives(&m.initial_design(), &eel::runtime::CheckOptions::default())
+        .unwrap()
+        .expect("an objective and a constraint");
+    eprintln!("fem.solve on rollers: {rep}");
+    assert!(rep.fd_error <= 1e-6, "{rep}");
+}

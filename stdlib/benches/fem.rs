@@ -31,6 +31,7 @@ pub fn module_config() -> SolveConfig {
         // Mid-plane x = 40 mm, |z| <= 10 mm, clamped.
         fix_box: vec![0.04 - e, 0.04 + e, -1.0, 1.0, -0.01, 0.01],
         fix_tags: vec![],
+        rollers: Default::default(),
         // Constraint plate |z| <= 1.5 mm and the end walls (6 mm) are fiberglass.
         stiff_box: vec![
             -1.0,

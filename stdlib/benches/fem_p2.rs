@@ -37,6 +37,7 @@ fn config(element: Element) -> SolveConfig {
         minus: vec![507],
         fix_box: vec![0.04 - e, 0.04 + e, -1.0, 1.0, -0.01, 0.01],
         fix_tags: vec![],
+        rollers: Default::default(),
         #[rustfmt::skip]
         stiff_box: vec![
             -1.0, 1.0, -1.0, 1.0, -t, t,
@@ -144,6 +145,7 @@ fn block(element: Element, k: usize) {
         minus: vec![6],
         fix_box: vec![],
         fix_tags: vec![1],
+        rollers: Default::default(),
         stiff_box: vec![-1.0, 1.0, -1.0, 1.0, 0.008 - e, 0.012 + e],
         settings: NewtonSettings::default(),
         vtk: String::new(),

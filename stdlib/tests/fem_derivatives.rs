@@ -19,6 +19,7 @@ fn bar_config(cells: [usize; 3], rtol: f64) -> SolveConfig {
         minus: vec![6],
         fix_box: vec![],
         fix_tags: vec![1],
+        rollers: Default::default(),
         stiff_box: vec![2.0, 5.0, -1.0, 2.0, -1.0, 2.0],
         settings: NewtonSettings {
             rtol,

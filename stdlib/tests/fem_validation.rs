@@ -222,6 +222,7 @@ fn cantilever_tip(cells: [usize; 3]) -> (f64, f64) {
         minus: vec![],
         fix_box: vec![],
         fix_tags: vec![1],
+        rollers: Default::default(),
         stiff_box: vec![],
         settings: NewtonSettings {
             rtol: 1e-12,
@@ -280,6 +281,7 @@ fn bending_angle_converges_under_mesh_refinement() {
             minus: vec![6],
             fix_box: vec![],
             fix_tags: vec![1],
+            rollers: Default::default(),
             stiff_box: vec![-1.0, 1.0, -1.0, 1.0, 0.008 - e, 0.012 + e],
             settings: NewtonSettings::default(),
             vtk: String::new(),

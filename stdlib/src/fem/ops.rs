@@ -302,6 +302,8 @@ pub struct SolveConfig {
     pub fix_box: Vec<f64>,
     /// Physical surface tags whose nodes are clamped.
     pub fix_tags: Vec<i32>,
+    /// Sliding supports: one displacement component held at zero (symmetry planes).
+    pub rollers: Rollers,
     /// Boxes whose cells (all four nodes inside) are material 1.
     pub stiff_box: Vec<f64>,
     /// Newton settings.
@@ -310,6 +312,45 @@ pub struct SolveConfig {
     pub vtk: String,
     /// The finite element.
     pub element: Element,
+}
+
+/// Sliding supports of `fem.solve`: nodes whose displacement is held at zero in one
+/// coordinate direction only (symmetry planes, rollers).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Rollers {
+    /// Physical surface tags of planar groups perpendicular to x, y or z: each node of a
+    /// group is held in the direction of the group's normal.
+    pub tags: Vec<i32>,
+    /// Boxes (6 numbers each, scaled coordinates): their nodes are held in the
+    /// direction `dirs[k]` of box `k`.
+    pub boxes: Vec<f64>,
+    /// The held component (0 = x, 1 = y, 2 = z) of each box.
+    pub dirs: Vec<i64>,
+}
+
+/// The coordinate axis perpendicular to the triangles `tris` (all of them), or why
+/// there is none: the group of a roller must be a plane `x = c`, `y = c` or `z = c`.
+fn plane_axis(nodes: &[[f64; 3]], tris: &[[usize; 3]], tag: i32) -> Result<usize, String> {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for t in tris {
+        for &n in t {
+            for d in 0..3 {
+                lo[d] = lo[d].min(nodes[n][d]);
+                hi[d] = hi[d].max(nodes[n][d]);
+            }
+        }
+    }
+    let extent: Vec<f64> = (0..3).map(|d| hi[d] - lo[d]).collect();
+    let size = extent.iter().fold(0.0f64, |a, &b| a.max(b));
+    let flat: Vec<usize> = (0..3).filter(|&d| extent[d] <= 1e-9 * size).collect();
+    match flat[..] {
+        [d] => Ok(d),
+        _ => Err(format!(
+            "`roller_tags`: surface group {tag} is not a plane perpendicular to x, y or z (its extents are {:.3e}, {:.3e}, {:.3e}); use `roller_box` with `roller_dirs` for other node sets",
+            extent[0], extent[1], extent[2]
+        )),
+    }
 }
 
 /// The mesh and the problem built from a [`SolveConfig`].
@@ -338,7 +379,11 @@ impl Setup {
     /// Builds the problem on a loaded (scaled) mesh.
     pub fn from_mesh(mesh: Mesh, c: &SolveConfig) -> Result<Setup, OpError> {
         let op = "fem.solve";
-        for (name, b) in [("fix_box", &c.fix_box), ("stiff_box", &c.stiff_box)] {
+        for (name, b) in [
+            ("fix_box", &c.fix_box),
+            ("stiff_box", &c.stiff_box),
+            ("roller_box", &c.rollers.boxes),
+        ] {
             if b.len() % 6 != 0 {
                 return Err(OpError::invalid(
                     op,
@@ -355,7 +400,25 @@ impl Setup {
             t.dedup();
             t
         };
-        for &t in c.plus.iter().chain(&c.minus).chain(&c.fix_tags) {
+        if c.rollers.dirs.len() != c.rollers.boxes.len() / 6
+            || c.rollers.dirs.iter().any(|d| !(0..3).contains(d))
+        {
+            return Err(OpError::invalid(
+                op,
+                format!(
+                    "`roller_dirs` takes one component (0 = x, 1 = y, 2 = z) per `roller_box` box: {} box(es), got {:?}",
+                    c.rollers.boxes.len() / 6,
+                    c.rollers.dirs
+                ),
+            ));
+        }
+        for &t in c
+            .plus
+            .iter()
+            .chain(&c.minus)
+            .chain(&c.fix_tags)
+            .chain(&c.rollers.tags)
+        {
             if !tags.contains(&t) {
                 return Err(OpError::invalid(
                     op,
@@ -388,40 +451,68 @@ impl Setup {
                     .collect()
             }
         };
-        let mut fixed = vec![false; all_nodes.len()];
-        for b in c.fix_box.chunks(6) {
+        // Held components of every node: clamps hold all three, rollers one.
+        let mut fixed = vec![[false; 3]; all_nodes.len()];
+        let mut hold_box = |b: &[f64], dirs: &[usize]| {
             for (i, p) in all_nodes.iter().enumerate() {
                 if in_box(b, p) {
-                    fixed[i] = true;
-                }
-            }
-        }
-        for (tri, tag) in mesh.tris.iter().zip(&mesh.tri_tags) {
-            if c.fix_tags.contains(tag) {
-                for &n in tri {
-                    fixed[n] = true;
-                }
-                if let Some(t) = &topo {
-                    for (a, b) in [(0, 1), (1, 2), (2, 0)] {
-                        if let Some(m) = t.mid(tri[a], tri[b]) {
-                            fixed[m] = true;
-                        }
+                    for &d in dirs {
+                        fixed[i][d] = true;
                     }
                 }
             }
+        };
+        for b in c.fix_box.chunks(6) {
+            hold_box(b, &[0, 1, 2]);
         }
-        if !fixed.iter().any(|&f| f) {
+        for (b, &d) in c.rollers.boxes.chunks(6).zip(&c.rollers.dirs) {
+            hold_box(b, &[d as usize]);
+        }
+        let mut hold_tag = |tag: i32, dirs: &[usize]| {
+            for (tri, _) in mesh
+                .tris
+                .iter()
+                .zip(&mesh.tri_tags)
+                .filter(|(_, g)| **g == tag)
+            {
+                let mut nodes = tri.to_vec();
+                if let Some(t) = &topo {
+                    for (a, b) in [(0, 1), (1, 2), (2, 0)] {
+                        nodes.extend(t.mid(tri[a], tri[b]));
+                    }
+                }
+                for n in nodes {
+                    for &d in dirs {
+                        fixed[n][d] = true;
+                    }
+                }
+            }
+        };
+        for &tag in &c.fix_tags {
+            hold_tag(tag, &[0, 1, 2]);
+        }
+        for &tag in &c.rollers.tags {
+            let tris: Vec<[usize; 3]> = mesh
+                .tris
+                .iter()
+                .zip(&mesh.tri_tags)
+                .filter(|(_, g)| **g == tag)
+                .map(|(t, _)| *t)
+                .collect();
+            let axis = plane_axis(&mesh.nodes, &tris, tag).map_err(|m| OpError::invalid(op, m))?;
+            hold_tag(tag, &[axis]);
+        }
+        if !fixed.iter().any(|f| f.iter().any(|&h| h)) {
             return Err(OpError::invalid(
                 op,
-                "no node is supported: give `fix_box` or `fix_tags` that select nodes (the solid would move rigidly)",
+                "no node is supported: give `fix_box`, `fix_tags`, `roller_tags` or `roller_box` that select nodes (the solid would move rigidly)",
             ));
         }
         let supports: Vec<Support> = fixed
             .iter()
             .enumerate()
-            .filter(|(_, f)| **f)
-            .flat_map(|(n, _)| {
-                (0..3).map(move |d| Support {
+            .flat_map(|(n, f)| {
+                (0..3).filter(|&d| f[d]).map(move |d| Support {
                     node: n,
                     dir: d,
                     value: 0.0,
@@ -881,6 +972,11 @@ pub fn solve_config(a: &Attrs) -> Result<SolveConfig, OpError> {
         minus: tags("minus")?,
         fix_box: a.floats(op, "fix_box")?,
         fix_tags: tags("fix_tags")?,
+        rollers: Rollers {
+            tags: tags("roller_tags")?,
+            boxes: a.floats(op, "roller_box")?,
+            dirs: a.ints(op, "roller_dirs")?,
+        },
         stiff_box: a.floats(op, "stiff_box")?,
         settings: NewtonSettings {
             steps: int("steps", 1)?,
@@ -923,6 +1019,9 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         AttrSpec::optional("minus", AttrKind::Ints, Attr::Ints(vec![])),
         AttrSpec::optional("fix_box", AttrKind::Floats, Attr::Floats(vec![])),
         AttrSpec::optional("fix_tags", AttrKind::Ints, Attr::Ints(vec![])),
+        AttrSpec::optional("roller_tags", AttrKind::Ints, Attr::Ints(vec![])),
+        AttrSpec::optional("roller_box", AttrKind::Floats, Attr::Floats(vec![])),
+        AttrSpec::optional("roller_dirs", AttrKind::Ints, Attr::Ints(vec![])),
         AttrSpec::optional("stiff_box", AttrKind::Floats, Attr::Floats(vec![])),
         AttrSpec::optional("steps", AttrKind::Int, Attr::Int(1)),
         AttrSpec::optional("max_iter", AttrKind::Int, Attr::Int(20)),

@@ -39,3 +39,34 @@ gmsh.model.mesh.setOrder(2)
 write("bar_o2_v41.msh", 4.1, 0)
 write("bar_o2_v22_bin.msh", 2.2, 1)
 gmsh.finalize()
+
+# A quarter of a thick-walled tube (inner radius 50 mm, outer 100 mm, 20 mm long), for
+# the Lame test of tests/stdlib_fem.rs: physical volume 1, surfaces 21 (inner), 22
+# (outer), 23 (x = 0), 24 (y = 0), 25 (z = 0), 26 (z = 20 mm); mesh size 7 mm, 4.1 ASCII.
+gmsh.initialize()
+gmsh.option.setNumber("General.Terminal", 0)
+gmsh.model.add("tube")
+outer = gmsh.model.occ.addCylinder(0, 0, 0, 0, 0, 0.02, 0.1, angle=3.141592653589793 / 2)
+inner = gmsh.model.occ.addCylinder(0, 0, 0, 0, 0, 0.02, 0.05, angle=3.141592653589793 / 2)
+tube, _ = gmsh.model.occ.cut([(3, outer)], [(3, inner)])
+gmsh.model.occ.synchronize()
+gmsh.model.addPhysicalGroup(3, [tube[0][1]], 1, "tube")
+for dim, tag in gmsh.model.getEntities(2):
+    x, y, z = gmsh.model.occ.getCenterOfMass(dim, tag)
+    r = (x * x + y * y) ** 0.5
+    if abs(z) < 1e-9:
+        gmsh.model.addPhysicalGroup(2, [tag], 25, "z0")
+    elif abs(z - 0.02) < 1e-9:
+        gmsh.model.addPhysicalGroup(2, [tag], 26, "z1")
+    elif abs(x) < 1e-9:
+        gmsh.model.addPhysicalGroup(2, [tag], 23, "x0")
+    elif abs(y) < 1e-9:
+        gmsh.model.addPhysicalGroup(2, [tag], 24, "y0")
+    elif r < 0.075:
+        gmsh.model.addPhysicalGroup(2, [tag], 21, "inner")
+    else:
+        gmsh.model.addPhysicalGroup(2, [tag], 22, "outer")
+gmsh.option.setNumber("Mesh.MeshSizeMax", 0.007)
+gmsh.model.mesh.generate(3)
+write("quarter_tube.msh", 4.1, 0)
+gmsh.finalize()

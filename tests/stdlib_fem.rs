@@ -206,8 +206,22 @@ fn a_gmsh_cantilever_bends_as_timoshenko_says() {
 /// nodes there move radially as in the middle).
 #[test]
 fn a_thick_tube_on_rollers_expands_as_lame_says() {
+    let straight = lame_tube("quarter_tube.msh");
+    assert!(straight <= 0.01, "radial displacement off by {straight:e}");
+    // The same mesh in second order: the edge nodes on the cylinders curve the P2
+    // elements (measured below), where straight edges leave the faceted circle.
+    let curved = lame_tube("quarter_tube_o2.msh");
+    assert!(
+        curved <= 0.2 * straight,
+        "curved {curved:e}, straight {straight:e}"
+    );
+}
+
+/// The worst relative error of the radial displacement on the faces of the tube in
+/// `name` (asserting plane strain on the way).
+fn lame_tube(name: &str) -> f64 {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let mesh = root.join("stdlib/tests/data/gmsh/quarter_tube.msh");
+    let mesh = root.join("stdlib/tests/data/gmsh").join(name);
     let (e, nu, p, a, b): (f64, f64, f64, f64, f64) = (1e6, 0.3, 10.0, 0.05, 0.1);
     let text = format!(
         "use fem\n\
@@ -238,16 +252,16 @@ fn a_thick_tube_on_rollers_expands_as_lame_says() {
         }
     }
     eprintln!(
-        "Lamé tube: {checked} nodes on the faces, worst radial error {:.3} %, largest axial displacement {worst_z:.2e} m (u(a) = {:.4e} m)",
+        "Lamé tube, {name}: {checked} nodes on the faces, worst radial error {:.4} %, largest axial displacement {worst_z:.2e} m (u(a) = {:.4e} m)",
         100.0 * worst,
         exact(a)
     );
     assert!(checked > 50, "{checked}");
-    assert!(worst <= 0.01, "radial displacement off by {worst:e}");
     // Plane strain: the rollers on both ends keep the axial displacement near zero
     // everywhere; it is not exactly zero because the facets of the curved inner face
     // are not all parallel to the axis (measured 2.8e-4 of u(a)).
     assert!(worst_z <= 1e-3 * exact(a), "axial displacement {worst_z:e}");
+    worst
 }
 
 /// Roller supports that cannot be: a curved group, a box without its direction.
@@ -288,7 +302,7 @@ fn bad_rollers_are_errors_naming_the_attribute() {
 /// The adjoint of `fem.solve` with roller supports only (a box on three symmetry
 /// planes, pushed on the fourth face) against central differences: with respect to
 /// Young's modulus, the pressure and a stretch of the nodes (shape derivatives).
-/// Tolerance 1e-6 (the solve's tolerance 1e-10 over the step).
+/// Tolerances 1e-6 (the solve's tolerance 1e-10 over the step), 1e-10 (modes).
 #[test]
 fn fem_derivatives_on_rollers_match_central_differences() {
     let text = "use fem\n\
@@ -309,4 +323,43 @@ fn fem_derivatives_on_rollers_match_central_differences() {
         .expect("an objective and a constraint");
     eprintln!("fem.solve on rollers: {rep}");
     assert!(rep.fd_error <= 1e-6, "{rep}");
+    // Forward and reverse mode agree and pass the dot-product test (1e-10).
+    assert!(rep.fwd_rev_error.is_some_and(|e| e <= 1e-10), "{rep}");
+    assert!(rep.dot_error.is_some_and(|e| e <= 1e-10), "{rep}");
+}
+
+/// The adjoint of `fem.solve` with curved quadratic elements (the second-order quarter
+/// tube, its edge nodes off the straight edges) against central differences in E, p
+/// and a stretch of the nodes: the edge nodes keep their offsets when the corners move,
+/// so the shape derivatives are those of the lifted coordinates (and the forward mode's
+/// tangents carry no offset). Tolerances 1e-6 (differences), 1e-10 (modes).
+#[test]
+fn curved_p2_derivatives_match_central_differences() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mesh = root.join("stdlib/tests/data/gmsh/quarter_tube_o2.msh");
+    let text = format!(
+        "use fem\n\
+         design E = 1e6 in [1e5, 1e7] scale 1e-6\n\
+         design p = 1e3 in [1e2, 1e4] scale 1e-3\n\
+         design s = 1.0 in [0.5, 2]\n\
+         param nu = 0.3\n\
+         let mesh = \"{}\"\n\
+         let X = fem.nodes(mesh = mesh) * stack(s, s, 1)\n\
+         let sol = fem.solve(X, stack(E / (2 * (1 + nu))), stack(E * nu / ((1 + nu) * (1 - 2 * nu))), p,\n\
+                             mesh = mesh, plus = [21], roller_tags = [23, 24, 25, 26],\n\
+                             element = \"p2\", rtol = 1e-12)\n\
+         minimize sol.work * 1e4\n\
+         subject to sum(sol.displacement[:, 0]) * 1e3 <= 1 [m]\n",
+        mesh.display()
+    );
+    let m = eel::compile_str("curved_grad.eel", &text).unwrap_or_else(|e| panic!("{e}"));
+    let rep = m
+        .check_derivatives(&m.initial_design(), &eel::runtime::CheckOptions::default())
+        .unwrap()
+        .expect("an objective and a constraint");
+    eprintln!("curved P2: {rep}");
+    assert!(rep.fd_error <= 1e-6, "{rep}");
+    // Forward and reverse mode agree and pass the dot-product test (1e-10).
+    assert!(rep.fwd_rev_error.is_some_and(|e| e <= 1e-10), "{rep}");
+    assert!(rep.dot_error.is_some_and(|e| e <= 1e-10), "{rep}");
 }

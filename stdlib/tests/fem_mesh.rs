@@ -547,3 +547,77 @@ fn truncated_and_corrupted_binary_files_are_errors() {
         "{e}"
     );
 }
+
+/// A second-order Gmsh mesh keeps its edge nodes: on the quarter tube
+/// (`tests/data/gmsh/make.py`) those of edges on the inner and outer cylinders lie on
+/// the cylinders, off the straight edges; on the flat-faced bar they are the midpoints.
+#[test]
+fn second_order_edge_nodes_are_kept_by_edge() {
+    let tube = Mesh::read_gmsh(&gmsh_file("quarter_tube_o2.msh")).unwrap();
+    assert!(
+        Mesh::read_gmsh(&gmsh_file("quarter_tube.msh"))
+            .unwrap()
+            .edge_nodes
+            .is_empty()
+    );
+    let r = |p: &[f64; 3]| p[0].hypot(p[1]);
+    let (mut on_circle, mut off_chord) = (0, 0.0f64);
+    for ([a, b], p) in &tube.edge_nodes {
+        let (pa, pb) = (tube.nodes[*a], tube.nodes[*b]);
+        for radius in [0.05, 0.1] {
+            if (r(&pa) - radius).abs() < 1e-12
+                && (r(&pb) - radius).abs() < 1e-12
+                && (pa[2] - pb[2]).abs() < 1e-12
+            {
+                assert!((r(p) - radius).abs() < 1e-9, "edge {a}-{b}: r = {}", r(p));
+                let mid = [0, 1, 2].map(|d| 0.5 * (pa[d] + pb[d]));
+                off_chord = off_chord.max(radius - r(&mid));
+                on_circle += 1;
+            }
+        }
+    }
+    assert!(
+        on_circle > 20 && off_chord > 1e-5,
+        "{on_circle} edges, sagitta {off_chord:e}"
+    );
+    let bar = Mesh::read_gmsh(&gmsh_file("bar_o2_v22_bin.msh")).unwrap();
+    assert!(!bar.edge_nodes.is_empty());
+    for ([a, b], p) in &bar.edge_nodes {
+        for d in 0..3 {
+            let mid = 0.5 * (bar.nodes[*a][d] + bar.nodes[*b][d]);
+            assert!((p[d] - mid).abs() < 1e-15, "{p:?}");
+        }
+    }
+}
+
+/// A 10-node tetrahedron whose edge nodes are not in Gmsh's order is refused.
+#[test]
+fn a_misordered_10_node_tetrahedron_is_an_error() {
+    let tet10 = |order: [usize; 6]| {
+        let mids = [
+            [0.5, 0.0, 0.0],
+            [0.5, 0.5, 0.0],
+            [0.0, 0.5, 0.0],
+            [0.0, 0.0, 0.5],
+            [0.0, 0.5, 0.5],
+            [0.5, 0.0, 0.5],
+        ];
+        let mut text = String::from(
+            "$MeshFormat\n2.2 0 8\n$EndMeshFormat\n$Nodes\n10\n1 0 0 0\n2 1 0 0\n3 0 1 0\n4 0 0 1\n",
+        );
+        for (k, m) in mids.iter().enumerate() {
+            text += &format!("{} {} {} {}\n", 5 + k, m[0], m[1], m[2]);
+        }
+        let nodes: Vec<String> = order.iter().map(|k| (5 + k).to_string()).collect();
+        text += &format!(
+            "$EndNodes\n$Elements\n1\n1 11 2 9 1 1 2 3 4 {}\n$EndElements\n",
+            nodes.join(" ")
+        );
+        Mesh::parse_gmsh(&text)
+    };
+    let m = tet10([0, 1, 2, 3, 4, 5]).unwrap();
+    assert_eq!(m.nodes.len(), 4);
+    assert_eq!(m.edge_nodes.len(), 6);
+    let e = tet10([1, 0, 2, 3, 4, 5]).unwrap_err().to_string();
+    assert!(e.contains("line 19: edge node 6 of this 10-node tetrahedron is not near the middle of its edge 1-2"), "{e}");
+}

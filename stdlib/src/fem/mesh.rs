@@ -33,6 +33,10 @@ pub struct Mesh {
     pub tri_tags: Vec<i32>,
     /// Physical names: (dimension, tag, name).
     pub physical_names: Vec<(usize, i32, String)>,
+    /// The edge nodes of a second-order file's 10-node tetrahedra: each edge's corner
+    /// nodes (ascending) and the edge node's coordinates, which lie off the straight
+    /// edge where the mesh follows a curved boundary (empty for a first-order mesh).
+    pub edge_nodes: Vec<([usize; 2], [f64; 3])>,
 }
 
 /// A malformed or unsupported mesh file.
@@ -230,7 +234,13 @@ pub(crate) struct Raw {
     pub(crate) tets: Vec<([usize; 4], i32, usize)>,
     pub(crate) tris: Vec<([usize; 3], i32, usize)>,
     pub(crate) names: Vec<(usize, i32, String)>,
+    /// The edge-node tags of 10-node tetrahedra: (index into `tets`, tags in Gmsh's
+    /// order of the edges 0-1, 1-2, 2-0, 0-3, 2-3, 1-3).
+    pub(crate) tet_edges: Vec<(usize, [usize; 6])>,
 }
+
+/// The corners of the edges of a Gmsh 10-node tetrahedron's nodes 4..9.
+const GMSH_TET10_EDGES: [[usize; 2]; 6] = [[0, 1], [1, 2], [2, 0], [0, 3], [2, 3], [1, 3]];
 
 /// What the reader does with one element type.
 #[derive(Clone, Copy)]
@@ -247,11 +257,18 @@ impl Kind {
     /// entity: a tetrahedron with the first tag (0 without one), a triangle once per tag.
     pub(crate) fn push(self, raw: &mut Raw, v: &[usize], tags: &[i32], line: usize) {
         match self.corners {
-            4 => raw.tets.push((
-                [v[0], v[1], v[2], v[3]],
-                tags.first().copied().unwrap_or(0),
-                line,
-            )),
+            4 => {
+                raw.tets.push((
+                    [v[0], v[1], v[2], v[3]],
+                    tags.first().copied().unwrap_or(0),
+                    line,
+                ));
+                if self.nodes == 10 && v.len() >= 10 {
+                    let mut e = [0; 6];
+                    e.copy_from_slice(&v[4..10]);
+                    raw.tet_edges.push((raw.tets.len() - 1, e));
+                }
+            }
             3 => {
                 let t = [v[0], v[1], v[2]];
                 if tags.is_empty() {
@@ -516,6 +533,33 @@ impl Mesh {
             lines.push(line);
         }
         check_tangles(&mesh, &lines)?;
+        // Second-order edge nodes, keyed by their edge (checked to lie near it).
+        let mut edge_nodes: HashMap<[usize; 2], [f64; 3]> = HashMap::new();
+        for &(ti, tags) in &raw.tet_edges {
+            let (e, _, line) = &raw.tets[ti];
+            for (k, [a, b]) in GMSH_TET10_EDGES.iter().enumerate() {
+                let m = look(tags[k], *line)?;
+                let (ia, ib) = (look(e[*a], *line)?, look(e[*b], *line)?);
+                let (pa, pb, pm) = (raw.coords[ia], raw.coords[ib], raw.coords[m]);
+                let mid = [0, 1, 2].map(|d| 0.5 * (pa[d] + pb[d]));
+                let off = sub(pm, mid);
+                let len = sub(pa, pb);
+                if dot(off, off) > 0.0625 * dot(len, len) {
+                    return err(
+                        *line,
+                        format!(
+                            "edge node {} of this 10-node tetrahedron is not near the middle of its edge {}-{} (Gmsh's node order expected)",
+                            tags[k], e[*a], e[*b]
+                        ),
+                    );
+                }
+                let (na, nb) = (new_index[ia], new_index[ib]);
+                edge_nodes.insert([na.min(nb), na.max(nb)], pm);
+            }
+        }
+        let mut edge_nodes: Vec<([usize; 2], [f64; 3])> = edge_nodes.into_iter().collect();
+        edge_nodes.sort_unstable_by_key(|(k, _)| *k);
+        mesh.edge_nodes = edge_nodes;
         for (t, tag, line) in &raw.tris {
             let mut e = [0; 3];
             for k in 0..3 {

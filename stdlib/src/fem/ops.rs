@@ -55,7 +55,11 @@ pub fn load_mesh(op: &str, src: &MeshSource, scale: f64) -> Result<Mesh, OpError
             Mesh::boxed(*size, *cells).map_err(|e| OpError::invalid(op, e.to_string()))?
         }
     };
-    for p in m.nodes.iter_mut() {
+    for p in m
+        .nodes
+        .iter_mut()
+        .chain(m.edge_nodes.iter_mut().map(|(_, p)| p))
+    {
         for v in p.iter_mut() {
             *v *= scale;
         }
@@ -440,7 +444,12 @@ impl Setup {
         }
         // The quadratic topology: supports also on the mid-edge nodes (at the means of
         // their edges' ends) inside `fix_box` and on the edges of `fix_tags` triangles.
-        let topo = (c.element == Element::P2).then(|| Topology::new(mesh.nodes.len(), &mesh.tets));
+        // A second-order file's edge nodes curve the quadratic elements.
+        let topo = (c.element == Element::P2).then(|| {
+            let mut t = Topology::new(mesh.nodes.len(), &mesh.tets);
+            t.curve(&mesh.nodes, &mesh.edge_nodes);
+            t
+        });
         let all_nodes: Vec<[f64; 3]> = match &topo {
             None => mesh.nodes.clone(),
             Some(t) => {
@@ -642,6 +651,15 @@ impl FemSolve {
         match &self.setup.problem.quad {
             None => Cow::Borrowed(x),
             Some(q) => Cow::Owned(q.topo.lift(x)),
+        }
+    }
+
+    /// The derivative of [`FemSolve::lift`] along a tangent of `X` (the mid nodes'
+    /// offsets are constants).
+    fn lift_tangent<'a>(&self, dx: &'a [f64]) -> Cow<'a, [f64]> {
+        match &self.setup.problem.quad {
+            None => Cow::Borrowed(dx),
+            Some(q) => Cow::Owned(q.topo.lift_tangent(dx)),
         }
     }
 
@@ -898,7 +916,7 @@ impl Operator for FemSolve {
         let mut du_all = vec![0.0; kk * nd];
         let mut da = vec![0.0; kk];
         let mut dw = vec![0.0; kk];
-        let dxf = tan[0].map(|t| self.lift(t.data()));
+        let dxf = tan[0].map(|t| self.lift_tangent(t.data()));
         let dx = dxf.as_deref();
         for (k, (u, fac)) in saved.levels.iter().enumerate() {
             let dp = tan[3].map_or(0.0, |t| t.data()[k]);

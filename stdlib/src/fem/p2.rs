@@ -287,6 +287,9 @@ pub struct Topology {
     pub edges: Vec<[usize; 2]>,
     /// 10-node tetrahedra: the four corners, then the mid nodes of [`TET_EDGES`].
     pub tets: Vec<[usize; 10]>,
+    /// Offset of each mid node from its edge's midpoint (zero: straight edges; set by
+    /// [`Topology::curve`] from a second-order mesh's edge nodes).
+    pub offsets: Vec<[f64; 3]>,
     edge_of: HashMap<[usize; 2], usize>,
 }
 
@@ -311,9 +314,23 @@ impl Topology {
         }
         Topology {
             n_corner,
+            offsets: vec![[0.0; 3]; edges.len()],
             edges,
             tets: out,
             edge_of,
+        }
+    }
+
+    /// Places the mid nodes of the edges in `edge_nodes` (corner pair, coordinates) at
+    /// those coordinates for the corner coordinates `corner`: each keeps its offset from
+    /// its edge's midpoint when the corners move ([`Topology::lift`]), a constant, so the
+    /// derivatives with respect to the corners are those of straight edges. Edges not
+    /// in the mesh are ignored.
+    pub fn curve(&mut self, corner: &[[f64; 3]], edge_nodes: &[([usize; 2], [f64; 3])]) {
+        for ([a, b], p) in edge_nodes {
+            if let Some(&e) = self.edge_of.get(&[*a.min(b), *a.max(b)]) {
+                self.offsets[e] = [0, 1, 2].map(|d| p[d] - 0.5 * (corner[*a][d] + corner[*b][d]));
+            }
         }
     }
 
@@ -342,13 +359,26 @@ impl Topology {
     }
 
     /// Coordinates of all nodes (node-major, 3 per node) from the corner coordinates:
-    /// each mid node at the mean of its edge's ends.
+    /// each mid node at the mean of its edge's ends plus its offset ([`Topology::curve`]).
     pub fn lift(&self, corner: &[f64]) -> Vec<f64> {
         let mut x = Vec::with_capacity(3 * self.n_nodes());
         x.extend_from_slice(&corner[..3 * self.n_corner]);
+        for (&[a, b], off) in self.edges.iter().zip(&self.offsets) {
+            for i in 0..3 {
+                x.push(0.5 * (corner[3 * a + i] + corner[3 * b + i]) + off[i]);
+            }
+        }
+        x
+    }
+
+    /// The derivative of [`Topology::lift`] along a tangent of the corner coordinates:
+    /// each mid node's tangent the mean of its edge's ends' (the offsets are constants).
+    pub fn lift_tangent(&self, dcorner: &[f64]) -> Vec<f64> {
+        let mut x = Vec::with_capacity(3 * self.n_nodes());
+        x.extend_from_slice(&dcorner[..3 * self.n_corner]);
         for &[a, b] in &self.edges {
             for i in 0..3 {
-                x.push(0.5 * (corner[3 * a + i] + corner[3 * b + i]));
+                x.push(0.5 * (dcorner[3 * a + i] + dcorner[3 * b + i]));
             }
         }
         x

@@ -42,7 +42,8 @@ gmsh.finalize()
 
 # A quarter of a thick-walled tube (inner radius 50 mm, outer 100 mm, 20 mm long), for
 # the Lame test of tests/stdlib_fem.rs: physical volume 1, surfaces 21 (inner), 22
-# (outer), 23 (x = 0), 24 (y = 0), 25 (z = 0), 26 (z = 20 mm); mesh size 7 mm, 4.1 ASCII.
+# (outer), 23 (x = 0), 24 (y = 0), 25 (z = 0), 26 (z = 20 mm); mesh size 7 mm, 4.1 ASCII,
+# first and second order.
 gmsh.initialize()
 gmsh.option.setNumber("General.Terminal", 0)
 gmsh.model.add("tube")
@@ -69,4 +70,8 @@ for dim, tag in gmsh.model.getEntities(2):
 gmsh.option.setNumber("Mesh.MeshSizeMax", 0.007)
 gmsh.model.mesh.generate(3)
 write("quarter_tube.msh", 4.1, 0)
+# The same mesh raised to second order: its edge nodes on the inner and outer faces lie
+# on the cylinders.
+gmsh.model.mesh.setOrder(2)
+write("quarter_tube_o2.msh", 4.1, 0)
 gmsh.finalize()

@@ -8,9 +8,9 @@
 //!
 //! Supported element types: points (15) and lines (1, 8) are skipped; triangles (2, and
 //! the 6-node 9) and tetrahedra (4, and the 10-node 11) are read by their corner nodes,
-//! which Gmsh writes first, so a second-order mesh gives the linear mesh of its vertices
-//! (its edge nodes are dropped; `fem.solve`'s `element = "p2"` rebuilds straight-edged
-//! quadratic elements on it). Anything else (hexahedra, prisms, pyramids, quads,
+//! which Gmsh writes first, so a second-order mesh gives the linear mesh of its vertices,
+//! and its tetrahedra's edge nodes are kept by edge in [`Mesh::edge_nodes`] (where
+//! `fem.solve`'s `element = "p2"` places its mid nodes). Anything else (hexahedra, prisms, pyramids, quads,
 //! higher orders) is an error naming the type and the line. Partitioned meshes are errors
 //! too. Binary files go through `mesh_binary` into the same checks.
 

@@ -264,6 +264,40 @@ fn lame_tube(name: &str) -> f64 {
     worst
 }
 
+/// Both end faces of the tube in one physical group (two parallel planes) are one roller
+/// group: the same solution as with a group per face.
+#[test]
+fn a_roller_group_may_hold_parallel_planes() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("stdlib/tests/data/gmsh/quarter_tube.msh"))
+        .unwrap()
+        .replace(" 0.0200001 1 26 4 14 ", " 0.0200001 1 25 4 14 ");
+    let dir = std::env::temp_dir().join(format!("eel-rollers-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let merged = dir.join("tube_merged.msh");
+    std::fs::write(&merged, text).unwrap();
+    let solve = |mesh: &Path, rollers: &str| -> Vec<f64> {
+        let text = format!(
+            "use fem
+let mesh = \"{}\"
+let sol = fem.solve(fem.nodes(mesh = mesh), [4e5], [6e5], 10, mesh = mesh, plus = [21], roller_tags = {rollers})
+report sol.displacement
+",
+            mesh.display()
+        );
+        let m = eel::compile_str("merged.eel", &text).unwrap_or_else(|e| panic!("{e}"));
+        let mut ev = m.program.evaluator();
+        m.evaluate(&mut ev, &[]).unwrap().reports[0].data().to_vec()
+    };
+    let one = solve(&merged, "[23, 24, 25]");
+    let two = solve(
+        &root.join("stdlib/tests/data/gmsh/quarter_tube.msh"),
+        "[23, 24, 25, 26]",
+    );
+    assert_eq!(one, two);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// Roller supports that cannot be: a curved group, a box without its direction.
 #[test]
 fn bad_rollers_are_errors_naming_the_attribute() {
@@ -272,7 +306,7 @@ fn bad_rollers_are_errors_naming_the_attribute() {
     for (attrs, want) in [
         (
             "roller_tags = [21, 23]",
-            "`roller_tags`: surface group 21 is not a plane perpendicular to x, y or z",
+            "`roller_tags`: surface group 21 does not lie in planes perpendicular to one of x, y, z",
         ),
         (
             "roller_box = [-1, 1, -1, 1, -0.001, 0.001]",

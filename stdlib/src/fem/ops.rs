@@ -332,29 +332,30 @@ pub struct Rollers {
     pub dirs: Vec<i64>,
 }
 
-/// The coordinate axis perpendicular to the triangles `tris` (all of them), or why
-/// there is none: the group of a roller must be a plane `x = c`, `y = c` or `z = c`.
+/// The coordinate axis perpendicular to every triangle of `tris`, or why there is none:
+/// the group of a roller must lie in planes `x = c`, `y = c` or `z = c` (one plane, or
+/// several parallel ones such as both end faces of a bar).
 fn plane_axis(nodes: &[[f64; 3]], tris: &[[usize; 3]], tag: i32) -> Result<usize, String> {
-    let mut lo = [f64::INFINITY; 3];
-    let mut hi = [f64::NEG_INFINITY; 3];
+    use super::mesh::{cross, dot, sub};
+    let mut axis = None;
     for t in tris {
-        for &n in t {
-            for d in 0..3 {
-                lo[d] = lo[d].min(nodes[n][d]);
-                hi[d] = hi[d].max(nodes[n][d]);
-            }
+        let n = cross(sub(nodes[t[1]], nodes[t[0]]), sub(nodes[t[2]], nodes[t[0]]));
+        let len = dot(n, n).sqrt();
+        let d = (0..3)
+            .max_by(|&a, &b| n[a].abs().total_cmp(&n[b].abs()))
+            .unwrap_or(0);
+        let tilted = (0..3).any(|k| k != d && n[k].abs() > 1e-9 * len);
+        if tilted || axis.is_some_and(|a| a != d) || len == 0.0 {
+            return Err(format!(
+                "`roller_tags`: surface group {tag} does not lie in planes perpendicular to one of x, y, z (a triangle's normal is [{:.3}, {:.3}, {:.3}]); use `roller_box` with `roller_dirs` for other node sets",
+                n[0] / len.max(f64::MIN_POSITIVE),
+                n[1] / len.max(f64::MIN_POSITIVE),
+                n[2] / len.max(f64::MIN_POSITIVE)
+            ));
         }
+        axis = Some(d);
     }
-    let extent: Vec<f64> = (0..3).map(|d| hi[d] - lo[d]).collect();
-    let size = extent.iter().fold(0.0f64, |a, &b| a.max(b));
-    let flat: Vec<usize> = (0..3).filter(|&d| extent[d] <= 1e-9 * size).collect();
-    match flat[..] {
-        [d] => Ok(d),
-        _ => Err(format!(
-            "`roller_tags`: surface group {tag} is not a plane perpendicular to x, y or z (its extents are {:.3e}, {:.3e}, {:.3e}); use `roller_box` with `roller_dirs` for other node sets",
-            extent[0], extent[1], extent[2]
-        )),
-    }
+    axis.ok_or_else(|| format!("`roller_tags`: surface group {tag} has no triangles"))
 }
 
 /// The mesh and the problem built from a [`SolveConfig`].

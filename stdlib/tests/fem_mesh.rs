@@ -621,3 +621,46 @@ fn a_misordered_10_node_tetrahedron_is_an_error() {
     let e = tet10([1, 0, 2, 3, 4, 5]).unwrap_err().to_string();
     assert!(e.contains("line 19: edge node 6 of this 10-node tetrahedron is not near the middle of its edge 1-2"), "{e}");
 }
+
+/// A file without physical groups (Gmsh then writes every element with its elementary
+/// entity): the entities tag the tetrahedra and the faces, in both formats alike, and
+/// the group list says so.
+#[test]
+fn without_physical_groups_the_entities_are_the_tags() {
+    let m = Mesh::read_gmsh(&gmsh_file("bar_no_groups_v41.msh")).unwrap();
+    assert!(m.entity_tags);
+    assert!(m.tet_tags.iter().all(|&t| t == 1), "one volume entity");
+    let mut faces: Vec<i32> = m.tri_tags.clone();
+    faces.sort_unstable();
+    faces.dedup();
+    assert_eq!(faces, vec![1, 2, 3, 4, 5, 6], "the box's six surfaces");
+    // Each surface entity is one face of the box: all its nodes share one coordinate.
+    for f in faces {
+        let nodes: Vec<[f64; 3]> = m
+            .tris
+            .iter()
+            .zip(&m.tri_tags)
+            .filter(|(_, g)| **g == f)
+            .flat_map(|(t, _)| t.iter().map(|&n| m.nodes[n]))
+            .collect();
+        assert!(
+            (0..3).any(|d| nodes.iter().all(|p| (p[d] - nodes[0][d]).abs() < 1e-12)),
+            "surface {f} is not a face"
+        );
+    }
+    let v22 = Mesh::read_gmsh(&gmsh_file("bar_no_groups_v22.msh")).unwrap();
+    assert!(v22.entity_tags);
+    assert_eq!(v22.tets, m.tets);
+    assert_eq!(v22.tri_tags, m.tri_tags);
+    let list = m.group_list(2);
+    assert!(
+        list.starts_with("1, 2, 3, 4, 5, 6 (the file defines no physical groups"),
+        "{list}"
+    );
+    // A file with groups keeps physical tags only.
+    assert!(
+        !Mesh::read_gmsh(&gmsh_file("bar_v41.msh"))
+            .unwrap()
+            .entity_tags
+    );
+}

@@ -37,6 +37,10 @@ pub struct Mesh {
     /// nodes (ascending) and the edge node's coordinates, which lie off the straight
     /// edge where the mesh follows a curved boundary (empty for a first-order mesh).
     pub edge_nodes: Vec<([usize; 2], [f64; 3])>,
+    /// The file defines no physical groups, so the tags of `tet_tags` and `tri_tags` are
+    /// Gmsh's elementary entity tags (the volumes and surfaces of the geometry), and
+    /// every triangle of the file is kept.
+    pub entity_tags: bool,
 }
 
 /// A malformed or unsupported mesh file.
@@ -237,6 +241,10 @@ pub(crate) struct Raw {
     /// The edge-node tags of 10-node tetrahedra: (index into `tets`, tags in Gmsh's
     /// order of the edges 0-1, 1-2, 2-0, 0-3, 2-3, 1-3).
     pub(crate) tet_edges: Vec<(usize, [usize; 6])>,
+    /// The elementary entity tag of each tetrahedron (parallel to `tets`).
+    pub(crate) tet_entities: Vec<i32>,
+    /// Every triangle once, with its elementary entity tag.
+    pub(crate) tris_by_entity: Vec<([usize; 3], i32, usize)>,
 }
 
 /// The corners of the edges of a Gmsh 10-node tetrahedron's nodes 4..9.
@@ -253,11 +261,13 @@ pub(crate) struct Kind {
 }
 
 impl Kind {
-    /// Records one element with nodes `v` (node tags) and the physical tags of its
-    /// entity: a tetrahedron with the first tag (0 without one), a triangle once per tag.
-    pub(crate) fn push(self, raw: &mut Raw, v: &[usize], tags: &[i32], line: usize) {
+    /// Records one element with nodes `v` (node tags), the physical tags of its entity
+    /// (a tetrahedron with the first tag, 0 without one; a triangle once per tag) and
+    /// its elementary entity tag.
+    pub(crate) fn push(self, raw: &mut Raw, v: &[usize], tags: &[i32], entity: i32, line: usize) {
         match self.corners {
             4 => {
+                raw.tet_entities.push(entity);
                 raw.tets.push((
                     [v[0], v[1], v[2], v[3]],
                     tags.first().copied().unwrap_or(0),
@@ -271,6 +281,7 @@ impl Kind {
             }
             3 => {
                 let t = [v[0], v[1], v[2]];
+                raw.tris_by_entity.push((t, entity, line));
                 if tags.is_empty() {
                     raw.tris.push((t, 0, line));
                 }
@@ -443,7 +454,20 @@ impl Mesh {
         Mesh::from_raw(raw)
     }
 
-    fn from_raw(raw: Raw) -> Result<Mesh, MeshError> {
+    fn from_raw(mut raw: Raw) -> Result<Mesh, MeshError> {
+        // Without physical groups, Gmsh writes every element with tag 0 and its
+        // elementary entity: the entities then name the volumes and faces.
+        let entity_tags = raw.names.is_empty()
+            && raw.tets.iter().all(|t| t.1 == 0)
+            && raw.tris.iter().all(|t| t.1 == 0)
+            && raw.tet_entities.len() == raw.tets.len()
+            && raw.tet_entities.iter().any(|&e| e != 0);
+        if entity_tags {
+            for (t, &e) in raw.tets.iter_mut().zip(&raw.tet_entities) {
+                t.1 = e;
+            }
+            raw.tris = std::mem::take(&mut raw.tris_by_entity);
+        }
         let mut by_tag: HashMap<usize, usize> = HashMap::with_capacity(raw.node_tags.len());
         for (i, &t) in raw.node_tags.iter().enumerate() {
             by_tag.insert(t, i);
@@ -479,6 +503,7 @@ impl Mesh {
         let mut mesh = Mesh {
             nodes,
             physical_names: raw.names,
+            entity_tags,
             ..Mesh::default()
         };
         // A file writes its tetrahedra with one orientation (Gmsh: positive; some 2.2
@@ -693,6 +718,14 @@ impl Mesh {
         };
         tags.sort_unstable();
         tags.dedup();
+        if self.entity_tags {
+            let what = if dim == 2 { "surfaces" } else { "volumes" };
+            let list: Vec<String> = tags.iter().map(i32::to_string).collect();
+            return format!(
+                "{} (the file defines no physical groups: these are the tags of its {what})",
+                list.join(", ")
+            );
+        }
         if tags.iter().all(|&t| t == 0) {
             let kind = if dim == 2 { "Surface" } else { "Volume" };
             return format!(
@@ -885,7 +918,7 @@ fn read_elements4(
         for _ in 0..count {
             let (n, l) = ls.next("an element `tag node...`")?;
             let v = nums::<usize>(n, l, kind.nodes + 1, "an element `tag node...`")?;
-            kind.push(raw, &v[1..], &tags, n);
+            kind.push(raw, &v[1..], &tags, etag as i32, n);
         }
         seen += count;
     }
@@ -937,11 +970,12 @@ fn read_elements2(ls: &mut Lines<'_>, raw: &mut Raw) -> Result<(), MeshError> {
             );
         }
         let phys = if ntags > 0 { v[3] as i32 } else { 0 };
+        let entity = if ntags > 1 { v[4] as i32 } else { 0 };
         let nodes: Vec<usize> = v[3 + ntags..3 + ntags + nn]
             .iter()
             .map(|&x| x.max(0) as usize)
             .collect();
-        kind.push(raw, &nodes, &[phys], n);
+        kind.push(raw, &nodes, &[phys], entity, n);
     }
     ls.expect("$EndElements")
 }

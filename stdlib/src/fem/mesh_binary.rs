@@ -310,7 +310,7 @@ fn elements4(
             for _ in 0..kind.nodes {
                 v.push(c.size("an element's node")? as usize);
             }
-            kind.push(raw, &v, &tags, p);
+            kind.push(raw, &v, &tags, etag, p);
         }
         seen += count;
     }
@@ -384,11 +384,13 @@ fn elements2(c: &mut Cursor<'_>, raw: &mut Raw) -> Result<(), MeshError> {
         for _ in 0..follow {
             let p = c.pos;
             c.int("an element tag")?;
-            let mut first = 0;
+            let (mut first, mut entity) = (0, 0);
             for k in 0..ntags {
                 let t = c.int("an element's tag")?;
-                if k == 0 {
-                    first = t;
+                match k {
+                    0 => first = t,
+                    1 => entity = t,
+                    _ => {}
                 }
             }
             let mut v = Vec::with_capacity(kind.nodes);
@@ -396,7 +398,7 @@ fn elements2(c: &mut Cursor<'_>, raw: &mut Raw) -> Result<(), MeshError> {
                 let n = c.int("an element's node")?;
                 v.push(n.max(0) as usize);
             }
-            kind.push(raw, &v, &[first], p);
+            kind.push(raw, &v, &[first], entity, p);
         }
         seen += follow;
     }

@@ -40,6 +40,19 @@ write("bar_o2_v41.msh", 4.1, 0)
 write("bar_o2_v22_bin.msh", 2.2, 1)
 gmsh.finalize()
 
+# The bar without physical groups (Gmsh then writes every element with its elementary
+# entity), mesh size 20 mm, 4.1 ASCII and 2.2 ASCII.
+gmsh.initialize()
+gmsh.option.setNumber("General.Terminal", 0)
+gmsh.model.add("bare")
+gmsh.model.occ.addBox(0, 0, 0, 0.1, 0.02, 0.02)
+gmsh.model.occ.synchronize()
+gmsh.option.setNumber("Mesh.MeshSizeMax", 0.02)
+gmsh.model.mesh.generate(3)
+write("bar_no_groups_v41.msh", 4.1, 0)
+write("bar_no_groups_v22.msh", 2.2, 0)
+gmsh.finalize()
+
 # A quarter of a thick-walled tube (inner radius 50 mm, outer 100 mm, 20 mm long), for
 # the Lame test of tests/stdlib_fem.rs: physical volume 1, surfaces 21 (inner), 22
 # (outer), 23 (x = 0), 24 (y = 0), 25 (z = 0), 26 (z = 20 mm); mesh size 7 mm, 4.1 ASCII,

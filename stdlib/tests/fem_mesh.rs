@@ -664,3 +664,27 @@ fn without_physical_groups_the_entities_are_the_tags() {
             .entity_tags
     );
 }
+
+/// The same mutations on files Gmsh wrote (second order, without physical groups):
+/// 3000 seeded cases read to a mesh or an error, never a panic.
+#[test]
+fn mutated_gmsh_files_never_panic() {
+    let bases: Vec<String> = ["bar_o2_v41.msh", "bar_no_groups_v22.msh", "bar_v41.msh"]
+        .iter()
+        .map(|n| std::fs::read_to_string(gmsh_file(n)).unwrap())
+        .collect();
+    let mut rng = eel_runtime::check::Rng::new(2026);
+    let (mut ok, mut failed) = (0, 0);
+    for case in 0..3000 {
+        let text = mutate(&mut rng, &bases[case % bases.len()]);
+        match std::panic::catch_unwind(|| Mesh::parse_gmsh(&text)) {
+            Ok(Ok(_)) => ok += 1,
+            Ok(Err(e)) => {
+                assert!(!e.message.is_empty());
+                failed += 1;
+            }
+            Err(_) => panic!("the reader panicked on case {case}"),
+        }
+    }
+    assert!(ok > 0 && failed > 0, "{ok} read, {failed} refused");
+}

@@ -322,8 +322,8 @@ pub struct SolveConfig {
 /// coordinate direction only (symmetry planes, rollers).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Rollers {
-    /// Physical surface tags of planar groups perpendicular to x, y or z: each node of a
-    /// group is held in the direction of the group's normal.
+    /// Physical surface tags of groups lying in planes perpendicular to one of x, y, z
+    /// (one plane or several parallel ones): each node of a group is held along it.
     pub tags: Vec<i32>,
     /// Boxes (6 numbers each, scaled coordinates): their nodes are held in the
     /// direction `dirs[k]` of box `k`.
@@ -443,8 +443,8 @@ impl Setup {
                 faces.push((*tri, -1.0));
             }
         }
-        // The quadratic topology: supports also on the mid-edge nodes (at the means of
-        // their edges' ends) inside `fix_box` and on the edges of `fix_tags` triangles.
+        // The quadratic topology: supports also on the mid-edge nodes (where the lifted
+        // coordinates put them) inside the boxes and on the edges of tagged triangles.
         // A second-order file's edge nodes curve the quadratic elements.
         let topo = (c.element == Element::P2).then(|| {
             let mut t = Topology::new(mesh.nodes.len(), &mesh.tets);

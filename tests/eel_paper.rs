@@ -99,7 +99,7 @@ fn table_2_in_paper_mode() {
 /// start matches central differences (the check of `eelc grad --check --step 3e-5`,
 /// tolerance 1e-5). The differences are noise-limited at small steps (the start's 226 kPa
 /// swings the tail 4 cm) and truncation-limited at large ones: with the trim written as
-/// the thrust/friction ratio, measured worst errors 1.8e-4 with step 6e-6 (1.03e-5 after
+/// the thrust/friction ratio, measured worst errors 1.8e-4 with step 6e-6 (7.3e-6 after
 /// the CLI's step study), 9.1e-6 with 3e-5, 1.8e-5 with 1e-4 (the height column).
 #[test]
 fn the_paper_mode_gradient_matches_finite_differences() {

@@ -44,7 +44,7 @@ pub fn grad(
                 ..CheckOptions::default()
             },
             None => CheckOptions {
-                retry: vec![10.0, 100.0],
+                retry: vec![3.0, 10.0, 30.0, 100.0],
                 retry_above: tol,
                 ..CheckOptions::default()
             },

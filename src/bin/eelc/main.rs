@@ -89,8 +89,8 @@ enum Command {
         tol: f64,
         /// Relative step of the central differences of `--check`:
         /// `h = step * max(|x|, 1)` for each design number. Without it, the check starts
-        /// at 6e-6 and differences a design number whose entries fail again at 10 and
-        /// 100 times that step (a step study: a noisy function's best step is larger);
+        /// at 6e-6 and differences a design number whose entries fail again at 3, 10, 30
+        /// and 100 times that step (a step study: a noisy function's best step is larger);
         /// each entry is judged at its best step, which the check names.
         #[arg(long)]
         step: Option<f64>,

@@ -397,3 +397,81 @@ fn curved_p2_derivatives_match_central_differences() {
     assert!(rep.fwd_rev_error.is_some_and(|e| e <= 1e-10), "{rep}");
     assert!(rep.dot_error.is_some_and(|e| e <= 1e-10), "{rep}");
 }
+
+/// The bar of `a_gmsh_cantilever_bends_as_timoshenko_says` under its own weight
+/// (`body_force`, a dead load per unit volume) instead of a pressure: the tip deflection
+/// against Timoshenko's `q L^4 / (8 E I) + q L^2 / (2 k G A)` with `q = |b| A`; P2 within
+/// 5 % (measured -2.3 %: the fully clamped end), and the result does not depend on the
+/// load stepping (one step or two).
+#[test]
+fn a_gmsh_cantilever_sags_under_its_weight_as_timoshenko_says() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mesh = root.join("stdlib/tests/data/gmsh/bar_o2_v22_bin.msh");
+    let (e, nu, bz, l, b, h): (f64, f64, f64, f64, f64, f64) = (1e6, 0.3, 1000.0, 0.1, 0.02, 0.02);
+    let tip = |steps: usize| -> f64 {
+        let text = format!(
+            "use fem\n\
+             let mesh = \"{}\"\n\
+             let X = fem.nodes(mesh = mesh)\n\
+             let sol = fem.solve(X, [{}], [{}], 0, mesh = mesh, fix_tags = [11],\n\
+                                 body_force = [0, 0, -{bz}] [N/m^3], element = \"p2\", steps = {steps})\n\
+             report min_reduce(sol.displacement[:, 2])\n",
+            mesh.display(),
+            e / (2.0 * (1.0 + nu)),
+            e * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)),
+        );
+        let m = eel::compile_str("sag.eel", &text).unwrap_or_else(|e| panic!("{e}"));
+        let mut ev = m.program.evaluator();
+        let out = m.evaluate(&mut ev, &[]).unwrap_or_else(|e| panic!("{e:?}"));
+        -out.reports[0].data()[0]
+    };
+    let (q, i, a) = (bz * b * h, b * h * h * h / 12.0, b * h);
+    let k = 10.0 * (1.0 + nu) / (12.0 + 11.0 * nu);
+    let g = e / (2.0 * (1.0 + nu));
+    let want = q * l.powi(4) / (8.0 * e * i) + q * l * l / (2.0 * k * g * a);
+    let (w1, w2) = (tip(1), tip(2));
+    eprintln!(
+        "self-weight tip deflection: p2 {w1:.5e} m, Timoshenko {want:.5e} m ({:+.2} %); 2 load steps {w2:.5e} m",
+        100.0 * (w1 / want - 1.0)
+    );
+    assert!((w1 / want - 1.0).abs() <= 0.05, "{w1:e} against {want:e}");
+    assert!((w1 - w2).abs() <= 1e-8 * w1, "{w1:e} vs {w2:e}");
+}
+
+/// The adjoint of `fem.solve` with a body force (and a pressure) against central
+/// differences in E, p and a stretch of the nodes (the body loads depend on the element
+/// volumes), linear and quadratic elements; forward and reverse modes agree.
+/// Tolerances 1e-6 (differences), 1e-10 (modes).
+#[test]
+fn fem_derivatives_with_a_body_force_match_central_differences() {
+    for element in ["p1", "p2"] {
+        let text = format!(
+            "use fem\n\
+             design E = 2e5 in [1e5, 1e6] scale 1e-5\n\
+             design p = 3e3 in [1e3, 1e4] scale 1e-3\n\
+             design s = 1.0 in [0.5, 2]\n\
+             param nu = 0.3\n\
+             let X = fem.nodes(box = [0.04, 0.01, 0.01], cells = [4, 2, 2]) * stack(s, 1, s)\n\
+             let sol = fem.solve(X, stack(E / (2 * (1 + nu))), stack(E * nu / ((1 + nu) * (1 - 2 * nu))), p,\n\
+                                 box = [0.04, 0.01, 0.01], cells = [4, 2, 2], plus = [2], fix_tags = [1],\n\
+                                 body_force = [1e4, -2e4, -5e4], element = \"{element}\", rtol = 1e-12)\n\
+             minimize sol.work * 1e6\n\
+             subject to sum(sol.displacement[:, 2]) * 1e4 <= 1 [m]\n"
+        );
+        let m = eel::compile_str("body_grad.eel", &text).unwrap_or_else(|e| panic!("{e}"));
+        let rep = m
+            .check_derivatives(&m.initial_design(), &eel::runtime::CheckOptions::default())
+            .unwrap()
+            .expect("an objective and a constraint");
+        eprintln!("body force, {element}: {rep}");
+        assert!(rep.fd_error <= 1e-6, "{element}: {rep}");
+        assert!(
+            rep.fwd_rev_error.is_some_and(|e| e <= 1e-10),
+            "{element}: {rep}"
+        );
+        assert!(
+            rep.dot_error.is_some_and(|e| e <= 1e-10),
+            "{element}: {rep}"
+        );
+    }
+}

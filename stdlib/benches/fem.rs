@@ -32,6 +32,7 @@ pub fn module_config() -> SolveConfig {
         fix_box: vec![0.04 - e, 0.04 + e, -1.0, 1.0, -0.01, 0.01],
         fix_tags: vec![],
         rollers: Default::default(),
+        body_force: vec![],
         // Constraint plate |z| <= 1.5 mm and the end walls (6 mm) are fiberglass.
         stiff_box: vec![
             -1.0,

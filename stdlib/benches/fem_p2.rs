@@ -38,6 +38,7 @@ fn config(element: Element) -> SolveConfig {
         fix_box: vec![0.04 - e, 0.04 + e, -1.0, 1.0, -0.01, 0.01],
         fix_tags: vec![],
         rollers: Default::default(),
+        body_force: vec![],
         #[rustfmt::skip]
         stiff_box: vec![
             -1.0, 1.0, -1.0, 1.0, -t, t,
@@ -146,6 +147,7 @@ fn block(element: Element, k: usize) {
         fix_box: vec![],
         fix_tags: vec![1],
         rollers: Default::default(),
+        body_force: vec![],
         stiff_box: vec![-1.0, 1.0, -1.0, 1.0, 0.008 - e, 0.012 + e],
         settings: NewtonSettings::default(),
         vtk: String::new(),

@@ -308,6 +308,9 @@ pub struct SolveConfig {
     pub fix_tags: Vec<i32>,
     /// Sliding supports: one displacement component held at zero (symmetry planes).
     pub rollers: Rollers,
+    /// Dead body force per unit reference volume (N/m^3): 3 numbers for every material,
+    /// or 3 per material; empty: none.
+    pub body_force: Vec<f64>,
     /// Boxes whose cells (all four nodes inside) are material 1.
     pub stiff_box: Vec<f64>,
     /// Newton settings.
@@ -542,7 +545,29 @@ impl Setup {
             })
             .collect();
         let ends = end_faces(&mesh);
-        let problem = Problem::with_element(
+        let body: Vec<[f64; 3]> = match c.body_force.len() {
+            0 => Vec::new(),
+            3 => vec![[c.body_force[0], c.body_force[1], c.body_force[2]]; n_materials],
+            k if k == 3 * n_materials => {
+                c.body_force.chunks(3).map(|v| [v[0], v[1], v[2]]).collect()
+            }
+            k => {
+                return Err(OpError::invalid(
+                    op,
+                    format!(
+                        "`body_force` takes 3 numbers (one vector for every material) or 3 per material ({} for {n_materials} materials), got {k}",
+                        3 * n_materials
+                    ),
+                ));
+            }
+        };
+        if body.iter().flatten().any(|v| !v.is_finite()) {
+            return Err(OpError::invalid(
+                op,
+                format!("`body_force` must be finite, got {:?}", c.body_force),
+            ));
+        }
+        let mut problem = Problem::with_element(
             &mesh,
             topo,
             material,
@@ -553,6 +578,7 @@ impl Setup {
             c.settings.clone(),
         )
         .map_err(|e| e.at(op))?;
+        problem.body = body;
         Ok(Setup {
             mesh,
             problem,
@@ -991,6 +1017,7 @@ pub fn solve_config(a: &Attrs) -> Result<SolveConfig, OpError> {
         minus: tags("minus")?,
         fix_box: a.floats(op, "fix_box")?,
         fix_tags: tags("fix_tags")?,
+        body_force: a.floats(op, "body_force")?,
         rollers: Rollers {
             tags: tags("roller_tags")?,
             boxes: a.floats(op, "roller_box")?,
@@ -1041,6 +1068,8 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         AttrSpec::optional("roller_tags", AttrKind::Ints, Attr::Ints(vec![])),
         AttrSpec::optional("roller_box", AttrKind::Floats, Attr::Floats(vec![])),
         AttrSpec::optional("roller_dirs", AttrKind::Ints, Attr::Ints(vec![])),
+        AttrSpec::optional("body_force", AttrKind::Floats, Attr::Floats(vec![]))
+            .with_unit(AttrUnit::Is(Dim::PASCAL.div(Dim::METRE))),
         AttrSpec::optional("stiff_box", AttrKind::Floats, Attr::Floats(vec![])),
         AttrSpec::optional("steps", AttrKind::Int, Attr::Int(1)),
         AttrSpec::optional("max_iter", AttrKind::Int, Attr::Int(20)),

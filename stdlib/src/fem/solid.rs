@@ -33,6 +33,7 @@ use std::fmt;
 
 mod adjoint;
 mod assembly;
+mod body;
 mod newton;
 mod outputs;
 mod setup;
@@ -178,6 +179,9 @@ pub struct Problem {
     pub faces: Vec<([usize; 3], f64)>,
     /// Prescribed displacement components.
     pub supports: Vec<Support>,
+    /// Dead body force per unit reference volume of each material (N/m^3; empty: none),
+    /// scaled by the load factor of the prescribed values.
+    pub body: Vec<[f64; 3]>,
     /// Nodes of the back (min x) and front (max x) end faces, for the bending angle.
     pub end_faces: (Vec<usize>, Vec<usize>),
     /// Solver settings.

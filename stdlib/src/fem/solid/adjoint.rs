@@ -18,6 +18,7 @@ impl Problem {
         gmu: &mut [f64],
         glam: &mut [f64],
     ) -> FemResult<f64> {
+        self.body_vjp(x, lm, gx)?;
         if let Some(q) = &self.quad {
             return self.residual_vjp_p2(q, x, u, mu, lam, p, lm, gx, gmu, glam);
         }
@@ -81,7 +82,11 @@ impl Problem {
         dp: f64,
     ) -> FemResult<Vec<f64>> {
         if let Some(q) = &self.quad {
-            return self.residual_jvp_p2(q, x, u, mu, lam, p, dx, dmu, dlam, dp);
+            let mut dr = self.residual_jvp_p2(q, x, u, mu, lam, p, dx, dmu, dlam, dp)?;
+            if let Some(dx) = dx {
+                self.body_jvp(x, dx, &mut dr)?;
+            }
+            return Ok(dr);
         }
         let geo = self.linear_geometries(x)?;
         let st = self
@@ -130,6 +135,9 @@ impl Problem {
                     r[3 * n + i] += s / 3.0 * (dp * a[i] + p * da[i]);
                 }
             }
+        }
+        if let Some(dx) = dx {
+            self.body_jvp(x, dx, &mut r)?;
         }
         Ok(r)
     }

@@ -72,7 +72,8 @@ impl Problem {
     }
 
     /// Residual on all degrees of freedom and the two scales (internal force norm,
-    /// pressure force norm); `None` if an element is inverted.
+    /// external force norm: pressure and body forces); `None` if an element is inverted.
+    /// Body forces at their full value (load factor 1).
     pub fn residual(
         &self,
         x: &[f64],
@@ -81,6 +82,21 @@ impl Problem {
         mu: &[f64],
         lam: &[f64],
         p: f64,
+    ) -> Option<(Vec<f64>, f64, f64)> {
+        self.residual_at(x, geo, u, mu, lam, p, 1.0)
+    }
+
+    /// [`Problem::residual`] with the body forces at load factor `t`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn residual_at(
+        &self,
+        x: &[f64],
+        geo: &Geos,
+        u: &[f64],
+        mu: &[f64],
+        lam: &[f64],
+        p: f64,
+        t: f64,
     ) -> Option<(Vec<f64>, f64, f64)> {
         let mut r = vec![0.0; 3 * self.n_nodes];
         let mut fp = vec![0.0; 3 * self.n_nodes];
@@ -147,6 +163,7 @@ impl Problem {
             }
             _ => return None,
         }
+        self.add_body_loads(geo, t, &mut fp);
         for (ri, fi) in r.iter_mut().zip(&fp) {
             *ri += fi;
         }

@@ -116,7 +116,7 @@ impl Problem {
     ) -> FemResult<usize> {
         let eval = |free: &[f64]| -> Option<(Vec<f64>, f64, f64, f64)> {
             let u = self.expand(free, t);
-            let (r, fi, fp) = self.residual(x, geo, &u, mu, lam, p)?;
+            let (r, fi, fp) = self.residual_at(x, geo, &u, mu, lam, p, t)?;
             let rf = self.gather_free(&r);
             let n = norm(&rf);
             n.is_finite().then_some((rf, n, fi, fp))

@@ -126,6 +126,7 @@ impl Problem {
             n_materials,
             faces: oriented,
             supports,
+            body: Vec::new(),
             end_faces,
             settings,
             free_of,

@@ -438,9 +438,10 @@ fn a_gmsh_cantilever_sags_under_its_weight_as_timoshenko_says() {
     assert!((w1 - w2).abs() <= 1e-8 * w1, "{w1:e} vs {w2:e}");
 }
 
-/// The adjoint of `fem.solve` with a body force (and a pressure) against central
-/// differences in E, p and a stretch of the nodes (the body loads depend on the element
-/// volumes), linear and quadratic elements; forward and reverse modes agree.
+/// The adjoint of `fem.solve` with a body force, tractions on two faces and a pressure
+/// against central differences in E, p and a stretch of the nodes (the dead loads depend
+/// on the element volumes and face areas), linear and quadratic elements; forward and
+/// reverse modes agree.
 /// Tolerances 1e-6 (differences), 1e-10 (modes).
 #[test]
 fn fem_derivatives_with_a_body_force_match_central_differences() {
@@ -454,7 +455,8 @@ fn fem_derivatives_with_a_body_force_match_central_differences() {
              let X = fem.nodes(box = [0.04, 0.01, 0.01], cells = [4, 2, 2]) * stack(s, 1, s)\n\
              let sol = fem.solve(X, stack(E / (2 * (1 + nu))), stack(E * nu / ((1 + nu) * (1 - 2 * nu))), p,\n\
                                  box = [0.04, 0.01, 0.01], cells = [4, 2, 2], plus = [2], fix_tags = [1],\n\
-                                 body_force = [1e4, -2e4, -5e4], element = \"{element}\", rtol = 1e-12)\n\
+                                 body_force = [1e4, -2e4, -5e4], traction_tags = [4, 6],\n\
+                                 traction = [0, 1e3, -2e3, 500, 0, 300], element = \"{element}\", rtol = 1e-12)\n\
              minimize sol.work * 1e6\n\
              subject to sum(sol.displacement[:, 2]) * 1e4 <= 1 [m]\n"
         );
@@ -474,4 +476,44 @@ fn fem_derivatives_with_a_body_force_match_central_differences() {
             "{element}: {rep}"
         );
     }
+}
+
+/// A box cantilever (100 x 20 x 20 mm, 20 x 4 x 4 cells, clamped at x = 0) loaded by a
+/// dead shear traction on its end face x = L (`traction_tags`, tag 2 of the box mesh):
+/// the end face's mean deflection against Timoshenko's `P L^3 / (3 E I) + P L / (k G A)`
+/// with `P = τ b h`; P2 within 3 % (measured below).
+#[test]
+fn an_end_loaded_cantilever_bends_as_timoshenko_says() {
+    let (e, nu, tau, l, b, h): (f64, f64, f64, f64, f64, f64) = (1e6, 0.3, 1.0, 0.1, 0.02, 0.02);
+    let text = format!(
+        "use fem\n\
+         let X = fem.nodes(box = [{l}, {b}, {h}], cells = [20, 4, 4])\n\
+         let sol = fem.solve(X, [{}], [{}], 0, box = [{l}, {b}, {h}], cells = [20, 4, 4],\n\
+                             fix_tags = [1], traction_tags = [2], traction = [0, 0, -{tau}] [Pa],\n\
+                             element = \"p2\")\n\
+         report X, sol.displacement\n",
+        e / (2.0 * (1.0 + nu)),
+        e * nu / ((1.0 + nu) * (1.0 - 2.0 * nu)),
+    );
+    let m = eel::compile_str("end_load.eel", &text).unwrap_or_else(|e| panic!("{e}"));
+    let mut ev = m.program.evaluator();
+    let out = m.evaluate(&mut ev, &[]).unwrap_or_else(|e| panic!("{e:?}"));
+    let (x, u) = (out.reports[0].data(), out.reports[1].data());
+    let end: Vec<f64> = x
+        .chunks(3)
+        .zip(u.chunks(3))
+        .filter(|(p, _)| (p[0] - l).abs() < 1e-12)
+        .map(|(_, d)| -d[2])
+        .collect();
+    let w = end.iter().sum::<f64>() / end.len() as f64;
+    let (p, i, a) = (tau * b * h, b * h * h * h / 12.0, b * h);
+    let k = 10.0 * (1.0 + nu) / (12.0 + 11.0 * nu);
+    let g = e / (2.0 * (1.0 + nu));
+    let want = p * l.powi(3) / (3.0 * e * i) + p * l / (k * g * a);
+    eprintln!(
+        "end-loaded cantilever: {} end nodes, mean deflection {w:.5e} m, Timoshenko {want:.5e} m ({:+.2} %)",
+        end.len(),
+        100.0 * (w / want - 1.0)
+    );
+    assert!((w / want - 1.0).abs() <= 0.03, "{w:e} against {want:e}");
 }

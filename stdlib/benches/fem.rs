@@ -33,6 +33,8 @@ pub fn module_config() -> SolveConfig {
         fix_tags: vec![],
         rollers: Default::default(),
         body_force: vec![],
+        traction_tags: vec![],
+        traction: vec![],
         // Constraint plate |z| <= 1.5 mm and the end walls (6 mm) are fiberglass.
         stiff_box: vec![
             -1.0,

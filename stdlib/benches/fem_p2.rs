@@ -39,6 +39,8 @@ fn config(element: Element) -> SolveConfig {
         fix_tags: vec![],
         rollers: Default::default(),
         body_force: vec![],
+        traction_tags: vec![],
+        traction: vec![],
         #[rustfmt::skip]
         stiff_box: vec![
             -1.0, 1.0, -1.0, 1.0, -t, t,
@@ -148,6 +150,8 @@ fn block(element: Element, k: usize) {
         fix_tags: vec![1],
         rollers: Default::default(),
         body_force: vec![],
+        traction_tags: vec![],
+        traction: vec![],
         stiff_box: vec![-1.0, 1.0, -1.0, 1.0, 0.008 - e, 0.012 + e],
         settings: NewtonSettings::default(),
         vtk: String::new(),

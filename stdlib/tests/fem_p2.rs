@@ -142,6 +142,8 @@ fn bar_config(cells: [usize; 3], rtol: f64) -> SolveConfig {
         fix_tags: vec![1],
         rollers: Default::default(),
         body_force: vec![],
+        traction_tags: vec![],
+        traction: vec![],
         stiff_box: vec![2.0, 5.0, -1.0, 2.0, -1.0, 2.0],
         settings: NewtonSettings {
             rtol,
@@ -331,6 +333,8 @@ fn cantilever(cells: [usize; 3], element: Element) -> (f64, f64, f64) {
         fix_tags: vec![1],
         rollers: Default::default(),
         body_force: vec![],
+        traction_tags: vec![],
+        traction: vec![],
         stiff_box: vec![],
         settings: NewtonSettings {
             rtol: 1e-11,

@@ -224,6 +224,8 @@ fn cantilever_tip(cells: [usize; 3]) -> (f64, f64) {
         fix_tags: vec![1],
         rollers: Default::default(),
         body_force: vec![],
+        traction_tags: vec![],
+        traction: vec![],
         stiff_box: vec![],
         settings: NewtonSettings {
             rtol: 1e-12,
@@ -284,6 +286,8 @@ fn bending_angle_converges_under_mesh_refinement() {
             fix_tags: vec![1],
             rollers: Default::default(),
             body_force: vec![],
+            traction_tags: vec![],
+            traction: vec![],
             stiff_box: vec![-1.0, 1.0, -1.0, 1.0, 0.008 - e, 0.012 + e],
             settings: NewtonSettings::default(),
             vtk: String::new(),

@@ -311,6 +311,10 @@ pub struct SolveConfig {
     /// Dead body force per unit reference volume (N/m^3): 3 numbers for every material,
     /// or 3 per material; empty: none.
     pub body_force: Vec<f64>,
+    /// Physical surface tags loaded by a dead traction (per unit reference area).
+    pub traction_tags: Vec<i32>,
+    /// The traction vector (Pa) of each of `traction_tags`, 3 numbers per tag.
+    pub traction: Vec<f64>,
     /// Boxes whose cells (all four nodes inside) are material 1.
     pub stiff_box: Vec<f64>,
     /// Newton settings.
@@ -426,6 +430,7 @@ impl Setup {
             .chain(&c.minus)
             .chain(&c.fix_tags)
             .chain(&c.rollers.tags)
+            .chain(&c.traction_tags)
         {
             if !tags.contains(&t) {
                 return Err(OpError::invalid(
@@ -579,6 +584,28 @@ impl Setup {
         )
         .map_err(|e| e.at(op))?;
         problem.body = body;
+        if c.traction.len() != 3 * c.traction_tags.len()
+            || c.traction.iter().any(|v| !v.is_finite())
+        {
+            return Err(OpError::invalid(
+                op,
+                format!(
+                    "`traction` takes 3 finite numbers (a vector in Pa) per `traction_tags` tag: {} tag(s), got {:?}",
+                    c.traction_tags.len(),
+                    c.traction
+                ),
+            ));
+        }
+        for (tag, tau) in c.traction_tags.iter().zip(c.traction.chunks(3)) {
+            for (tri, _) in mesh
+                .tris
+                .iter()
+                .zip(&mesh.tri_tags)
+                .filter(|(_, g)| *g == tag)
+            {
+                problem.tractions.push((*tri, [tau[0], tau[1], tau[2]]));
+            }
+        }
         Ok(Setup {
             mesh,
             problem,
@@ -1018,6 +1045,8 @@ pub fn solve_config(a: &Attrs) -> Result<SolveConfig, OpError> {
         fix_box: a.floats(op, "fix_box")?,
         fix_tags: tags("fix_tags")?,
         body_force: a.floats(op, "body_force")?,
+        traction_tags: tags("traction_tags")?,
+        traction: a.floats(op, "traction")?,
         rollers: Rollers {
             tags: tags("roller_tags")?,
             boxes: a.floats(op, "roller_box")?,
@@ -1068,6 +1097,9 @@ pub fn register(r: &mut Registry) -> Result<(), OpError> {
         AttrSpec::optional("roller_tags", AttrKind::Ints, Attr::Ints(vec![])),
         AttrSpec::optional("roller_box", AttrKind::Floats, Attr::Floats(vec![])),
         AttrSpec::optional("roller_dirs", AttrKind::Ints, Attr::Ints(vec![])),
+        AttrSpec::optional("traction_tags", AttrKind::Ints, Attr::Ints(vec![])),
+        AttrSpec::optional("traction", AttrKind::Floats, Attr::Floats(vec![]))
+            .with_unit(AttrUnit::Is(Dim::PASCAL)),
         AttrSpec::optional("body_force", AttrKind::Floats, Attr::Floats(vec![]))
             .with_unit(AttrUnit::Is(Dim::PASCAL.div(Dim::METRE))),
         AttrSpec::optional("stiff_box", AttrKind::Floats, Attr::Floats(vec![])),

@@ -182,6 +182,9 @@ pub struct Problem {
     /// Dead body force per unit reference volume of each material (N/m^3; empty: none),
     /// scaled by the load factor of the prescribed values.
     pub body: Vec<[f64; 3]>,
+    /// Dead tractions per unit reference area (Pa): corner triangles and their traction
+    /// vectors, scaled by the load factor of the prescribed values.
+    pub tractions: Vec<([usize; 3], [f64; 3])>,
     /// Nodes of the back (min x) and front (max x) end faces, for the bending angle.
     pub end_faces: (Vec<usize>, Vec<usize>),
     /// Solver settings.

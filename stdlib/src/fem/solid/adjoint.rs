@@ -19,6 +19,7 @@ impl Problem {
         glam: &mut [f64],
     ) -> FemResult<f64> {
         self.body_vjp(x, lm, gx)?;
+        self.traction_vjp(x, lm, gx);
         if let Some(q) = &self.quad {
             return self.residual_vjp_p2(q, x, u, mu, lam, p, lm, gx, gmu, glam);
         }
@@ -85,6 +86,7 @@ impl Problem {
             let mut dr = self.residual_jvp_p2(q, x, u, mu, lam, p, dx, dmu, dlam, dp)?;
             if let Some(dx) = dx {
                 self.body_jvp(x, dx, &mut dr)?;
+                self.traction_jvp(x, dx, &mut dr);
             }
             return Ok(dr);
         }
@@ -138,6 +140,7 @@ impl Problem {
         }
         if let Some(dx) = dx {
             self.body_jvp(x, dx, &mut r)?;
+            self.traction_jvp(x, dx, &mut r);
         }
         Ok(r)
     }

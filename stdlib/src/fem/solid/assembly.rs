@@ -164,6 +164,7 @@ impl Problem {
             _ => return None,
         }
         self.add_body_loads(geo, t, &mut fp);
+        self.add_traction_loads(x, t, &mut fp);
         for (ri, fi) in r.iter_mut().zip(&fp) {
             *ri += fi;
         }

@@ -1,8 +1,10 @@
-//! Dead body forces (per unit reference volume, one vector per material, such as the
-//! weight `rho g`): their nodal loads `f_a = t b_m ∫ N_a dV0` (t the load factor of the
-//! prescribed values), and their derivatives with respect to the node coordinates
-//! (through the element volumes: `∂(N_a dV0)/∂X_b = N_a dV0 G_b` at each integration
-//! point). They add no stiffness.
+//! Dead loads. Body forces (per unit reference volume, one vector per material, such as
+//! the weight `rho g`): nodal loads `f_a = t b_m ∫ N_a dV0` (t the load factor of the
+//! prescribed values), with derivatives with respect to the node coordinates through the
+//! element volumes (`∂(N_a dV0)/∂X_b = N_a dV0 G_b` at each integration point). Surface
+//! tractions (per unit reference area, on tagged faces): `f_a = t τ ∫ N_a dA0`, with
+//! `dA0 = |X_ξ × X_η| dξ dη` and `∂|X_ξ × X_η|/∂X_b = N_b,ξ (X_η × n) + N_b,η (n × X_ξ)`.
+//! Neither adds stiffness.
 
 use super::*;
 
@@ -112,5 +114,119 @@ impl Problem {
             }
         }
         Ok(())
+    }
+}
+
+/// The corner-node triangle point of a linear face (its one exact point).
+fn linear_face_point() -> TriPoint {
+    let mut q = p2::tri_rule()[0];
+    q.n = [1.0 / 3.0, 1.0 / 3.0, 1.0 / 3.0, 0.0, 0.0, 0.0];
+    q.dxi = [-1.0, 1.0, 0.0, 0.0, 0.0, 0.0];
+    q.deta = [-1.0, 0.0, 1.0, 0.0, 0.0, 0.0];
+    q.w = 0.5;
+    q
+}
+
+impl Problem {
+    /// The nodes of traction face `f` (3 or 6) and its integration points.
+    fn traction_points(&self, f: usize) -> (Vec<usize>, Vec<TriPoint>) {
+        let tri = self.tractions[f].0;
+        match &self.quad {
+            None => (tri.to_vec(), vec![linear_face_point()]),
+            Some(q) => (
+                q.topo
+                    .triangle(&tri)
+                    .map(|t| t.to_vec())
+                    .unwrap_or_default(),
+                q.frule.to_vec(),
+            ),
+        }
+    }
+
+    /// `(X_ξ, X_η, n, |X_ξ × X_η|)` of a face point.
+    fn face_frame(x: &[f64], nodes: &[usize], q: &TriPoint) -> ([f64; 3], [f64; 3], [f64; 3], f64) {
+        let (mut xs, mut xe) = ([0.0; 3], [0.0; 3]);
+        for (a, &n) in nodes.iter().enumerate() {
+            for i in 0..3 {
+                xs[i] += x[3 * n + i] * q.dxi[a];
+                xe[i] += x[3 * n + i] * q.deta[a];
+            }
+        }
+        let c = super::super::mesh::cross(xs, xe);
+        let j = super::super::mesh::dot(c, c).sqrt();
+        (xs, xe, c.map(|v| v / j.max(f64::MIN_POSITIVE)), j)
+    }
+
+    /// Subtracts the traction loads at load factor `t` from `f`.
+    pub(super) fn add_traction_loads(&self, x: &[f64], t: f64, f: &mut [f64]) {
+        if t == 0.0 {
+            return;
+        }
+        for (k, (_, tau)) in self.tractions.iter().enumerate() {
+            let (nodes, pts) = self.traction_points(k);
+            for q in &pts {
+                let (_, _, _, j) = Self::face_frame(x, &nodes, q);
+                for (a, &n) in nodes.iter().enumerate() {
+                    for i in 0..3 {
+                        f[3 * n + i] -= t * tau[i] * q.n[a] * q.w * j;
+                    }
+                }
+            }
+        }
+    }
+
+    /// `∂|X_ξ × X_η|/∂X_b` at a face point, for each of its nodes.
+    fn area_gradient(
+        nodes: &[usize],
+        q: &TriPoint,
+        xs: [f64; 3],
+        xe: [f64; 3],
+        n: [f64; 3],
+    ) -> Vec<[f64; 3]> {
+        use super::super::mesh::cross;
+        let (a, b) = (cross(xe, n), cross(n, xs));
+        (0..nodes.len())
+            .map(|k| [0, 1, 2].map(|i| q.dxi[k] * a[i] + q.deta[k] * b[i]))
+            .collect()
+    }
+
+    /// Adds `∂(λ · R_traction)/∂X` to `gx` (at load factor 1).
+    pub(super) fn traction_vjp(&self, x: &[f64], lm: &[f64], gx: &mut [f64]) {
+        for (k, (_, tau)) in self.tractions.iter().enumerate() {
+            let (nodes, pts) = self.traction_points(k);
+            for q in &pts {
+                let (xs, xe, n, _) = Self::face_frame(x, &nodes, q);
+                let s: f64 = nodes
+                    .iter()
+                    .enumerate()
+                    .map(|(a, &m)| q.n[a] * (0..3).map(|i| lm[3 * m + i] * tau[i]).sum::<f64>())
+                    .sum();
+                for (b, g) in Self::area_gradient(&nodes, q, xs, xe, n).iter().enumerate() {
+                    for i in 0..3 {
+                        gx[3 * nodes[b] + i] -= s * q.w * g[i];
+                    }
+                }
+            }
+        }
+    }
+
+    /// Adds the change of `R_traction` along `dx` to `dr` (at load factor 1).
+    pub(super) fn traction_jvp(&self, x: &[f64], dx: &[f64], dr: &mut [f64]) {
+        for (k, (_, tau)) in self.tractions.iter().enumerate() {
+            let (nodes, pts) = self.traction_points(k);
+            for q in &pts {
+                let (xs, xe, n, _) = Self::face_frame(x, &nodes, q);
+                let dj: f64 = Self::area_gradient(&nodes, q, xs, xe, n)
+                    .iter()
+                    .enumerate()
+                    .map(|(b, g)| (0..3).map(|i| g[i] * dx[3 * nodes[b] + i]).sum::<f64>())
+                    .sum();
+                for (a, &m) in nodes.iter().enumerate() {
+                    for i in 0..3 {
+                        dr[3 * m + i] -= tau[i] * q.n[a] * q.w * dj;
+                    }
+                }
+            }
+        }
     }
 }

@@ -127,6 +127,7 @@ impl Problem {
             faces: oriented,
             supports,
             body: Vec::new(),
+            tractions: Vec::new(),
             end_faces,
             settings,
             free_of,
